@@ -1,0 +1,212 @@
+"""Scripted expert: privileged end-effector control that solves every task of the suite.
+
+It reads the true poses of the source, the target and the TCP from the simulator and
+drives ``pd_ee_delta_pose`` through approach -> descend -> close -> lift -> transport
+-> lower -> release -> retreat. It produces the demonstrations the embedded VLA learns
+from and the upper bound of every table.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numpy as np
+import torch
+
+if TYPE_CHECKING:
+    from grounder.envs.scene import TabletopTaskEnv
+
+POS_SCALE = 0.1  # pd_ee_delta_pose maps a normalised action of 1 to 0.1 m ...
+ROT_SCALE = 0.1  # ... and to 0.1 rad
+OPEN, CLOSE = 1.0, -1.0
+CARRY_Z = 0.13
+APPROACH_DZ = 0.09
+
+
+@dataclass
+class _Phase:
+    name: str
+    max_steps: int
+
+
+PHASES = (
+    _Phase("approach", 18),
+    _Phase("descend", 10),
+    _Phase("close", 3),
+    _Phase("lift", 8),
+    _Phase("transport", 16),
+    _Phase("lower", 8),
+    _Phase("release", 3),
+    _Phase("retreat", 30),
+)
+
+
+def _yaw(q: np.ndarray) -> float:
+    w, x, y, z = q
+    return float(np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))
+
+
+def _wrap_half_pi(a: float) -> float:
+    # A parallel gripper is symmetric under a half turn, so align modulo pi.
+    return float((a + np.pi / 2) % np.pi - np.pi / 2)
+
+
+class ScriptedExpert:
+    """Privileged pick-and-place controller for one :class:`TabletopTaskEnv`.
+
+    Call :meth:`reset` after each ``env.reset`` and :meth:`act` once per step; the action
+    is a normalised 7-vector (delta xyz, delta axis-angle, gripper) for ``pd_ee_delta_pose``.
+    """
+
+    def __init__(self, env: TabletopTaskEnv) -> None:
+        self.env = env.unwrapped if hasattr(env, "unwrapped") else env
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the phase; the next :meth:`act` starts from the approach."""
+        self.phase = 0
+        self.steps_in_phase = 0
+        self._hold: np.ndarray | None = None
+        self._rest_yaw = _yaw(self.env.agent.tcp.pose.q[0].cpu().numpy())
+        if getattr(self.env, "spec", None) is not None and self.env.spec.start == "grasped":
+            self.phase = [p.name for p in PHASES].index("lift")
+
+    @property
+    def phase_name(self) -> str:
+        """The current phase (``approach`` ... ``retreat``)."""
+        return PHASES[min(self.phase, len(PHASES) - 1)].name
+
+    def _tcp(self) -> tuple[np.ndarray, float]:
+        pose = self.env.agent.tcp.pose
+        return pose.p[0].cpu().numpy().astype(np.float64), _yaw(pose.q[0].cpu().numpy())
+
+    def _grasp_point(self) -> np.ndarray:
+        p = self.env.source.pose.p[0].cpu().numpy().astype(np.float64)
+        return np.array([p[0], p[1], max(p[2], 0.015)])
+
+    def _target_top(self) -> np.ndarray:
+        p = self.env.target.pose.p[0].cpu().numpy().astype(np.float64)
+        return np.array([p[0], p[1], p[2] + self.env.target_half[2]])
+
+    def _goal(self, name: str, tcp: np.ndarray) -> tuple[np.ndarray, float]:
+        grasp = self._grasp_point()
+        if name == "approach":
+            return grasp + [0, 0, APPROACH_DZ], OPEN
+        if name == "descend":
+            return grasp, OPEN
+        if name == "close":
+            if self._hold is None:
+                self._hold = tcp.copy()
+            return self._hold, CLOSE
+        if name == "lift":
+            return np.array([tcp[0], tcp[1], CARRY_Z]), CLOSE
+        top = self._target_top()
+        if name == "transport":
+            return np.array([top[0], top[1], CARRY_Z]), CLOSE
+        if name == "lower":
+            drop = top[2] + self.env.source_half[2] + 0.015
+            return np.array([top[0], top[1], drop]), CLOSE
+        if name == "release":
+            return tcp, OPEN
+        return np.array([tcp[0], tcp[1], CARRY_Z]), OPEN  # retreat
+
+    def _done(self, name: str, err: float, yaw_err: float) -> bool:
+        if name in ("close", "release"):
+            return self.steps_in_phase >= PHASES[self.phase].max_steps
+        if name == "approach":
+            return err < 0.01 and abs(yaw_err) < 0.05
+        tol = {"descend": 0.006, "lift": 0.02, "transport": 0.012, "lower": 0.008}.get(name, 0)
+        return err < tol
+
+    def act(self, obs: object = None) -> np.ndarray:
+        """The next normalised action (``obs`` is ignored: the expert is privileged)."""
+        tcp, tcp_yaw = self._tcp()
+        for _ in range(len(PHASES)):  # advance through any phases already satisfied
+            name = self.phase_name
+            goal, grip = self._goal(name, tcp)
+            err = float(np.linalg.norm(goal - tcp))
+            yaw_err = 0.0
+            if name in ("approach", "descend"):
+                src_yaw = _yaw(self.env.source.pose.q[0].cpu().numpy())
+                yaw_err = _wrap_half_pi(self._rest_yaw + src_yaw - tcp_yaw)
+            over = self.steps_in_phase >= PHASES[self.phase].max_steps
+            if self.phase < len(PHASES) - 1 and (self._done(name, err, yaw_err) or over):
+                self.phase += 1
+                self.steps_in_phase = 0
+                continue
+            break
+        self.steps_in_phase += 1
+        action = np.zeros(7, dtype=np.float32)
+        action[:3] = np.clip((goal - tcp) / POS_SCALE, -1.0, 1.0)
+        # The TCP frame points down, so a positive rotation about its z is a negative
+        # world yaw.
+        action[5] = np.clip(-yaw_err / ROT_SCALE, -1.0, 1.0)
+        action[6] = grip
+        return action
+
+    def settle_grasped(self, spec, half, tcp) -> None:
+        """Prepare the ``grasped`` start: hand over the source's spot, object in its fingers.
+
+        Runs physics steps without rendering (``_step_action`` skips the sensors), so a
+        grasped start costs a fraction of a second.
+        """
+        env = self.env
+        grasp = self._grasp_point()
+        for _ in range(30):  # move above the object, open
+            tcp, _ = self._tcp()
+            goal = grasp + [0, 0, 0.10]
+            a = np.zeros(7, np.float32)
+            a[:3] = np.clip((goal - tcp) / POS_SCALE, -1, 1)
+            a[6] = OPEN
+            env._step_action(torch.tensor(a).unsqueeze(0))
+            if np.linalg.norm(goal - tcp) < 0.005:
+                break
+        tcp, _ = self._tcp()
+        p = torch.tensor([[tcp[0], tcp[1], tcp[2]]], dtype=torch.float32)
+        q = env.source.pose.q.clone()
+        from mani_skill.utils.structs.pose import Pose
+
+        env.source.set_pose(Pose.create_from_pq(p, q))
+        env.source.set_linear_velocity(torch.zeros((1, 3)))
+        env.source.set_angular_velocity(torch.zeros((1, 3)))
+        for _ in range(4):  # squeeze; gravity cannot pull it out during one close
+            a = np.zeros(7, np.float32)
+            a[6] = CLOSE
+            env.source.set_pose(Pose.create_from_pq(p, q))
+            env.source.set_linear_velocity(torch.zeros((1, 3)))
+            env._step_action(torch.tensor(a).unsqueeze(0))
+        del spec, half
+
+
+def run_expert(env, spec=None, seed: int | None = None, max_steps: int | None = None,
+               record: bool = False) -> dict:
+    """Roll the expert out for one episode; returns success flags, steps and optionally frames.
+
+    ``env`` is a gym env made by :func:`grounder.envs.make_env`.
+    """
+    options = {"spec": spec} if spec is not None else None
+    obs, info = env.reset(seed=seed, options=options)
+    expert = ScriptedExpert(env)
+    frames = [obs] if record else []
+    actions = []
+    limit = max_steps or getattr(getattr(env, "spec", None), "max_episode_steps", None) or 60
+    steps = 0
+    for steps in range(1, limit + 1):  # noqa: B007
+        action = expert.act(obs)
+        obs, _, terminated, truncated, info = env.step(action)
+        actions.append(action)
+        if record:
+            frames.append(obs)
+        if truncated.any() if hasattr(truncated, "any") else truncated:
+            break
+        if expert.phase_name == "retreat" and expert.steps_in_phase > 3:
+            break
+    return {
+        "success": bool(info["success"][0]),
+        "success_any": bool(info["success_any"][0]),
+        "grasped_any": bool(info["grasped_any"][0]),
+        "steps": steps,
+        "actions": np.stack(actions) if actions else np.zeros((0, 7), np.float32),
+        "frames": frames,
+    }

@@ -1,0 +1,121 @@
+"""The task catalogue: names every CLI accepts, their families, env ids and templates.
+
+One home for task names. Everything that takes ``--task``/``--tasks`` resolves through
+:func:`resolve_tasks`, so an unknown name fails the same way everywhere.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+VL_THINK = ("arrow", "color", "laundry", "public_info", "shape", "traffic", "weather")
+RL4VLA = ("multi_carrot", "multi_plate", "pepper")
+GROUPS: dict[str, tuple[str, ...]] = {"vl_think": VL_THINK, "rl4vla": RL4VLA}
+TASKS: tuple[str, ...] = VL_THINK + RL4VLA
+
+POSITIONS = ("left", "center", "right")
+SPLITS = ("train", "test")
+STARTS = ("pick", "grasped")
+
+
+@dataclass(frozen=True)
+class TaskInfo:
+    """Static facts about one task of the suite.
+
+    Attributes:
+        name: the suite's task name (``public_info``).
+        family: ``vl_think`` or ``rl4vla``.
+        env_id: the id registered with ManiSkill's ``register_env``.
+        benchmark_id: the env id of the original benchmark (BlindVLA / RL4VLA fork).
+        template: the benchmark's instruction template; ``{target}`` is the concept or
+            receptacle name, ``{object}`` the source object's name.
+    """
+
+    name: str
+    family: str
+    env_id: str
+    benchmark_id: str
+    template: str
+
+
+TASK_INFO: dict[str, TaskInfo] = {
+    info.name: info
+    for info in (
+        TaskInfo("arrow", "vl_think", "VLG-PutOnArrow-v1", "PutOnArrowSignInSceneMulti-v1",
+                 "put carrot on arrow {target} sign"),
+        TaskInfo("color", "vl_think", "VLG-PutOnColor-v1", "PutOnColorInSceneMulti-v1",
+                 "put carrot on {target}"),
+        TaskInfo("laundry", "vl_think", "VLG-PutOnLaundry-v1", "PutOnLaundryIconInSceneMulti-v1",
+                 "put carrot on {target} icon"),
+        TaskInfo("public_info", "vl_think", "VLG-PutOnPublicInfo-v1",
+                 "PutOnPublicInfoSignInSceneMulti-v1", "put carrot on {target} sign"),
+        TaskInfo("shape", "vl_think", "VLG-PutOnShape-v1", "PutOnShapeInSceneMultiColor-v1",
+                 "put carrot on {target}"),
+        TaskInfo("traffic", "vl_think", "VLG-PutOnTraffic-v1", "PutOnSignTrafficInSceneMulti-v1",
+                 "put carrot on {target} sign"),
+        TaskInfo("weather", "vl_think", "VLG-PutOnWeather-v1", "PutOnWeatherIconInSceneMulti-v1",
+                 "put carrot on {target} icon"),
+        TaskInfo("multi_carrot", "rl4vla", "VLG-PutOnPlateMultiCarrot-v1",
+                 "PutOnPlateInScene25MultiCarrot-v1", "put {object} on {target}"),
+        TaskInfo("multi_plate", "rl4vla", "VLG-PutOnPlateMultiPlate-v1",
+                 "PutOnPlateInScene25MultiPlate-v1", "put {object} on {target}"),
+        TaskInfo("pepper", "rl4vla", "VLG-PutOnPlatePepper-v1",
+                 "PutOnPlateInScene25Main-v3", "put {object} on {target}"),
+    )
+}
+
+# RL4VLA's Instruct variant evaluates unseen phrasings: template 0 trains, the rest test.
+RL4VLA_TEMPLATES: tuple[str, ...] = (
+    "put {object} on {target}",
+    "place the {object} on the {target}",
+    "move the {object} onto the {target}",
+    "pick up the {object} and put it on the {target}",
+    "set the {object} down on the {target}",
+    "can you put the {object} on the {target}",
+    "transfer the {object} to the {target}",
+    "grab the {object} and place it onto the {target}",
+    "the {object} goes on the {target}",
+    "please put the {object} onto the {target}",
+    "lay the {object} on the {target}",
+    "drop the {object} on the {target}",
+    "relocate the {object} to the {target}",
+    "I want the {object} on the {target}",
+    "position the {object} on top of the {target}",
+    "get the {object} onto the {target}",
+    "take the {object} and leave it on the {target}",
+)
+
+
+class UnknownTaskError(ValueError):
+    """A task or group name that the suite does not define."""
+
+
+def resolve_tasks(spec: str | list[str] | tuple[str, ...]) -> tuple[str, ...]:
+    """Expand comma-separated task names and groups (``vl_think``, ``rl4vla``) in order.
+
+    Raises:
+        UnknownTaskError: with one line listing the known tasks and groups.
+    """
+    items = spec.split(",") if isinstance(spec, str) else list(spec)
+    out: list[str] = []
+    for raw in items:
+        name = raw.strip()
+        if not name:
+            continue
+        names = GROUPS.get(name, (name,))
+        for n in names:
+            if n not in TASK_INFO:
+                raise UnknownTaskError(
+                    f"unknown task {name!r}; known tasks: {', '.join(TASKS)}; "
+                    f"groups: {', '.join(GROUPS)}"
+                )
+            if n not in out:
+                out.append(n)
+    if not out:
+        raise UnknownTaskError(f"no task given; known tasks: {', '.join(TASKS)}")
+    return tuple(out)
+
+
+def task_info(name: str) -> TaskInfo:
+    """The :class:`TaskInfo` of one task name (raises :class:`UnknownTaskError`)."""
+    return TASK_INFO[resolve_tasks(name)[0]] if name not in TASK_INFO else TASK_INFO[name]
