@@ -69,7 +69,7 @@ class ScriptedExpert:
         self.steps_in_phase = 0
         self._hold: np.ndarray | None = None
         self._rest_yaw = _yaw(self.env.agent.tcp.pose.q[0].cpu().numpy())
-        if getattr(self.env, "spec", None) is not None and self.env.spec.start == "grasped":
+        if getattr(self.env, "episode_spec", None) is not None and self.env.episode_spec.start == "grasped":
             self.phase = [p.name for p in PHASES].index("lift")
 
     @property

@@ -22,6 +22,9 @@ Conventions
   ``table_z + 2 * half_size[2]`` and the surface objects rest on is at
   ``table_z + spec.surface_height``.
 
+Meshes are written once, content-addressed, to ``$VLA_GROUNDER_MESH_CACHE`` (default
+``~/.cache/vla_grounder/meshes``); writes are atomic so parallel workers can share the cache.
+
 Physics: friction 1.0 (static and dynamic), restitution 0, object masses 30-200 g (the density
 is derived from the collision-hull volume so ``spec.mass`` is what PhysX ends up with).
 """
@@ -32,7 +35,7 @@ import hashlib
 import os
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from functools import lru_cache
+from functools import cache
 from pathlib import Path
 
 import numpy as np
@@ -123,7 +126,9 @@ def _obj(
     return ObjectSpec(name, colour, shape, description, split, half_size, 2 * half_size[1], mass)
 
 
-# Index order follows RL4VLA: ids 0-15 train, 16-24 test.
+# Index order follows RL4VLA: ids 0-15 train, 16-24 test.  (One row per object, so the
+# table stays readable.)
+# fmt: off
 OBJECTS: tuple[ObjectSpec, ...] = (
     _obj("carrot", "orange", "long", "long orange object with green leaves", "train", (0.065, 0.02, 0.018), 0.06),
     _obj("eggplant", "purple", "long", "long purple object with a green cap", "train", (0.065, 0.027, 0.025), 0.12),
@@ -151,6 +156,7 @@ OBJECTS: tuple[ObjectSpec, ...] = (
     _obj("rubber duck", "yellow", "duck", "small yellow duck with an orange beak", "test", (0.044, 0.028, 0.032), 0.04),
     _obj("mug", "blue", "cylinder", "blue cup with a handle", "test", (0.04, 0.03, 0.04), 0.15),
 )
+# fmt: on
 
 
 # Flat receptacles carry thin decals (stripes, borders) this far above their top face.
@@ -173,6 +179,7 @@ def _plate(
     return PlateSpec(name, colour, description, half_size, kind, surface)
 
 
+# fmt: off
 PLATES: tuple[PlateSpec, ...] = (
     _plate("plate", "white", "round white dish", (0.085, 0.085, 0.009), "plate"),
     _plate("blue plate", "blue", "round blue dish", (0.085, 0.085, 0.009), "plate"),
@@ -192,6 +199,7 @@ PLATES: tuple[PlateSpec, ...] = (
     _plate("placemat", "purple", "thin purple rectangle with a light border", (0.1, 0.075, 0.002), "mat"),
     _plate("cutting board", "beige", "light wooden board with a handle", (0.1, 0.07, 0.008), "board"),
 )
+# fmt: on
 
 
 def _lookup(specs: Sequence[ObjectSpec] | Sequence[PlateSpec], name: str, what: str):
@@ -244,7 +252,9 @@ def _hull(meshes: Sequence[trimesh.Trimesh]) -> _Part:
     return _Part(trimesh.convex.convex_hull(pts), None, visual=False, collide=True)
 
 
-def _moved(mesh: trimesh.Trimesh, t=(0.0, 0.0, 0.0), rot: np.ndarray | None = None) -> trimesh.Trimesh:
+def _moved(
+    mesh: trimesh.Trimesh, t=(0.0, 0.0, 0.0), rot: np.ndarray | None = None
+) -> trimesh.Trimesh:
     m = mesh.copy()
     if rot is not None:
         m.apply_transform(rot)
@@ -269,11 +279,17 @@ def _box(half: Sequence[float], t=(0.0, 0.0, 0.0), rot=None) -> trimesh.Trimesh:
     return _moved(trimesh.creation.box(extents=2 * np.asarray(half)), t, rot)
 
 
-def _cyl_z(radius: float, height: float, t=(0.0, 0.0, 0.0), sections: int = 16, rot=None) -> trimesh.Trimesh:
-    return _moved(trimesh.creation.cylinder(radius=radius, height=height, sections=sections), t, rot)
+def _cyl_z(
+    radius: float, height: float, t=(0.0, 0.0, 0.0), sections: int = 16, rot=None
+) -> trimesh.Trimesh:
+    return _moved(
+        trimesh.creation.cylinder(radius=radius, height=height, sections=sections), t, rot
+    )
 
 
-def _capsule_x(length: float, radius: float, t=(0.0, 0.0, 0.0), scale=(1.0, 1.0, 1.0)) -> trimesh.Trimesh:
+def _capsule_x(
+    length: float, radius: float, t=(0.0, 0.0, 0.0), scale=(1.0, 1.0, 1.0)
+) -> trimesh.Trimesh:
     """Capsule along x with total length ``length``; ``scale`` squashes its cross-section."""
     m = trimesh.creation.capsule(height=length - 2 * radius, radius=radius, count=[10, 6])
     m.apply_transform(_Z_TO_X)
@@ -281,7 +297,9 @@ def _capsule_x(length: float, radius: float, t=(0.0, 0.0, 0.0), scale=(1.0, 1.0,
     return _moved(m, t)
 
 
-def _revolve(profile: Sequence[Sequence[float]], sections: int = 24, axis_x: bool = False) -> trimesh.Trimesh:
+def _revolve(
+    profile: Sequence[Sequence[float]], sections: int = 24, axis_x: bool = False
+) -> trimesh.Trimesh:
     """Solid of revolution of a closed (r, z) profile about z (or about x if ``axis_x``)."""
     m = trimesh.creation.revolve(np.asarray(profile, dtype=float), sections=sections)
     if m.volume < 0:
@@ -291,7 +309,9 @@ def _revolve(profile: Sequence[Sequence[float]], sections: int = 24, axis_x: boo
     return m
 
 
-def _tube(centres: np.ndarray, radii: Sequence[float], sections: int = 8, squash: float = 1.0) -> trimesh.Trimesh:
+def _tube(
+    centres: np.ndarray, radii: Sequence[float], sections: int = 8, squash: float = 1.0
+) -> trimesh.Trimesh:
     """Closed tube through ``centres`` (n, 3) in the xy plane with per-ring ``radii``.
 
     ``squash`` scales the vertical (z) radius; the ends are capped with a single vertex.
@@ -304,7 +324,8 @@ def _tube(centres: np.ndarray, radii: Sequence[float], sections: int = 8, squash
     side /= np.linalg.norm(side, axis=1, keepdims=True)
     ang = np.linspace(0, 2 * np.pi, sections, endpoint=False)
     rings = [
-        centres[i] + radii[i] * (np.cos(ang)[:, None] * side[i] + squash * np.sin(ang)[:, None] * up)
+        centres[i]
+        + radii[i] * (np.cos(ang)[:, None] * side[i] + squash * np.sin(ang)[:, None] * up)
         for i in range(n)
     ]
     verts = np.vstack([*rings, centres[0], centres[-1]])
@@ -378,13 +399,23 @@ def _carrot(h):
     L = 2 * hx * 0.78  # body length; the rest is leaves
     r = hy
     # Tapered body: thick rounded end at -x, pointed tip at +x.
-    prof = [(0, 0), (0.75 * r, 0.0), (r, 0.08 * L), (0.85 * r, 0.45 * L), (0.45 * r, 0.85 * L), (0.08 * r, L), (0, L)]
+    prof = [
+        (0, 0),
+        (0.75 * r, 0.0),
+        (r, 0.08 * L),
+        (0.85 * r, 0.45 * L),
+        (0.45 * r, 0.85 * L),
+        (0.08 * r, L),
+        (0, L),
+    ]
     body = _revolve(prof, sections=12, axis_x=True)
     body.apply_translation([hx - L, 0, 0])
     body.apply_scale([1, 1, hz / hy])
     x0 = hx - L
     leaves = [
-        _ellipsoid((0.03, 0.007, 0.004), (x0 - 0.014, 0.006 * s, 0.002), 1, _rot([0, 0, 1], 0.45 * s))
+        _ellipsoid(
+            (0.03, 0.007, 0.004), (x0 - 0.014, 0.006 * s, 0.002), 1, _rot([0, 0, 1], 0.45 * s)
+        )
         for s in (-1, 0, 1)
     ]
     return [_v(ORANGE, body, collide=True)] + [_v(LEAF, lf) for lf in leaves]
@@ -432,7 +463,12 @@ def _corn(h):
     cob = _capsule_x(2 * hx * 0.85, hz * 0.85, (0.1 * hx, 0, 0), scale=(1, hy / hz * 0.85, 1))
     husk_c: RGB = (0.45, 0.7, 0.22)
     husks = [
-        _ellipsoid((0.55 * hx, 0.3 * hy, 0.55 * hz), (-0.4 * hx, s * 0.7 * hy, -0.25 * hz), 1, _rot([0, 0, 1], -0.25 * s))
+        _ellipsoid(
+            (0.55 * hx, 0.3 * hy, 0.55 * hz),
+            (-0.4 * hx, s * 0.7 * hy, -0.25 * hz),
+            1,
+            _rot([0, 0, 1], -0.25 * s),
+        )
         for s in (-1, 1)
     ]
     husks.append(_ellipsoid((0.4 * hx, 0.55 * hy, 0.5 * hz), (-0.55 * hx, 0, -0.3 * hz), 1))
@@ -449,7 +485,9 @@ def _cucumber(h):
 def _lemon(h):
     hx, hy, hz = h
     body = _ellipsoid((0.82 * hx, hy, hz))
-    nubs = [_ellipsoid((0.25 * hx, 0.22 * hy, 0.22 * hz), (s * 0.78 * hx, 0, 0), 1) for s in (-1, 1)]
+    nubs = [
+        _ellipsoid((0.25 * hx, 0.22 * hy, 0.22 * hz), (s * 0.78 * hx, 0, 0), 1) for s in (-1, 1)
+    ]
     return [_v((1.0, 0.93, 0.1), m, roughness=0.5) for m in [body, *nubs]] + [_hull([body, *nubs])]
 
 
@@ -458,7 +496,12 @@ def _tomato(h):
     # Squat red sphere with a green five-leaf star calyx on top.
     body = _ellipsoid((hx, hy, 0.9 * hz), (0, 0, -0.1 * hz))
     leaves = [
-        _ellipsoid((0.4 * hx, 0.1 * hy, 0.1 * hz), (0.3 * hx * np.cos(a), 0.3 * hx * np.sin(a), 0.78 * hz), 1, _rot([0, 0, 1], a))
+        _ellipsoid(
+            (0.4 * hx, 0.1 * hy, 0.1 * hz),
+            (0.3 * hx * np.cos(a), 0.3 * hx * np.sin(a), 0.78 * hz),
+            1,
+            _rot([0, 0, 1], a),
+        )
         for a in np.linspace(0, 2 * np.pi, 5, endpoint=False)
     ]
     stem = _cyl_z(0.0035, 0.2 * hz, (0, 0, 0.85 * hz), 6)
@@ -470,7 +513,10 @@ def _sponge(h):
     # Kitchen sponge: yellow foam block with a green scouring layer on top.
     foam = _box((hx, hy, 0.68 * hz), (0, 0, -0.32 * hz))
     scour = _box((hx, hy, 0.32 * hz), (0, 0, 0.68 * hz))
-    return [_v((1.0, 0.85, 0.25), foam, collide=True, roughness=0.9), _v((0.1, 0.55, 0.2), scour, collide=True, roughness=0.9)]
+    return [
+        _v((1.0, 0.85, 0.25), foam, collide=True, roughness=0.9),
+        _v((0.1, 0.55, 0.2), scour, collide=True, roughness=0.9),
+    ]
 
 
 def _cube(h):
@@ -487,9 +533,13 @@ def _orange(h):
 def _bread(h):
     hx, hy, hz = h
     # Loaf: pale box base under a domed dark-crust top.
-    base = _box((hx, hy, 0.45 * hz), (0, 0, -0.55 * hz))
+    base = _box((0.8 * hx, 0.95 * hy, 0.45 * hz), (0, 0, -0.55 * hz))  # hidden under the dome
     top = _capsule_x(2 * hx, hy, (0, 0, -0.1 * hz), scale=(1, 1, 1.1 * hz / hy))
-    return [_v((0.72, 0.45, 0.2), base), _v((0.58, 0.32, 0.12), top, roughness=0.8), _hull([base, top])]
+    return [
+        _v((0.72, 0.45, 0.2), base),
+        _v((0.58, 0.32, 0.12), top, roughness=0.8),
+        _hull([base, top]),
+    ]
 
 
 def _can(h):
@@ -511,7 +561,9 @@ def _can(h):
 def _mushroom(h):
     hx, hy, hz = h
     # Low white dome cap on a thick short stem.
-    cap = _revolve([(0, 0), (hx, 0), (0.9 * hx, 0.45 * hz), (0.55 * hx, 0.85 * hz), (0, hz)], sections=16)
+    cap = _revolve(
+        [(0, 0), (hx, 0), (0.9 * hx, 0.45 * hz), (0.55 * hx, 0.85 * hz), (0, hz)], sections=16
+    )
     cap.apply_translation([0, 0, -0.1 * hz])
     cap.apply_scale([1, hy / hx, 1])
     stem = _cyl_z(0.55 * hy, 1.0 * hz, (0, 0, -0.5 * hz), 12)
@@ -553,7 +605,11 @@ def _donut(h):
     v = icing.vertices.copy()
     v[:, 2] = np.maximum(v[:, 2], 0.15 * hz)  # icing only covers the top half
     icing.vertices = v
-    return [_v((0.78, 0.52, 0.27), dough), _v((1.0, 0.45, 0.7), icing, roughness=0.3), _hull([dough, icing])]
+    return [
+        _v((0.78, 0.52, 0.27), dough),
+        _v((1.0, 0.45, 0.7), icing, roughness=0.3),
+        _hull([dough, icing]),
+    ]
 
 
 def _marker(h):
@@ -568,7 +624,10 @@ def _pepper(h):
     hx, hy, hz = h
     # Bell pepper: four tall lobes around z, green stem on top.
     lobes = [
-        _ellipsoid((0.62 * hx, 0.62 * hy, 0.85 * hz), (0.38 * hx * np.cos(a), 0.38 * hy * np.sin(a), -0.12 * hz))
+        _ellipsoid(
+            (0.62 * hx, 0.62 * hy, 0.85 * hz),
+            (0.38 * hx * np.cos(a), 0.38 * hy * np.sin(a), -0.12 * hz),
+        )
         for a in np.linspace(np.pi / 4, 2 * np.pi + np.pi / 4, 4, endpoint=False)
     ]
     shoulder = _ellipsoid((0.35 * hx, 0.35 * hy, 0.15 * hz), (0, 0, 0.68 * hz), 1)
@@ -585,10 +644,19 @@ def _potato(h):
     m = trimesh.creation.icosphere(subdivisions=2)
     # Deterministic low-frequency bumps make it read as lumpy rather than as an egg.
     v = m.vertices
-    bump = 1 + 0.08 * np.sin(3 * v[:, 0] + 1) * np.cos(4 * v[:, 1]) + 0.05 * np.sin(5 * v[:, 2] + 2 * v[:, 0])
+    bump = (
+        1
+        + 0.08 * np.sin(3 * v[:, 0] + 1) * np.cos(4 * v[:, 1])
+        + 0.05 * np.sin(5 * v[:, 2] + 2 * v[:, 0])
+    )
     m.vertices = v * bump[:, None] * np.array([hx, hy, hz])
-    spots = [_ellipsoid((0.004, 0.004, 0.002), (x * hx, y * hy, 0.93 * hz), 1) for x, y in ((-0.4, 0.2), (0.3, -0.3), (0.5, 0.35))]
-    return [_v((0.68, 0.5, 0.3), m, collide=True, roughness=0.9)] + [_v((0.4, 0.28, 0.15), s) for s in spots]
+    spots = [
+        _ellipsoid((0.004, 0.004, 0.002), (x * hx, y * hy, 0.93 * hz), 1)
+        for x, y in ((-0.4, 0.2), (0.3, -0.3), (0.5, 0.35))
+    ]
+    return [_v((0.68, 0.5, 0.3), m, collide=True, roughness=0.9)] + [
+        _v((0.4, 0.28, 0.15), s) for s in spots
+    ]
 
 
 def _champagne_glass(h):
@@ -601,8 +669,16 @@ def _champagne_glass(h):
     # Hollow flute bowl (shell of revolution) so the camera sees into it from above.
     z0, r, t = 0.42 * H, hx, 0.08 * hx
     prof = [
-        (0, z0), (0.35 * r, z0 + 0.04 * H), (0.85 * r, z0 + 0.2 * H), (r, z0 + 0.4 * H), (r, H),
-        (r - t, H), (r - t, z0 + 0.4 * H), (0.8 * r - t, z0 + 0.22 * H), (0.3 * r, z0 + 0.08 * H), (0, z0 + 0.08 * H),
+        (0, z0),
+        (0.35 * r, z0 + 0.04 * H),
+        (0.85 * r, z0 + 0.2 * H),
+        (r, z0 + 0.4 * H),
+        (r, H),
+        (r - t, H),
+        (r - t, z0 + 0.4 * H),
+        (0.8 * r - t, z0 + 0.22 * H),
+        (0.3 * r, z0 + 0.08 * H),
+        (0, z0 + 0.08 * H),
     ]
     bowl = _revolve(prof, sections=20)
     bowl.apply_translation([0, 0, -hz])
@@ -632,10 +708,14 @@ def _avocado(h):
         _ellipsoid((0.45 * hx, 0.64 * hy, 0.05 * hz), (-0.45 * hx, 0, hz)),
     ]
     pit = _ellipsoid((0.3 * hx, 0.5 * hy, 0.4 * hz), (0.3 * hx, 0, hz), 1)
-    return [_v((0.15, 0.25, 0.06), m) for m in skin] + [_v((0.78, 0.88, 0.35), m) for m in flesh] + [
-        _v((0.42, 0.24, 0.1), pit, roughness=0.4),
-        _hull(skin),
-    ]
+    return (
+        [_v((0.15, 0.25, 0.06), m) for m in skin]
+        + [_v((0.78, 0.88, 0.35), m) for m in flesh]
+        + [
+            _v((0.42, 0.24, 0.1), pit, roughness=0.4),
+            _hull(skin),
+        ]
+    )
 
 
 def _watermelon_slice(h):
@@ -657,11 +737,20 @@ def _watermelon_slice(h):
     flesh = wedge(R * 0.88, -hz * 0.8, hz)
     seeds = [
         _ellipsoid((0.004, 0.0025, 0.001), (x * hx, y * hy, hz), 1)
-        for x, y in ((-0.2, 0.3), (-0.2, -0.3), (0.1, 0.0), (-0.5, 0.0), (-0.45, 0.5), (-0.45, -0.5))
+        for x, y in (
+            (-0.2, 0.3),
+            (-0.2, -0.3),
+            (0.1, 0.0),
+            (-0.5, 0.0),
+            (-0.45, 0.5),
+            (-0.45, -0.5),
+        )
     ]
-    return [_v((0.1, 0.45, 0.12), rind, collide=True), _v((0.9, 0.95, 0.8), white), _v((0.92, 0.15, 0.2), flesh)] + [
-        _v((0.05, 0.05, 0.05), s) for s in seeds
-    ]
+    return [
+        _v((0.1, 0.45, 0.12), rind, collide=True),
+        _v((0.9, 0.95, 0.8), white),
+        _v((0.92, 0.15, 0.2), flesh),
+    ] + [_v((0.05, 0.05, 0.05), s) for s in seeds]
 
 
 def _egg(h):
@@ -684,31 +773,45 @@ def _hamburger(h):
 
     bun_lo = disc(0.92 * r, 0, 0.22 * H)
     patty = disc(0.97 * r, 0.22 * H, 0.42 * H)
-    cheese = _box((0.82 * r, 0.82 * r, 0.03 * H), (0, 0, -hz + 0.44 * H), _rot([0, 0, 1], np.pi / 4))
+    cheese = _box(
+        (0.82 * r, 0.82 * r, 0.03 * H), (0, 0, -hz + 0.44 * H), _rot([0, 0, 1], np.pi / 4)
+    )
     lettuce = disc(r, 0.46 * H, 0.52 * H)
-    dome = _revolve([(0, 0), (0.95 * r, 0), (0.9 * r, 0.2 * H), (0.6 * r, 0.42 * H), (0, 0.48 * H)], sections=16)
+    dome = _revolve(
+        [(0, 0), (0.95 * r, 0), (0.9 * r, 0.2 * H), (0.6 * r, 0.42 * H), (0, 0.48 * H)], sections=16
+    )
     dome.apply_translation([0, 0, -hz + 0.52 * H])
     seeds = [
-        _ellipsoid((0.004, 0.0025, 0.0015), (0.45 * r * np.cos(a), 0.45 * r * np.sin(a), -hz + 0.93 * H), 1)
+        _ellipsoid(
+            (0.004, 0.0025, 0.0015), (0.45 * r * np.cos(a), 0.45 * r * np.sin(a), -hz + 0.93 * H), 1
+        )
         for a in np.linspace(0, 2 * np.pi, 6, endpoint=False)
     ]
     bun: RGB = (0.85, 0.55, 0.22)
-    return [
-        _v(bun, bun_lo),
-        _v((0.3, 0.15, 0.07), patty),
-        _v((1.0, 0.8, 0.1), cheese),
-        _v((0.3, 0.7, 0.15), lettuce),
-        _v(bun, dome, roughness=0.5),
-    ] + [_v((0.98, 0.95, 0.85), s) for s in seeds] + [_hull([bun_lo, patty, lettuce, dome])]
+    return (
+        [
+            _v(bun, bun_lo),
+            _v((0.3, 0.15, 0.07), patty),
+            _v((1.0, 0.8, 0.1), cheese),
+            _v((0.3, 0.7, 0.15), lettuce),
+            _v(bun, dome, roughness=0.5),
+        ]
+        + [_v((0.98, 0.95, 0.85), s) for s in seeds]
+        + [_hull([bun_lo, patty, lettuce, dome])]
+    )
 
 
 def _rubber_duck(h):
     hx, hy, hz = h
     body = _ellipsoid((0.75 * hx, hy, 0.6 * hz), (-0.2 * hx, 0, -0.35 * hz))
-    tail = _ellipsoid((0.2 * hx, 0.4 * hy, 0.25 * hz), (-0.78 * hx, 0, -0.05 * hz), 1, _rot([0, 1, 0], -0.5))
+    tail = _ellipsoid(
+        (0.2 * hx, 0.4 * hy, 0.25 * hz), (-0.78 * hx, 0, -0.05 * hz), 1, _rot([0, 1, 0], -0.5)
+    )
     head = _ellipsoid((0.38 * hx, 0.6 * hy, 0.42 * hz), (0.38 * hx, 0, 0.5 * hz))
     beak = _ellipsoid((0.22 * hx, 0.3 * hy, 0.12 * hz), (0.8 * hx, 0, 0.42 * hz), 1)
-    eyes = [_ellipsoid((0.004, 0.003, 0.004), (0.55 * hx, s * 0.38 * hy, 0.65 * hz), 1) for s in (-1, 1)]
+    eyes = [
+        _ellipsoid((0.004, 0.003, 0.004), (0.55 * hx, s * 0.38 * hy, 0.65 * hz), 1) for s in (-1, 1)
+    ]
     duck: RGB = (1.0, 0.85, 0.0)
     return [_v(duck, m, roughness=0.3) for m in (body, tail, head)] + [
         _v((1.0, 0.45, 0.0), beak),
@@ -766,7 +869,7 @@ _RECIPES: dict[str, tuple[Callable[[tuple[float, float, float]], list[_Part]], f
     "pepper": (_pepper, 0.12),
     "potato": (_potato, 0.12),
     "champagne glass": (_champagne_glass, 0.0),
-    "avocado": (_avocado, 0.1),
+    "avocado": (_avocado, 0.35),
     "watermelon slice": (_watermelon_slice, 0.0),
     "egg": (_egg, 0.12),
     "hamburger": (_hamburger, 0.0),
@@ -810,23 +913,44 @@ def _round_receptacle(spec: PlateSpec, rgb: RGB) -> list[_Part]:
     floor = spec.surface_height
     if spec.kind == "plate":
         inner = 0.72 * R  # flat floor radius; rim rises gently outside it
-        prof = [(0, 0), (0.6 * R, 0), (0.78 * R, 0.5 * H), (R, H), (0.96 * R, H), (inner, floor), (0, floor)]
+        prof = [
+            (0, 0),
+            (0.6 * R, 0),
+            (0.78 * R, 0.5 * H),
+            (R, H),
+            (0.96 * R, H),
+            (inner, floor),
+            (0, floor),
+        ]
     else:  # bowl
         inner = 0.5 * R
-        prof = [(0, 0), (0.45 * R, 0), (0.85 * R, 0.45 * H), (R, H), (0.93 * R, H), (0.8 * R, 0.5 * H), (inner, floor), (0, floor)]
+        prof = [
+            (0, 0),
+            (0.45 * R, 0),
+            (0.85 * R, 0.45 * H),
+            (R, H),
+            (0.93 * R, H),
+            (0.8 * R, 0.5 * H),
+            (inner, floor),
+            (0, floor),
+        ]
     body = _revolve(prof, sections=28)
     wall_pts = np.asarray(prof[2:-1])  # outer/inner wall profile points
     parts = [_v(rgb, body, roughness=0.35)]
     # A slightly darker inner floor disc gives depth cues in the top-down view.
     parts.append(_v(_shade(rgb, 0.88), _cyl_z(inner, 0.001, (0, 0, floor + 0.0005), 24)))
-    parts.append(_Part(_cyl_z(inner + 0.005, floor, (0, 0, floor / 2), 16), None, visual=False, collide=True))
+    parts.append(
+        _Part(_cyl_z(inner + 0.005, floor, (0, 0, floor / 2), 16), None, visual=False, collide=True)
+    )
     # Rim collision: one convex hull per angular sector of the (thin) wall.
     n = 16
     for i in range(n):
         a0, a1 = 2 * np.pi * i / n, 2 * np.pi * (i + 1) / n
         pts = [(r * np.cos(a), r * np.sin(a), z) for a in (a0, a1) for r, z in wall_pts]
         pts += [(inner * np.cos(a), inner * np.sin(a), 0.0) for a in (a0, a1)]
-        parts.append(_Part(trimesh.convex.convex_hull(np.asarray(pts)), None, visual=False, collide=True))
+        parts.append(
+            _Part(trimesh.convex.convex_hull(np.asarray(pts)), None, visual=False, collide=True)
+        )
     return parts
 
 
@@ -836,18 +960,30 @@ def _box_receptacle(spec: PlateSpec, rgb: RGB) -> list[_Part]:
     floor = spec.surface_height
     t = 0.006 if spec.kind == "tray" else 0.005
     base = _box((hx, hy, floor / 2), (0, 0, floor / 2))
-    walls = [
-        _box((hx, t / 2, H / 2), (0, s * (hy - t / 2), H / 2)) for s in (-1, 1)
-    ] + [_box((t / 2, hy - t, H / 2), (s * (hx - t / 2), 0, H / 2)) for s in (-1, 1)]
+    walls = [_box((hx, t / 2, H / 2), (0, s * (hy - t / 2), H / 2)) for s in (-1, 1)] + [
+        _box((t / 2, hy - t, H / 2), (s * (hx - t / 2), 0, H / 2)) for s in (-1, 1)
+    ]
     dark = _shade(rgb, 0.8)
     metal = {"roughness": 0.3, "metallic": 0.7} if spec.name == "metal tray" else {}
-    parts = [_v(rgb, base, collide=True, **metal)] + [_v(dark, w, collide=True, **metal) for w in walls]
+    parts = [_v(rgb, base, collide=True, **metal)] + [
+        _v(dark, w, collide=True, **metal) for w in walls
+    ]
     if spec.kind == "basket":
         # Horizontal weave bands on the walls.
         for z in (0.3 * H, 0.65 * H):
             for s in (-1, 1):
-                parts.append(_v(_shade(rgb, 0.6), _box((hx * 1.002, 0.001, 0.06 * H), (0, s * (hy + 0.0005), z))))
-                parts.append(_v(_shade(rgb, 0.6), _box((0.001, hy * 1.002, 0.06 * H), (s * (hx + 0.0005), 0, z))))
+                parts.append(
+                    _v(
+                        _shade(rgb, 0.6),
+                        _box((hx * 1.002, 0.001, 0.06 * H), (0, s * (hy + 0.0005), z)),
+                    )
+                )
+                parts.append(
+                    _v(
+                        _shade(rgb, 0.6),
+                        _box((0.001, hy * 1.002, 0.06 * H), (s * (hx + 0.0005), 0, z)),
+                    )
+                )
     return parts
 
 
@@ -910,7 +1046,9 @@ def _write_mesh(mesh: trimesh.Trimesh, smooth: bool) -> str:
     if smooth:
         # Split vertices at sharp creases so boxes stay faceted while spheres shade smoothly.
         mesh = mesh.smooth_shaded
-    data = trimesh.exchange.obj.export_obj(mesh, include_normals=smooth, include_color=False, include_texture=False)
+    data = trimesh.exchange.obj.export_obj(
+        mesh, include_normals=smooth, include_color=False, include_texture=False
+    )
     digest = hashlib.sha1(data.encode()).hexdigest()[:20]
     path = _cache_dir() / f"{digest}.obj"
     if not path.exists():
@@ -937,7 +1075,7 @@ def _resolve(parts: list[_Part]) -> _Geometry:
     return _Geometry(tuple(visuals), tuple(collisions), volume, (tuple(lo), tuple(hi)), tris)
 
 
-@lru_cache(maxsize=None)
+@cache
 def object_geometry(spec: ObjectSpec) -> _Geometry:
     """Build (once per process) and cache the meshes of ``spec``; exposes bounds/triangles."""
     if spec.name not in _RECIPES:
@@ -949,7 +1087,7 @@ def object_geometry(spec: ObjectSpec) -> _Geometry:
     return _resolve(parts)
 
 
-@lru_cache(maxsize=None)
+@cache
 def plate_geometry(spec: PlateSpec) -> _Geometry:
     """Build (once per process) and cache the meshes of receptacle ``spec``."""
     rgb = _PLATE_RGB.get(spec.name, (0.9, 0.9, 0.9))
@@ -978,7 +1116,9 @@ def _add_geometry(builder, geom: _Geometry, density: float) -> None:
     for path, rgb, rough, metal in geom.visuals:
         builder.add_visual_from_file(
             path,
-            material=sapien.render.RenderMaterial(base_color=[*rgb, 1.0], roughness=rough, metallic=metal),
+            material=sapien.render.RenderMaterial(
+                base_color=[*rgb, 1.0], roughness=rough, metallic=metal
+            ),
         )
 
 
@@ -996,7 +1136,9 @@ def build_object(scene, spec: ObjectSpec, name: str, initial_pose=None, kinemati
     builder = scene.create_actor_builder()
     # Density from hull volume so the built mass equals spec.mass.
     _add_geometry(builder, geom, density=spec.mass / geom.collision_volume)
-    builder.initial_pose = initial_pose if initial_pose is not None else sapien.Pose(p=[0, 0, spec.half_size[2]])
+    builder.initial_pose = (
+        initial_pose if initial_pose is not None else sapien.Pose(p=[0, 0, spec.half_size[2]])
+    )
     return builder.build_kinematic(name=name) if kinematic else builder.build(name=name)
 
 

@@ -22,15 +22,12 @@ Example::
 
 from __future__ import annotations
 
-import functools
 import json
 import os
 import shutil
 import tempfile
 import threading
 import xml.etree.ElementTree as ET
-from collections.abc import Callable, Iterator
-from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -61,7 +58,7 @@ SOURCE_PANDA_DIR = Path(PACKAGE_ASSET_DIR) / "robots" / "panda"
 SOURCE_URDF_NAME = "panda_v2.urdf"
 
 # Bump whenever the generated output changes, so stale caches get rebuilt.
-_FORMAT_VERSION = 1
+_FORMAT_VERSION = 3
 _MANIFEST = "manifest.json"
 # Sub-meshes this small (e.g. link6's red/green/blue indicator decals, 14-38 faces) are kept
 # verbatim: decimating them saves nothing measurable and would destroy their shape.
@@ -69,6 +66,9 @@ _MIN_FACES_TO_DECIMATE = 100
 # Edges sharper than this stay hard after re-computing normals (CAD parts have real creases;
 # fully smooth normals on a welded low-poly mesh look blobby).
 _CREASE_ANGLE_DEG = 30.0
+# Max p99 surface deviation of a decimated sub-mesh (metres): well under a pixel of the
+# 128x128 sensor (~8 mm at 0.5 m) and ~1 px of the 512x512 human render.
+_MAX_ERROR_M = 2e-3
 
 _ensure_lock = threading.Lock()
 _ensured: dict[Path, Path] = {}  # out_dir -> verified URDF (skip re-reading the manifest)
@@ -223,7 +223,13 @@ def _decimate_visual(src: Path, dst: Path, ratio: float) -> dict[str, int]:
 
 
 def _decimate_mesh(mesh: Any, ratio: float) -> Any:
-    """Return a decimated copy of one ``trimesh.Trimesh`` with the same material."""
+    """Return a decimated copy of one ``trimesh.Trimesh`` with the same material.
+
+    Starts at ``ratio`` of the faces and grows the budget (x1.5) until the symmetric p99
+    surface deviation is below :data:`_MAX_ERROR_M`.  A uniform 10% is fine for the big white
+    shells (~1 mm error) but collapses the small black parts (up to ~9 mm: finger pads sink
+    into the finger, black rims let the white body show through), so those get more faces.
+    """
     import fast_simplification
     import trimesh
 
@@ -232,15 +238,67 @@ def _decimate_mesh(mesh: Any, ratio: float) -> Any:
     # The glb stores split (per-face) vertices; weld them by position first, otherwise every
     # triangle is an island and no edge can collapse.
     welded = trimesh.Trimesh(mesh.vertices, mesh.faces, process=True)
-    # preserve_border keeps open boundaries fixed: sub-meshes of one part (e.g. white shell /
-    # black ring) meet along such borders, and moving them independently would open cracks.
-    verts, faces = fast_simplification.simplify(
-        welded.vertices, welded.faces, target_reduction=1.0 - ratio, preserve_border=True
-    )
-    out = trimesh.Trimesh(verts, faces, process=True, validate=True)
+    n_faces = len(welded.faces)
+    ref = _SurfaceDistance(welded)
+    target = max(4, int(np.ceil(n_faces * ratio)))
+    while True:
+        # preserve_border keeps open boundaries fixed (several parts are open shells whose
+        # rims abut another sub-mesh; letting them shrink opens visible gaps).
+        verts, faces = fast_simplification.simplify(
+            welded.vertices, welded.faces, target_count=target, preserve_border=True
+        )
+        out = trimesh.Trimesh(verts, faces, process=True, validate=True)
+        if target >= n_faces or ref.symmetric_p99(out) <= _MAX_ERROR_M:
+            break
+        target = min(n_faces, int(target * 1.5))
     out = trimesh.graph.smooth_shade(out, angle=np.radians(_CREASE_ANGLE_DEG))
     out.visual = _copy_material_visual(mesh)
     return out
+
+
+class _SurfaceDistance:
+    """Approximate p99 surface-to-surface distance against a fixed reference mesh.
+
+    No rtree in the env, so closest points are found among the k triangles with the nearest
+    centroids after subdividing to <=4 mm edges (CAD tessellations have long slivers whose
+    centroids are far from most of their surface).
+    """
+
+    def __init__(self, reference: Any, n_samples: int = 1500, k: int = 8) -> None:
+        import trimesh
+
+        self._k = k
+        self._n = n_samples
+        self._ref_points = trimesh.sample.sample_surface(reference, n_samples, seed=0)[0]
+        self._ref_tris, self._ref_tree = self._index(reference)
+
+    @staticmethod
+    def _index(mesh: Any) -> tuple[np.ndarray, Any]:
+        import trimesh
+        from scipy.spatial import cKDTree
+
+        v, f = trimesh.remesh.subdivide_to_size(mesh.vertices, mesh.faces, 4e-3, max_iter=20)
+        tris = v[f]
+        return tris, cKDTree(tris.mean(axis=1))
+
+    def _dist(self, points: np.ndarray, tris: np.ndarray, tree: Any) -> np.ndarray:
+        import trimesh
+
+        k = min(self._k, len(tris))
+        idx = tree.query(points, k=k)[1].reshape(len(points), k)
+        rep = np.repeat(points, k, axis=0)
+        closest = trimesh.triangles.closest_point(tris[idx.ravel()], rep)
+        return np.linalg.norm(closest - rep, axis=1).reshape(len(points), k).min(axis=1)
+
+    def symmetric_p99(self, other: Any) -> float:
+        """p99 of reference->other and other->reference distances, whichever is larger."""
+        import trimesh
+
+        tris, tree = self._index(other)
+        there = self._dist(self._ref_points, tris, tree)
+        pts = trimesh.sample.sample_surface(other, self._n, seed=0)[0]
+        back = self._dist(pts, self._ref_tris, self._ref_tree)
+        return float(max(np.percentile(there, 99), np.percentile(back, 99)))
 
 
 def _copy_material_visual(mesh: Any) -> Any:
@@ -282,53 +340,3 @@ class PandaDecimated(Panda):
     uid = DECIMATED_PANDA_UID
     decimation_ratio: float = DEFAULT_DECIMATION_RATIO
     urdf_path = _LazyDecimatedURDF()  # type: ignore[assignment]
-
-
-# --------------------------------------------------------------------------- #
-# Task compatibility
-# --------------------------------------------------------------------------- #
-# ManiSkill tasks branch on the *string* ``env.robot_uids`` (e.g. TableSceneBuilder.initialize
-# only sets the Panda's rest qpos and base pose when ``robot_uids == "panda"``; with any other
-# uid the arm is left at qpos=0 at the world origin, inside the table).  We alias our uid to
-# "panda" only inside those methods, so it behaves - RNG draws included - exactly like "panda".
-_ALIASES: dict[str, str] = {DECIMATED_PANDA_UID: "panda"}
-
-
-@contextmanager
-def _aliased_robot_uid(env: Any) -> Iterator[None]:
-    uid = getattr(env, "robot_uids", None)
-    alias = _ALIASES.get(uid) if isinstance(uid, str) else None
-    if alias is None:
-        yield
-        return
-    env.robot_uids = alias
-    try:
-        yield
-    finally:
-        env.robot_uids = uid
-
-
-def _wrap(cls: type, name: str, get_env: Callable[[Any], Any]) -> None:
-    original = getattr(cls, name)
-    if getattr(original, "_vla_grounder_aliased", False):
-        return  # idempotent under module reloads
-
-    @functools.wraps(original)
-    def wrapper(self: Any, *args: Any, **kwargs: Any) -> Any:
-        with _aliased_robot_uid(get_env(self)):
-            return original(self, *args, **kwargs)
-
-    wrapper._vla_grounder_aliased = True  # type: ignore[attr-defined]
-    setattr(cls, name, wrapper)
-
-
-def _install_task_compat() -> None:
-    """Make uid-gated task code treat ``panda_decimated`` as ``panda``."""
-    from mani_skill.envs.tasks.tabletop.pick_cube import PickCubeEnv
-    from mani_skill.utils.scene_builder.table.scene_builder import TableSceneBuilder
-
-    _wrap(TableSceneBuilder, "initialize", lambda sb: sb.env)  # robot rest qpos + base pose
-    _wrap(PickCubeEnv, "compute_dense_reward", lambda env: env)  # drops gripper qvel for panda
-
-
-_install_task_compat()

@@ -30,7 +30,7 @@ from sapien.physx import PhysxMaterial
 
 from grounder.envs import icons, objects
 from grounder.envs.robot import DECIMATED_PANDA_UID
-from grounder.envs.spec import BOARD_HALF, TABLES, EpisodeSpec, SceneItem, sample_spec
+from grounder.envs.spec import BOARD_HALF, TABLES, EpisodeSpec, sample_spec
 from grounder.envs.tasks import STARTS, TASK_INFO
 
 CAMERA_NAME = "3rd_view_camera"  # RL4VLA's observation key: sensor_data/3rd_view_camera/rgb
@@ -94,7 +94,7 @@ class TabletopTaskEnv(BaseEnv):
         self.start = start
         self.camera_size = int(camera_size)
         self.human_render_size = int(human_render_size)
-        self.spec: EpisodeSpec | None = None
+        self.episode_spec: EpisodeSpec | None = None
         kwargs.setdefault("reward_mode", "none")
         super().__init__(*args, robot_uids=robot_uids, **kwargs)
 
@@ -186,7 +186,7 @@ class TabletopTaskEnv(BaseEnv):
             raise ValueError(f"spec is for task {spec.task!r}, this env is {self.task_name!r}")
         if self.num_envs != 1:
             raise NotImplementedError("one episode spec per env: use num_envs=1 (CPU backend)")
-        self.spec = spec
+        self.episode_spec = spec
         if seed is None:
             seed = spec.seed
         obs, info = super().reset(seed=seed, options=options)
@@ -195,7 +195,7 @@ class TabletopTaskEnv(BaseEnv):
         return obs, info
 
     def _initialize_episode(self, env_idx: torch.Tensor, options: dict) -> None:
-        spec = self.spec
+        spec = self.episode_spec
         assert spec is not None
         for name, actor in self.tables.items():
             if name == spec.table:
@@ -218,7 +218,7 @@ class TabletopTaskEnv(BaseEnv):
 
     def _start_grasped(self):
         """Put the source between the closed fingers, lifted above its start spot."""
-        spec = self.spec
+        spec = self.episode_spec
         half = self.source_half
         tcp = self.agent.tcp.pose.p[0]
         # Move the hand over the object: a few controller steps, then teleport the object

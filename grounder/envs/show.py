@@ -85,8 +85,6 @@ def main(argv: list[str] | None = None) -> int:
     from grounder.envs import RenderBackendError, make_env, sample_spec
     from grounder.envs.expert import ScriptedExpert
 
-    out = Path(cfg.out)
-    out.mkdir(parents=True, exist_ok=True)
     spec = sample_spec(cfg.task, cfg.seed, cfg.split, cfg.start)
     try:
         env = make_env(cfg.task, split=cfg.split, start=cfg.start,
@@ -94,6 +92,8 @@ def main(argv: list[str] | None = None) -> int:
     except RenderBackendError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
+    out = Path(cfg.out)
+    out.mkdir(parents=True, exist_ok=True)
     obs, info = env.reset(options={"spec": spec})
     rgb = obs["sensor_data"]["3rd_view_camera"]["rgb"][0].cpu().numpy()
     Image.fromarray(rgb).save(out / "first_frame.png")

@@ -112,7 +112,9 @@ def _grid_xy(i: int, n: int, spacing: float = SPACING, cols: int = 5) -> tuple[f
     return ((rows - 1) / 2 - r) * spacing, (c - (cols - 1) / 2) * spacing
 
 
-def make_showcase_env(with_plates: bool = True, render_size: int = 512, cam_eye=None, cam_target=None):
+def make_showcase_env(
+    with_plates: bool = True, render_size: int = 512, cam_eye=None, cam_target=None
+):
     """A CPU env with a table (top at z=0), all objects and optionally all receptacles.
 
     Objects lie on a 5x5 grid around the origin; receptacles on a grid centred at y=+1.5 m,
@@ -153,9 +155,9 @@ def make_showcase_env(with_plates: bool = True, render_size: int = 512, cam_eye=
 
         def _load_scene(self, options: dict):
             b = self.scene.create_actor_builder()
-            b.add_box_collision(half_size=[3 * TABLE_HALF[0], 4 * TABLE_HALF[1], TABLE_HALF[2]])
+            b.add_box_collision(half_size=[3 * TABLE_HALF[0], 6 * TABLE_HALF[1], TABLE_HALF[2]])
             b.add_box_visual(
-                half_size=[3 * TABLE_HALF[0], 4 * TABLE_HALF[1], TABLE_HALF[2]],
+                half_size=[3 * TABLE_HALF[0], 6 * TABLE_HALF[1], TABLE_HALF[2]],
                 material=sapien.render.RenderMaterial(base_color=[0.55, 0.5, 0.45, 1]),
             )
             b.initial_pose = sapien.Pose(p=[0, 0, -TABLE_HALF[2]])
@@ -164,16 +166,24 @@ def make_showcase_env(with_plates: bool = True, render_size: int = 512, cam_eye=
             for i, spec in enumerate(O.OBJECTS):
                 x, y = _grid_xy(i, len(O.OBJECTS))
                 pose = sapien.Pose(p=[x, y, spec.half_size[2] + 0.002])
-                self.objs[spec.name] = O.build_object(self.scene, spec, f"obj_{i}", initial_pose=pose)
+                self.objs[spec.name] = O.build_object(
+                    self.scene, spec, f"obj_{i}", initial_pose=pose
+                )
             self.plates, self.plate_items = {}, {}
             if with_plates:
                 tomato = O.get_object("tomato")
                 for i, spec in enumerate(O.PLATES):
                     x, y = _grid_xy(i, len(O.PLATES), spacing=0.24)
                     pose = sapien.Pose(p=[x, y + 1.5, 0.0])
-                    self.plates[spec.name] = O.build_plate(self.scene, spec, f"plate_{i}", initial_pose=pose)
-                    item_pose = sapien.Pose(p=[x, y + 1.5, spec.surface_height + tomato.half_size[2] + 0.002])
-                    self.plate_items[spec.name] = O.build_object(self.scene, tomato, f"on_plate_{i}", initial_pose=item_pose)
+                    self.plates[spec.name] = O.build_plate(
+                        self.scene, spec, f"plate_{i}", initial_pose=pose
+                    )
+                    item_pose = sapien.Pose(
+                        p=[x, y + 1.5, spec.surface_height + tomato.half_size[2] + 0.002]
+                    )
+                    self.plate_items[spec.name] = O.build_object(
+                        self.scene, tomato, f"on_plate_{i}", initial_pose=item_pose
+                    )
 
         def _initialize_episode(self, env_idx, options: dict):
             pass  # initial poses come from the builders
@@ -205,7 +215,9 @@ def _world_height(half_size, q_wxyz: np.ndarray) -> float:
     """z extent of the rotated spec bbox (equals 2*hz iff the object is still upright)."""
     from transforms3d.quaternions import quat2mat
 
-    corners = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)]) * half_size
+    corners = (
+        np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)]) * half_size
+    )
     z = corners @ quat2mat(q_wxyz).T
     return float(z[:, 2].max() - z[:, 2].min())
 
@@ -231,7 +243,9 @@ def test_objects_rest_stably_on_table_and_plates() -> None:
             if np.hypot(p[0] - x0, p[1] - y0) > 0.01:
                 problems.append(f"{spec.name}: drifted {np.hypot(p[0] - x0, p[1] - y0):.3f} m")
             if abs(_world_height(spec.half_size, q) - 2 * spec.half_size[2]) > 3e-3:
-                problems.append(f"{spec.name}: tipped over (bbox height {_world_height(spec.half_size, q):.4f})")
+                problems.append(
+                    f"{spec.name}: tipped over (bbox height {_world_height(spec.half_size, q):.4f})"
+                )
             if abs(mass - spec.mass) > 0.1 * spec.mass:
                 problems.append(f"{spec.name}: mass {mass:.3f} != {spec.mass:.3f}")
         tomato = O.get_object("tomato")

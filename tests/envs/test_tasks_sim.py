@@ -1,0 +1,145 @@
+"""End-to-end checks of every task in the simulator (slow: one env per task)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from mani_skill.utils.structs.pose import Pose
+
+from grounder.envs import POSITIONS, TASKS, make_env, sample_spec
+from grounder.envs.expert import run_expert
+from grounder.envs.scene import CAMERA_NAME
+
+pytestmark = pytest.mark.slow
+
+
+def _rgb(obs) -> np.ndarray:
+    return obs["sensor_data"][CAMERA_NAME]["rgb"][0].cpu().numpy()
+
+
+def _project(env, xyz: np.ndarray) -> tuple[float, float]:
+    """Pixel (u, v) of a world point in the VLA camera."""
+    params = env.unwrapped._sensors[CAMERA_NAME].get_params()
+    ext = params["extrinsic_cv"][0].cpu().numpy()
+    K = params["intrinsic_cv"][0].cpu().numpy()
+    cam = ext @ np.append(xyz, 1.0)
+    uvw = K @ cam[:3]
+    return float(uvw[0] / uvw[2]), float(uvw[1] / uvw[2])
+
+
+def _teleport_onto(env, actor) -> dict:
+    """Drop the source (gripper open, hand away) onto ``actor`` and let it settle."""
+    u = env.unwrapped
+    top = actor.pose.p[0].clone()
+    half = u.target_half if actor is u.target else dict(
+        (id(a), h) for a, h in u.wrong_targets)[id(actor)]
+    top[2] = top[2] + half[2] + u.source_half[2] + 0.01
+    u.source.set_pose(Pose.create_from_pq(top.unsqueeze(0), u.source.pose.q))
+    u.source.set_linear_velocity(torch.zeros((1, 3)))
+    u.source.set_angular_velocity(torch.zeros((1, 3)))
+    action = np.zeros(7, np.float32)
+    action[6] = 1.0
+    info = {}
+    for _ in range(4):
+        _, _, _, _, info = env.step(action)
+    return info
+
+
+@pytest.fixture(scope="module", params=TASKS)
+def task_env(request):
+    env = make_env(request.param)
+    yield request.param, env
+    env.close()
+
+
+def test_reset_renders_a_non_blank_frame(task_env):
+    task, env = task_env
+    obs, info = env.reset(options={"spec": sample_spec(task, 0)})
+    rgb = _rgb(obs)
+    assert rgb.shape == (128, 128, 3) and rgb.dtype == np.uint8
+    assert rgb.std() > 10, "frame is (nearly) uniform"
+    assert not bool(info["success"][0])
+
+
+def test_target_position_matches_the_rendered_scene(task_env):
+    task, env = task_env
+    for seed in range(3):
+        spec = sample_spec(task, seed)
+        env.reset(options={"spec": spec})
+        u = env.unwrapped
+        target_u, _ = _project(env, u.target.pose.p[0].cpu().numpy())
+        assert 0 <= target_u < 128
+        # Left / center / right are image thirds as the camera sees them.
+        third = POSITIONS[min(int(target_u // (128 / 3)), 2)]
+        if spec.target_position == "center":
+            assert third == "center"
+        else:
+            assert third == spec.target_position or abs(target_u - 64) > 20
+        for actor, _ in u.wrong_targets:
+            other_u, _ = _project(env, actor.pose.p[0].cpu().numpy())
+            dist = [i for i in spec.distractors if i.kind in ("board", "plate")]
+            assert dist and abs(other_u - target_u) > 15
+        if spec.family == "vl_think":
+            us = {i.position: _project(env, np.array([*i.xy, 0.0]))[0]
+                  for i in spec.items if i.kind == "board"}
+            assert us["left"] < us["center"] < us["right"]
+
+
+def test_different_target_concepts_render_different_boards(task_env):
+    task, env = task_env
+    specs = [sample_spec(task, s) for s in range(30)]
+    a = specs[0]
+    b = next(s for s in specs[1:] if s.target.name != a.target.name
+             and s.target.position == a.target.position)
+    crops = []
+    for spec in (a, b):
+        obs, _ = env.reset(options={"spec": spec})
+        u_px, v_px = _project(env, env.unwrapped.target.pose.p[0].cpu().numpy())
+        u0, v0 = int(u_px), int(v_px)
+        crops.append(_rgb(obs)[max(v0 - 6, 0): v0 + 6, max(u0 - 6, 0): u0 + 6].astype(float))
+    assert np.abs(crops[0] - crops[1]).mean() > 8
+
+
+def test_scripted_expert_solves_the_task(task_env):
+    task, env = task_env
+    for seed in (0, 1):
+        r = run_expert(env, spec=sample_spec(task, seed))
+        assert r["success"], f"{task} seed {seed}: expert failed"
+        assert r["grasped_any"] and r["steps"] <= 60
+
+
+def test_wrong_board_is_not_success_and_target_is(task_env):
+    task, env = task_env
+    spec = sample_spec(task, 0)
+    env.reset(options={"spec": spec})
+    u = env.unwrapped
+    if u.wrong_targets:
+        info = _teleport_onto(env, u.wrong_targets[0][0])
+        assert bool(info["on_wrong_target"][0])
+    else:  # one receptacle: dropping the object on the bare table must not count
+        p = u.source.pose.p.clone()
+        p[0, 1] += 0.12
+        u.source.set_pose(Pose.create_from_pq(p, u.source.pose.q))
+        action = np.zeros(7, np.float32)
+        action[6] = 1.0
+        for _ in range(4):
+            _, _, _, _, info = env.step(action)
+    assert not bool(info["success"][0])
+    env.reset(options={"spec": spec})
+    info = _teleport_onto(env, env.unwrapped.target)
+    assert bool(info["success"][0]) and not bool(info["on_wrong_target"][0])
+
+
+@pytest.mark.parametrize("task", ["public_info", "multi_carrot"])
+def test_grasped_start_holds_the_source_and_expert_finishes(task):
+    env = make_env(task, start="grasped")
+    try:
+        spec = sample_spec(task, 4, start="grasped")
+        obs, info = env.reset(options={"spec": spec})
+        assert bool(info["is_grasped"][0])
+        assert env.unwrapped.source.pose.p[0, 2] > 0.05
+        r = run_expert(env, spec=spec)
+        assert r["success"]
+    finally:
+        env.close()
