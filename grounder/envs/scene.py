@@ -53,11 +53,13 @@ READY_QPOS = (0.0, -0.1, 0.0, -2.3, 0.0, 2.2, np.pi / 4, 0.04, 0.04)
 
 def _board_texture(image: np.ndarray) -> sapien.render.RenderTexture2D:
     """Texture for ``add_box_visual``: SAPIEN maps a box with a 4x3 cube-map atlas whose
-    row 1, column 1 cell lands on the +z (top) face."""
+    row 1, column 1 cell lands on the +z (top) face, mirrored and turned a quarter as
+    the camera sees it; the image is pre-transformed so icons appear upright (checked on
+    rendered frames of asymmetric icons: P, i, wifi)."""
     s = image.shape[0]
     atlas = np.full((3 * s, 4 * s, 4), 255, np.uint8)
     atlas[..., :3] = (235, 235, 232)  # board edges: off-white
-    atlas[s : 2 * s, s : 2 * s, :3] = image
+    atlas[s : 2 * s, s : 2 * s, :3] = np.rot90(image[::-1], k=-1)
     return sapien.render.RenderTexture2D(atlas, "R8G8B8A8Unorm")
 
 
@@ -190,7 +192,9 @@ class TabletopTaskEnv(BaseEnv):
         if seed is None:
             seed = spec.seed
         obs, info = super().reset(seed=seed, options=options)
-        if spec.start == "grasped":
+        # ManiSkill's constructor resets before its action space exists; the grasp is set
+        # up on every later reset.
+        if spec.start == "grasped" and hasattr(self, "_orig_single_action_space"):
             obs, info = self._start_grasped()
         return obs, info
 

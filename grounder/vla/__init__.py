@@ -1,0 +1,1 @@
+"""Frozen-VLA backends: the VLA protocol, MiniVLA, OpenVLA, pi0 and remote."""

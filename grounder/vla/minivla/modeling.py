@@ -1,0 +1,202 @@
+"""MiniVLA: OpenVLA's architecture in miniature, from transformers classes.
+
+``vision_backbone`` (a SigLIP vision tower; features of its second-to-last block, as
+OpenVLA's featurisers) -> ``projector`` (3-layer MLP, OpenVLA's fused-backbone projector)
+-> ``language_model`` (``LlamaForCausalLM``). The sequence is ``[BOS] + patch embeddings
++ prompt tokens``; actions are the last ``n_action_bins`` ids of the vocabulary, so the
+model is an OpenVLA-format checkpoint: the same backend code drives MiniVLA and OpenVLA.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import nn
+from transformers import (
+    LlamaConfig,
+    LlamaForCausalLM,
+    PretrainedConfig,
+    PreTrainedModel,
+    SiglipVisionConfig,
+    SiglipVisionModel,
+)
+from transformers.utils import ModelOutput
+
+
+class MiniVLAConfig(PretrainedConfig):
+    """Configuration of :class:`MiniVLAForActionPrediction`.
+
+    Args:
+        vision_config: a :class:`SiglipVisionConfig` (dict or object).
+        text_config: a :class:`LlamaConfig` (dict or object); its ``vocab_size`` includes
+            the action tokens at the end.
+        n_action_bins: action discretisation (OpenVLA: 256).
+        norm_stats: ``{dataset_key: {"action": {q01, q99, mask, ...}}}`` as OpenVLA.
+        image_mean, image_std: per-channel normalisation of [0, 1] pixels.
+    """
+
+    model_type = "minivla"
+
+    def __init__(self, vision_config: dict | None = None, text_config: dict | None = None,
+                 n_action_bins: int = 256, norm_stats: dict | None = None,
+                 image_mean: tuple = (0.5, 0.5, 0.5), image_std: tuple = (0.5, 0.5, 0.5),
+                 **kwargs) -> None:
+        if isinstance(vision_config, PretrainedConfig):
+            vision_config = vision_config.to_dict()
+        if isinstance(text_config, PretrainedConfig):
+            text_config = text_config.to_dict()
+        self.vision_config = SiglipVisionConfig(**(vision_config or {}))
+        self.text_config = LlamaConfig(**(text_config or {}))
+        self.n_action_bins = n_action_bins
+        self.norm_stats = norm_stats or {}
+        self.image_mean = list(image_mean)
+        self.image_std = list(image_std)
+        super().__init__(**kwargs)
+
+    def to_dict(self) -> dict:
+        out = super().to_dict()
+        out["vision_config"] = self.vision_config.to_dict()
+        out["text_config"] = self.text_config.to_dict()
+        return out
+
+
+class MiniVLAProjector(nn.Module):
+    """OpenVLA's fused projector: Linear -> GELU -> Linear -> GELU -> Linear."""
+
+    def __init__(self, vision_dim: int, llm_dim: int) -> None:
+        super().__init__()
+        hidden = 4 * vision_dim
+        self.fc1 = nn.Linear(vision_dim, hidden)
+        self.fc2 = nn.Linear(hidden, llm_dim)
+        self.fc3 = nn.Linear(llm_dim, llm_dim)
+        self.act = nn.GELU()
+
+    def forward(self, patches: torch.Tensor) -> torch.Tensor:
+        return self.fc3(self.act(self.fc2(self.act(self.fc1(patches)))))
+
+
+class MiniVLAVisionBackbone(nn.Module):
+    """SigLIP vision tower returning its second-to-last block's patch features."""
+
+    def __init__(self, config: SiglipVisionConfig) -> None:
+        super().__init__()
+        self.featurizer = SiglipVisionModel(config)
+        self.embed_dim = config.hidden_size
+        self.num_patches = (config.image_size // config.patch_size) ** 2
+
+    def forward(self, pixel_values: torch.Tensor) -> torch.Tensor:
+        out = self.featurizer(pixel_values=pixel_values, output_hidden_states=True)
+        return out.hidden_states[-2]
+
+
+@dataclass
+class MiniVLAOutput(ModelOutput):
+    """Output of :meth:`MiniVLAForActionPrediction.forward` (OpenVLA's field names)."""
+
+    loss: torch.Tensor | None = None
+    logits: torch.Tensor | None = None
+    past_key_values: object | None = None
+    hidden_states: tuple[torch.Tensor, ...] | None = None
+    projector_features: torch.Tensor | None = None
+
+
+class MiniVLAForActionPrediction(PreTrainedModel):
+    """The embedded VLA. Module names mirror OpenVLA's ``OpenVLAForActionPrediction``."""
+
+    config_class = MiniVLAConfig
+    base_model_prefix = "minivla"
+    main_input_name = "input_ids"
+    _no_split_modules = ["LlamaDecoderLayer", "SiglipEncoderLayer"]
+
+    def __init__(self, config: MiniVLAConfig) -> None:
+        super().__init__(config)
+        self.vision_backbone = MiniVLAVisionBackbone(config.vision_config)
+        self.projector = MiniVLAProjector(config.vision_config.hidden_size,
+                                          config.text_config.hidden_size)
+        self.language_model = LlamaForCausalLM(config.text_config)
+        self.post_init()
+
+    @property
+    def norm_stats(self) -> dict:
+        """OpenVLA-style ``norm_stats`` (saved in the config)."""
+        return self.config.norm_stats
+
+    @property
+    def vocab_size(self) -> int:
+        """Text vocabulary size; the last ``n_action_bins`` ids are action tokens."""
+        return self.config.text_config.vocab_size
+
+    def get_input_embeddings(self) -> nn.Module:
+        return self.language_model.get_input_embeddings()
+
+    def forward(
+        self,
+        input_ids: torch.Tensor | None = None,
+        attention_mask: torch.Tensor | None = None,
+        pixel_values: torch.Tensor | None = None,
+        labels: torch.Tensor | None = None,
+        past_key_values: object | None = None,
+        use_cache: bool | None = None,
+        output_hidden_states: bool = False,
+        output_projector_features: bool = False,
+        position_ids: torch.Tensor | None = None,
+        **kwargs,
+    ) -> MiniVLAOutput:
+        """OpenVLA's forward: ``[BOS] + projected patches + input_ids[:, 1:]``.
+
+        With ``pixel_values=None`` the language model runs alone (cached decoding).
+        """
+        # Only forward a cache when there is one (transformers 5 deprecates the keyword).
+        cache = {"past_key_values": past_key_values} if past_key_values is not None else {}
+        if pixel_values is None:
+            out = self.language_model(input_ids=input_ids, attention_mask=attention_mask,
+                                      use_cache=use_cache, position_ids=position_ids,
+                                      labels=labels, output_hidden_states=output_hidden_states,
+                                      **cache)
+            return MiniVLAOutput(loss=out.loss, logits=out.logits,
+                                 past_key_values=out.past_key_values,
+                                 hidden_states=out.hidden_states)
+        patches = self.vision_backbone(pixel_values)
+        projected = self.projector(patches)
+        embeds = self.get_input_embeddings()(input_ids)
+        mm = torch.cat([embeds[:, :1], projected, embeds[:, 1:]], dim=1)
+        n_patches = projected.shape[1]
+        mm_mask = None
+        if attention_mask is not None:
+            ones = attention_mask.new_ones((attention_mask.shape[0], n_patches))
+            mm_mask = torch.cat([attention_mask[:, :1], ones, attention_mask[:, 1:]], dim=1)
+        mm_labels = None
+        if labels is not None:
+            ignore = labels.new_full((labels.shape[0], n_patches), -100)
+            mm_labels = torch.cat([labels[:, :1], ignore, labels[:, 1:]], dim=1)
+        out = self.language_model(inputs_embeds=mm, attention_mask=mm_mask, labels=mm_labels,
+                                  use_cache=use_cache, output_hidden_states=output_hidden_states,
+                                  **cache)
+        return MiniVLAOutput(
+            loss=out.loss, logits=out.logits, past_key_values=out.past_key_values,
+            hidden_states=out.hidden_states,
+            projector_features=projected if output_projector_features else None,
+        )
+
+
+def tiny_config(vocab_size: int, image_size: int = 128, patch_size: int = 16,
+                vision_dim: int = 128, vision_layers: int = 3, llm_dim: int = 192,
+                llm_layers: int = 4, heads: int = 4, bos_token_id: int = 1,
+                eos_token_id: int = 2, pad_token_id: int = 0,
+                norm_stats: dict | None = None) -> MiniVLAConfig:
+    """The shipped MiniVLA's configuration (small enough to train on two CPU cores)."""
+    vision = SiglipVisionConfig(
+        image_size=image_size, patch_size=patch_size, hidden_size=vision_dim,
+        intermediate_size=4 * vision_dim, num_hidden_layers=vision_layers,
+        num_attention_heads=max(vision_dim // 64, 2), num_channels=3,
+    )
+    text = LlamaConfig(
+        vocab_size=vocab_size, hidden_size=llm_dim, intermediate_size=int(2.75 * llm_dim),
+        num_hidden_layers=llm_layers, num_attention_heads=heads, num_key_value_heads=heads,
+        max_position_embeddings=512, bos_token_id=bos_token_id, eos_token_id=eos_token_id,
+        pad_token_id=pad_token_id, tie_word_embeddings=False,
+    )
+    return MiniVLAConfig(vision_config=vision.to_dict(), text_config=text.to_dict(),
+                         norm_stats=norm_stats, bos_token_id=bos_token_id,
+                         eos_token_id=eos_token_id, pad_token_id=pad_token_id)

@@ -1,0 +1,274 @@
+"""The backend for OpenVLA-format models (OpenVLA checkpoints and the embedded MiniVLA).
+
+Any model with OpenVLA's interface — ``forward(input_ids, attention_mask, pixel_values)``
+over ``[BOS] + patches + prompt`` returning ``logits``, actions on the last ``n_bins``
+vocabulary ids, ``norm_stats`` — is served by :class:`OpenVLAFormatVLA`:
+
+- batched inference by **teacher-forced forwards** (rows right-padded, each row's action
+  tokens appended right after its own prompt), never the batch-1 ``generate``;
+- exact per-dimension action-token distributions on a shared prefix, from one forward;
+- stable layer names for hooks: ``vision``, ``projector``, ``llm.layer.{i}`` (PEFT-wrapped
+  models, whose names gain ``base_model.model.``, resolve too).
+
+Decoding restricts the argmax / sampling to the action tokens (OpenVLA's ``generate``
+takes the argmax over the whole vocabulary and would clip a stray text token to an
+extreme bin; on a well-trained model the two agree).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import numpy as np
+import torch
+
+from grounder.vla.action_tokens import ActionTokenizer, openvla_prompt, unnormalize_actions
+from grounder.vla.base import (
+    ACTION_DIM,
+    TokenActionVLA,
+    VLAError,
+    WhiteBoxVLA,
+    check_batch,
+    check_images,
+)
+
+
+def resize_normalize(size: int, mean: Sequence[float], std: Sequence[float]
+                     ) -> Callable[[np.ndarray], torch.Tensor]:
+    """A PIL-based image transform (no torchvision): uint8 (B,H,W,3) -> float (B,3,s,s)."""
+    from PIL import Image
+
+    m = torch.tensor(mean, dtype=torch.float32).view(1, 3, 1, 1)
+    s = torch.tensor(std, dtype=torch.float32).view(1, 3, 1, 1)
+
+    def transform(images: np.ndarray) -> torch.Tensor:
+        if images.shape[1:3] != (size, size):
+            images = np.stack([np.asarray(Image.fromarray(im).resize((size, size),
+                                                                     Image.BILINEAR))
+                               for im in images])
+        x = torch.from_numpy(np.ascontiguousarray(images)).permute(0, 3, 1, 2).float() / 255.0
+        return (x - m) / s
+
+    return transform
+
+
+def _unwrap(model: Any) -> Any:
+    """The OpenVLA-layout module under PEFT's ``base_model.model`` wrapper, if any."""
+    inner = model
+    for attr in ("base_model", "model"):
+        if hasattr(inner, "vision_backbone"):
+            break
+        inner = getattr(inner, attr, inner)
+    return inner
+
+
+class OpenVLAFormatVLA(TokenActionVLA, WhiteBoxVLA):
+    """A token-action, white-box VLA over an OpenVLA-format model.
+
+    Args:
+        model: the torch model (OpenVLA's HF class, MiniVLA, or a PEFT wrapper of either).
+        tokenizer: its tokenizer (adds BOS).
+        image_transform: uint8 (B, H, W, 3) -> ``pixel_values`` for the model.
+        norm_stats: OpenVLA ``norm_stats``; ``unnorm_key`` selects the dataset.
+        vocab_size: text vocabulary size whose last ``n_bins`` ids are actions.
+        append_token_id: a token to append to every prompt if it is not already last
+            (OpenVLA's Llama tokenizer: 29871, the bare space ``predict_action`` adds).
+        name: registry name reported by :meth:`describe`.
+    """
+
+    def __init__(self, model: Any, tokenizer: Any, image_transform: Callable, *,
+                 norm_stats: dict, unnorm_key: str | None = None, vocab_size: int,
+                 n_bins: int = 256, append_token_id: int | None = None,
+                 device: str = "cpu", name: str = "openvla",
+                 checkpoint: str | None = None, expected_image_hw: tuple | None = None,
+                 max_batch: int = 64) -> None:
+        self.model = model.to(device).eval()
+        self.tokenizer = tokenizer
+        self.image_transform = image_transform
+        self.norm_stats = norm_stats
+        if unnorm_key is None and len(norm_stats) == 1:
+            unnorm_key = next(iter(norm_stats))
+        if unnorm_key not in norm_stats:
+            raise VLAError(f"unnorm_key {unnorm_key!r} not in norm_stats; choose one of "
+                           f"{', '.join(sorted(norm_stats)) or '(none)'}")
+        self.unnorm_key = unnorm_key
+        self.actions = ActionTokenizer(vocab_size, n_bins)
+        self.n_bins = n_bins
+        self.append_token_id = append_token_id
+        self.device = device
+        self.name = name
+        self.checkpoint = checkpoint
+        self.expected_image_hw = expected_image_hw
+        self.max_batch = max_batch
+        self._core = _unwrap(model)
+        self._centre_ids = torch.as_tensor(self.actions.centre_token_ids(), device=device)
+        probe = self._core.vision_backbone
+        self.num_patches = getattr(probe, "num_patches", None)
+
+    # ---- protocol ------------------------------------------------------------------------
+    def describe(self) -> dict[str, Any]:
+        return {**super().describe(), "checkpoint": self.checkpoint,
+                "unnorm_key": self.unnorm_key, "n_bins": self.n_bins,
+                "layers": list(self.layer_modules())}
+
+    def bin_centers(self) -> np.ndarray:
+        return self.actions.bin_centers.copy()
+
+    def act(self, images: np.ndarray, commands: Sequence[str], *,
+            states: np.ndarray | None = None, temperature: float = 0.0,
+            seed: int | None = None) -> np.ndarray:
+        images = check_images(images, self.expected_image_hw)
+        commands = check_batch(images, commands)
+        gen = torch.Generator().manual_seed(int(seed)) if seed is not None else None
+        tokens = np.concatenate([
+            self._decode_tokens(images[i:i + self.max_batch], commands[i:i + self.max_batch],
+                                temperature, gen)
+            for i in range(0, len(images), self.max_batch)
+        ])
+        normalized = self.actions.decode(tokens)
+        return unnormalize_actions(normalized, self.norm_stats, self.unnorm_key).astype(
+            np.float32)
+
+    def action_distributions(self, images: np.ndarray, commands: Sequence[str],
+                             prefix_tokens: np.ndarray | None = None) -> np.ndarray:
+        images = check_images(images, self.expected_image_hw)
+        commands = check_batch(images, commands)
+        if prefix_tokens is None:
+            prefix_tokens = self._decode_tokens(images, commands, 0.0, None)
+        else:
+            prefix_tokens = np.asarray(prefix_tokens)
+            if prefix_tokens.shape != (len(images), ACTION_DIM):
+                raise VLAError(f"prefix_tokens must be ({len(images)}, {ACTION_DIM}), got "
+                               f"{prefix_tokens.shape}")
+        logits = self._teacher_forced_logits(images, commands, prefix_tokens)  # (B,7,V)
+        return self._centre_probs(logits).double().cpu().numpy()
+
+    def tokens_to_bins(self, tokens: np.ndarray) -> np.ndarray:
+        """Bin-centre indices of action token ids (for ``prefix_tokens`` bookkeeping)."""
+        return self.actions.token_to_bin(tokens)
+
+    def bins_to_tokens(self, bins: np.ndarray) -> np.ndarray:
+        """Action token ids of bin-centre indices."""
+        return self.actions.bin_to_token(bins)
+
+    # ---- internals -----------------------------------------------------------------------
+    def prompt_ids(self, commands: Sequence[str]) -> tuple[list[list[int]], list[tuple[int, int]]]:
+        """Token ids of each OpenVLA prompt and the (start, end) token span of its
+        instruction (from character offsets)."""
+        out, spans = [], []
+        for cmd in commands:
+            prompt = openvla_prompt(cmd)
+            enc = self.tokenizer(prompt, return_offsets_mapping=True)
+            ids = list(enc["input_ids"])
+            lo = prompt.index(cmd.lower()) if cmd else len(prompt)
+            hi = lo + len(cmd)
+            tok = [i for i, (a, b) in enumerate(enc["offset_mapping"]) if b > lo and a < hi
+                   and b > a]
+            span = (tok[0], tok[-1] + 1) if tok else (len(ids) - 1, len(ids) - 1)
+            if self.append_token_id is not None and ids[-1] != self.append_token_id:
+                ids.append(self.append_token_id)
+            out.append(ids)
+            spans.append(span)
+        return out, spans
+
+    def _pad(self, rows: list[list[int]]) -> tuple[torch.Tensor, torch.Tensor]:
+        width = max(len(r) for r in rows)
+        pad = self.tokenizer.pad_token_id or 0
+        ids = torch.full((len(rows), width), pad, dtype=torch.long)
+        mask = torch.zeros((len(rows), width), dtype=torch.long)
+        for i, r in enumerate(rows):
+            ids[i, : len(r)] = torch.tensor(r)
+            mask[i, : len(r)] = 1
+        return ids.to(self.device), mask.to(self.device)
+
+    @torch.no_grad()
+    def _forward(self, pixel_values: torch.Tensor, rows: list[list[int]],
+                 **kwargs: Any) -> tuple[Any, int]:
+        ids, mask = self._pad(rows)
+        out = self.model(input_ids=ids, attention_mask=mask, pixel_values=pixel_values,
+                         **kwargs)
+        n_patches = out.logits.shape[1] - ids.shape[1]
+        return out, n_patches
+
+    def _logits_at(self, logits: torch.Tensor, n_patches: int, lengths: Sequence[int],
+                   steps: int) -> torch.Tensor:
+        # Text index j sits at combined index j + n_patches (BOS stays at 0); the logits
+        # at text index L-1+d predict the d-th token after a row's prompt of length L.
+        idx = torch.stack([torch.arange(n - 1, n - 1 + steps) for n in lengths]) + n_patches
+        idx = idx.to(logits.device)
+        return torch.gather(logits, 1, idx[..., None].expand(-1, -1, logits.shape[-1]))
+
+    def _centre_probs(self, logits: torch.Tensor, temperature: float = 1.0) -> torch.Tensor:
+        """Softmax over the action tokens, merged into the ``n_bins - 1`` bin centres."""
+        first = self.actions.first_id
+        act_logits = logits[..., first: self.actions.vocab_size].float() / max(temperature, 1e-6)
+        probs = torch.softmax(act_logits, dim=-1)  # token order: first_id .. vocab-1
+        # id = vocab - 1 - k for centre k; the lowest id also decodes to the last centre.
+        centre = probs.flip(-1)[..., : self.actions.n_values].clone()
+        centre[..., -1] += probs[..., 0]
+        return centre
+
+    def _decode_tokens(self, images: np.ndarray, commands: list[str], temperature: float,
+                       gen: torch.Generator | None) -> np.ndarray:
+        pixel_values = self.image_transform(images).to(self.device)
+        rows, _ = self.prompt_ids(commands)
+        lengths = [len(r) for r in rows]
+        chosen = np.zeros((len(rows), ACTION_DIM), dtype=np.int64)
+        for d in range(ACTION_DIM):
+            seqs = [r + chosen[i, :d].tolist() for i, r in enumerate(rows)]
+            out, n_patches = self._forward(pixel_values, seqs)
+            step_logits = self._logits_at(out.logits, n_patches, [n + d for n in lengths], 1)
+            probs = self._centre_probs(step_logits[:, 0], temperature if temperature > 0 else 1.0)
+            if temperature > 0:
+                k = torch.multinomial(probs, 1, generator=gen)[:, 0]
+            else:
+                k = probs.argmax(-1)
+            chosen[:, d] = self.actions.bin_to_token(k.cpu().numpy())
+        return chosen
+
+    def _teacher_forced_logits(self, images: np.ndarray, commands: list[str],
+                               prefix_tokens: np.ndarray) -> torch.Tensor:
+        pixel_values = self.image_transform(images).to(self.device)
+        rows, _ = self.prompt_ids(commands)
+        lengths = [len(r) for r in rows]
+        seqs = [r + prefix_tokens[i, : ACTION_DIM - 1].tolist() for i, r in enumerate(rows)]
+        out, n_patches = self._forward(pixel_values, seqs)
+        return self._logits_at(out.logits, n_patches, lengths, ACTION_DIM)
+
+    # ---- white box -----------------------------------------------------------------------
+    def layer_modules(self) -> dict[str, Any]:
+        core = self._core
+        layers = core.language_model.model.layers
+        mods: dict[str, Any] = {"vision": core.vision_backbone, "projector": core.projector}
+        mods.update({f"llm.layer.{i}": layer for i, layer in enumerate(layers)})
+        return mods
+
+    def prepare_inputs(self, images: np.ndarray, commands: Sequence[str]) -> dict[str, Any]:
+        images = check_images(images, self.expected_image_hw)
+        commands = check_batch(images, commands)
+        rows, spans = self.prompt_ids(commands)
+        ids, mask = self._pad(rows)
+        pixel_values = self.image_transform(images).to(self.device)
+        n_patches = self.num_patches
+        if n_patches is None:
+            with torch.no_grad():
+                n_patches = self._core.projector(self._core.vision_backbone(pixel_values)).shape[1]
+        total = ids.shape[1] + n_patches
+        b = len(rows)
+        instruction = torch.zeros((b, total), dtype=torch.bool)
+        patches = torch.zeros((b, total), dtype=torch.bool)
+        patches[:, 1: 1 + n_patches] = True
+        last = torch.zeros(b, dtype=torch.long)
+        for i, (r, (lo, hi)) in enumerate(zip(rows, spans)):
+            instruction[i, lo + n_patches: hi + n_patches] = True
+            last[i] = len(r) - 1 + n_patches
+        return {"input_ids": ids, "attention_mask": mask, "pixel_values": pixel_values,
+                "positions": {"last_prompt": last, "instruction": instruction,
+                              "patches": patches}}
+
+    @torch.no_grad()
+    def forward_inputs(self, inputs: dict[str, Any]) -> Any:
+        return self.model(input_ids=inputs["input_ids"], attention_mask=inputs["attention_mask"],
+                          pixel_values=inputs["pixel_values"], output_hidden_states=True,
+                          output_projector_features=True)

@@ -1,0 +1,253 @@
+"""Train the embedded MiniVLA by behaviour cloning on the scripted expert's demonstrations.
+
+    python -m grounder.vla.demos --tasks vl_think --start grasped --episodes 300 --out data/demos
+    python -m grounder.vla.demos --tasks rl4vla --start pick --episodes 300 --out data/demos
+    python -m grounder.vla.train_minivla --demos data/demos --out runs/minivla --steps 6000
+
+Instructions are Bridge-like templates drawn afresh for every sample from the episode's
+ground truth (:func:`grounder.envs.language.training_instruction`): targets are described
+by colour, position and simple shape words and never by their concept name, and object
+names appear only for the training split's objects — as in real robot datasets, so the
+model follows grounded words and not abstract symbol names.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+SHIPPED_DIR = Path(__file__).parent / "minivla" / "weights"
+
+
+@dataclass
+class TrainMiniVLAConfig:
+    """Arguments of ``grounder.vla.train_minivla`` (defaults made the shipped weights)."""
+
+    demos: str = "data/demos"
+    """Folder of demonstration shards (``grounder.vla.demos``)."""
+    out: str = "runs/minivla"
+    """Output folder: checkpoints ``step_*/`` and ``final/``."""
+    steps: int = 6000
+    """Optimiser steps."""
+    batch_size: int = 64
+    """Samples per step."""
+    lr: float = 3e-4
+    """Peak learning rate (AdamW, linear warm-up then cosine)."""
+    warmup: int = 200
+    """Warm-up steps."""
+    weight_decay: float = 0.01
+    """AdamW weight decay."""
+    image_size: int = 96
+    """Model input side (camera frames are resized)."""
+    shift: int = 4
+    """Random-shift augmentation in model pixels."""
+    variants: int = 24
+    """Instruction variants drawn per episode."""
+    save_every: int = 1000
+    """Checkpoint interval (steps)."""
+    max_minutes: float = 0.0
+    """Stop (and save) after this many minutes; 0 = no limit."""
+    seed: int = 0
+    """Seed of initialisation, batching, augmentation and instructions."""
+    threads: int = 2
+    """torch threads."""
+    bf16: bool = True
+    """bf16 autocast on CPU (AMX/AVX512-BF16 machines train ~2x faster)."""
+
+
+def load_demos(folder: str | Path) -> tuple[dict[str, np.ndarray], list[dict]]:
+    """Concatenate every shard under ``folder``; episode ids become global."""
+    from grounder.envs.spec import EpisodeSpec
+
+    shards = sorted(Path(folder).glob("*.npz"))
+    if not shards:
+        raise FileNotFoundError(f"no demonstration shards (*.npz) in {folder}; run "
+                                "python -m grounder.vla.demos first")
+    frames, actions, episode, specs = [], [], [], []
+    for shard in shards:
+        data = np.load(shard)
+        with open(shard.with_suffix(".jsonl")) as f:
+            ep_specs = [EpisodeSpec.from_dict(json.loads(line)) for line in f]
+        frames.append(data["frames"])
+        actions.append(data["actions"])
+        episode.append(data["episode"] + len(specs))
+        specs += ep_specs
+    return ({"frames": np.concatenate(frames), "actions": np.concatenate(actions),
+             "episode": np.concatenate(episode)}, specs)
+
+
+def build_corpus(specs, rng: np.random.Generator, known: frozenset[str]) -> list[str]:
+    """Text the tokenizer is trained on: training instructions, the benchmarks' raw
+    instructions and every concept / object name (so they tokenise sensibly)."""
+    from grounder.envs import TASKS, sample_spec
+    from grounder.envs.icons import VOCABULARY
+    from grounder.envs.language import training_instruction
+    from grounder.envs.objects import OBJECTS, PLATES
+    from grounder.envs.tasks import RL4VLA_TEMPLATES
+    from grounder.vla.action_tokens import openvla_prompt
+
+    corpus = [openvla_prompt(training_instruction(s, rng, known)) for s in specs for _ in range(4)]
+    for task in TASKS:
+        for seed in range(60):
+            corpus.append(openvla_prompt(sample_spec(task, seed, "test").instruction))
+    corpus += [c.name for v in VOCABULARY.values() for c in v]
+    corpus += [o.name for o in OBJECTS] + [p.name for p in PLATES] + list(RL4VLA_TEMPLATES)
+    return corpus
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point."""
+    cfg = parse_args(argv)
+    import torch
+    from tqdm import tqdm
+
+    from grounder.envs.language import training_instruction
+    from grounder.envs.objects import objects_for_split
+    from grounder.vla.action_tokens import (
+        ActionTokenizer,
+        compute_norm_stats,
+        normalize_actions,
+        openvla_prompt,
+    )
+    from grounder.vla.minivla.modeling import MiniVLAForActionPrediction, tiny_config
+    from grounder.vla.minivla.tokenizer import train_tokenizer
+
+    torch.manual_seed(cfg.seed)
+    torch.set_num_threads(cfg.threads)
+    rng = np.random.default_rng(cfg.seed)
+    out = Path(cfg.out)
+    out.mkdir(parents=True, exist_ok=True)
+    data, specs = load_demos(cfg.demos)
+    known = frozenset(o.name for o in objects_for_split("train"))
+    tokenizer = train_tokenizer(build_corpus(specs, rng, known))
+    norm_stats = {"vlg_suite": compute_norm_stats(
+        data["actions"], normalize_mask=np.array([True] * 6 + [False]))}
+    tokens = ActionTokenizer(len(tokenizer)).encode(
+        normalize_actions(data["actions"], norm_stats))
+    model_cfg = tiny_config(vocab_size=len(tokenizer), image_size=cfg.image_size,
+                            bos_token_id=tokenizer.bos_token_id,
+                            eos_token_id=tokenizer.eos_token_id,
+                            pad_token_id=tokenizer.pad_token_id, norm_stats=norm_stats)
+    model = MiniVLAForActionPrediction(model_cfg)
+    n_params = sum(p.numel() for p in model.parameters())
+
+    # Pre-resize every frame once (model resolution), kept as uint8.
+    frames = torch.from_numpy(data["frames"]).permute(0, 3, 1, 2)
+    resized = torch.cat([
+        torch.nn.functional.interpolate(frames[i:i + 2048].float(), size=cfg.image_size,
+                                        mode="bilinear", antialias=True,
+                                        align_corners=False).round().clamp(0, 255).byte()
+        for i in range(0, len(frames), 2048)
+    ])
+    del frames
+    prompt_pool = [
+        [tokenizer(openvla_prompt(training_instruction(s, rng, known)))["input_ids"]
+         for _ in range(cfg.variants)] for s in specs
+    ]
+    mean = torch.tensor(model_cfg.image_mean).view(1, 3, 1, 1)
+    std = torch.tensor(model_cfg.image_std).view(1, 3, 1, 1)
+    opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+
+    def lr_at(step: int) -> float:
+        if step < cfg.warmup:
+            return cfg.lr * (step + 1) / cfg.warmup
+        t = (step - cfg.warmup) / max(cfg.steps - cfg.warmup, 1)
+        return cfg.lr * 0.5 * (1 + math.cos(math.pi * t))
+
+    def save(tag: str) -> Path:
+        path = out / tag
+        model.save_pretrained(path)
+        tokenizer.save_pretrained(path)
+        (path / "train_config.json").write_text(json.dumps(
+            {**asdict(cfg), "frames": int(len(resized)), "episodes": len(specs),
+             "params": int(n_params)}, indent=2))
+        return path
+
+    n = len(resized)
+    pad_id = tokenizer.pad_token_id
+    t0 = time.time()
+    log = open(out / "train_log.jsonl", "a")
+    model.train()
+    bar = tqdm(range(cfg.steps), desc="minivla bc", unit="step")
+    for step in bar:
+        idx = rng.integers(0, n, cfg.batch_size)
+        x = resized[idx].float()
+        if cfg.shift:
+            x = torch.nn.functional.pad(x, [cfg.shift] * 4, mode="replicate")
+            ox, oy = rng.integers(0, 2 * cfg.shift + 1, 2)
+            x = x[:, :, oy: oy + cfg.image_size, ox: ox + cfg.image_size]
+        pixel_values = (x / 255.0 - mean) / std
+        rows, labels = [], []
+        for i in idx:
+            ep = int(data["episode"][i])
+            prompt = prompt_pool[ep][int(rng.integers(cfg.variants))]
+            act = tokens[i].tolist()
+            rows.append(prompt + act)
+            labels.append([-100] * len(prompt) + act)
+        width = max(len(r) for r in rows)
+        ids = torch.full((len(rows), width), pad_id, dtype=torch.long)
+        lab = torch.full((len(rows), width), -100, dtype=torch.long)
+        mask = torch.zeros((len(rows), width), dtype=torch.long)
+        for j, (r, lb) in enumerate(zip(rows, labels)):
+            ids[j, : len(r)] = torch.tensor(r)
+            lab[j, : len(lb)] = torch.tensor(lb)
+            mask[j, : len(r)] = 1
+        for g in opt.param_groups:
+            g["lr"] = lr_at(step)
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=cfg.bf16):
+            outp = model(input_ids=ids, attention_mask=mask, pixel_values=pixel_values,
+                         labels=lab)
+        outp.loss.backward()
+        torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
+        opt.step()
+        opt.zero_grad(set_to_none=True)
+        if step % 20 == 0:
+            with torch.no_grad():
+                n_p = outp.logits.shape[1] - width
+                pred = outp.logits[:, n_p:-1].argmax(-1)
+                tgt = lab[:, 1:]
+                sel = tgt != -100
+                acc = float((pred[sel] == tgt[sel]).float().mean())
+            rec = {"step": step, "loss": float(outp.loss), "token_acc": acc,
+                   "lr": lr_at(step), "minutes": (time.time() - t0) / 60}
+            log.write(json.dumps(rec) + "\n")
+            log.flush()
+            bar.set_postfix(loss=f"{rec['loss']:.3f}", acc=f"{acc:.2f}")
+        if (step + 1) % cfg.save_every == 0:
+            save(f"step_{step + 1}")
+        if cfg.max_minutes and (time.time() - t0) / 60 > cfg.max_minutes:
+            print(f"time budget reached at step {step + 1}", flush=True)
+            break
+    final = save("final")
+    print(f"saved {final} ({n_params / 1e6:.2f}M parameters)")
+    return 0
+
+
+def parse_args(argv: list[str] | None = None) -> TrainMiniVLAConfig:
+    """CLI built from :class:`TrainMiniVLAConfig` (exit 2 on bad input)."""
+    d = TrainMiniVLAConfig()
+    p = argparse.ArgumentParser(prog="python -m grounder.vla.train_minivla", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    for name, value in asdict(d).items():
+        flag = "--" + name.replace("_", "-")
+        if isinstance(value, bool):
+            p.add_argument(flag, type=lambda s: s.lower() in ("1", "true", "yes"), default=value)
+        else:
+            p.add_argument(flag, type=type(value), default=value)
+    a = p.parse_args(argv)
+    if not Path(a.demos).is_dir():
+        p.error(f"--demos folder {a.demos!r} does not exist; run python -m grounder.vla.demos")
+    if a.steps < 1 or a.batch_size < 1:
+        p.error("--steps and --batch-size must be >= 1")
+    return TrainMiniVLAConfig(**vars(a))
+
+
+if __name__ == "__main__":
+    sys.exit(main())
