@@ -215,6 +215,7 @@ class TabletopTaskEnv(BaseEnv):
         self._grasp_run = zeros.int()
         self._max_grasp_run = zeros.int()
         self._wrong_any = zeros.bool()
+        self._wrong_object_any = zeros.bool()
         self._source_start = self.source.pose.p.clone()
 
     def _arrange(self, spec: EpisodeSpec) -> None:
@@ -275,6 +276,8 @@ class TabletopTaskEnv(BaseEnv):
         moved_wrong = torch.zeros_like(success)
         for actor in self.distractor_objects:
             moved_wrong |= self.agent.is_grasping(actor)
+        if hasattr(self, "_wrong_object_any"):
+            self._wrong_object_any |= moved_wrong
         return {
             "success": success,
             "success_any": getattr(self, "_success_any", success),
@@ -284,7 +287,7 @@ class TabletopTaskEnv(BaseEnv):
             >= CONSECUTIVE_GRASP_STEPS,
             "on_wrong_target": wrong,
             "on_wrong_target_any": getattr(self, "_wrong_any", wrong),
-            "grasped_wrong_object": moved_wrong,
+            "grasped_wrong_object": getattr(self, "_wrong_object_any", moved_wrong),
         }
 
     def compute_sparse_reward(self, obs: Any, action: torch.Tensor, info: dict) -> torch.Tensor:

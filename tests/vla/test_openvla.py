@@ -1,0 +1,210 @@
+"""``load_openvla`` on a tiny OpenVLA-format remote-code checkpoint, built offline.
+
+The checkpoint folder is laid out as OpenVLA's: ``config.json`` whose ``auto_map`` names a
+class in a modeling file copied into the folder (MiniVLA's modeling code plus a subclass
+with OpenVLA's transformers-5 quirks: an argument-less ``tie_weights``, a
+``_supports_sdpa`` property that touches ``language_model``, its own
+``prepare_inputs_for_generation``), safetensors weights, tokenizer files and a
+``preprocessor_config.json`` in the Prismatic format. Loading it exercises the
+trust_remote_code path and the compatibility layer.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from grounder.vla.base import VLAError
+from grounder.vla.minivla import build_tiny_minivla
+from grounder.vla.minivla import modeling as minivla_modeling
+from grounder.vla.openvla import (
+    apply_transformers5_compat,
+    layer_output_tensor,
+    load_openvla,
+    openvla_image_transform,
+)
+from grounder.vla.token_backend import OpenVLAFormatVLA, resize_normalize
+
+torch.set_num_threads(1)
+SIZE = 96  # build_tiny_minivla's image size
+COMMANDS = ["put the carrot on the red board", "put the carrot on the blue board on the left"]
+
+# OpenVLA's remote-code quirks under transformers 5 (FACTS §4), on MiniVLA's modules.
+REMOTE_SUBCLASS = '''
+
+class OpenVLAStyleMiniVLA(MiniVLAForActionPrediction):
+    """MiniVLA with the signatures of OpenVLA's 4.40-era remote class."""
+
+    @property
+    def _supports_sdpa(self):
+        return self.language_model._supports_sdpa  # fails if read before __init__ sets it
+
+    def tie_weights(self):  # no keyword arguments, as OpenVLA's override
+        self.language_model.tie_weights()
+
+    def prepare_inputs_for_generation(self, input_ids=None, past_key_values=None,
+                                      pixel_values=None, attention_mask=None, **kwargs):
+        return {"input_ids": input_ids, "attention_mask": attention_mask,
+                "pixel_values": pixel_values, "past_key_values": past_key_values}
+'''
+
+
+def _images(n: int, seed: int = 0, size: int = SIZE) -> np.ndarray:
+    return np.random.default_rng(seed).integers(0, 256, (n, size, size, 3), dtype=np.uint8)
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory: pytest.TempPathFactory) -> dict:
+    """The in-memory tiny MiniVLA, its tokenizer, and its remote-code checkpoint folder."""
+    model, tokenizer = build_tiny_minivla(seed=0)
+    folder = tmp_path_factory.mktemp("ckpt") / "tiny-openvla"
+    folder.mkdir()
+    source = Path(minivla_modeling.__file__).read_text()
+    (folder / "modeling_tiny_openvla.py").write_text(source + REMOTE_SUBCLASS)
+    model.config.auto_map = {
+        "AutoConfig": "modeling_tiny_openvla.MiniVLAConfig",
+        "AutoModelForVision2Seq": "modeling_tiny_openvla.OpenVLAStyleMiniVLA",
+    }
+    model.config.architectures = ["OpenVLAStyleMiniVLA"]
+    model.save_pretrained(folder)
+    tokenizer.save_pretrained(folder)
+    # Prismatic's preprocessor_config.json (single SigLIP-style backbone, no resize needed).
+    (folder / "preprocessor_config.json").write_text(json.dumps({
+        "image_processor_type": "PrismaticImageProcessor", "use_fused_vision_backbone": False,
+        "image_resize_strategy": "resize-naive", "input_sizes": [[3, SIZE, SIZE]],
+        "interpolations": ["bicubic"], "means": [[0.5, 0.5, 0.5]], "stds": [[0.5, 0.5, 0.5]],
+    }))
+    cfg = model.config
+    reference = OpenVLAFormatVLA(
+        model, tokenizer, resize_normalize(SIZE, cfg.image_mean, cfg.image_std),
+        norm_stats=cfg.norm_stats, vocab_size=cfg.text_config.vocab_size,
+        n_bins=cfg.n_action_bins, name="minivla")
+    return {"model": model, "tokenizer": tokenizer, "folder": folder, "reference": reference}
+
+
+@pytest.fixture(scope="module")
+def loaded(tiny: dict) -> OpenVLAFormatVLA:
+    return load_openvla(str(tiny["folder"]))
+
+
+def test_remote_code_checkpoint_matches_in_process_backend(tiny: dict,
+                                                           loaded: OpenVLAFormatVLA) -> None:
+    ref = tiny["reference"]
+    images = _images(2)
+    assert type(loaded.model).__name__ == "OpenVLAStyleMiniVLA"
+    assert hasattr(loaded.model, "generate")  # GenerationMixin added for remote code
+    assert loaded.append_token_id is None  # not Llama-2's tokenizer
+    assert loaded.unnorm_key == "vlg_suite"
+    np.testing.assert_array_equal(loaded.act(images, COMMANDS), ref.act(images, COMMANDS))
+    np.testing.assert_array_equal(loaded.action_distributions(images, COMMANDS),
+                                  ref.action_distributions(images, COMMANDS))
+    names = list(loaded.layer_modules())
+    assert names[:2] == ["vision", "projector"] and "llm.layer.1" in names
+
+
+def test_errors_are_one_line_vla_errors(tiny: dict, tmp_path: Path) -> None:
+    with pytest.raises(VLAError, match="unnorm_key") as info:
+        load_openvla(str(tiny["folder"]), unnorm_key="bridge_orig")
+    assert "\n" not in str(info.value) and "vlg_suite" in str(info.value)
+    with pytest.raises(VLAError, match="no OpenVLA checkpoint") as info:
+        load_openvla(str(tmp_path / "missing"))
+    assert "\n" not in str(info.value)
+    with pytest.raises(VLAError, match="no PEFT adapter"):
+        load_openvla(str(tiny["folder"]), adapter=str(tmp_path / "no-adapter"))
+
+
+def test_lora_adapter_changes_actions_and_keeps_layer_names(tiny: dict, tmp_path: Path,
+                                                            loaded: OpenVLAFormatVLA) -> None:
+    from peft import LoraConfig, get_peft_model
+
+    base, _ = build_tiny_minivla(seed=0)  # same weights as the checkpoint
+    # q_proj/v_proj of the language model only (SigLIP's attention has them too).
+    lora = LoraConfig(r=4, lora_alpha=8, target_modules=r".*language_model.*\.(q_proj|v_proj)")
+    peft_model = get_peft_model(base, lora)
+    gen = torch.Generator().manual_seed(1)
+    with torch.no_grad():
+        for name, param in peft_model.named_parameters():
+            if "lora_B" in name:  # zero-initialised: perturb so the adapter matters
+                param.copy_(torch.randn(param.shape, generator=gen) * 0.5)
+    adapter = tmp_path / "adapter"
+    peft_model.save_pretrained(adapter)
+
+    adapted = load_openvla(str(tiny["folder"]), adapter=str(adapter))
+    assert type(adapted.model).__name__ == "PeftModel"
+    names = dict(adapted.model.named_modules())
+    assert any(n.startswith("base_model.model.vision_backbone") for n in names)
+    mods = adapted.layer_modules()
+    assert list(mods)[:4] == ["vision", "projector", "llm.layer.0", "llm.layer.1"]
+    assert mods["vision"] is names["base_model.model.vision_backbone"]
+    images = _images(4, seed=3)
+    commands = COMMANDS * 2
+    assert not np.array_equal(adapted.action_distributions(images, commands),
+                              loaded.action_distributions(images, commands))
+    assert not np.array_equal(adapted.act(images, commands), loaded.act(images, commands))
+
+
+def test_compat_is_idempotent_and_reexports_tokenization_names() -> None:
+    first = apply_transformers5_compat()
+    assert apply_transformers5_compat() == first
+    from transformers.tokenization_utils import (  # noqa: F401 — the import is the test
+        PaddingStrategy,
+        PreTokenizedInput,
+        TextInput,
+        TruncationStrategy,
+    )
+    from transformers.tokenization_utils_base import PaddingStrategy as Base
+
+    assert PaddingStrategy is Base
+
+
+def test_layer_output_tensor_handles_tuples_and_tensors() -> None:
+    hidden = torch.randn(2, 5, 8)
+    assert layer_output_tensor(hidden) is hidden
+    assert layer_output_tensor((hidden, None)) is hidden
+    with pytest.raises(TypeError):
+        layer_output_tensor(None)
+
+
+def test_fused_transform_on_constant_image() -> None:
+    means = [[0.485, 0.456, 0.406], [0.5, 0.5, 0.5]]
+    stds = [[0.229, 0.224, 0.225], [0.5, 0.5, 0.5]]
+    transform = openvla_image_transform({
+        "use_fused_vision_backbone": True, "image_resize_strategy": "resize-naive",
+        "input_sizes": [[3, 224, 224], [3, 224, 224]], "interpolations": ["bicubic"] * 2,
+        "means": means, "stds": stds})
+    colour = np.array([51, 102, 204], dtype=np.uint8)
+    images = np.broadcast_to(colour, (2, 120, 160, 3)).copy()
+    pixels = transform(images)
+    assert pixels.shape == (2, 6, 224, 224) and pixels.dtype == torch.float32
+    expected = [(c / 255 - m) / s for m, s in zip(means, stds) for c, m, s in
+                zip(colour.tolist(), m, s)]
+    # hand check of channel 0: (51/255 - 0.485) / 0.229 = (0.2 - 0.485) / 0.229
+    assert expected[0] == pytest.approx(-1.2445414847, abs=1e-9)
+    assert expected[3:] == pytest.approx([-0.6, -0.2, 0.6], abs=1e-9)
+    for ch, value in enumerate(expected):
+        assert torch.allclose(pixels[:, ch], torch.tensor(value, dtype=torch.float32),
+                              atol=1e-6), ch
+
+
+def test_resize_crop_and_letterbox_shapes() -> None:
+    images = _images(1, size=50)
+    images = np.concatenate([images, images], axis=2)  # 50 x 100
+    for strategy in ("resize-crop", "letterbox"):
+        out = openvla_image_transform({"image_resize_strategy": strategy,
+                                       "input_sizes": [[3, 32, 32]]}, dtype=torch.bfloat16)(images)
+        assert out.shape == (1, 3, 32, 32) and out.dtype == torch.bfloat16
+
+
+def test_missing_auto_map_is_reported(tiny: dict, tmp_path: Path) -> None:
+    folder = tmp_path / "no-auto-map"
+    shutil.copytree(tiny["folder"], folder)
+    cfg = json.loads((folder / "config.json").read_text())
+    cfg.pop("auto_map")
+    (folder / "config.json").write_text(json.dumps(cfg))
+    with pytest.raises(VLAError):
+        load_openvla(str(folder))
