@@ -416,7 +416,9 @@ def load_openvla(checkpoint: str, *, unnorm_key: str | None = None, device: str 
         kwargs["dtype" if transformers_major() >= 5 else "torch_dtype"] = torch_dtype
     try:
         model = cls.from_pretrained(checkpoint, **kwargs)
-        tokenizer = AutoTokenizer.from_pretrained(checkpoint)
+        # trust_remote_code here too: AutoTokenizer reads config.json's auto_map and would
+        # otherwise prompt on stdin.
+        tokenizer = AutoTokenizer.from_pretrained(checkpoint, trust_remote_code=trust_remote_code)
     except Exception as err:  # noqa: BLE001
         raise VLAError(f"cannot load {checkpoint}: {_one_line(err)}") from err
     if adapter is not None:

@@ -27,6 +27,7 @@ from grounder.vla.openvla import (
     layer_output_tensor,
     load_openvla,
     openvla_image_transform,
+    patch_remote_class,
 )
 from grounder.vla.token_backend import OpenVLAFormatVLA, resize_normalize
 
@@ -54,6 +55,19 @@ class OpenVLAStyleMiniVLA(MiniVLAForActionPrediction):
 '''
 
 
+def _tiny_model() -> tuple:
+    """build_tiny_minivla with peaky action logits.
+
+    A random init gives near-uniform action distributions whose argmax is always the last
+    bin centre (it merges two tokens' mass), so greedy actions would ignore the weights;
+    scaling ``lm_head`` makes greedy decoding sensitive to them (e.g. to an adapter).
+    """
+    model, tokenizer = build_tiny_minivla(seed=0)
+    with torch.no_grad():
+        model.language_model.lm_head.weight.mul_(100.0)
+    return model, tokenizer
+
+
 def _images(n: int, seed: int = 0, size: int = SIZE) -> np.ndarray:
     return np.random.default_rng(seed).integers(0, 256, (n, size, size, 3), dtype=np.uint8)
 
@@ -61,7 +75,7 @@ def _images(n: int, seed: int = 0, size: int = SIZE) -> np.ndarray:
 @pytest.fixture(scope="module")
 def tiny(tmp_path_factory: pytest.TempPathFactory) -> dict:
     """The in-memory tiny MiniVLA, its tokenizer, and its remote-code checkpoint folder."""
-    model, tokenizer = build_tiny_minivla(seed=0)
+    model, tokenizer = _tiny_model()
     folder = tmp_path_factory.mktemp("ckpt") / "tiny-openvla"
     folder.mkdir()
     source = Path(minivla_modeling.__file__).read_text()
@@ -98,6 +112,8 @@ def test_remote_code_checkpoint_matches_in_process_backend(tiny: dict,
     images = _images(2)
     assert type(loaded.model).__name__ == "OpenVLAStyleMiniVLA"
     assert hasattr(loaded.model, "generate")  # GenerationMixin added for remote code
+    assert getattr(type(loaded.model).tie_weights, "_grounder_compat", False)  # wrapped
+    assert patch_remote_class(type(loaded.model)) is type(loaded.model)  # idempotent
     assert loaded.append_token_id is None  # not Llama-2's tokenizer
     assert loaded.unnorm_key == "vlg_suite"
     np.testing.assert_array_equal(loaded.act(images, COMMANDS), ref.act(images, COMMANDS))
@@ -114,6 +130,10 @@ def test_errors_are_one_line_vla_errors(tiny: dict, tmp_path: Path) -> None:
     with pytest.raises(VLAError, match="no OpenVLA checkpoint") as info:
         load_openvla(str(tmp_path / "missing"))
     assert "\n" not in str(info.value)
+    # Without eager attention, transformers 5 reads _supports_sdpa before language_model exists.
+    with pytest.raises(VLAError, match="_supports_sdpa") as info:
+        load_openvla(str(tiny["folder"]), attn_implementation="sdpa")
+    assert "\n" not in str(info.value)
     with pytest.raises(VLAError, match="no PEFT adapter"):
         load_openvla(str(tiny["folder"]), adapter=str(tmp_path / "no-adapter"))
 
@@ -122,7 +142,7 @@ def test_lora_adapter_changes_actions_and_keeps_layer_names(tiny: dict, tmp_path
                                                             loaded: OpenVLAFormatVLA) -> None:
     from peft import LoraConfig, get_peft_model
 
-    base, _ = build_tiny_minivla(seed=0)  # same weights as the checkpoint
+    base, _ = _tiny_model()  # same weights as the checkpoint
     # q_proj/v_proj of the language model only (SigLIP's attention has them too).
     lora = LoraConfig(r=4, lora_alpha=8, target_modules=r".*language_model.*\.(q_proj|v_proj)")
     peft_model = get_peft_model(base, lora)
