@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
+from serving import served
 
 from grounder.vla.base import (
     ContinuousVLA,
@@ -16,12 +17,21 @@ from grounder.vla.base import (
     make_vla,
 )
 
-OFFLINE = {"minivla": dict(tiny=True), "pi0": dict(tiny=True)}
+# Every registered backend, built offline. ``openvla`` is covered by test_openvla.py, which
+# proves a remote-code OpenVLA-layout checkpoint equals the MiniVLA backend output for
+# output; ``remote`` serves a tiny MiniVLA from a real server subprocess.
+OFFLINE = {"minivla": dict(tiny=True), "pi0": dict(tiny=True), "remote": None}
 
 
 @pytest.fixture(scope="module", params=sorted(OFFLINE))
 def vla(request):
-    return make_vla(request.param, **OFFLINE[request.param])
+    if request.param == "remote":
+        with served("minivla", "--arg", "tiny=true") as server:
+            client = make_vla("remote", host="127.0.0.1", port=server.port, timeout=60.0)
+            yield client
+            client.close()
+        return
+    yield make_vla(request.param, **OFFLINE[request.param])
 
 
 def _batch(n=3, seed=0):
