@@ -20,6 +20,8 @@ from __future__ import annotations
 from collections.abc import Callable, Sequence
 from typing import Any
 
+import inspect
+
 import numpy as np
 import torch
 
@@ -82,7 +84,7 @@ class OpenVLAFormatVLA(TokenActionVLA, WhiteBoxVLA):
                  n_bins: int = 256, append_token_id: int | None = None,
                  device: str = "cpu", name: str = "openvla",
                  checkpoint: str | None = None, expected_image_hw: tuple | None = None,
-                 max_batch: int = 64) -> None:
+                 max_batch: int = 64, use_cache: bool = True) -> None:
         self.model = model.to(device).eval()
         self.tokenizer = tokenizer
         self.image_transform = image_transform
@@ -105,6 +107,10 @@ class OpenVLAFormatVLA(TokenActionVLA, WhiteBoxVLA):
         self._centre_ids = torch.as_tensor(self.actions.centre_token_ids(), device=device)
         probe = self._core.vision_backbone
         self.num_patches = getattr(probe, "num_patches", None)
+        # transformers 5 renamed the cache keyword (``cache``); 4.40 has ``past_key_values``.
+        params = inspect.signature(self._core.language_model.forward).parameters
+        self._cache_kwarg = "cache" if "cache" in params else "past_key_values"
+        self.use_cache = use_cache
 
     # ---- protocol ------------------------------------------------------------------------
     def describe(self) -> dict[str, Any]:
@@ -209,8 +215,53 @@ class OpenVLAFormatVLA(TokenActionVLA, WhiteBoxVLA):
         centre[..., -1] += probs[..., 0]
         return centre
 
+    def _sample(self, logits: torch.Tensor, temperature: float,
+                gen: torch.Generator | None) -> np.ndarray:
+        probs = self._centre_probs(logits, temperature if temperature > 0 else 1.0)
+        k = torch.multinomial(probs, 1, generator=gen)[:, 0] if temperature > 0 else probs.argmax(-1)
+        return self.actions.bin_to_token(k.cpu().numpy())
+
     def _decode_tokens(self, images: np.ndarray, commands: list[str], temperature: float,
                        gen: torch.Generator | None) -> np.ndarray:
+        """Greedy / sampled action tokens: the image and prompt are encoded once, then the
+        7 tokens are decoded with the language model's KV cache (rows right-padded, each
+        row continuing at its own position)."""
+        if not self.use_cache:
+            return self._decode_tokens_recompute(images, commands, temperature, gen)
+        core = self._core
+        lm = core.language_model
+        pixel_values = self.image_transform(images).to(self.device)
+        rows, _ = self.prompt_ids(commands)
+        lengths = torch.tensor([len(r) for r in rows], device=self.device)
+        ids, mask = self._pad(rows)
+        with torch.no_grad():
+            projected = core.projector(core.vision_backbone(pixel_values))
+            n_patches = projected.shape[1]
+            embeds = lm.get_input_embeddings()(ids)
+            mm = torch.cat([embeds[:, :1], projected.to(embeds.dtype), embeds[:, 1:]], dim=1)
+            ones = mask.new_ones((len(rows), n_patches))
+            mm_mask = torch.cat([mask[:, :1], ones, mask[:, 1:]], dim=1)
+            out = lm(inputs_embeds=mm, attention_mask=mm_mask, use_cache=True)
+            last = lengths - 1 + n_patches
+            logits = out.logits[torch.arange(len(rows)), last]
+            cache = getattr(out, "cache", None) or getattr(out, "past_key_values", None)
+            chosen = np.zeros((len(rows), ACTION_DIM), dtype=np.int64)
+            for d in range(ACTION_DIM):
+                chosen[:, d] = self._sample(logits, temperature, gen)
+                if d == ACTION_DIM - 1:
+                    break
+                tok = torch.as_tensor(chosen[:, d: d + 1], device=self.device)
+                mm_mask = torch.cat([mm_mask, mm_mask.new_ones((len(rows), 1))], dim=1)
+                pos = (last + 1 + d)[:, None]
+                out = lm(input_ids=tok, attention_mask=mm_mask, position_ids=pos,
+                         use_cache=True, **{self._cache_kwarg: cache})
+                cache = getattr(out, "cache", None) or getattr(out, "past_key_values", None)
+                logits = out.logits[:, -1]
+        return chosen
+
+    def _decode_tokens_recompute(self, images: np.ndarray, commands: list[str],
+                                 temperature: float, gen: torch.Generator | None) -> np.ndarray:
+        """Reference decoding: one full teacher-forced forward per action token."""
         pixel_values = self.image_transform(images).to(self.device)
         rows, _ = self.prompt_ids(commands)
         lengths = [len(r) for r in rows]
@@ -219,12 +270,7 @@ class OpenVLAFormatVLA(TokenActionVLA, WhiteBoxVLA):
             seqs = [r + chosen[i, :d].tolist() for i, r in enumerate(rows)]
             out, n_patches = self._forward(pixel_values, seqs)
             step_logits = self._logits_at(out.logits, n_patches, [n + d for n in lengths], 1)
-            probs = self._centre_probs(step_logits[:, 0], temperature if temperature > 0 else 1.0)
-            if temperature > 0:
-                k = torch.multinomial(probs, 1, generator=gen)[:, 0]
-            else:
-                k = probs.argmax(-1)
-            chosen[:, d] = self.actions.bin_to_token(k.cpu().numpy())
+            chosen[:, d] = self._sample(step_logits[:, 0], temperature, gen)
         return chosen
 
     def _teacher_forced_logits(self, images: np.ndarray, commands: list[str],

@@ -127,3 +127,17 @@ def test_different_commands_change_token_distributions():
                                                            "put carrot on wifi sign"],
                                  prefix_tokens=prefix.repeat(2, 0))
     assert np.abs(p[0] - p[1]).sum() > 1e-4
+
+
+def test_cached_decoding_equals_full_recompute():
+    vla = make_vla("minivla", tiny=True)
+    with torch.no_grad():
+        vla.model.language_model.lm_head.weight.mul_(50.0)  # peaky, weight-sensitive argmax
+    images, commands = _batch()
+    cached = vla._decode_tokens(images, commands, 0.0, None)
+    full = vla._decode_tokens_recompute(images, commands, 0.0, None)
+    np.testing.assert_array_equal(cached, full)
+    assert len(np.unique(cached)) > 1
+    a = vla._decode_tokens(images, commands, 1.0, torch.Generator().manual_seed(0))
+    b = vla._decode_tokens_recompute(images, commands, 1.0, torch.Generator().manual_seed(0))
+    np.testing.assert_array_equal(a, b)
