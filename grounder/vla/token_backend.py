@@ -17,10 +17,9 @@ extreme bin; on a well-trained model the two agree).
 
 from __future__ import annotations
 
+import inspect
 from collections.abc import Callable, Sequence
 from typing import Any
-
-import inspect
 
 import numpy as np
 import torch
