@@ -1,0 +1,383 @@
+"""Forward hooks on a white-box VLA's stable layer names, reduced to chosen positions.
+
+One forward per batch captures every requested layer; each hook keeps only
+
+- ``last_prompt``: the hidden state at the last prompt position (the one whose logits
+  predict the first action token),
+- ``instruction``: the mean over the command's own tokens,
+- ``patches``: the mean over the visual patch tokens,
+
+so memory per example is O(layers x d), never O(layers x sequence x d)::
+
+    from probing.hooks import LayerCapture
+    with LayerCapture(vla, ["projector", "llm.layer.3"]) as cap:
+        feats = cap.capture(images, commands)      # {(layer, position): (B, d) float32}
+
+``vision`` and ``projector`` see only the image (their outputs are patch sequences), so
+they are reduced to the patch mean whatever position is asked for; they are the
+image-feature baseline. :class:`FeatureWriter` streams features to ``.npz`` shards plus a
+metadata CSV; :func:`load_features` reads them back. :func:`random_init_like` builds the
+same architecture with random weights (the random-init-model baseline).
+"""
+
+from __future__ import annotations
+
+import copy
+import re
+from collections.abc import Iterable, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from grounder.vla.base import VLAError, WhiteBoxVLA
+from grounder.vla.openvla import layer_output_tensor
+
+POSITIONS: tuple[str, ...] = ("last_prompt", "instruction", "patches")
+IMAGE_ONLY_LAYERS: tuple[str, ...] = ("vision", "projector")
+Key = tuple[str, str]  # (layer, position)
+
+
+class LayerError(VLAError, ValueError):
+    """A layer or position name that the backend does not have."""
+
+
+class _StopForward(Exception):
+    """Raised by the last hook to fire: the rest of the forward (later layers, the LM
+    head's (B, T, vocab) logits) is not needed for probing."""
+
+
+def layer_sort_key(name: str) -> tuple[int, int, str]:
+    """Forward order of stable names: vision, projector, llm.layer.0.., then the rest."""
+    m = re.fullmatch(r"llm\.layer\.(\d+)", name)
+    if name in IMAGE_ONLY_LAYERS:
+        return (0, IMAGE_ONLY_LAYERS.index(name), name)
+    if m:
+        return (1, int(m.group(1)), name)
+    return (2, 0, name)
+
+
+def default_layers(vla: WhiteBoxVLA) -> list[str]:
+    """``vision``, ``projector`` and every ``llm.layer.{i}`` of the backend, in order.
+
+    Other names (pi0's ``expert.layer.{i}``) are left out: the VLM-prefix forward that
+    :meth:`WhiteBoxVLA.forward_inputs` runs never reaches them.
+    """
+    names = [n for n in vla.layer_modules() if n in IMAGE_ONLY_LAYERS or n.startswith("llm.")]
+    return sorted(names, key=layer_sort_key)
+
+
+def resolve_layers(vla: WhiteBoxVLA, spec: str | Sequence[str] | None) -> list[str]:
+    """Parse ``--layers``: ``all`` (default), or comma-separated stable names; ``llm``
+    expands to every ``llm.layer.{i}``.
+
+    Raises:
+        LayerError: one line naming the unknown layer and the available ones.
+    """
+    available = vla.layer_modules()
+    if spec is None or spec == "all" or spec == ["all"]:
+        return default_layers(vla)
+    items = spec.split(",") if isinstance(spec, str) else list(spec)
+    out: list[str] = []
+    for raw in items:
+        name = raw.strip()
+        if not name:
+            continue
+        names = [n for n in default_layers(vla) if n.startswith("llm.")] if name == "llm" \
+            else [name]
+        for n in names:
+            if n not in available:
+                raise LayerError(f"unknown layer {n!r}; available: {_summarise(available)}")
+            if n not in out:
+                out.append(n)
+    if not out:
+        raise LayerError(f"no layer given; available: {_summarise(available)}")
+    return sorted(out, key=layer_sort_key)
+
+
+def _summarise(names: Iterable[str]) -> str:
+    """``vision, projector, llm.layer.0..31`` instead of 34 names."""
+    names = sorted(names, key=layer_sort_key)
+    groups: dict[str, list[int]] = {}
+    plain: list[str] = []
+    for n in names:
+        m = re.fullmatch(r"(.+\.layer)\.(\d+)", n)
+        if m:
+            groups.setdefault(m.group(1), []).append(int(m.group(2)))
+        else:
+            plain.append(n)
+    plain += [f"{g}.{min(ix)}..{max(ix)}" for g, ix in groups.items()]
+    return ", ".join(plain)
+
+
+def resolve_positions(spec: str | Sequence[str] | None) -> list[str]:
+    """Parse ``--position``: one of :data:`POSITIONS`, a comma list, or ``all``."""
+    if spec is None or spec == "all":
+        return list(POSITIONS)
+    items = [s.strip() for s in (spec.split(",") if isinstance(spec, str) else spec)]
+    bad = [s for s in items if s not in POSITIONS]
+    if bad or not items:
+        raise LayerError(f"unknown position {bad[0] if bad else ''!r}; choose from "
+                         f"{', '.join(POSITIONS)} or all")
+    return list(dict.fromkeys(items))
+
+
+def _reduce(h: torch.Tensor, positions: dict[str, torch.Tensor], wanted: Sequence[str],
+            image_only: bool) -> dict[str, torch.Tensor]:
+    """Reduce a (B, T, d) layer output to {position: (B, d) float32 on CPU}."""
+    h = h.detach()
+    if h.ndim == 2:  # a pooled (B, d) output: nothing to choose
+        return {p: h.float().cpu() for p in wanted}
+    if image_only:
+        # vision / projector outputs hold only the patches: every position is the patch mean
+        mean = h.float().mean(dim=1).cpu()
+        return {p: mean for p in wanted}
+    out: dict[str, torch.Tensor] = {}
+    dev = h.device
+    for p in wanted:
+        if p == "last_prompt":
+            idx = positions["last_prompt"].to(dev).long()
+            out[p] = h[torch.arange(h.shape[0], device=dev), idx].float().cpu()
+        else:
+            mask = positions[p].to(dev)
+            if mask.shape[1] != h.shape[1]:
+                raise VLAError(f"{p} mask covers {mask.shape[1]} positions but the layer "
+                               f"output has {h.shape[1]}")
+            m = mask.to(h.dtype)[..., None]
+            # an empty span (e.g. an empty command) gives zeros, not NaN
+            out[p] = ((h * m).sum(1) / m.sum(1).clamp_min(1)).float().cpu()
+    return out
+
+
+def _lean_forward(vla: WhiteBoxVLA, inputs: dict[str, Any]) -> None:
+    """Run the forward the hooks listen to, without whole-sequence hidden states.
+
+    ``OpenVLAFormatVLA.forward_inputs`` asks for ``output_hidden_states`` (a layers x
+    sequence x d tuple): for probing the hooks already keep what is needed, so call the
+    OpenVLA-format model's own forward without it. Other backends use their
+    ``forward_inputs``.
+    """
+    from grounder.vla.token_backend import OpenVLAFormatVLA
+
+    if isinstance(vla, OpenVLAFormatVLA):
+        with torch.no_grad():
+            vla.model(input_ids=inputs["input_ids"], attention_mask=inputs["attention_mask"],
+                      pixel_values=inputs["pixel_values"])
+    else:
+        vla.forward_inputs(inputs)
+
+
+class LayerCapture:
+    """A context manager that hooks named layers and returns their reduced outputs.
+
+    Args:
+        vla: a :class:`WhiteBoxVLA` backend (MiniVLA, OpenVLA, pi0).
+        layers: stable layer names (default: :func:`default_layers`).
+        positions: reductions to keep, from :data:`POSITIONS`.
+        stop_early: stop the forward once every hooked layer has fired.
+    """
+
+    def __init__(self, vla: WhiteBoxVLA, layers: Sequence[str] | None = None,
+                 positions: Sequence[str] = POSITIONS, stop_early: bool = True) -> None:
+        if not isinstance(vla, WhiteBoxVLA):
+            raise VLAError(f"backend {getattr(vla, 'name', type(vla).__name__)!r} is not "
+                           "white-box (no layer_modules); probing needs its hidden states")
+        self.vla = vla
+        self.layers = resolve_layers(vla, list(layers) if layers is not None else None)
+        self.positions = resolve_positions(list(positions))
+        self.stop_early = stop_early
+        self._handles: list[Any] = []
+        self._positions_now: dict[str, torch.Tensor] | None = None
+        self._captured: dict[str, dict[str, torch.Tensor]] = {}
+
+    def _hook(self, name: str):
+        image_only = name in IMAGE_ONLY_LAYERS
+
+        def hook(module: Any, args: Any, output: Any) -> None:
+            if self._positions_now is None:  # a forward outside capture(): ignore it
+                return
+            if name in self._captured:  # modules reused within one forward: keep the first
+                return
+            h = layer_output_tensor(output)
+            self._captured[name] = _reduce(h, self._positions_now, self.positions, image_only)
+            if self.stop_early and len(self._captured) == len(self.layers):
+                raise _StopForward
+
+        return hook
+
+    def __enter__(self) -> LayerCapture:
+        mods = self.vla.layer_modules()
+        for name in self.layers:
+            self._handles.append(mods[name].register_forward_hook(self._hook(name)))
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        for h in self._handles:
+            h.remove()
+        self._handles.clear()
+
+    def capture(self, images: np.ndarray, commands: Sequence[str]) -> dict[Key, np.ndarray]:
+        """One forward over the batch; returns ``{(layer, position): float32 (B, d)}``.
+
+        Raises:
+            VLAError: a hooked layer did not run in the forward.
+        """
+        if not self._handles:
+            raise VLAError("LayerCapture.capture() must run inside `with LayerCapture(...)`")
+        # prepare_inputs may itself run the vision tower (to count patches): hooks stay
+        # silent until the positions of this batch are set.
+        inputs = self.vla.prepare_inputs(images, commands)
+        self._captured = {}
+        self._positions_now = inputs["positions"]
+        try:
+            _lean_forward(self.vla, inputs)
+        except _StopForward:
+            pass
+        finally:
+            self._positions_now = None
+        missing = [n for n in self.layers if n not in self._captured]
+        if missing:
+            raise VLAError(f"layers {', '.join(missing)} did not run in the forward")
+        return {(n, p): self._captured[n][p].numpy() for n in self.layers
+                for p in self.positions}
+
+
+def feature_key(layer: str, position: str) -> str:
+    """The ``.npz`` array name of one (layer, position)."""
+    return f"{layer}|{position}"
+
+
+class FeatureWriter:
+    """Streams captured features to ``.npz`` shards and their metadata to a CSV.
+
+    Features are buffered for at most ``shard_size`` examples, then written as
+    ``shard_{k:05d}.npz`` (one array per ``layer|position``); ``meta.csv`` gets one row
+    per example with its shard and row. Use as a context manager (flushes on exit).
+    """
+
+    def __init__(self, folder: str | Path, shard_size: int = 256) -> None:
+        self.folder = Path(folder)
+        self.shard_size = int(shard_size)
+        self._feats: dict[str, list[np.ndarray]] = {}
+        self._meta: list[dict[str, Any]] = []
+        self._n_buffered = 0
+        self._shard = 0
+        self._meta_written = False
+
+    def __enter__(self) -> FeatureWriter:
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.flush()
+
+    def add(self, feats: dict[Key, np.ndarray], meta: Sequence[dict[str, Any]]) -> None:
+        """Append one batch: ``feats`` from :meth:`LayerCapture.capture`, one meta row each."""
+        n = len(meta)
+        for (layer, pos), arr in feats.items():
+            if len(arr) != n:
+                raise ValueError(f"{layer}|{pos}: {len(arr)} rows for {n} metadata rows")
+            self._feats.setdefault(feature_key(layer, pos), []).append(arr)
+        for i, row in enumerate(meta):
+            self._meta.append({**row, "shard": self._shard, "row": self._n_buffered + i})
+        self._n_buffered += n
+        if self._n_buffered >= self.shard_size:
+            self.flush()
+
+    def flush(self) -> None:
+        """Write the buffered shard (if any) and its metadata rows."""
+        if not self._n_buffered:
+            return
+        import pandas as pd
+
+        self.folder.mkdir(parents=True, exist_ok=True)
+        np.savez(self.folder / f"shard_{self._shard:05d}.npz",
+                 **{k: np.concatenate(v) for k, v in self._feats.items()})
+        pd.DataFrame(self._meta).to_csv(self.folder / "meta.csv", mode="a", index=False,
+                                        header=not self._meta_written)
+        self._meta_written = True
+        self._feats, self._meta, self._n_buffered = {}, [], 0
+        self._shard += 1
+
+
+def load_features(folder: str | Path) -> tuple[Any, dict[str, np.ndarray]]:
+    """Read a :class:`FeatureWriter` folder: ``(meta DataFrame, {"layer|position": (N, d)})``
+    with rows in the order they were written."""
+    import pandas as pd
+
+    folder = Path(folder)
+    meta = pd.read_csv(folder / "meta.csv")
+    parts: dict[str, list[np.ndarray]] = {}
+    for shard in sorted(meta["shard"].unique()):
+        with np.load(folder / f"shard_{int(shard):05d}.npz") as z:
+            for k in z.files:
+                parts.setdefault(k, []).append(z[k])
+    return meta, {k: np.concatenate(v) for k, v in parts.items()}
+
+
+def extract_features(vla: WhiteBoxVLA, images: np.ndarray, commands: Sequence[str], *,
+                     layers: Sequence[str] | None = None,
+                     positions: Sequence[str] = POSITIONS, batch_size: int = 16,
+                     writer: FeatureWriter | None = None,
+                     meta: Sequence[dict[str, Any]] | None = None,
+                     progress: Any = None) -> dict[Key, np.ndarray]:
+    """Features of every (layer, position) for each (image, command) row.
+
+    One forward per batch of ``batch_size`` rows; with a ``writer`` each batch is also
+    streamed to disk with its ``meta`` rows. ``progress`` is a tqdm bar (updated per row).
+
+    Returns:
+        ``{(layer, position): float32 (N, d)}``.
+    """
+    commands = list(commands)
+    if len(commands) != len(images):
+        raise VLAError(f"{len(images)} images but {len(commands)} commands")
+    chunks: dict[Key, list[np.ndarray]] = {}
+    with LayerCapture(vla, layers, positions) as cap:
+        for i in range(0, len(commands), batch_size):
+            feats = cap.capture(images[i:i + batch_size], commands[i:i + batch_size])
+            for k, v in feats.items():
+                chunks.setdefault(k, []).append(v)
+            if writer is not None:
+                rows = list(meta[i:i + batch_size]) if meta is not None else [
+                    {"index": j} for j in range(i, min(i + batch_size, len(commands)))]
+                writer.add(feats, rows)
+            if progress is not None:
+                progress.update(len(feats[next(iter(feats))]))
+    return {k: np.concatenate(v) for k, v in chunks.items()}
+
+
+def random_init_like(vla: WhiteBoxVLA, seed: int = 7919) -> WhiteBoxVLA:
+    """The same backend and architecture (the probed model's own config) with random weights.
+
+    The random-init-model baseline: what a linear probe decodes from an untrained network
+    of the same shape (Hewitt & Liang; Voita & Titov) is not knowledge of the model.
+    Supported: OpenVLA-format backends (MiniVLA, OpenVLA) and pi0.
+
+    Raises:
+        VLAError: for other backends.
+    """
+    from grounder.vla.token_backend import OpenVLAFormatVLA
+
+    torch.manual_seed(seed)
+    if isinstance(vla, OpenVLAFormatVLA):
+        core = vla._core  # under PEFT, the wrapped OpenVLA-layout module
+        model = type(core)(core.config)
+        dtype = next(core.parameters()).dtype
+        clone = copy.copy(vla)  # shallow: tokenizer, transform and norm stats are shared
+        clone.model = model.to(vla.device, dtype).eval()
+        clone._core = clone.model
+        clone.checkpoint = f"random-init({vla.checkpoint})"
+        return clone
+    try:
+        from grounder.vla.pi0 import PI0VLA
+    except ImportError:  # pragma: no cover — pi0 needs transformers >= 5
+        PI0VLA = None  # noqa: N806
+    if PI0VLA is not None and isinstance(vla, PI0VLA):
+        p = next(vla.model.parameters())
+        model = type(vla.model)(vla.model.config).to(p.device, p.dtype)
+        return PI0VLA(model, vla.tokenizer, action_dim=vla.action_dim,
+                      max_prompt_tokens=vla.max_prompt_tokens,
+                      checkpoint=f"random-init({vla.checkpoint})")
+    raise VLAError(f"no random-init baseline for backend {vla.name!r} "
+                   "(supported: OpenVLA-format, pi0)")
