@@ -19,11 +19,12 @@ same command, fresh sampling" divergence of two exact distributions is exactly z
 floor this module uses instead is the *expected sampling-noise floor at N*: the divergence
 between two independent N-sample empirical distributions of the same command, simulated
 from its exact distribution (multinomial draws, no model calls; :func:`token_floor`). It is
-the resolution of an N-sample (N-rollout) experiment: two commands whose exact divergence
-lies below it cannot be told apart with N samples each. The p-value of an exact divergence
-(:func:`token_divergence_test`) is its rank in the null distribution of the pair's pooled
-self-divergences (a parametric permutation test); commands are *aliased* when the exact
-divergence does not exceed the null's ``1 - alpha`` quantile. KL on empirical histograms is
+the resolution of an N-sample (N-rollout) experiment. :func:`token_divergence_test`
+simulates that experiment for a pair, again from the exact distributions: the plug-in
+divergence between an N-sample batch of each command, ranked in the null of the pair's
+pooled self-divergences (a parametric permutation test). Commands are *aliased* when a
+typical N-sample experiment would not tell them apart (its p-value exceeds ``alpha``; the
+``power`` column says how often it would). KL on empirical histograms is
 infinite wherever a bin is empty, so KL floors are computed on distributions mixed with a
 small uniform mass (``smoothing``); decisions default to the bounded JS.
 
@@ -164,15 +165,20 @@ def token_floor(p: np.ndarray, n: int, *, metric: str = "js", centers: np.ndarra
 
 @dataclass
 class DivergenceTest:
-    """An exact divergence with its sampling-noise floor and p-value.
+    """An exact divergence with its sampling-noise floor, power and p-value at ``n``.
 
     Attributes:
         metric: the metric (summed over action dimensions).
-        value: the exact divergence.
+        value: the exact divergence ``sum_d metric(p_d, q_d)``.
         floor_mean / floor_q: mean and ``1 - alpha`` quantile of the pair's pooled
-            self-divergence null at ``n`` samples.
-        p_value: ``(1 + #null >= value) / (1 + #null)``.
-        aliased: ``value <= floor_q`` (indistinguishable at ``n`` samples per command).
+            self-divergence null (same command, two fresh ``n``-sample batches).
+        sampled_mean: mean plug-in divergence between an ``n``-sample batch of each command
+            (what an ``n``-sample experiment would measure: ``value`` plus sampling bias).
+        power: share of those between-command draws above ``floor_q``: the probability that
+            an ``n``-sample experiment tells the two commands apart at level ``alpha``.
+        p_value: ``(1 + #null >= median between-command draw) / (1 + #null)``: the p-value a
+            typical ``n``-sample experiment would report.
+        aliased: ``p_value > alpha`` (equivalently ``power < 0.5``): within the floor.
         n: samples per command the floor assumes.
     """
 
@@ -180,6 +186,8 @@ class DivergenceTest:
     value: float
     floor_mean: float
     floor_q: float
+    sampled_mean: float
+    power: float
     p_value: float
     aliased: bool
     n: int
@@ -197,12 +205,15 @@ def token_divergence_test(p: np.ndarray, q: np.ndarray, *, n: int = 64, metric: 
     """Exact ``sum_d metric(p_d, q_d)`` for two (D, n_bins) shared-prefix distributions,
     tested against the pooled self-divergence floors of ``p`` and ``q`` at ``n`` samples.
 
-    ``null`` may pass precomputed null samples (e.g. the concatenated :func:`token_floor`
-    of both commands) to avoid resimulating them for every pair.
+    The exact value itself has no noise, and the plug-in divergence of ``n``-sample
+    histograms is biased upwards, so the exact value is not compared with the null directly:
+    the between-command plug-in divergence at ``n`` is simulated too (``repeats`` draws) and
+    ranked in the null. ``null`` may pass precomputed null samples (e.g. the concatenated
+    :func:`token_floor` of both commands) to avoid resimulating them for every pair.
     """
     p, q = _check_pq(p, q)
+    rng = np.random.default_rng(rng)
     if null is None:
-        rng = np.random.default_rng(rng)
         null = np.concatenate([
             token_floor(p, n, metric=metric, centers=centers, repeats=repeats,
                         smoothing=smoothing, rng=rng),
@@ -210,10 +221,14 @@ def token_divergence_test(p: np.ndarray, q: np.ndarray, *, n: int = 64, metric: 
                         smoothing=smoothing, rng=rng)])
     # KL is smoothed exactly as its floor is, so value and null are on the same scale.
     value = float(_summed(metric, p, q, centers, smoothing))
+    alt = _summed(metric, _empirical(rng, p, n, repeats), _empirical(rng, q, n, repeats),
+                  centers, smoothing)
     q_hi = float(np.quantile(null, 1.0 - alpha))
-    p_value = float((1 + np.sum(null >= value)) / (1 + null.size))
+    p_value = float((1 + np.sum(null >= np.median(alt))) / (1 + null.size))
     return DivergenceTest(metric=metric, value=value, floor_mean=float(null.mean()),
-                          floor_q=q_hi, p_value=p_value, aliased=bool(value <= q_hi), n=n)
+                          floor_q=q_hi, sampled_mean=float(alt.mean()),
+                          power=float(np.mean(alt > q_hi)), p_value=p_value,
+                          aliased=bool(p_value > alpha), n=n)
 
 
 def bootstrap_ci(values: np.ndarray, *, level: float = 0.95, repeats: int = 2000,

@@ -292,8 +292,8 @@ def _sample_table(vla: ContinuousVLA, obs: Observations, cmds: list[Command],
 
 def pair_summary(table: pd.DataFrame, *, level: float = 0.95, seed: int = 0) -> pd.DataFrame:
     """One row per ordered pair: decision metric averaged over frames with a bootstrap
-    interval over frames, the averaged floor, and ``aliased``: the mean divergence does not
-    exceed the mean ``1 - alpha`` floor (indistinguishable on average along the trajectory).
+    interval over frames, the averaged floor and power, and ``aliased``: the pair is aliased
+    at more than half of the frames (indistinguishable along most of the trajectory).
     """
     metric = str(table["metric"].iloc[0])
     keys = [c for c in table.columns if c[:-1] in ("", "cmd_", "family_", "kind_", "refers_")
@@ -305,10 +305,13 @@ def pair_summary(table: pd.DataFrame, *, level: float = 0.95, seed: int = 0) -> 
         rows.append({**{k: first[k] for k in keys}, "metric": metric,
                      "value": float(g[metric].mean()), "ci_lo": lo, "ci_hi": hi,
                      "floor": float(g["floor_mean"].mean()), "floor_q": float(g["floor_q"].mean()),
+                     "power": float(g["power"].mean()) if "power" in g else float("nan"),
                      "p_value_min": float(g["p_value"].min()),
                      "frames_aliased": float(g["aliased"].mean()),
-                     "aliased": bool(g[metric].mean() <= g["floor_q"].mean()),
-                     "frames": len(g)})
+                     # Averaged over the trajectory: a pair is aliased when most frames
+                     # cannot tell the two commands apart.
+                     "aliased": bool(g["aliased"].mean() > 0.5),
+                     "frames": len(g), "n": int(first["n"])})
         del key
     return pd.DataFrame(rows)
 

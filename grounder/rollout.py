@@ -59,10 +59,10 @@ def run_episode(env: Any, vla: Any, spec: EpisodeSpec, command: str, *,
     ``env`` is a suite env (:func:`grounder.envs.make_env`) of ``spec.task``; action
     chunks (pi0) are executed open-loop chunk by chunk.
     """
-    from grounder.envs.scene import CAMERA_NAME
+    from grounder.envs.scene import CAMERA_NAME, episode_limit
 
     obs, info = env.reset(options={"spec": spec})
-    limit = max_steps or env.spec.max_episode_steps
+    limit = max_steps or episode_limit(env, spec.start)
     frames = []
     steps = 0
     call = 0

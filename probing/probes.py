@@ -40,10 +40,12 @@ VOITA_FRACTIONS: tuple[float, ...] = (0.001, 0.002, 0.004, 0.008, 0.016, 0.032, 
 @contextlib.contextmanager
 def _quiet() -> Iterator[None]:
     """Silence the warnings small probing sets trigger by design (classes rarer than the
-    folds, lbfgs stopping at ``max_iter`` on separable data)."""
+    folds, lbfgs stopping at ``max_iter`` on separable data), and use one BLAS thread:
+    probes are tiny matrices, where a multi-threaded BLAS is ~20x slower on a busy CPU."""
     from sklearn.exceptions import ConvergenceWarning
+    from threadpoolctl import threadpool_limits
 
-    with warnings.catch_warnings():
+    with warnings.catch_warnings(), threadpool_limits(1):
         warnings.filterwarnings("ignore", category=UserWarning, module="sklearn")
         warnings.filterwarnings("ignore", category=ConvergenceWarning)
         yield

@@ -1,28 +1,35 @@
-"""``python -m probing.run --task public_info``: the toolkit's main job.
+"""``python -m probing.run --task public_info``: linear probes on the frozen VLA's hidden states,
+default instruction vs rewritten command (the paper's RQ4 table).
 
-Linear probes on the frozen VLA's hidden states need the VLA backends (issue 3), which
-have not landed yet. Until they do, this entry point runs the best end-to-end thing that
-exists on the same episodes the probes will use: it decodes ``--episodes`` episodes of
-``--task``, renders their first frames, runs the scripted expert on each and writes
+For ``--episodes`` episodes of ``--task`` (VL-Think tasks from the ``grasped`` start the
+embedded MiniVLA is trained on, RL4VLA tasks from ``pick``) it renders the first frame,
+runs the VLA once per (frame, prompt) with forward hooks on every layer (``vision``,
+``projector``, ``llm.layer.{i}``) and probes the ground-truth ``--label`` from each layer
+with standardised logistic regression, cross-validated by episode. Reported beside each
+accuracy: a 95 % bootstrap interval (over episodes), the Hewitt & Liang control task and
+selectivity, the majority class, the image-feature (projector) baseline, the same
+architecture with random weights, and the MDL online code length (Voita & Titov).
 
-- ``episodes.csv``: per-episode ground truth (the future probe labels: target concept,
-  target position, target colour) and the expert's outcome;
-- ``label_balance.png``: a seaborn figure of the label distribution and expert success;
-- ``frames/``: the first frame of each episode as the VLA sees it.
+Outputs in ``--out``: ``probe_summary.csv`` (the paper-style table at the best layer),
+``probe_layers.csv`` (every layer), ``probe_results.json`` (both, plus the config, the
+model, timings and peak memory), ``probe_layers.png`` (per-layer curves) and
+``features/`` (the captured features as ``.npz`` shards + ``meta.csv``).
 
-The command name and its options stay stable when the probes arrive.
+The default label is the target's position: the task-relevant distinction the VLA must
+recover from the image when the instruction names an abstract symbol.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import sys
-from dataclasses import dataclass
+import time
+from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import Any
 
-from grounder.envs.tasks import SPLITS, TASKS, UnknownTaskError, resolve_tasks
-
-LABELS = ("target", "position", "colour")
+PROG = "python -m probing.run"
 
 
 @dataclass
@@ -31,94 +38,413 @@ class ProbeRunConfig:
 
     task: str = "public_info"
     """Suite task whose episodes are probed."""
-    episodes: int = 24
+    vla: str = "minivla"
+    """VLA backend (a white-box one: minivla, openvla, pi0)."""
+    checkpoint: str | None = None
+    """Backend checkpoint (default: the shipped MiniVLA; ``tiny`` = random-init tiny MiniVLA)."""
+    label: str = "position"
+    """Ground-truth label to probe: target, position or colour."""
+    rewrite_source: str = "oracle"
+    """Where the rewritten command comes from: oracle, prior (issue 4) or grounder (issue 5)."""
+    layers: str = "all"
+    """Comma-separated stable layer names, ``llm`` for every LLM layer, or ``all``."""
+    position: str = "last_prompt"
+    """Reduction probed: last_prompt, instruction, patches (comma list) or all."""
+    episodes: int = 120
     """Number of episodes (seeds ``seed .. seed+episodes-1``)."""
     seed: int = 0
-    """First episode seed."""
+    """First episode seed (also seeds folds, control task and bootstrap)."""
     split: str = "test"
     """Episode split."""
-    label: str = "target"
-    """Ground-truth label to report: target, position or colour."""
+    start: str | None = None
+    """Episode start (default: grasped for VL-Think tasks, pick for RL4VLA)."""
+    frames: str = "0"
+    """Frame steps per episode: 0 = first frame; e.g. ``0,10,20`` adds expert frames."""
+    folds: int = 5
+    """Outer cross-validation folds (by episode)."""
+    batch_size: int = 16
+    """Rows per forward."""
+    random_init: bool = True
+    """Also probe the same architecture with random weights."""
+    bootstrap: int = 1000
+    """Bootstrap resamples for the intervals."""
+    device: str = "cpu"
+    """Torch device of the VLA."""
+    threads: int = 1
+    """Torch CPU threads."""
     out: str = "outputs/probing"
     """Output folder."""
 
 
+class InputError(ValueError):
+    """Bad input found after argument parsing (one line, exit 2)."""
+
+
 def parse_args(argv: list[str] | None = None) -> ProbeRunConfig:
-    """Parse arguments (exit 2 with one line on bad input)."""
+    """Parse arguments (exit 2 with one line on bad input, before any heavy work)."""
+    from grounder.envs.tasks import SPLITS, STARTS, TASKS, UnknownTaskError, resolve_tasks
+    from grounder.vla.base import available_backends
+    from probing.data import LABELS, REWRITE_SOURCES, ProbeDataError, check_rewrite_source
+    from probing.hooks import LayerError, resolve_positions
+
     d = ProbeRunConfig()
-    p = argparse.ArgumentParser(prog="python -m probing.run", description=__doc__,
+    p = argparse.ArgumentParser(prog=PROG, description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--task", default=d.task, help=f"one of: {', '.join(TASKS)}")
+    p.add_argument("--vla", default=d.vla, help=f"one of: {', '.join(available_backends())}")
+    p.add_argument("--checkpoint", default=d.checkpoint,
+                   help="checkpoint folder or hub id; 'tiny' = random-init tiny MiniVLA")
+    p.add_argument("--label", default=d.label, help=f"one of: {', '.join(LABELS)}")
+    p.add_argument("--rewrite-source", default=d.rewrite_source,
+                   help=f"one of: {', '.join(REWRITE_SOURCES)}")
+    p.add_argument("--layers", default=d.layers, help="e.g. projector,llm.layer.3 | llm | all")
+    p.add_argument("--position", default=d.position,
+                   help="last_prompt, instruction, patches (comma list) or all")
     p.add_argument("--episodes", type=int, default=d.episodes)
     p.add_argument("--seed", type=int, default=d.seed)
     p.add_argument("--split", default=d.split, choices=SPLITS)
-    p.add_argument("--label", default=d.label, choices=LABELS)
+    p.add_argument("--start", default=d.start, choices=STARTS)
+    p.add_argument("--frames", default=d.frames, help="frame steps, e.g. 0 or 0,10,20")
+    p.add_argument("--folds", type=int, default=d.folds)
+    p.add_argument("--batch-size", type=int, default=d.batch_size)
+    p.add_argument("--no-random-init", dest="random_init", action="store_false",
+                   help="skip the random-init-model baseline")
+    p.add_argument("--bootstrap", type=int, default=d.bootstrap)
+    p.add_argument("--device", default=d.device)
+    p.add_argument("--threads", type=int, default=d.threads)
     p.add_argument("--out", default=d.out)
     a = p.parse_args(argv)
     try:
         task = resolve_tasks(a.task)[0]
     except UnknownTaskError as err:
         p.error(str(err))
-    if a.episodes < 1:
-        p.error(f"--episodes must be >= 1, got {a.episodes}")
-    if a.seed < 0:
-        p.error(f"--seed must be >= 0, got {a.seed}")
-    return ProbeRunConfig(task=task, episodes=a.episodes, seed=a.seed, split=a.split,
-                          label=a.label, out=a.out)
+    if a.vla not in available_backends():
+        p.error(f"unknown VLA backend {a.vla!r}; choose one of {', '.join(available_backends())}")
+    if a.label not in LABELS:
+        p.error(f"unknown label {a.label!r}; choose one of {', '.join(LABELS)}")
+    for name, value, low in (("--episodes", a.episodes, 1), ("--seed", a.seed, 0),
+                             ("--folds", a.folds, 2), ("--batch-size", a.batch_size, 1),
+                             ("--bootstrap", a.bootstrap, 1), ("--threads", a.threads, 1)):
+        if value < low:
+            p.error(f"{name} must be >= {low}, got {value}")
+    if a.episodes < a.folds:
+        p.error(f"{a.episodes} episodes is fewer than the {a.folds} cross-validation folds; "
+                "pass more --episodes")
+    try:
+        frames = sorted({int(s) for s in a.frames.split(",") if s.strip()})
+    except ValueError:
+        p.error(f"--frames must be comma-separated step numbers, got {a.frames!r}")
+    if not frames or frames[0] < 0:
+        p.error(f"--frames must be steps >= 0, got {a.frames!r}")
+    try:
+        check_rewrite_source(a.rewrite_source)
+        resolve_positions(a.position)
+    except (ProbeDataError, LayerError) as err:
+        p.error(str(err))
+    if a.checkpoint == "tiny" and a.vla != "minivla":
+        p.error("--checkpoint tiny is only for --vla minivla")
+    return ProbeRunConfig(
+        task=task, vla=a.vla, checkpoint=a.checkpoint, label=a.label,
+        rewrite_source=a.rewrite_source, layers=a.layers, position=a.position,
+        episodes=a.episodes, seed=a.seed, split=a.split, start=a.start,
+        frames=",".join(map(str, frames)), folds=a.folds, batch_size=a.batch_size,
+        random_init=a.random_init, bootstrap=a.bootstrap, device=a.device,
+        threads=a.threads, out=a.out)
+
+
+def load_vla(cfg: ProbeRunConfig) -> Any:
+    """The backend named by ``--vla`` / ``--checkpoint``."""
+    from grounder.vla.base import make_vla
+
+    kwargs: dict[str, Any] = {}
+    if cfg.vla in ("minivla", "openvla", "pi0"):
+        kwargs["device"] = cfg.device
+    if cfg.checkpoint == "tiny":
+        kwargs["tiny"] = True
+    elif cfg.checkpoint is not None:
+        kwargs["checkpoint"] = cfg.checkpoint
+    elif cfg.vla == "openvla":
+        kwargs["checkpoint"] = "openvla/openvla-7b"
+    return make_vla(cfg.vla, **kwargs)
+
+
+def _peak_rss_mb() -> float:
+    """Peak resident memory of this process so far (MB)."""
+    import resource
+
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # KiB on Linux
+
+
+def current_rss_mb() -> float:
+    """Resident memory of this process now (MB; Linux ``/proc``, else the peak)."""
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) / 1024.0
+    except OSError:
+        pass
+    return _peak_rss_mb()
+
+
+def best_layer(layers_df: Any) -> tuple[str, str]:
+    """(layer, position) of the probed model's LLM layer with the best accuracy averaged
+    over the prompts — one layer for both prompts, so they are compared like with like."""
+    df = layers_df[(layers_df.model == "vla") & layers_df.layer.str.startswith("llm.")]
+    if df.empty:
+        df = layers_df[layers_df.model == "vla"]
+    mean = df.groupby(["layer", "position"], sort=False).accuracy.mean()
+    layer, position = mean.idxmax()
+    return str(layer), str(position)
+
+
+def summary_table(layers_df: Any, prompts: list[str]) -> tuple[Any, str, str]:
+    """The paper-style table at the best layer, with its baselines underneath."""
+    import pandas as pd
+
+    layer, position = best_layer(layers_df)
+    vla = layers_df[layers_df.model == "vla"]
+    rows = []
+
+    def add(label: str, r: Any, kind: str) -> None:
+        rows.append({"prompt": label, "kind": kind, "layer": r.layer, "position": r.position,
+                     "accuracy": r.accuracy, "ci_low": r.ci_low, "ci_high": r.ci_high,
+                     "selectivity": r.selectivity, "control_accuracy": r.control_accuracy,
+                     "mdl_bits": r.get("mdl_bits", float("nan")),
+                     "compression": r.get("compression", float("nan"))})
+
+    for prompt in prompts:
+        r = vla[(vla.prompt == prompt) & (vla.layer == layer) & (vla.position == position)]
+        add(prompt, r.iloc[0], "probe")
+    first = vla.iloc[0]
+    rows.append({"prompt": "majority class", "kind": "baseline", "layer": "", "position": "",
+                 "accuracy": first.majority})
+    for name in ("projector", "vision"):
+        r = vla[(vla.layer == name) & (vla.prompt == prompts[0])]
+        if len(r):
+            add(f"image features ({name})", r.iloc[0], "baseline")
+            break
+    rand = layers_df[(layers_df.model == "random-init") & (layers_df.layer == layer)
+                     & (layers_df.position == position)]
+    for prompt in prompts:
+        r = rand[rand.prompt == prompt]
+        if len(r):
+            add(f"random-init model, {prompt}", r.iloc[0], "baseline")
+    return pd.DataFrame(rows), layer, position
+
+
+def format_summary(summary: Any, title: str) -> str:
+    """The table as printed: prompt | accuracy [CI] | selectivity."""
+    import math
+
+    lines = [title, f"{'prompt':<42} {'accuracy [95% CI]':<22} {'selectivity':>11}"]
+    for r in summary.itertuples():
+        if r.prompt == "majority class":
+            lines.append("-" * 77)
+        acc = f"{100 * r.accuracy:5.1f}"
+        if not math.isnan(getattr(r, "ci_low", float("nan"))):
+            acc += f" [{100 * r.ci_low:.1f}, {100 * r.ci_high:.1f}]"
+        sel = getattr(r, "selectivity", float("nan"))
+        sel_s = "" if math.isnan(sel) else f"{100 * sel:+.1f}"
+        lines.append(f"{r.prompt:<42} {acc:<22} {sel_s:>11}")
+    return "\n".join(lines)
+
+
+def plot_layers(layers_df: Any, path: Path, title: str) -> None:
+    """Per-layer accuracy (with 95 % CIs) and selectivity, one line per prompt and model."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import seaborn as sns
+
+    df = layers_df.copy()
+    df["series"] = df.prompt + (" · " + df.model).where(df.model != "vla", "")
+    if df.position.nunique() > 1:
+        df["series"] += " @ " + df.position
+    order = list(dict.fromkeys(df.layer))
+    df["x"] = df.layer.map({n: i for i, n in enumerate(order)})
+    series = list(dict.fromkeys(df.series))
+    palette = dict(zip(series, sns.color_palette("tab10", len(series))))
+    style = {"hue": "series", "style": "model", "markers": True, "palette": palette,
+             "dashes": {"vla": "", "random-init": (3, 2)}}
+    fig, axes = plt.subplots(1, 2, figsize=(13, 4.4))
+    sns.lineplot(data=df, x="x", y="accuracy", ax=axes[0], legend=False, **style)
+    for name, g in df.groupby("series"):
+        axes[0].fill_between(g.x, g.ci_low, g.ci_high, alpha=0.15, color=palette[name])
+    axes[0].axhline(df.majority.iloc[0], color="grey", ls=":")
+    axes[0].set(ylabel="probe accuracy (95% CI)", ylim=(0, 1.02), title=title)
+    sns.lineplot(data=df, x="x", y="selectivity", ax=axes[1], **style)
+    axes[1].axhline(0, color="grey", lw=0.8)
+    axes[1].set(ylabel="selectivity (accuracy - control)",
+                title="selectivity vs control task (Hewitt & Liang)")
+    for ax in axes:
+        ax.set_xticks(range(len(order)), order, rotation=30, ha="right")
+        ax.set_xlabel("layer")
+    axes[1].plot([], [], color="grey", ls=":", label="majority class (left)")
+    axes[1].legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def _fail(msg: str) -> int:
+    print(f"{PROG}: error: {msg}", file=sys.stderr)
+    return 2
 
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point."""
     cfg = parse_args(argv)
-    import matplotlib
-
-    matplotlib.use("Agg")
+    t_start = time.perf_counter()
     import pandas as pd
-    import seaborn as sns
     import torch
-    from PIL import Image
-    from tqdm import tqdm
+    from tqdm.auto import tqdm
 
-    from grounder.envs import RenderBackendError, make_env, sample_spec
-    from grounder.envs.expert import run_expert
-    from grounder.envs.scene import CAMERA_NAME
+    from grounder.envs import RenderBackendError, task_info
+    from grounder.vla.base import VLAError
+    from probing.data import ProbeDataError, check_label, episode_specs, load_probe_data
+    from probing.hooks import (
+        FeatureWriter,
+        LayerError,
+        extract_features,
+        random_init_like,
+        resolve_layers,
+        resolve_positions,
+    )
+    from probing.probes import probe_features
 
-    torch.set_num_threads(1)
+    torch.set_num_threads(cfg.threads)
+    # ---- everything that can fail on bad input, before anything is written ----
+    specs = episode_specs(cfg.task, cfg.episodes, cfg.seed, cfg.split, cfg.start)
     try:
-        env = make_env(cfg.task, split=cfg.split)
+        check_label(specs, cfg.label, cfg.folds)
+    except ProbeDataError as err:
+        return _fail(str(err))
+    try:
+        vla = load_vla(cfg)
+        layers = resolve_layers(vla, cfg.layers)
+    except (VLAError, LayerError) as err:
+        return _fail(str(err).splitlines()[0])
+    if not hasattr(vla, "layer_modules"):
+        return _fail(f"backend {cfg.vla!r} is not white-box: probing needs its hidden states")
+    positions = resolve_positions(cfg.position)
+    t_model = time.perf_counter()
+    rss_model = current_rss_mb()
+
+    # ---- frames and prompts ----
+    steps = [int(s) for s in cfg.frames.split(",")]
+    try:
+        with tqdm(total=len(specs), desc=f"render {cfg.task}", unit="ep") as bar:
+            data = load_probe_data(cfg.task, cfg.episodes, rewrite_source=cfg.rewrite_source,
+                                   frame_steps=steps, progress=bar, specs=specs)
     except RenderBackendError as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
+        return _fail(str(err))
+    except ProbeDataError as err:
+        return _fail(str(err))
+    t_render = time.perf_counter()
+    prompts = {"default": "default instruction",
+               cfg.rewrite_source: f"rewritten ({cfg.rewrite_source})"}
+    commands = {"default": data.meta.instruction.tolist(),
+                cfg.rewrite_source: data.meta.rewritten.tolist()}
+
+    # ---- features: one forward per (frame, prompt) captures every layer ----
     out = Path(cfg.out)
-    (out / "frames").mkdir(parents=True, exist_ok=True)
+    out.mkdir(parents=True, exist_ok=True)
+    models = {"vla": vla}
+    feats: dict[tuple[str, str], dict] = {}
+    n_rows = len(data.meta)
+    total = n_rows * len(prompts) * (2 if cfg.random_init else 1)
+    extract_s = 0.0
+    with FeatureWriter(out / "features") as writer, \
+            tqdm(total=total, desc="extract features", unit="ex") as bar:
+        for model_name in ("vla", "random-init") if cfg.random_init else ("vla",):
+            if model_name == "random-init":
+                try:
+                    models[model_name] = random_init_like(vla, seed=cfg.seed + 7919)
+                except VLAError as err:
+                    print(f"note: {err}; skipping the random-init baseline", file=sys.stderr)
+                    break
+            for prompt, cmds in commands.items():
+                meta = [{"model": model_name, "prompt": prompt, "command": c, **m}
+                        for c, m in zip(cmds, data.meta.to_dict("records"))]
+                t0 = time.perf_counter()
+                feats[(model_name, prompt)] = extract_features(
+                    models[model_name], data.images, cmds, layers=layers, positions=positions,
+                    batch_size=cfg.batch_size, writer=writer, meta=meta, progress=bar)
+                extract_s += time.perf_counter() - t0
+    models.pop("random-init", None)
+    t_extract = time.perf_counter()
+
+    # ---- probes ----
+    y = data.labels(cfg.label)
+    groups = data.groups
+    types = data.labels("target")  # the control task's concept types
     rows = []
-    for seed in tqdm(range(cfg.seed, cfg.seed + cfg.episodes), desc=f"{cfg.task} episodes"):
-        spec = sample_spec(cfg.task, seed, cfg.split)
-        obs, _ = env.reset(options={"spec": spec})
-        Image.fromarray(obs["sensor_data"][CAMERA_NAME]["rgb"][0].cpu().numpy()).save(
-            out / "frames" / f"{cfg.task}_{seed:05d}.png")
-        r = run_expert(env, spec=spec)
-        rows.append({
-            "task": cfg.task, "seed": seed, "instruction": spec.instruction,
-            "target": spec.target.name, "position": spec.target.position,
-            "colour": spec.target.colour, "expert_success": r["success"],
-            "steps": r["steps"],
-        })
-    env.close()
-    df = pd.DataFrame(rows)
-    df.to_csv(out / "episodes.csv", index=False)
-    counts = df.groupby(cfg.label).agg(episodes=("seed", "size"),
-                                       expert_success=("expert_success", "mean"))
-    ax = sns.barplot(data=counts.reset_index(), x=cfg.label, y="episodes", color="tab:blue")
-    ax.set(title=f"{cfg.task}: {cfg.label} labels over {cfg.episodes} episodes")
-    ax.tick_params(axis="x", rotation=45)
-    ax.figure.tight_layout()
-    ax.figure.savefig(out / "label_balance.png", dpi=120)
-    print(counts.to_string(float_format=lambda v: f"{v:.2f}"))
-    print(f"expert success {100 * df.expert_success.mean():.1f}% over {len(df)} episodes")
-    print("note: hidden-state probes need the VLA backends (issue 3); this run checked the "
-          f"episodes and labels they will use. Outputs in {out}/")
+    n_sets = sum(len(f) for f in feats.values())
+    with tqdm(total=n_sets, desc=f"probe {cfg.label}", unit="probe") as bar:
+        for (model_name, prompt), fset in feats.items():
+            # image-only layers do not depend on the prompt: probe them once per model
+            if prompt != "default":
+                fset = {k: v for k, v in fset.items() if k[0] not in ("vision", "projector")}
+                bar.update(len(feats[(model_name, prompt)]) - len(fset))
+            for r in probe_features(fset, y, groups, types, n_splits=cfg.folds, seed=cfg.seed,
+                                    n_boot=cfg.bootstrap, progress=bar):
+                layer, position = r.pop("key")
+                rows.append({"model": model_name, "prompt": prompt, "layer": layer,
+                             "position": position, **r})
+    layers_df = pd.DataFrame(rows)
+    # copy the image-only rows to every prompt so each per-layer curve is complete
+    img = layers_df[layers_df.layer.isin(["vision", "projector"])]
+    for prompt in prompts:
+        if prompt != "default":
+            layers_df = pd.concat([layers_df, img.assign(prompt=prompt)], ignore_index=True)
+    order = {n: i for i, n in enumerate(layers)}
+    layers_df = layers_df.assign(_o=layers_df.layer.map(order)).sort_values(
+        ["model", "prompt", "position", "_o"], ascending=[False, True, True, True]).drop(
+        columns="_o").reset_index(drop=True)
+    layers_df["prompt"] = layers_df.prompt.map(prompts)
+    summary, layer, position = summary_table(layers_df, list(prompts.values()))
+    t_probe = time.perf_counter()
+
+    # ---- outputs ----
+    name = task_info(cfg.task).name
+    desc = vla.describe()
+    model_label = f"{cfg.vla} ({desc.get('checkpoint')})"
+    title = (f"{name} · label {cfg.label} · {model_label} · best layer {layer} @ {position} "
+             f"· {cfg.episodes} episodes, {cfg.folds}-fold by episode")
+    text = format_summary(summary, title)
+    print(text)
+    pd.set_option("display.width", 200)
+    show = layers_df[["model", "prompt", "layer", "position", "accuracy", "ci_low", "ci_high",
+                      "control_accuracy", "selectivity", "mdl_bits", "compression"]]
+    print("\nper layer:")
+    print(show.to_string(index=False, float_format=lambda v: f"{v:.3f}"))
+    summary.to_csv(out / "probe_summary.csv", index=False)
+    layers_df.to_csv(out / "probe_layers.csv", index=False)
+    plot_layers(layers_df, out / "probe_layers.png", f"{name}: probing '{cfg.label}'")
+    wall = time.perf_counter() - t_start
+    result = {
+        "config": asdict(cfg), "vla": desc, "best_layer": layer, "best_position": position,
+        "labels": sorted(set(y.tolist())), "n_examples": n_rows,
+        "summary": summary.to_dict("records"), "layers": layers_df.to_dict("records"),
+        "table": text,
+        "timing_s": {"load_model": t_model - t_start, "render": t_render - t_model,
+                     "extract": t_extract - t_render, "probe": t_probe - t_extract,
+                     "total": wall},
+        "extraction_examples_per_s": total / extract_s if extract_s > 0 else None,
+        "peak_rss_mb": _peak_rss_mb(), "rss_after_model_mb": rss_model,
+    }
+    (out / "probe_results.json").write_text(json.dumps(result, indent=2, default=_json))
+    print(f"\nwall {wall:.0f} s · peak RSS {result['peak_rss_mb']:.0f} MB · extraction "
+          f"{result['extraction_examples_per_s'] or 0:.0f} examples/s · outputs in {out}/")
     return 0
+
+
+def _json(v: Any) -> Any:
+    """JSON fallback for numpy scalars and tuples."""
+    if hasattr(v, "item"):
+        return v.item()
+    return str(v)
 
 
 if __name__ == "__main__":

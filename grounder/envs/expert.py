@@ -190,7 +190,10 @@ def run_expert(env, spec=None, seed: int | None = None, max_steps: int | None = 
     expert = ScriptedExpert(env)
     frames = [obs] if record else []
     actions = []
-    limit = max_steps or getattr(getattr(env, "spec", None), "max_episode_steps", None) or 60
+    from grounder.envs.scene import episode_limit
+
+    start = spec.start if spec is not None else env.unwrapped.start
+    limit = max_steps or episode_limit(env, start)
     steps = 0
     for steps in range(1, limit + 1):  # noqa: B007
         action = expert.act(obs)

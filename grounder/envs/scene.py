@@ -298,6 +298,12 @@ class TabletopTaskEnv(BaseEnv):
         return {"tcp_pose": self.agent.tcp.pose.raw_pose, "is_grasped": info["is_grasped"]}
 
 
+def episode_limit(env: Any, start: str) -> int:
+    """Control steps an episode of ``env`` may run (its TimeLimit, else the suite's)."""
+    limit = getattr(env, "_max_episode_steps", None)
+    return int(limit) if limit else MAX_STEPS[start]
+
+
 def _plate_success_half(plate: objects.PlateSpec) -> tuple[float, float, float]:
     """Half extents for the success test of a receptacle whose origin is its bottom centre:
     the z entry is the height of the floor objects rest on, so the same test as for a
