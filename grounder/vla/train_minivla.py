@@ -60,6 +60,9 @@ class TrainMiniVLAConfig:
     """torch threads."""
     bf16: bool = True
     """bf16 autocast on CPU (AMX/AVX512-BF16 machines train ~2x faster)."""
+    init_from: str = ""
+    """Continue from this checkpoint (its tokenizer and norm_stats are kept) with a fresh
+    warm-up + cosine schedule; empty = train from scratch."""
 
 
 def load_demos(folder: str | Path) -> tuple[dict[str, np.ndarray], list[dict]]:
@@ -126,16 +129,24 @@ def main(argv: list[str] | None = None) -> int:
     out.mkdir(parents=True, exist_ok=True)
     data, specs = load_demos(cfg.demos)
     known = frozenset(o.name for o in objects_for_split("train"))
-    tokenizer = train_tokenizer(build_corpus(specs, rng, known))
-    norm_stats = {"vlg_suite": compute_norm_stats(
-        data["actions"], normalize_mask=np.array([True] * 6 + [False]))}
+    if cfg.init_from:
+        from transformers import PreTrainedTokenizerFast
+
+        model = MiniVLAForActionPrediction.from_pretrained(cfg.init_from)
+        tokenizer = PreTrainedTokenizerFast.from_pretrained(cfg.init_from)
+        norm_stats = model.config.norm_stats
+        model_cfg = model.config
+    else:
+        tokenizer = train_tokenizer(build_corpus(specs, rng, known))
+        norm_stats = {"vlg_suite": compute_norm_stats(
+            data["actions"], normalize_mask=np.array([True] * 6 + [False]))}
+        model_cfg = tiny_config(vocab_size=len(tokenizer), image_size=cfg.image_size,
+                                bos_token_id=tokenizer.bos_token_id,
+                                eos_token_id=tokenizer.eos_token_id,
+                                pad_token_id=tokenizer.pad_token_id, norm_stats=norm_stats)
+        model = MiniVLAForActionPrediction(model_cfg)
     tokens = ActionTokenizer(len(tokenizer)).encode(
         normalize_actions(data["actions"], norm_stats))
-    model_cfg = tiny_config(vocab_size=len(tokenizer), image_size=cfg.image_size,
-                            bos_token_id=tokenizer.bos_token_id,
-                            eos_token_id=tokenizer.eos_token_id,
-                            pad_token_id=tokenizer.pad_token_id, norm_stats=norm_stats)
-    model = MiniVLAForActionPrediction(model_cfg)
     n_params = sum(p.numel() for p in model.parameters())
 
     # Pre-resize every frame once (model resolution), kept as uint8.
@@ -242,6 +253,8 @@ def parse_args(argv: list[str] | None = None) -> TrainMiniVLAConfig:
         else:
             p.add_argument(flag, type=type(value), default=value)
     a = p.parse_args(argv)
+    if a.init_from and not (Path(a.init_from) / "config.json").is_file():
+        p.error(f"--init-from {a.init_from!r} is not a MiniVLA checkpoint (no config.json)")
     if not Path(a.demos).is_dir():
         p.error(f"--demos folder {a.demos!r} does not exist; run python -m grounder.vla.demos")
     if a.steps < 1 or a.batch_size < 1:
