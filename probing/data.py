@@ -16,6 +16,7 @@ Labels come from :func:`grounder.envs.sample_spec` alone, so they can be validat
 from __future__ import annotations
 
 import importlib.util
+from collections import Counter
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -67,15 +68,19 @@ def check_label(specs: Sequence[EpisodeSpec], label: str, folds: int) -> None:
     if len(specs) < folds:
         raise ProbeDataError(f"{len(specs)} episodes is fewer than the {folds} cross-validation "
                              "folds; pass more --episodes")
-    values = {label_of(s, label) for s in specs}
+    values = Counter(label_of(s, label) for s in specs)
+    task = specs[0].task if specs else "?"
     if len(values) < 2:
-        task = specs[0].task if specs else "?"
         raise ProbeDataError(f"label {label!r} has one class ({next(iter(values), '')!r}) on "
                              f"{len(specs)} {task} episodes; nothing to probe")
+    if max(values.values()) < folds:
+        raise ProbeDataError(f"label {label!r}: no class has {folds} of the {len(specs)} {task} "
+                             f"episodes, too few for {folds} folds; pass more --episodes")
 
 
 # ---- rewritten commands ---------------------------------------------------------------------
 CommandSource = Callable[[Sequence[EpisodeSpec], np.ndarray], list[str]]
+"""``source(specs, first_frames) -> one command per episode``."""
 
 
 def _oracle(specs: Sequence[EpisodeSpec], images: np.ndarray) -> list[str]:
@@ -83,69 +88,105 @@ def _oracle(specs: Sequence[EpisodeSpec], images: np.ndarray) -> list[str]:
     return [oracle_command(s) for s in specs]
 
 
-def _needs(module: str, what: str, issue: int) -> CommandSource:
-    """A source that exists only once ``module`` lands."""
-
-    def source(specs: Sequence[EpisodeSpec], images: np.ndarray) -> list[str]:
-        raise ProbeDataError(unavailable_reason(module, what, issue) or
-                             f"--rewrite-source needs {what}, whose probing adapter is not "
-                             "written yet")
-
-    return source
-
-
-def unavailable_reason(module: str, what: str, issue: int) -> str | None:
-    """Why a rewrite source cannot run yet (None once ``module`` is a real package)."""
-    spec = importlib.util.find_spec(module.split(".")[0])
-    if spec is not None:
-        try:
-            spec = importlib.util.find_spec(module)
-        except ModuleNotFoundError:
-            spec = None
+def unavailable_reason(name: str) -> str | None:
+    """Why rewrite source ``name`` cannot run yet (None when it can)."""
+    needs = {"prior": ("grounder.policy", "the command policy", 4),
+             "grounder": ("grounder.train", "the trained grounder", 5)}
+    if name not in needs:
+        return None
+    module, what, issue = needs[name]
+    try:
+        spec = importlib.util.find_spec(module)
+    except ModuleNotFoundError:
+        spec = None
     # an empty folder imports as a namespace package (origin None): not the real thing yet
     if spec is None or spec.origin is None:
         return f"not available yet: needs {what} (issue {issue})"
     return None
 
 
-_SOURCES: dict[str, CommandSource] = {
-    "oracle": _oracle,
-    "prior": _needs("grounder.policy", "the command policy", 4),
-    "grounder": _needs("grounder.train", "the trained grounder", 5),
-}
+_PLUGINS: dict[str, CommandSource] = {}
 
 
 def register_command_source(name: str, source: CommandSource) -> None:
-    """Plug in a rewrite source: ``source(specs, first_frames) -> one command per spec``
-    (the policy and trainer issues register ``prior`` and ``grounder`` here)."""
-    _SOURCES[name] = source
+    """Plug in another rewrite source under ``name`` (selectable as ``--rewrite-source``)."""
+    _PLUGINS[name] = source
+
+
+def rewrite_source_names() -> tuple[str, ...]:
+    """Names ``--rewrite-source`` accepts."""
+    return REWRITE_SOURCES + tuple(n for n in _PLUGINS if n not in REWRITE_SOURCES)
 
 
 def check_rewrite_source(name: str) -> None:
     """Fail early (one line) for an unknown or not-yet-available rewrite source."""
-    if name not in _SOURCES:
+    if name not in rewrite_source_names():
         raise ProbeDataError(f"unknown rewrite source {name!r}; choose one of "
-                             f"{', '.join(_SOURCES)}")
-    if name == "prior":
-        reason = unavailable_reason("grounder.policy", "the command policy", 4)
-    elif name == "grounder":
-        reason = unavailable_reason("grounder.train", "the trained grounder", 5)
-    else:
-        reason = None
+                             f"{', '.join(rewrite_source_names())}")
+    reason = unavailable_reason(name)
     if reason:
         raise ProbeDataError(f"--rewrite-source {name}: {reason}")
 
 
+def make_command_source(name: str, *, policy: str | None = None, adapter: str | None = None,
+                        vla_name: str | None = None, seed: int = 0) -> CommandSource:
+    """The rewrite source ``name``, ready to run (a policy model is loaded here, so that a
+    bad path fails before the simulator starts).
+
+    Args:
+        name: ``oracle`` (target colour + position from the ground truth), ``prior`` (the
+            command policy with the command-space prior, no training), ``grounder`` (the
+            same policy with a trained LoRA ``adapter``) or a registered plug-in.
+        policy: the policy VLM (hub id / folder; ``tiny`` = random-init tiny Qwen-VL;
+            default: the policy's own default model).
+        adapter: the trained grounder's LoRA folder (``grounder`` only; required).
+        vla_name: the probed VLA's backend name (the policy's command length limit).
+        seed: sampling seed of the policy.
+
+    Raises:
+        ProbeDataError: one line (unknown / unavailable source, policy that does not load).
+    """
+    check_rewrite_source(name)
+    if name == "oracle":
+        return _oracle
+    if name in _PLUGINS:
+        return _PLUGINS[name]
+    if name == "grounder" and adapter is None:
+        raise ProbeDataError("--rewrite-source grounder needs --adapter (the trained "
+                             "grounder's LoRA folder)")
+    from grounder.policy import PolicyConfig, PolicyLoadError, load_policy
+
+    overrides: dict[str, Any] = {"vla_name": vla_name, "seed": seed,
+                                 "adapter": adapter if name == "grounder" else None}
+    if policy == "tiny":
+        overrides["tiny"] = True
+    elif policy is not None:
+        overrides["model"] = policy
+    try:
+        model = load_policy(PolicyConfig(), **overrides)
+    except PolicyLoadError as err:
+        raise ProbeDataError(str(err).splitlines()[0]) from None
+
+    def source(specs: Sequence[EpisodeSpec], images: np.ndarray) -> list[str]:
+        out: list[str] = []
+        for i in range(0, len(specs), 8):  # small generation batches bound memory
+            outs = model.generate(images[i:i + 8], [s.instruction for s in specs[i:i + 8]],
+                                  seed=seed + i)
+            out += [o.command for o in outs]
+        return out
+
+    return source
+
+
 def rewrite_commands(specs: Sequence[EpisodeSpec], images: np.ndarray,
-                     source: str = "oracle") -> list[str]:
-    """One rewritten command per episode from ``source`` (``oracle``: colour + position of
-    the target, :func:`grounder.envs.language.oracle_command`)."""
-    check_rewrite_source(source)
-    commands = _SOURCES[source](specs, images)
+                     source: str | CommandSource = "oracle") -> list[str]:
+    """One rewritten command per episode from ``source`` (a name or a ready source)."""
+    fn = make_command_source(source) if isinstance(source, str) else source
+    commands = list(fn(specs, images))
     if len(commands) != len(specs):
-        raise ProbeDataError(f"rewrite source {source!r} gave {len(commands)} commands for "
+        raise ProbeDataError(f"the rewrite source gave {len(commands)} commands for "
                              f"{len(specs)} episodes")
-    return list(commands)
+    return commands
 
 
 # ---- frames ---------------------------------------------------------------------------------
@@ -213,7 +254,8 @@ def render_frames(specs: Sequence[EpisodeSpec], frame_steps: Sequence[int] = (0,
 
 
 def load_probe_data(task: str, episodes: int, *, seed: int = 0, split: str = "test",
-                    start: str | None = None, rewrite_source: str = "oracle",
+                    start: str | None = None,
+                    rewrite_source: str | CommandSource = "oracle",
                     frame_steps: Sequence[int] = (0,), progress: Any = None,
                     specs: Sequence[EpisodeSpec] | None = None) -> ProbeData:
     """Frames, prompts and labels of ``episodes`` episodes of ``task``.
@@ -223,7 +265,8 @@ def load_probe_data(task: str, episodes: int, *, seed: int = 0, split: str = "te
     """
     import pandas as pd
 
-    check_rewrite_source(rewrite_source)
+    if isinstance(rewrite_source, str):
+        rewrite_source = make_command_source(rewrite_source)
     specs = list(specs) if specs is not None else episode_specs(task, episodes, seed, split,
                                                                 start)
     images, index = render_frames(specs, frame_steps, progress)

@@ -90,11 +90,13 @@ class LinearProbe(ClassifierMixin, BaseEstimator):
             raise ValueError("a probe needs at least two classes")
         groups = np.arange(len(y)) if groups is None else np.asarray(groups)
         self.cv_scores_: dict[float, float] = {}
-        n_groups = len(np.unique(groups))
-        if self.C is not None or len(self.Cs) == 1 or n_groups < 2:
+        # StratifiedGroupKFold refuses more folds than the largest class has members
+        n_inner = min(self.inner_folds, len(np.unique(groups)),
+                      int(np.unique(y, return_counts=True)[1].max()))
+        if self.C is not None or len(self.Cs) == 1 or n_inner < 2:
             C = float(self.C if self.C is not None else self.Cs[len(self.Cs) // 2])
         else:
-            cv = StratifiedGroupKFold(n_splits=min(self.inner_folds, n_groups), shuffle=True,
+            cv = StratifiedGroupKFold(n_splits=n_inner, shuffle=True,
                                       random_state=self.random_state)
             search = GridSearchCV(self._pipeline(1.0),
                                   {"logisticregression__C": list(self.Cs)}, cv=cv,
@@ -149,6 +151,8 @@ def outer_folds(y: np.ndarray, groups: np.ndarray, n_splits: int = 5, seed: int 
     n_groups = len(np.unique(groups))
     if n_groups < n_splits:
         raise ValueError(f"{n_groups} episodes is fewer than the {n_splits} folds")
+    if np.unique(y, return_counts=True)[1].max() < n_splits:
+        raise ValueError(f"no class has {n_splits} examples: too few for {n_splits} folds")
     cv = StratifiedGroupKFold(n_splits=n_splits, shuffle=True, random_state=seed)
     with _quiet():
         return list(cv.split(np.zeros(len(y)), y, groups))

@@ -46,6 +46,10 @@ class ProbeRunConfig:
     """Ground-truth label to probe: target, position or colour."""
     rewrite_source: str = "oracle"
     """Where the rewritten command comes from: oracle, prior (issue 4) or grounder (issue 5)."""
+    policy: str | None = None
+    """Command-policy VLM for ``prior`` / ``grounder`` (``tiny`` = random-init tiny Qwen-VL)."""
+    adapter: str | None = None
+    """The trained grounder's LoRA folder (``--rewrite-source grounder``)."""
     layers: str = "all"
     """Comma-separated stable layer names, ``llm`` for every LLM layer, or ``all``."""
     position: str = "last_prompt"
@@ -84,7 +88,7 @@ def parse_args(argv: list[str] | None = None) -> ProbeRunConfig:
     """Parse arguments (exit 2 with one line on bad input, before any heavy work)."""
     from grounder.envs.tasks import SPLITS, STARTS, TASKS, UnknownTaskError, resolve_tasks
     from grounder.vla.base import available_backends
-    from probing.data import LABELS, REWRITE_SOURCES, ProbeDataError, check_rewrite_source
+    from probing.data import LABELS, ProbeDataError, check_rewrite_source, rewrite_source_names
     from probing.hooks import LayerError, resolve_positions
 
     d = ProbeRunConfig()
@@ -96,7 +100,10 @@ def parse_args(argv: list[str] | None = None) -> ProbeRunConfig:
                    help="checkpoint folder or hub id; 'tiny' = random-init tiny MiniVLA")
     p.add_argument("--label", default=d.label, help=f"one of: {', '.join(LABELS)}")
     p.add_argument("--rewrite-source", default=d.rewrite_source,
-                   help=f"one of: {', '.join(REWRITE_SOURCES)}")
+                   help=f"one of: {', '.join(rewrite_source_names())}")
+    p.add_argument("--policy", default=d.policy,
+                   help="policy VLM for prior/grounder (hub id, folder or 'tiny')")
+    p.add_argument("--adapter", default=d.adapter, help="trained grounder LoRA folder")
     p.add_argument("--layers", default=d.layers, help="e.g. projector,llm.layer.3 | llm | all")
     p.add_argument("--position", default=d.position,
                    help="last_prompt, instruction, patches (comma list) or all")
@@ -145,7 +152,7 @@ def parse_args(argv: list[str] | None = None) -> ProbeRunConfig:
         p.error("--checkpoint tiny is only for --vla minivla")
     return ProbeRunConfig(
         task=task, vla=a.vla, checkpoint=a.checkpoint, label=a.label,
-        rewrite_source=a.rewrite_source, layers=a.layers, position=a.position,
+        rewrite_source=a.rewrite_source, policy=a.policy, adapter=a.adapter, layers=a.layers, position=a.position,
         episodes=a.episodes, seed=a.seed, split=a.split, start=a.start,
         frames=",".join(map(str, frames)), folds=a.folds, batch_size=a.batch_size,
         random_init=a.random_init, bootstrap=a.bootstrap, device=a.device,
@@ -301,8 +308,14 @@ def main(argv: list[str] | None = None) -> int:
     from tqdm.auto import tqdm
 
     from grounder.envs import RenderBackendError, task_info
-    from grounder.vla.base import VLAError
-    from probing.data import ProbeDataError, check_label, episode_specs, load_probe_data
+    from grounder.vla.base import VLAError, WhiteBoxVLA
+    from probing.data import (
+        ProbeDataError,
+        check_label,
+        episode_specs,
+        load_probe_data,
+        make_command_source,
+    )
     from probing.hooks import (
         FeatureWriter,
         LayerError,
@@ -322,12 +335,18 @@ def main(argv: list[str] | None = None) -> int:
         return _fail(str(err))
     try:
         vla = load_vla(cfg)
+        if not isinstance(vla, WhiteBoxVLA):
+            return _fail(f"backend {cfg.vla!r} is not white-box (no hookable layers); probing "
+                         "needs its hidden states: use minivla, openvla or pi0")
         layers = resolve_layers(vla, cfg.layers)
-    except (VLAError, LayerError) as err:
+    except (VLAError, LayerError, TypeError) as err:
         return _fail(str(err).splitlines()[0])
-    if not hasattr(vla, "layer_modules"):
-        return _fail(f"backend {cfg.vla!r} is not white-box: probing needs its hidden states")
     positions = resolve_positions(cfg.position)
+    try:
+        source = make_command_source(cfg.rewrite_source, policy=cfg.policy,
+                                     adapter=cfg.adapter, vla_name=cfg.vla, seed=cfg.seed)
+    except ProbeDataError as err:
+        return _fail(str(err))
     t_model = time.perf_counter()
     rss_model = current_rss_mb()
 
@@ -335,7 +354,7 @@ def main(argv: list[str] | None = None) -> int:
     steps = [int(s) for s in cfg.frames.split(",")]
     try:
         with tqdm(total=len(specs), desc=f"render {cfg.task}", unit="ep") as bar:
-            data = load_probe_data(cfg.task, cfg.episodes, rewrite_source=cfg.rewrite_source,
+            data = load_probe_data(cfg.task, cfg.episodes, rewrite_source=source,
                                    frame_steps=steps, progress=bar, specs=specs)
     except RenderBackendError as err:
         return _fail(str(err))
@@ -424,7 +443,7 @@ def main(argv: list[str] | None = None) -> int:
     plot_layers(layers_df, out / "probe_layers.png", f"{name}: probing '{cfg.label}'")
     wall = time.perf_counter() - t_start
     result = {
-        "config": asdict(cfg), "vla": desc, "best_layer": layer, "best_position": position,
+        "config": asdict(cfg), "episode_start": str(data.meta.start.iloc[0]), "vla": desc, "best_layer": layer, "best_position": position,
         "labels": sorted(set(y.tolist())), "n_examples": n_rows,
         "summary": summary.to_dict("records"), "layers": layers_df.to_dict("records"),
         "table": text,

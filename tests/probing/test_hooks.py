@@ -1,0 +1,156 @@
+"""Hooks capture exactly the hidden states the models report, at the chosen positions."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from grounder.vla.minivla import load_minivla
+from probing.hooks import (
+    FeatureWriter,
+    LayerCapture,
+    LayerError,
+    extract_features,
+    load_features,
+    random_init_like,
+    resolve_layers,
+)
+
+COMMANDS = ["put carrot on wifi sign", "put the carrot on the red board on the left",
+            "put carrot on stop sign"]
+
+
+@pytest.fixture(scope="module")
+def vla():
+    torch.set_num_threads(1)
+    return load_minivla(tiny=True)
+
+
+@pytest.fixture(scope="module")
+def images():
+    return np.random.default_rng(0).integers(0, 256, (3, 96, 96, 3), dtype=np.uint8)
+
+
+def test_capture_equals_hidden_states(vla, images):
+    with LayerCapture(vla) as cap:
+        feats = cap.capture(images, COMMANDS)
+    inputs = vla.prepare_inputs(images, COMMANDS)
+    out = vla.forward_inputs(inputs)  # output_hidden_states=True: the reference
+    pos = inputs["positions"]
+    rows = torch.arange(len(COMMANDS))
+    n_layers = len(out.hidden_states) - 1
+    for i in range(n_layers):
+        ref = out.hidden_states[i + 1]
+        got = feats[(f"llm.layer.{i}", "last_prompt")]
+        if i == n_layers - 1:
+            # HF's last hidden_states entry is after the final norm; the hook sees the
+            # layer's own output
+            got = vla._core.language_model.model.norm(torch.from_numpy(got)).detach().numpy()
+        np.testing.assert_allclose(got, ref[rows, pos["last_prompt"]].numpy(), atol=1e-5)
+        if i < n_layers - 1:
+            for name in ("instruction", "patches"):
+                m = pos[name].float()[..., None]
+                mean = (ref * m).sum(1) / m.sum(1)
+                np.testing.assert_allclose(feats[(f"llm.layer.{i}", name)], mean.numpy(),
+                                           atol=1e-5)
+    np.testing.assert_allclose(feats[("projector", "patches")],
+                               out.projector_features.mean(1).numpy(), atol=1e-6)
+
+
+def test_one_forward_captures_all_layers(vla, images):
+    calls = []
+    handle = vla._core.language_model.register_forward_pre_hook(lambda *a: calls.append(1))
+    try:
+        feats = extract_features(vla, images, COMMANDS, batch_size=8)
+    finally:
+        handle.remove()
+    assert len(calls) == 1
+    assert {k[0] for k in feats} == {"vision", "projector", "llm.layer.0", "llm.layer.1"}
+    d = vla._core.config.text_config.hidden_size
+    assert feats[("llm.layer.1", "last_prompt")].shape == (3, d)
+
+
+def test_positions_are_within_the_sequence(vla, images):
+    inputs = vla.prepare_inputs(images, COMMANDS)
+    pos = inputs["positions"]
+    assert pos["instruction"].sum(1).min() > 0
+    assert not (pos["instruction"] & pos["patches"]).any()
+    # the last prompt position is after every instruction token
+    last_instr = pos["instruction"].float().cumsum(1).argmax(1)
+    assert (pos["last_prompt"] >= last_instr).all()
+
+
+def test_unknown_layer_is_one_line(vla):
+    with pytest.raises(LayerError, match=r"unknown layer 'llm.layer.9'; available: vision, "
+                                         r"projector, llm.layer.0..1"):
+        resolve_layers(vla, "llm.layer.9")
+    assert resolve_layers(vla, "llm") == ["llm.layer.0", "llm.layer.1"]
+
+
+def test_writer_round_trip(vla, images, tmp_path):
+    meta = [{"seed": i, "command": c} for i, c in enumerate(COMMANDS)]
+    with FeatureWriter(tmp_path / "f", shard_size=2) as w:
+        feats = extract_features(vla, images, COMMANDS, batch_size=2, writer=w, meta=meta)
+    df, arrays = load_features(tmp_path / "f")
+    assert df.seed.tolist() == [0, 1, 2] and df.shard.nunique() == 2
+    np.testing.assert_array_equal(arrays["llm.layer.1|last_prompt"],
+                                  feats[("llm.layer.1", "last_prompt")])
+
+
+def test_random_init_same_architecture_new_weights(vla, images):
+    rand = random_init_like(vla)
+    assert rand.model.config.to_dict() == vla.model.config.to_dict()
+    a = extract_features(vla, images, COMMANDS, layers=["llm.layer.1"])
+    b = extract_features(rand, images, COMMANDS, layers=["llm.layer.1"])
+    key = ("llm.layer.1", "last_prompt")
+    assert a[key].shape == b[key].shape and not np.allclose(a[key], b[key])
+    assert vla.model is not rand.model
+
+
+def test_pi0_vlm_layers(images):
+    from grounder.vla.pi0 import load_pi0
+
+    torch.set_num_threads(1)
+    vla = load_pi0(tiny=True)
+    with LayerCapture(vla, ["projector", "llm.layer.0"]) as cap:
+        feats = cap.capture(images, COMMANDS)
+    inputs = vla.prepare_inputs(images, COMMANDS)
+    ids, mask = inputs["input_ids"], inputs["attention_mask"]
+    with torch.no_grad():  # the reference: forward_inputs' VLM call with hidden states
+        embeds = vla.model.model.embed_prefix(ids, inputs["pixel_values"],
+                                              inputs["pixel_attention_mask"])
+        out = vla._vlm(inputs_embeds=embeds, attention_mask=mask,
+                       position_ids=mask.cumsum(-1) - 1, token_type_ids=torch.zeros_like(ids),
+                       use_cache=False, output_hidden_states=True)
+    ref = out.hidden_states[1][torch.arange(3), inputs["positions"]["last_prompt"]]
+    np.testing.assert_allclose(feats[("llm.layer.0", "last_prompt")], ref.numpy(), atol=1e-5)
+    assert feats[("projector", "patches")].shape[0] == 3
+
+
+def test_openvla_remote_class_layers(tmp_path, images):
+    """The same hooks on an OpenVLA-format remote-code checkpoint loaded by load_openvla."""
+    from pathlib import Path
+
+    from grounder.vla.minivla import build_tiny_minivla
+    from grounder.vla.minivla import modeling as minivla_modeling
+    from grounder.vla.openvla import load_openvla
+
+    model, tokenizer = build_tiny_minivla(seed=1)
+    folder = tmp_path / "tiny-openvla"
+    folder.mkdir()
+    (folder / "modeling_tiny_openvla.py").write_text(Path(minivla_modeling.__file__).read_text())
+    model.config.auto_map = {"AutoConfig": "modeling_tiny_openvla.MiniVLAConfig",
+                             "AutoModelForVision2Seq":
+                                 "modeling_tiny_openvla.MiniVLAForActionPrediction"}
+    model.save_pretrained(folder)
+    tokenizer.save_pretrained(folder)
+    vla = load_openvla(str(folder))
+    assert type(vla.model).__module__.startswith("transformers_modules")
+    with LayerCapture(vla, ["llm.layer.0"], positions=["last_prompt"]) as cap:
+        feats = cap.capture(images, COMMANDS)
+    inputs = vla.prepare_inputs(images, COMMANDS)
+    out = vla.forward_inputs(inputs)
+    ref = out.hidden_states[1][torch.arange(3), inputs["positions"]["last_prompt"]]
+    np.testing.assert_allclose(feats[("llm.layer.0", "last_prompt")], ref.numpy(), atol=1e-5)
+    assert random_init_like(vla).model.config.to_dict() == vla.model.config.to_dict()
