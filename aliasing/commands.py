@@ -9,8 +9,9 @@ Families (the ``family`` column of every table downstream):
   these *alias* (the frozen VLA acts the same).
 - ``grounding``: dimension-controlled rewrites of ``base`` that change exactly one grounding
   attribute to the value of another board in the scene: only the colour word, only the
-  position word, or only the shape word. Plus ``board`` rewrites: the oracle command of
-  another board (all attributes coherent). These should *not* alias.
+  position word, or only the shape word. Plus ``colour_only`` (another board by its colour
+  alone) and ``board`` rewrites (the oracle command of another board, all attributes
+  coherent). These should *not* alias.
 - ``grounder``: any list of strings (the grounder's samples), via :func:`grounder_samples`.
 
 Each command is a :class:`Command` carrying its family, its kind (which edit) and the board
@@ -96,10 +97,13 @@ def shallow_paraphrases(spec: EpisodeSpec) -> list[Command]:
 
 
 def grounding_rewrites(spec: EpisodeSpec, dims: Sequence[str] = ("colour", "position", "shape",
-                                                                "board")) -> list[Command]:
+                                                                "colour_only", "board")
+                       ) -> list[Command]:
     """Rewrites of the oracle command that change one grounding attribute to another
-    board's value (``colour``, ``position``, ``shape``), or name another board coherently
-    (``board``: that board's oracle command)."""
+    board's value (``colour``, ``position``, ``shape``: the rest of the command still
+    describes the target, so these are self-contradictory and show which word the VLA
+    follows), name another board by colour alone (``colour_only``), or name another board
+    coherently (``board``: that board's oracle command)."""
     t = spec.target
     base = oracle_command(spec)
     head, tail = _base_parts(spec)
@@ -127,6 +131,11 @@ def grounding_rewrites(spec: EpisodeSpec, dims: Sequence[str] = ("colour", "posi
             # Shape-worded form of the target phrase: 'the <colour> <shape> on the <pos>'.
             text = f"{head} on the {t.colour} {o.shape} on the {_pos_word(t)}"
             out.append(Command(text, "grounding", "shape", refers("shape", o.shape)))
+        if "colour_only" in dims and o.colour != t.colour:
+            # Another board by its colour alone (no position to fall back on).
+            same = [b for b in boards if b.colour == o.colour]
+            out.append(Command(f"{head} on the {o.colour} {_receptacle_noun(o)}", "grounding",
+                               "colour_only", o.name if len(same) == 1 else None))
         if "board" in dims:
             moved = EpisodeSpec(**{**spec.__dict__, "target": o})
             out.append(Command(oracle_command(moved), "grounding", "board", o.name))

@@ -51,8 +51,13 @@ EPS = 1e-12
 def _check_pq(p: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     p = np.asarray(p, dtype=np.float64)
     q = np.asarray(q, dtype=np.float64)
-    if p.shape != q.shape:
+    if p.shape[-1:] != q.shape[-1:]:
         raise ValueError(f"distributions must have the same shape, got {p.shape} vs {q.shape}")
+    try:  # leading axes broadcast, so (C, 1, V) vs (1, C, V) gives a pairwise matrix
+        p, q = np.broadcast_arrays(p, q)
+    except ValueError:
+        raise ValueError(f"distributions must have the same shape, got {p.shape} vs "
+                         f"{q.shape}") from None
     return p, q
 
 
@@ -147,9 +152,20 @@ def _summed(metric: str, p: np.ndarray, q: np.ndarray, centers: np.ndarray | Non
     return _metric_fn(metric, centers)(p, q).sum(-1)
 
 
-def token_floor(p: np.ndarray, n: int, *, metric: str = "js", centers: np.ndarray | None = None,
+def empirical_bank(p: np.ndarray, n: int, repeats: int = 200,
+                   rng: np.random.Generator | int | None = 0) -> np.ndarray:
+    """Two independent banks of ``repeats`` ``n``-sample empirical distributions of one
+    command's (D, n_bins) distribution: (2, repeats, D, n_bins). Simulated once per command
+    and reused by every pair it is in (that is what keeps a C x C table cheap)."""
+    rng = np.random.default_rng(rng)
+    p = np.asarray(p, dtype=np.float64)
+    return np.stack([_empirical(rng, p, n, repeats), _empirical(rng, p, n, repeats)])
+
+
+def token_floor(p: np.ndarray, n: int = 256, *, metric: str = "js", centers: np.ndarray | None = None,
                 repeats: int = 200, smoothing: float = 1e-3,
-                rng: np.random.Generator | int | None = 0) -> np.ndarray:
+                rng: np.random.Generator | int | None = 0,
+                bank: np.ndarray | None = None) -> np.ndarray:
     """Null samples of the self-divergence of one command at ``n`` samples.
 
     ``p`` is one command's (D, n_bins) per-dimension distribution. Each of ``repeats``
@@ -157,9 +173,7 @@ def token_floor(p: np.ndarray, n: int, *, metric: str = "js", centers: np.ndarra
     distributions ``p1``, ``p2`` of ``p`` (dimensions drawn independently from their
     shared-prefix conditionals). Returns (repeats,) values; their mean is the expected floor.
     """
-    rng = np.random.default_rng(rng)
-    p = np.asarray(p, dtype=np.float64)
-    a, b = _empirical(rng, p, n, repeats), _empirical(rng, p, n, repeats)
+    a, b = empirical_bank(p, n, repeats, rng) if bank is None else bank
     return _summed(metric, a, b, centers, smoothing)
 
 
@@ -197,10 +211,11 @@ class DivergenceTest:
         return asdict(self)
 
 
-def token_divergence_test(p: np.ndarray, q: np.ndarray, *, n: int = 64, metric: str = "js",
+def token_divergence_test(p: np.ndarray, q: np.ndarray, *, n: int = 256, metric: str = "js",
                           centers: np.ndarray | None = None, alpha: float = 0.05,
                           repeats: int = 200, smoothing: float = 1e-3,
                           rng: np.random.Generator | int | None = 0,
+                          banks: tuple[np.ndarray, np.ndarray] | None = None,
                           null: np.ndarray | None = None) -> DivergenceTest:
     """Exact ``sum_d metric(p_d, q_d)`` for two (D, n_bins) shared-prefix distributions,
     tested against the pooled self-divergence floors of ``p`` and ``q`` at ``n`` samples.
@@ -208,21 +223,24 @@ def token_divergence_test(p: np.ndarray, q: np.ndarray, *, n: int = 64, metric: 
     The exact value itself has no noise, and the plug-in divergence of ``n``-sample
     histograms is biased upwards, so the exact value is not compared with the null directly:
     the between-command plug-in divergence at ``n`` is simulated too (``repeats`` draws) and
-    ranked in the null. ``null`` may pass precomputed null samples (e.g. the concatenated
-    :func:`token_floor` of both commands) to avoid resimulating them for every pair.
+    ranked in the null. ``banks`` may pass both commands' :func:`empirical_bank` and
+    ``null`` their concatenated :func:`token_floor` values, so that a table of pairs
+    simulates each command once.
     """
     p, q = _check_pq(p, q)
-    rng = np.random.default_rng(rng)
+    if banks is None:
+        rng = np.random.default_rng(rng)
+        banks = (empirical_bank(p, n, repeats, rng), empirical_bank(q, n, repeats, rng))
+    bp, bq = banks
     if null is None:
-        null = np.concatenate([
-            token_floor(p, n, metric=metric, centers=centers, repeats=repeats,
-                        smoothing=smoothing, rng=rng),
-            token_floor(q, n, metric=metric, centers=centers, repeats=repeats,
-                        smoothing=smoothing, rng=rng)])
+        null = np.concatenate([token_floor(p, n, metric=metric, centers=centers,
+                                           smoothing=smoothing, bank=bp),
+                               token_floor(q, n, metric=metric, centers=centers,
+                                           smoothing=smoothing, bank=bq)])
     # KL is smoothed exactly as its floor is, so value and null are on the same scale.
     value = float(_summed(metric, p, q, centers, smoothing))
-    alt = _summed(metric, _empirical(rng, p, n, repeats), _empirical(rng, q, n, repeats),
-                  centers, smoothing)
+    # Batch 0 of p against batch 1 of q: independent draws, as in a real experiment.
+    alt = _summed(metric, bp[0], bq[1], centers, smoothing)
     q_hi = float(np.quantile(null, 1.0 - alpha))
     p_value = float((1 + np.sum(null >= np.median(alt))) / (1 + null.size))
     return DivergenceTest(metric=metric, value=value, floor_mean=float(null.mean()),

@@ -23,7 +23,12 @@ from typing import Any
 import numpy as np
 
 from aliasing import divergence as dv
-from aliasing.measure import continuous_samples, token_distributions
+from aliasing.measure import (
+    DEFAULT_N_EXACT,
+    DEFAULT_N_SAMPLES,
+    continuous_samples,
+    token_distributions,
+)
 from grounder.vla.base import TokenActionVLA, check_images
 
 
@@ -33,18 +38,20 @@ class AliasingCandidateFilter:
     Args:
         vla: a token-action VLA (exact) or a continuous VLA (samples).
         metric: decision metric (token: ``js``/``tv``/``w1``/``kl``; continuous: ``mmd2``...).
-        n: samples per command the floor assumes (token) or draws (continuous).
+        n: samples per command the floor assumes (token, default 256) or draws (continuous,
+            default 32).
         alpha: the floor quantile is ``1 - alpha``.
         repeats: null draws per command for the token floor.
         seed: seed of the floor simulation / the noise.
     """
 
-    def __init__(self, vla: Any, *, metric: str | None = None, n: int = 64, alpha: float = 0.05,
+    def __init__(self, vla: Any, *, metric: str | None = None, n: int | None = None, alpha: float = 0.05,
                  repeats: int = 200, seed: int = 0) -> None:
         self.vla = vla
         self.token = isinstance(vla, TokenActionVLA)
         self.metric = metric or ("js" if self.token else "mmd2")
-        self.n, self.alpha, self.repeats, self.seed = n, alpha, repeats, seed
+        self.n = n or (DEFAULT_N_EXACT if self.token else DEFAULT_N_SAMPLES)
+        self.alpha, self.repeats, self.seed = alpha, repeats, seed
         self.last_values: np.ndarray | None = None  # (C, C) divergences of the last call
 
     def __call__(self, first_frame: np.ndarray, commands: list[str]) -> list[int | None]:

@@ -34,6 +34,11 @@ from aliasing.commands import Command
 from grounder.envs.spec import EpisodeSpec
 from grounder.vla.base import ACTION_DIM, ContinuousVLA, TokenActionVLA
 
+# N of the floor: the resolution of an N-sample experiment (exact), or the samples drawn per
+# command and frame (continuous, where every sample is a full flow integration).
+DEFAULT_N_EXACT = 256
+DEFAULT_N_SAMPLES = 32
+
 
 class AliasingInputError(ValueError):
     """Bad input to an aliasing measurement (too few commands, mismatched observations...)."""
@@ -203,32 +208,36 @@ def _cmd_cols(prefix: str, c: Command, i: int) -> dict:
 
 
 def divergence_table(vla: Any, obs: Observations, commands: Sequence[str | Command], *,
-                     n: int = 64, metric: str | None = None, alpha: float = 0.05,
+                     n: int | None = None, metric: str | None = None, alpha: float = 0.05,
                      repeats: int = 200, seed: int = 0, mode: str = "auto",
-                     permutations: int = 100) -> pd.DataFrame:
+                     permutations: int = 100,
+                     spec: EpisodeSpec | None = None) -> pd.DataFrame:
     """Per frame and ordered command pair ``(i, j)``, ``i != j``: every divergence, the
     self-divergence floor, the p-value and the aliasing flag of the decision ``metric``.
 
     ``mode``: ``exact`` (token VLAs: closed form on one teacher-forced forward), ``samples``
     (continuous VLAs: MMD / energy / sliced W2 under common random numbers) or ``auto``.
-    ``n`` is the samples per command the floor assumes (exact) or draws (samples).
+    ``n`` is the samples per command the floor assumes (exact, default
+    ``DEFAULT_N_EXACT``) or draws (samples, default ``DEFAULT_N_SAMPLES``). Pass
+    ``spec`` to check that ``obs`` were recorded on that episode.
 
     Raises:
-        AliasingInputError: fewer than two commands, or exact mode on a continuous VLA.
+        AliasingInputError: fewer than two commands, observations from another task or
+            episode, or exact mode on a continuous VLA.
     """
     cmds = as_commands(commands)
-    check_observations(obs, obs.spec)
+    check_observations(obs, spec if spec is not None else obs.spec)
     texts = [c.text for c in cmds]
     if mode == "auto":
         mode = "exact" if isinstance(vla, TokenActionVLA) else "samples"
     if mode == "exact":
-        return _exact_table(vla, obs, cmds, texts, n=n, metric=metric or "js", alpha=alpha,
+        return _exact_table(vla, obs, cmds, texts, n=n or DEFAULT_N_EXACT, metric=metric or "js", alpha=alpha,
                             repeats=repeats, seed=seed)
     if mode == "samples":
         if not isinstance(vla, ContinuousVLA):
             raise AliasingInputError("sample-based divergences need a continuous VLA "
                                      "(sample_actions with caller noise)")
-        return _sample_table(vla, obs, cmds, texts, n=n, metric=metric or "mmd2", alpha=alpha,
+        return _sample_table(vla, obs, cmds, texts, n=n or DEFAULT_N_SAMPLES, metric=metric or "mmd2", alpha=alpha,
                              seed=seed, permutations=permutations)
     raise AliasingInputError(f"unknown mode {mode!r}; choose exact, samples or auto")
 
@@ -240,27 +249,37 @@ def _exact_table(vla: TokenActionVLA, obs: Observations, cmds: list[Command],
     centers = vla.bin_centers()
     rng = np.random.default_rng(seed)
     rows = []
+    sym = metric in dv.SYMMETRIC
     for f in range(len(obs.frames)):
-        # One null per command and frame, reused by all pairs that involve it.
-        nulls = [dv.token_floor(probs[f, c], n, metric=metric, centers=centers,
-                                repeats=repeats, rng=rng) for c in range(len(cmds))]
+        # One simulated bank and null per command and frame, reused by all its pairs.
+        banks = [dv.empirical_bank(probs[f, c], n, repeats, rng) for c in range(len(cmds))]
+        nulls = [dv.token_floor(probs[f, c], n, metric=metric, centers=centers, bank=banks[c])
+                 for c in range(len(cmds))]
+        done: dict[tuple[int, int], dict] = {}
         for i in range(len(cmds)):
             for j in range(len(cmds)):
                 if i == j:
                     continue
                 p, q = probs[f, i], probs[f, j]
+                if sym and (j, i) in done:  # symmetric metric: mirror the test
+                    test = done[(j, i)]
+                else:
+                    test = dv.token_divergence_test(
+                        p, q, n=n, metric=metric, centers=centers, alpha=alpha,
+                        banks=(banks[i], banks[j]),
+                        null=np.concatenate([nulls[i], nulls[j]])).to_dict()
+                    done[(i, j)] = test
                 per_dim = dv.token_divergences(p, q, centers)
-                test = dv.token_divergence_test(p, q, n=n, metric=metric, centers=centers,
-                                                alpha=alpha,
-                                                null=np.concatenate([nulls[i], nulls[j]]))
-                row = {"frame": f, "step": obs.steps[f] if obs.steps else f,
-                       **_cmd_cols("i", cmds[i], i), **_cmd_cols("j", cmds[j], j),
-                       **{m: float(v.sum()) for m, v in per_dim.items()},
-                       "joint_kl": float(dv.joint_kl(p, q)),
-                       **{f"js_d{d}": float(per_dim["js"][d]) for d in range(ACTION_DIM)},
-                       "floor_i": float(nulls[i].mean()), "floor_j": float(nulls[j].mean()),
-                       **{k: v for k, v in test.to_dict().items() if k != "value"}}
-                rows.append(row)
+                rows.append({"frame": f, "step": obs.steps[f] if obs.steps else f,
+                             **_cmd_cols("i", cmds[i], i), **_cmd_cols("j", cmds[j], j),
+                             **{m: float(v.sum()) for m, v in per_dim.items()},
+                             "joint_kl": float(dv.joint_kl(p, q)),
+                             # Greedy rollouts act on the argmax: share of dims that agree.
+                             "greedy_match": float(np.mean(p.argmax(-1) == q.argmax(-1))),
+                             **{f"js_d{d}": float(per_dim["js"][d]) for d in range(ACTION_DIM)},
+                             "floor_i": float(nulls[i].mean()),
+                             "floor_j": float(nulls[j].mean()),
+                             **{k: v for k, v in test.items() if k != "value"}})
     return pd.DataFrame(rows)
 
 
@@ -285,6 +304,7 @@ def _sample_table(vla: ContinuousVLA, obs: Observations, cmds: list[Command],
                              **others, "floor_i": floors[i], "floor_j": floors[j],
                              "floor_mean": max(floors[i], floors[j]),
                              "floor_q": max(floors[i], floors[j]),
+                             "sampled_mean": test.value,
                              **{k: v for k, v in test.to_dict().items()
                                 if k not in ("value", "floor")}})
     return pd.DataFrame(rows)
@@ -292,27 +312,36 @@ def _sample_table(vla: ContinuousVLA, obs: Observations, cmds: list[Command],
 
 def pair_summary(table: pd.DataFrame, *, level: float = 0.95, seed: int = 0) -> pd.DataFrame:
     """One row per ordered pair: decision metric averaged over frames with a bootstrap
-    interval over frames, the averaged floor and power, and ``aliased``: the pair is aliased
-    at more than half of the frames (indistinguishable along most of the trajectory).
+    interval over frames, the averaged floor and power, ``frames_aliased`` (the share of
+    frames at which the pair is within the floor) and ``aliased``: within the floor at every
+    frame (no observation of the trajectory tells the two commands apart at N samples).
     """
     metric = str(table["metric"].iloc[0])
     keys = [c for c in table.columns if c[:-1] in ("", "cmd_", "family_", "kind_", "refers_")
             and c[-1] in "ij"]
     rows = []
-    for key, g in table.groupby(["i", "j"], sort=True):
+    for _, g in table.groupby(["i", "j"], sort=True):
         first = g.iloc[0]
         lo, hi = dv.bootstrap_ci(g[metric].to_numpy(), level=level, rng=seed)
         rows.append({**{k: first[k] for k in keys}, "metric": metric,
                      "value": float(g[metric].mean()), "ci_lo": lo, "ci_hi": hi,
                      "floor": float(g["floor_mean"].mean()), "floor_q": float(g["floor_q"].mean()),
                      "power": float(g["power"].mean()) if "power" in g else float("nan"),
+                     # What an N-sample experiment would measure, relative to the floor;
+                     # > 1 at some frame roughly means "told apart" there.
+                     "sampled": float(g["sampled_mean"].mean()),
+                     "floor_ratio_max": float((g["sampled_mean"] / g["floor_q"].where(
+                         g["floor_q"] > 0)).max()),
                      "p_value_min": float(g["p_value"].min()),
                      "frames_aliased": float(g["aliased"].mean()),
-                     # Averaged over the trajectory: a pair is aliased when most frames
-                     # cannot tell the two commands apart.
-                     "aliased": bool(g["aliased"].mean() > 0.5),
+                     # A difference at any observation can change the rollout, so a pair is
+                     # aliased only if no frame tells the two commands apart. (False
+                     # "distinct" frames are rare: they need the median N-sample draw of
+                     # identical distributions above the null's 1 - alpha quantile.)
+                     "aliased": bool(g["aliased"].all()),
+                     **({"greedy_match": float(g["greedy_match"].mean())}
+                        if "greedy_match" in g else {}),
                      "frames": len(g), "n": int(first["n"])})
-        del key
     return pd.DataFrame(rows)
 
 
@@ -391,9 +420,15 @@ def aliasing_rates(pairs: pd.DataFrame, commands: Sequence[Command],
 
 
 def rollout_outcomes(env: Any, vla: Any, spec: EpisodeSpec, commands: Sequence[str | Command],
-                     *, rollouts: int = 1, seed: int = 0) -> pd.DataFrame:
-    """Success of each command on ``spec`` (:func:`grounder.rollout.run_episode`): one greedy
-    episode when ``rollouts == 1``, else ``rollouts`` sampled episodes (temperature 1)."""
+                     *, rollouts: int = 1, temperature: float = 0.0,
+                     seed: int = 0) -> pd.DataFrame:
+    """Success rate of each command on ``spec`` over ``rollouts`` episodes
+    (:func:`grounder.rollout.run_episode`; greedy unless ``temperature > 0``, then sampled
+    with seeds ``seed + r``).
+
+    Repeated greedy episodes are not redundant: the CPU simulator is not bit-reproducible
+    across resets, so one greedy episode per command carries outcome noise of its own.
+    """
     from grounder.envs.scene import MAX_STEPS
     from grounder.rollout import run_episode
 
@@ -401,9 +436,8 @@ def rollout_outcomes(env: Any, vla: Any, spec: EpisodeSpec, commands: Sequence[s
     for k, c in enumerate(as_commands(commands)):
         succ = []
         for r in range(rollouts):
-            greedy = rollouts == 1
-            res = run_episode(env, vla, spec, c.text, temperature=0.0 if greedy else 1.0,
-                              sampling_seed=None if greedy else seed + r,
+            res = run_episode(env, vla, spec, c.text, temperature=temperature,
+                              sampling_seed=seed + r if temperature > 0 else None,
                               max_steps=MAX_STEPS[spec.start])
             succ.append(float(res.success))
         rows.append({"i": k, "cmd": c.text, "family": c.family, "kind": c.kind,

@@ -37,31 +37,39 @@ def heatmaps(pairs: pd.DataFrame):
                 cbar_kws={"label": f"mean {pairs['metric'].iloc[0]} over frames (nats)"})
     axes[0].set_title("divergence between commands")
     sns.heatmap(flags, ax=axes[1], xticklabels=list(range(n)), yticklabels=False,
-                cmap="Greys", vmin=0, vmax=1, cbar=False)
-    axes[1].set_title("aliased (within the floor)")
+                cmap=["#f4f4f4", "#3b6ea5"], vmin=0, vmax=1, cbar=False, linewidths=0.3,
+                linecolor="white")
+    axes[1].set_title("aliased (blue: within the floor at every frame)")
     fig.tight_layout()
     return fig
 
 
 def divergence_vs_floor(pairs: pd.DataFrame, reference: int = 0):
-    """Divergence of each command from the reference, by family, against the floor."""
+    """Each command against the reference, by family. Left: the exact divergence (mean over
+    frames). Right: the N-sample divergence between the two commands relative to the
+    same-command floor (its ``1 - alpha`` quantile), at the most telling frame; above 1 the
+    two commands are told apart at N samples."""
     import matplotlib.pyplot as plt
     import seaborn as sns
 
     ref = pairs[pairs["i"] == reference].copy()
     ref["family"] = ref["family_j"]
     order = [f for f in FAMILY_ORDER if f in set(ref["family"])]
-    fig, ax = plt.subplots(figsize=(7, 4))
-    sns.stripplot(data=ref, x="family", y="value", hue="kind_j", order=order, ax=ax, size=7,
-                  jitter=0.25)
-    floor = float(ref["floor_q"].mean())
-    ax.axhline(floor, color="crimson", ls="--",
-               label=f"floor (1-alpha quantile, N={int(ref['n'].iloc[0])})")
-    ax.axhline(float(ref["floor"].mean()), color="crimson", ls=":", label="floor (mean)")
-    ax.set_yscale("symlog", linthresh=max(1e-4, floor / 100))
-    ax.set(ylabel=f"{ref['metric'].iloc[0]} vs the oracle command (nats)", xlabel="")
-    ax.legend(fontsize=7, bbox_to_anchor=(1.02, 1), loc="upper left")
-    ax.set_title("divergence from the reference command vs the self-divergence floor")
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4))
+    floor_eps = max(float(ref["value"][ref["value"] > 0].min()) if (ref["value"] > 0).any()
+                    else 1e-8, 1e-8)
+    sns.stripplot(data=ref.assign(value=ref["value"].clip(lower=floor_eps)), x="family",
+                  y="value", hue="kind_j", order=order, ax=axes[0], size=7, jitter=0.25,
+                  legend=False)
+    axes[0].set(yscale="log", xlabel="", title="exact divergence from the oracle command",
+                ylabel=f"mean {ref['metric'].iloc[0]} over frames (nats)")
+    sns.stripplot(data=ref, x="family", y="floor_ratio_max", hue="kind_j", order=order,
+                  ax=axes[1], size=7, jitter=0.25)
+    axes[1].axhline(1.0, color="crimson", ls="--",
+                    label=f"floor (1-alpha quantile, N={int(ref['n'].iloc[0])})")
+    axes[1].set(yscale="log", xlabel="", ylabel="N-sample divergence / floor (max over frames)",
+                title="told apart at N samples? (> 1: yes)")
+    axes[1].legend(fontsize=7, bbox_to_anchor=(1.02, 1), loc="upper left")
     fig.tight_layout()
     return fig
 
@@ -80,21 +88,23 @@ def rates_figure(rates: pd.DataFrame):
     sns.barplot(data=kind, x="kind", y="rate_vs_base", hue="family", ax=axes[1], dodge=False)
     axes[1].set(ylim=(0, 1.05), ylabel="", xlabel="", title="per edit")
     axes[1].tick_params(axis="x", rotation=40)
+    axes[1].legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.0, 1.0))
     fig.tight_layout()
     return fig
 
 
 def success_figure(vs: pd.DataFrame):
-    """Divergence vs outcome difference (|success_i - success_j|) over command pairs."""
+    """N-sample divergence relative to the floor vs outcome difference over command pairs."""
     import matplotlib.pyplot as plt
     import seaborn as sns
 
     fig, ax = plt.subplots(figsize=(6, 4))
     d = vs.assign(pair=np.where(vs["aliased"], "aliased", "distinct"))
-    sns.stripplot(data=d, x="outcome_diff", y="value", hue="pair", ax=ax, jitter=0.2,
-                  dodge=True)
-    ax.set_yscale("symlog", linthresh=max(1e-4, float(vs["floor_q"].mean()) / 100))
-    ax.set(xlabel="|success_i - success_j|", ylabel=f"{vs['metric'].iloc[0]} (nats)",
+    sns.stripplot(data=d, x="outcome_diff", y="floor_ratio_max", hue="pair", ax=ax,
+                  jitter=0.2, dodge=True, hue_order=["aliased", "distinct"])
+    ax.axhline(1.0, color="crimson", ls="--", lw=1)
+    ax.set(yscale="log", xlabel="|success_i - success_j|",
+           ylabel="N-sample divergence / floor (max over frames)",
            title="does low divergence predict equal success?")
     fig.tight_layout()
     return fig

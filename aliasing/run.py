@@ -50,8 +50,9 @@ class AliasingRunConfig:
                 "else the tiny random model (said in the output); 'tiny' forces it"})
     frames: int = field(default=4, metadata={"help": "K frames along the expert's "
                                                       "trajectory besides the first"})
-    samples: int = field(default=64, metadata={
-        "help": "N: samples per command the floor assumes (exact) or draws (samples)"})
+    samples: int = field(default=0, metadata={
+        "help": "N: samples per command the floor assumes (exact, default 256) or draws "
+                "(samples, default 32); 0: the default"})
     metric: str = field(default="", metadata={
         "help": "decision metric; default js (exact) / mmd2 (samples)"})
     alpha: float = field(default=0.05, metadata={"help": "floor quantile is 1 - alpha"})
@@ -64,7 +65,7 @@ class AliasingRunConfig:
     observations: str = field(default="", metadata={
         "help": "observations.npz of an earlier run to reuse (same task and episode)"})
     rollouts: int = field(default=1, metadata={
-        "help": "episodes per command for the outcome relation (1: greedy; 0: skip)"})
+        "help": "greedy episodes per command for the outcome relation (0: skip)"})
     out: str = field(default="outputs/aliasing", metadata={"help": "output folder"})
 
 
@@ -99,8 +100,8 @@ def parse_args(argv: list[str] | None = None) -> AliasingRunConfig:
         p.error(f"--seed must be >= 0, got {cfg.seed}")
     if cfg.frames < 0:
         p.error(f"--frames must be >= 0, got {cfg.frames}")
-    if cfg.samples < 2:
-        p.error(f"--samples must be >= 2, got {cfg.samples}")
+    if cfg.samples < 2 and cfg.samples != 0:
+        p.error(f"--samples must be >= 2 (or 0 for the default), got {cfg.samples}")
     if not 0 < cfg.alpha < 1:
         p.error(f"--alpha must be in (0, 1), got {cfg.alpha}")
     if cfg.rollouts < 0:
@@ -156,7 +157,8 @@ def resolve_checkpoint(checkpoint: str) -> str | None:
 
     if (WEIGHTS_DIR / "config.json").is_file():
         return str(WEIGHTS_DIR)
-    steps = sorted(Path("runs/minivla").glob("step_*/config.json"),
+    runs = Path(__file__).resolve().parents[1] / "runs" / "minivla"
+    steps = sorted(runs.glob("step_*/config.json"),
                    key=lambda p: int(p.parent.name.split("_")[-1]))
     return str(steps[-1].parent) if steps else "tiny"
 
@@ -212,8 +214,8 @@ def main(argv: list[str] | None = None) -> int:
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
     obs.save(out / "observations.npz")
-    table = M.divergence_table(vla, obs, commands, n=cfg.samples, metric=cfg.metric or None,
-                               alpha=cfg.alpha, mode=mode)
+    table = M.divergence_table(vla, obs, commands, n=cfg.samples or None, metric=cfg.metric or None,
+                               alpha=cfg.alpha, mode=mode, spec=spec)
     pairs = M.pair_summary(table)
     classes = M.aliasing_classes(pairs, len(commands))
     rates = M.aliasing_rates(pairs, commands)

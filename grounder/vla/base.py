@@ -129,7 +129,8 @@ class TokenActionVLA(VLA):
 
         Row ``b``, dimension ``d`` is ``p(token_d | image_b, command_b, prefix_b[:d])``
         over the action bins, from one forward per row. ``prefix_tokens`` (B, action_dim)
-        are bin indices; by default each row's own greedy action is the prefix. Pass the
+        are action token ids (``tokens_to_bins`` / ``bins_to_tokens`` convert); by default
+        each row's own greedy action is the prefix. Pass the
         same prefix to two commands to compare them exactly (the chain rule then gives
         the joint KL).
 

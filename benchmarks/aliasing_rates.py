@@ -1,0 +1,80 @@
+"""Aliasing rate of shallow paraphrases vs grounding rewrites over several episodes.
+
+    python benchmarks/aliasing_rates.py --tasks shape,color --episodes 5 --frames 2
+
+For each task and held-out episode (test split, ``grasped`` start for VL-Think as the
+MiniVLA was trained), the command set of :func:`aliasing.commands.build_command_set` is
+compared with the oracle command on the first frame plus ``--frames`` expert frames
+(:func:`aliasing.measure.divergence_table`, exact JS with the N-sample floor). Writes
+``aliasing_rates.csv`` (per episode, family and edit kind) and ``aliasing_rates.png`` under
+``--out``, and prints the share of each family aliased with the oracle command.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--tasks", default="shape,color")
+    p.add_argument("--episodes", type=int, default=5)
+    p.add_argument("--frames", type=int, default=2)
+    p.add_argument("--samples", default="64,256", help="N values of the floor")
+    p.add_argument("--checkpoint", default="auto")
+    p.add_argument("--out", default="benchmarks/results")
+    a = p.parse_args()
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import pandas as pd
+    import seaborn as sns
+    import torch
+    from tqdm import tqdm
+
+    from aliasing import measure as M
+    from aliasing.commands import build_command_set
+    from aliasing.run import load_backend, resolve_checkpoint
+    from grounder.envs import make_env, resolve_tasks, sample_spec, task_info
+
+    torch.set_num_threads(1)
+    vla = load_backend("minivla", resolve_checkpoint(a.checkpoint))
+    ckpt = str(vla.describe().get("checkpoint"))
+    rows = []
+    for task in resolve_tasks(a.tasks):
+        start = "grasped" if task_info(task).family == "vl_think" else "pick"
+        env = make_env(task, split="test", start=start)
+        for seed in tqdm(range(a.episodes), desc=task):
+            spec = sample_spec(task, seed, "test", start)
+            obs = M.reference_observations(spec, a.frames, env=env)
+            cmds = build_command_set(spec)
+            for n in [int(x) for x in a.samples.split(",")]:
+                pairs = M.pair_summary(M.divergence_table(vla, obs, cmds, n=n, spec=spec))
+                rates = M.aliasing_rates(pairs, cmds)
+                rows += [{**r, "task": task, "seed": seed, "N": n, "checkpoint": ckpt,
+                          "classes": len(M.aliasing_classes(pairs, len(cmds))),
+                          "commands": len(cmds)} for r in rates.to_dict("records")]
+        env.close()
+    df = pd.DataFrame(rows)
+    out = Path(a.out)
+    out.mkdir(parents=True, exist_ok=True)
+    df.to_csv(out / "aliasing_rates.csv", index=False)
+    fam = df[df.level == "family"]
+    g = sns.catplot(data=fam, x="family", y="rate_vs_base", hue="N", col="task", kind="bar",
+                    height=3.4, aspect=1.0, errorbar=("ci", 95))
+    g.set_axis_labels("", "aliased with the oracle command")
+    g.figure.suptitle(f"aliasing rate per family ({a.episodes} episodes/task; {ckpt})", y=1.03,
+                      fontsize=9)
+    g.figure.savefig(out / "aliasing_rates.png", dpi=110, bbox_inches="tight")
+    summary = fam.groupby(["N", "task", "family"]).rate_vs_base.agg(["mean", "count"])
+    print(summary.to_string(float_format=lambda v: f"{v:.2f}"))
+    kinds = df[df.level == "kind"].groupby(["N", "family", "kind"]).rate_vs_base.mean()
+    print(kinds.unstack("N").to_string(float_format=lambda v: f"{v:.2f}"))
+    print(f"checkpoint: {ckpt}")
+
+
+if __name__ == "__main__":
+    main()
