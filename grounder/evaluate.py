@@ -1,0 +1,482 @@
+"""``python -m grounder.evaluate``: success tables of the frozen VLA under each command policy.
+
+    python -m grounder.evaluate --tasks vl_think --policies raw,prior,simple,oracle \\
+        --seeds 0,1,2 --episodes 64 --out runs/eval
+
+For every task, evaluation seed ``s`` and policy, ``--episodes`` episodes (episode seeds
+``10000*s + i`` of ``--split``) are rolled out by the rollout engine, each under the one
+command the policy wrote for it. Policies (``--policies``, comma-separated; the registry
+grows with later issues — ``grounder``, ``textgrad``, ``gepa``):
+
+- ``raw``: the benchmark's instruction (the paper's "orig");
+- ``prior``: the command policy with the guided prompt, untrained ("w/o GRPO");
+- ``simple``: the command policy with the generic prompt ("no reasoning");
+- ``oracle``: a command built from the ground truth (the ceiling of language-space
+  optimisation).
+
+Writes under ``--out``, per family (``vl_think``, ``rl4vla``): ``table_{family}.csv`` /
+``.md`` (rows = tasks + average, columns = policies, cells = success % mean ± std over
+seeds, plus a ``notes`` column with each policy's ``<answer>`` fallback counts) and
+``table_{family}.png``; and ``episodes.csv`` (one row per rollout), ``rollouts.jsonl``
+(the engine's log), ``eval.json`` (config, engine stats, timings). Final-step success by
+default; ``--metric any_step`` counts success at any step. VL-Think tasks start from
+``grasped`` and RL4VLA from ``pick`` by default (as the shipped MiniVLA is trained);
+``--start`` overrides (``pick``, ``grasped`` or ``vl_think=pick,rl4vla=pick``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+PROG = "python -m grounder.evaluate"
+DEFAULT_START = {"vl_think": "grasped", "rl4vla": "pick"}
+METRICS = {"final": "success", "any_step": "success_any"}
+
+
+@dataclass
+class EvalConfig:
+    """Arguments of ``grounder.evaluate``."""
+
+    tasks: str = "vl_think"
+    """Comma-separated task names and/or groups (vl_think, rl4vla)."""
+    policies: str = "raw,prior,simple,oracle"
+    """Comma-separated command policies (see ``available_policies()``)."""
+    seeds: str = "0,1,2"
+    """Evaluation seeds; seed s uses episode seeds 10000*s + i."""
+    episodes: int = 64
+    """Episodes per task per seed."""
+    split: str = "test"
+    """Episode split."""
+    start: str = "auto"
+    """auto (grasped for VL-Think, pick for RL4VLA), pick, grasped, or family=start pairs."""
+    metric: str = "final"
+    """final (final-step success) or any_step."""
+    vla: str = "minivla"
+    """Frozen VLA backend."""
+    checkpoint: str | None = None
+    """VLA checkpoint (default: the shipped MiniVLA; ``tiny`` = random-init tiny MiniVLA)."""
+    policy_model: str = "tiny"
+    """Command-policy VLM: ``tiny`` (random-init tiny Qwen2-VL), ``tiny-qwen2_5_vl``, or a
+    model name / path (Qwen/Qwen3.5-9B for real use)."""
+    policy_adapter: str | None = None
+    """LoRA adapter of a trained grounder (folder)."""
+    prior_rules: str = "derived"
+    """Prior rules in the guided prompt: derived, reference, none, or a rules file."""
+    thinking: bool = False
+    """Let the command policy reason in <think> before answering."""
+    policy_temperature: float = 0.6
+    """Command-policy sampling temperature (paper: 0.6, top_p 0.95, top_k 20)."""
+    policy_batch: int = 8
+    """Instructions per command-policy generate call."""
+    workers: str = "2"
+    """Simulator workers: N processes, ray, ray:N, or inline."""
+    max_steps: int | None = None
+    """Cap on control steps per episode (default: the task's limit)."""
+    out: str = "runs/eval"
+    """Output folder."""
+
+
+class EvalInputError(ValueError):
+    """Bad evaluator input (one line, exit 2)."""
+
+
+# ---- policies ----------------------------------------------------------------------------
+class CommandSource:
+    """A policy of the evaluator: one command per episode.
+
+    Subclasses set ``needs_frames`` when they read the first camera frame and implement
+    :meth:`commands`; :meth:`fallbacks` returns the contract outcome per command (None
+    for policies without a contract).
+    """
+
+    name: str = "policy"
+    needs_frames: bool = False
+
+    def commands(self, specs: Sequence[Any], frames: Any, seed: int) -> list[str]:
+        """Commands for ``specs`` (``frames``: first frames, or None)."""
+        raise NotImplementedError
+
+    def fallbacks(self) -> list[str | None] | None:
+        """The ``<answer>`` fallback kind of each command of the last call (None = ok)."""
+        return None
+
+    def describe(self) -> dict[str, Any]:
+        """For ``eval.json``."""
+        return {"name": self.name}
+
+
+class RawPolicy(CommandSource):
+    """The benchmark's instruction, unchanged."""
+
+    name = "raw"
+
+    def commands(self, specs: Sequence[Any], frames: Any, seed: int) -> list[str]:
+        return [s.instruction for s in specs]
+
+
+class OraclePolicy(CommandSource):
+    """Colour + position of the target (and source) from the ground truth."""
+
+    name = "oracle"
+
+    def commands(self, specs: Sequence[Any], frames: Any, seed: int) -> list[str]:
+        from grounder.envs.language import oracle_command
+
+        return [oracle_command(s) for s in specs]
+
+
+class VLMPolicy(CommandSource):
+    """The command policy (``grounder.policy``) with one prompt set."""
+
+    needs_frames = True
+
+    def __init__(self, cfg: EvalConfig, prompt_set: str, name: str) -> None:
+        from grounder.policy import PolicyConfig, load_policy
+
+        self.name = name
+        tiny = cfg.policy_model.startswith("tiny")
+        kind = cfg.policy_model.split("-", 1)[1] if "-" in cfg.policy_model else "qwen2_vl"
+        self.policy = load_policy(PolicyConfig(
+            model=cfg.policy_model, tiny=tiny, tiny_kind=kind if tiny else "qwen2_vl",
+            adapter=cfg.policy_adapter, prompt_set=prompt_set, thinking=cfg.thinking,
+            prior_rules=cfg.prior_rules, vla_name=cfg.vla,
+            temperature=cfg.policy_temperature, max_new_tokens=160 if cfg.thinking else 48))
+        self.batch = cfg.policy_batch
+        self._last: list[str | None] = []
+
+    def commands(self, specs: Sequence[Any], frames: Any, seed: int) -> list[str]:
+        out, kinds = [], []
+        for lo in range(0, len(specs), self.batch):
+            chunk = specs[lo: lo + self.batch]
+            gen = self.policy.generate(frames[lo: lo + self.batch],
+                                       [s.instruction for s in chunk],
+                                       seed=seed * 1_000_003 + lo)
+            out += [g.command for g in gen]
+            kinds += [g.parsed.fallback for g in gen]
+        self._last = kinds
+        return out
+
+    def fallbacks(self) -> list[str | None] | None:
+        return self._last
+
+    def describe(self) -> dict[str, Any]:
+        return {"name": self.name, **self.policy.describe(),
+                "fallbacks": self.policy.counter.as_dict()}
+
+
+_POLICIES: dict[str, str | Callable[[EvalConfig], CommandSource]] = {
+    "raw": lambda cfg: RawPolicy(),
+    "oracle": lambda cfg: OraclePolicy(),
+    "prior": lambda cfg: VLMPolicy(cfg, "guided", "prior"),
+    "simple": lambda cfg: VLMPolicy(cfg, "simple", "simple"),
+}
+
+
+def register_policy(name: str, factory: str | Callable[[EvalConfig], CommandSource]) -> None:
+    """Add a policy (a factory of the config, or a lazy ``"module:attr"`` path)."""
+    _POLICIES[name] = factory
+
+
+def available_policies() -> tuple[str, ...]:
+    """Names ``--policies`` accepts."""
+    return tuple(_POLICIES)
+
+
+def make_policy(name: str, cfg: EvalConfig) -> CommandSource:
+    """Build a registered policy (raises :class:`EvalInputError` on an unknown name)."""
+    if name not in _POLICIES:
+        raise EvalInputError(f"unknown policy {name!r}; choose from "
+                             f"{', '.join(available_policies())}")
+    factory = _POLICIES[name]
+    if isinstance(factory, str):
+        import importlib
+
+        module, attr = factory.split(":")
+        factory = getattr(importlib.import_module(module), attr)
+    return factory(cfg)
+
+
+# ---- input checks ------------------------------------------------------------------------
+def resolve_starts(text: str) -> dict[str, str]:
+    """``--start`` -> {family: start}."""
+    from grounder.envs.tasks import STARTS
+
+    out = dict(DEFAULT_START)
+    text = (text or "auto").strip()
+    if text == "auto":
+        return out
+    if text in STARTS:
+        return dict.fromkeys(out, text)
+    for part in text.split(","):
+        fam, _, start = part.partition("=")
+        if fam not in out or start not in STARTS:
+            raise EvalInputError(f"bad --start {text!r}; use auto, pick, grasped or "
+                                 "vl_think=START,rl4vla=START")
+        out[fam] = start
+    return out
+
+
+def check_config(cfg: EvalConfig) -> dict[str, Any]:
+    """Validate everything checkable before heavy work; returns the resolved pieces.
+
+    Raises:
+        EvalInputError: one line.
+    """
+    from grounder.envs.tasks import SPLITS, UnknownTaskError, resolve_tasks
+    from grounder.rollout import parse_workers
+    from grounder.vla.base import available_backends
+
+    try:
+        tasks = resolve_tasks(cfg.tasks)
+    except UnknownTaskError as err:
+        raise EvalInputError(str(err)) from None
+    policies = [p.strip() for p in cfg.policies.split(",") if p.strip()]
+    if not policies:
+        raise EvalInputError("no policy given")
+    for p in policies:
+        if p not in _POLICIES:
+            raise EvalInputError(f"unknown policy {p!r}; choose from "
+                                 f"{', '.join(available_policies())}")
+    try:
+        seeds = [int(s) for s in cfg.seeds.split(",") if s.strip()]
+    except ValueError:
+        raise EvalInputError(f"--seeds must be comma-separated integers, got {cfg.seeds!r}"
+                             ) from None
+    if not seeds or min(seeds) < 0:
+        raise EvalInputError("--seeds must be non-negative integers")
+    if cfg.episodes < 1:
+        raise EvalInputError("--episodes must be >= 1")
+    if cfg.split not in SPLITS:
+        raise EvalInputError(f"unknown split {cfg.split!r}")
+    if cfg.metric not in METRICS:
+        raise EvalInputError(f"unknown metric {cfg.metric!r}; choose final or any_step")
+    if cfg.vla not in available_backends():
+        raise EvalInputError(f"unknown VLA backend {cfg.vla!r}; choose one of "
+                             f"{', '.join(available_backends())}")
+    if cfg.checkpoint not in (None, "tiny") and not Path(cfg.checkpoint).exists():
+        raise EvalInputError(f"no VLA checkpoint at {cfg.checkpoint}")
+    if cfg.vla == "minivla" and cfg.checkpoint is None:
+        from grounder.vla.minivla import WEIGHTS_DIR
+
+        if not (WEIGHTS_DIR / "config.json").is_file():
+            raise EvalInputError(f"no shipped MiniVLA weights at {WEIGHTS_DIR}; pass "
+                                 "--checkpoint DIR (or tiny)")
+    needs_vlm = any(p in ("prior", "simple") for p in policies)
+    if needs_vlm and not cfg.policy_model.startswith("tiny"):
+        if cfg.policy_model.startswith((".", "/")) and not Path(cfg.policy_model).exists():
+            raise EvalInputError(f"no policy model at {cfg.policy_model}")
+    if cfg.policy_adapter is not None and not Path(cfg.policy_adapter).is_dir():
+        raise EvalInputError(f"no policy adapter at {cfg.policy_adapter}")
+    if needs_vlm or cfg.prior_rules:
+        from grounder.policy.prompts import UnknownPromptError, load_prior_rules
+
+        try:
+            load_prior_rules(cfg.prior_rules)
+        except UnknownPromptError as err:
+            raise EvalInputError(str(err)) from None
+    try:
+        backend, workers = parse_workers(cfg.workers)
+    except ValueError as err:
+        raise EvalInputError(str(err)) from None
+    return {"tasks": tasks, "policies": policies, "seeds": seeds,
+            "starts": resolve_starts(cfg.start), "backend": backend, "workers": workers}
+
+
+def parse_args(argv: list[str] | None = None) -> tuple[EvalConfig, dict[str, Any]]:
+    """Parse and check arguments (exit 2 with one line on bad input)."""
+    d = EvalConfig()
+    p = argparse.ArgumentParser(prog=PROG, description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    for name, default in asdict(d).items():
+        flag = "--" + name.replace("_", "-")
+        if isinstance(default, bool):
+            p.add_argument(flag, action="store_true", default=default)
+        elif name in ("episodes", "policy_batch", "max_steps"):
+            p.add_argument(flag, type=int, default=default)
+        elif name == "policy_temperature":
+            p.add_argument(flag, type=float, default=default)
+        else:
+            p.add_argument(flag, default=default)
+    a = p.parse_args(argv)
+    cfg = EvalConfig(**vars(a))
+    try:
+        resolved = check_config(cfg)
+    except EvalInputError as err:
+        p.error(str(err))
+    return cfg, resolved
+
+
+# ---- tables ------------------------------------------------------------------------------
+def summarize(df: Any, metric: str = "final") -> dict[str, Any]:
+    """Per family: a table (rows tasks + ``average``, columns policies, cells
+    ``mean ± std`` of success % over seeds, plus ``notes``) and the numeric frame.
+
+    ``df`` has one row per rollout: family, task, policy, eval_seed, success,
+    success_any, fallback.
+    """
+    import pandas as pd
+
+    col = METRICS[metric]
+    out: dict[str, Any] = {}
+    for family, fam in df.groupby("family", sort=False):
+        policies = list(dict.fromkeys(fam.policy))
+        tasks = list(dict.fromkeys(fam.task))
+        per_seed = fam.groupby(["task", "policy", "eval_seed"])[col].mean().mul(100)
+        avg = per_seed.groupby(["policy", "eval_seed"]).mean()
+        stats = per_seed.groupby(["task", "policy"]).agg(["mean", "std"])
+        avg_stats = avg.groupby("policy").agg(["mean", "std"])
+        rows, numeric = [], []
+        for task in [*tasks, "average"]:
+            row: dict[str, Any] = {"task": task}
+            for pol in policies:
+                m, s = (avg_stats.loc[pol] if task == "average" else stats.loc[(task, pol)])
+                s = 0.0 if pd.isna(s) else s
+                row[pol] = f"{m:.1f} ± {s:.1f}"
+                numeric.append({"task": task, "policy": pol, "mean": m, "std": s})
+            sub = fam if task == "average" else fam[fam.task == task]
+            row["notes"] = _notes(sub)
+            rows.append(row)
+        out[family] = {"table": pd.DataFrame(rows).set_index("task"),
+                       "numeric": pd.DataFrame(numeric), "per_seed": per_seed.reset_index()}
+    return out
+
+
+def _notes(sub: Any) -> str:
+    """Fallback counts of the policies that have an ``<answer>`` contract."""
+    parts = []
+    for pol, g in sub.groupby("policy", sort=False):
+        contract = g[g.contract.astype(bool)] if "contract" in g else g.iloc[:0]
+        if contract.empty:
+            continue
+        kinds = contract.fallback.dropna().value_counts()
+        detail = ", ".join(f"{k} {v}" for k, v in kinds.items())
+        parts.append(f"{pol}: fallbacks {int(kinds.sum())}/{len(contract)}"
+                     + (f" ({detail})" if detail else ""))
+    return "; ".join(parts)
+
+
+def write_tables(summary: dict[str, Any], out: Path, metric: str) -> None:
+    """CSV + markdown + a seaborn figure per family."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import seaborn as sns
+
+    for family, s in summary.items():
+        table = s["table"]
+        table.to_csv(out / f"table_{family}.csv")
+        (out / f"table_{family}.md").write_text(
+            f"Success % ({metric}-step, mean ± std over seeds), {family}\n\n"
+            + table.to_markdown() + "\n")
+        per_seed = s["per_seed"]
+        col = per_seed.columns[-1]
+        fig, ax = plt.subplots(figsize=(1.2 + 1.1 * per_seed.task.nunique(), 4))
+        sns.barplot(data=per_seed, x="task", y=col, hue="policy", errorbar="sd", ax=ax)
+        ax.set(ylabel=f"success % ({metric})", ylim=(0, 100), title=family)
+        ax.tick_params(axis="x", rotation=30)
+        fig.tight_layout()
+        fig.savefig(out / f"table_{family}.png", dpi=120)
+        plt.close(fig)
+
+
+# ---- main --------------------------------------------------------------------------------
+def load_vla(cfg: EvalConfig) -> Any:
+    """The frozen VLA of the config."""
+    from grounder.vla.base import make_vla
+
+    if cfg.vla == "minivla":
+        return make_vla("minivla", checkpoint=None if cfg.checkpoint == "tiny" else
+                        cfg.checkpoint, tiny=cfg.checkpoint == "tiny")
+    kwargs = {} if cfg.checkpoint is None else {"checkpoint": cfg.checkpoint}
+    return make_vla(cfg.vla, **kwargs)
+
+
+def evaluate(cfg: EvalConfig, resolved: dict[str, Any] | None = None) -> dict[str, Any]:
+    """Run the evaluation; returns ``{"episodes": DataFrame, "summary": ..., "stats": ...}``
+    and writes the outputs under ``cfg.out``."""
+    import pandas as pd
+    import torch
+
+    from grounder.envs import sample_spec, task_info
+    from grounder.rollout import RolloutConfig, RolloutEngine
+
+    torch.set_num_threads(1)
+    resolved = resolved or check_config(cfg)
+    t0 = time.perf_counter()
+    vla = load_vla(cfg)
+    sources = {p: make_policy(p, cfg) for p in resolved["policies"]}
+    out = Path(cfg.out)
+    out.mkdir(parents=True, exist_ok=True)
+    engine_cfg = RolloutConfig(workers=resolved["workers"], backend=resolved["backend"],
+                               max_steps=cfg.max_steps, log_path=str(out / "rollouts.jsonl"),
+                               progress=sys.stderr.isatty())
+    rows: list[dict[str, Any]] = []
+    jobs: list[tuple[dict[str, Any], Any, str]] = []
+    with RolloutEngine(vla, engine_cfg) as engine:
+        needs_frames = any(s.needs_frames for s in sources.values())
+        for task in resolved["tasks"]:
+            family = task_info(task).family
+            start = resolved["starts"][family]
+            for seed in resolved["seeds"]:
+                specs = [sample_spec(task, 10_000 * seed + i, cfg.split, start)
+                         for i in range(cfg.episodes)]
+                frames = engine.first_frames(specs) if needs_frames else None
+                for name, source in sources.items():
+                    commands = source.commands(specs, frames, seed)
+                    kinds = source.fallbacks()
+                    for i, (spec, command) in enumerate(zip(specs, commands)):
+                        row = {"family": family, "task": task, "start": start,
+                               "eval_seed": seed, "episode": spec.seed, "policy": name,
+                               "command": command, "contract": kinds is not None,
+                               "fallback": None if kinds is None else kinds[i]}
+                        jobs.append((row, spec, command))
+        # One engine call over everything: the VLA batches across tasks and policies,
+        # and identical (episode, command) pairs (e.g. raw == simple) run once.
+        results = engine.run([j[1] for j in jobs], [j[2] for j in jobs])
+        stats = engine.stats.as_dict()
+    for (row, _, _), r in zip(jobs, results):
+        rows.append({**row, "success": r.success, "success_any": r.success_any,
+                     "grasped_any": r.grasped_any, "wrong_target": r.on_wrong_target_any,
+                     "wrong_object": r.grasped_wrong_object, "steps": r.steps})
+    df = pd.DataFrame(rows)
+    df.to_csv(out / "episodes.csv", index=False)
+    summary = summarize(df, cfg.metric)
+    write_tables(summary, out, cfg.metric)
+    meta = {"config": asdict(cfg), "resolved": {k: list(v) if isinstance(v, tuple) else v
+                                                for k, v in resolved.items()},
+            "engine": stats, "vla": vla.describe(),
+            "policies": {k: s.describe() for k, s in sources.items()},
+            "seconds": time.perf_counter() - t0}
+    (out / "eval.json").write_text(json.dumps(meta, indent=2, default=str))
+    return {"episodes": df, "summary": summary, "stats": stats}
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point."""
+    cfg, resolved = parse_args(argv)
+    from grounder.vla.base import VLAError
+
+    try:
+        result = evaluate(cfg, resolved)
+    except (VLAError, OSError) as err:
+        print(f"{PROG}: error: {str(err).splitlines()[0]}", file=sys.stderr)
+        return 2
+    for family, s in result["summary"].items():
+        print(f"\n== {family} (success %, {cfg.metric}-step, mean ± std over seeds) ==")
+        print(s["table"].to_string())
+    st = result["stats"]
+    print(f"\nrollouts {st['requested']}: cache hits {st['hits']}, misses {st['misses']}, "
+          f"worker restarts {st['restarts']}; outputs in {cfg.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

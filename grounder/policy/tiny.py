@@ -1,0 +1,111 @@
+"""A tiny random-init Qwen-VL-class command policy, built offline (FACTS.md §7).
+
+No hub access: the tokenizer is a byte-level BPE trained here on the prompts and on
+commands of the embedded world, wrapped in :class:`PreTrainedTokenizerFast` with a
+Qwen-style chat template; the model is a real ``Qwen2VLForConditionalGeneration`` (or
+Qwen2.5-VL) built from a small config whose special-token ids equal the tokenizer's and
+whose ``mrope_section`` sums to ``head_dim / 2``. Untrained, it emits noise — its
+completions exercise every fallback of the ``<answer>`` contract.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+SPECIAL_TOKENS = ("<|endoftext|>", "<|im_start|>", "<|im_end|>", "<|vision_start|>",
+                  "<|vision_end|>", "<|image_pad|>", "<|video_pad|>")
+TAG_TOKENS = ("<think>", "</think>", "<answer>", "</answer>")
+
+# Qwen's chat layout; images render as vision_start + one image_pad (expanded to the
+# image's patch count when inputs are built) + vision_end.
+CHAT_TEMPLATE = (
+    "{% for message in messages %}<|im_start|>{{ message['role'] }}\n"
+    "{% if message['content'] is string %}{{ message['content'] }}{% else %}"
+    "{% for part in message['content'] %}{% if part['type'] == 'image' %}"
+    "<|vision_start|><|image_pad|><|vision_end|>{% elif part['type'] == 'text' %}"
+    "{{ part['text'] }}{% endif %}{% endfor %}{% endif %}<|im_end|>\n{% endfor %}"
+    "{% if add_generation_prompt %}<|im_start|>assistant\n{% endif %}"
+)
+
+
+def _corpus() -> list[str]:
+    from grounder.envs import TASKS, sample_spec
+    from grounder.envs.language import oracle_command, target_phrases
+    from grounder.policy.prompts import PROMPT_SETS, reference_rules
+
+    texts = [p.system for p in PROMPT_SETS.values()] + [reference_rules()]
+    for task in TASKS:
+        for seed in range(12):
+            spec = sample_spec(task, seed)
+            texts += [spec.instruction, oracle_command(spec), *target_phrases(spec)]
+            texts.append(f"<think>the target is {spec.target.description}</think>\n\n"
+                         f"<answer>{oracle_command(spec)}</answer>")
+    return texts
+
+
+def build_tiny_tokenizer(vocab_size: int = 800) -> Any:
+    """A byte-level BPE tokenizer with Qwen's special tokens and a chat template."""
+    from tokenizers import Tokenizer, decoders, models, pre_tokenizers, trainers
+    from transformers import PreTrainedTokenizerFast
+
+    tok = Tokenizer(models.BPE())
+    tok.pre_tokenizer = pre_tokenizers.ByteLevel(add_prefix_space=False)
+    tok.decoder = decoders.ByteLevel()
+    trainer = trainers.BpeTrainer(vocab_size=vocab_size, special_tokens=list(SPECIAL_TOKENS),
+                                  initial_alphabet=pre_tokenizers.ByteLevel.alphabet())
+    tok.train_from_iterator(_corpus() * 2, trainer)
+    fast = PreTrainedTokenizerFast(tokenizer_object=tok, eos_token="<|im_end|>",
+                                   pad_token="<|endoftext|>", padding_side="left")
+    # The contract's tags are ordinary (decodable) tokens, as in Qwen3's vocabulary.
+    fast.add_tokens(list(TAG_TOKENS))
+    fast.chat_template = CHAT_TEMPLATE
+    return fast
+
+
+def build_tiny_qwen_vl(kind: str = "qwen2_vl", seed: int = 0, hidden: int = 64,
+                       layers: int = 2) -> tuple[Any, Any, Any]:
+    """(model, tokenizer, image_processor) of a tiny random-init Qwen2-VL / Qwen2.5-VL."""
+    import torch
+    from transformers import (
+        Qwen2_5_VLConfig,
+        Qwen2_5_VLForConditionalGeneration,
+        Qwen2VLConfig,
+        Qwen2VLForConditionalGeneration,
+    )
+    from transformers.models.qwen2_vl.image_processing_pil_qwen2_vl import (
+        Qwen2VLImageProcessorPil,
+    )
+
+    if kind not in ("qwen2_vl", "qwen2_5_vl"):
+        raise ValueError(f"unknown tiny policy kind {kind!r}; choose qwen2_vl or qwen2_5_vl")
+    tokenizer = build_tiny_tokenizer()
+    ids = {t: tokenizer.convert_tokens_to_ids(t) for t in SPECIAL_TOKENS}
+    heads = 4
+    head_dim = hidden // heads
+    half = head_dim // 2
+    mrope = [half - 2 * (half // 3), half // 3, half // 3]  # sums to head_dim / 2
+    text = dict(vocab_size=len(tokenizer), hidden_size=hidden, intermediate_size=2 * hidden,
+                num_hidden_layers=layers, num_attention_heads=heads, num_key_value_heads=2,
+                max_position_embeddings=4096,
+                rope_parameters={"rope_type": "default", "rope_theta": 10000.0,
+                                 "mrope_section": mrope},
+                bos_token_id=ids["<|endoftext|>"], eos_token_id=ids["<|im_end|>"],
+                pad_token_id=ids["<|endoftext|>"])
+    vision = dict(depth=1, embed_dim=32, hidden_size=hidden, num_heads=2, patch_size=14,
+                  spatial_merge_size=2, temporal_patch_size=2, in_channels=3)
+    if kind == "qwen2_5_vl":
+        vision.update(intermediate_size=64, out_hidden_size=hidden, fullatt_block_indexes=[0])
+        cfg_cls, model_cls = Qwen2_5_VLConfig, Qwen2_5_VLForConditionalGeneration
+    else:
+        cfg_cls, model_cls = Qwen2VLConfig, Qwen2VLForConditionalGeneration
+    cfg = cfg_cls(text_config=text, vision_config=vision,
+                  image_token_id=ids["<|image_pad|>"], video_token_id=ids["<|video_pad|>"],
+                  vision_start_token_id=ids["<|vision_start|>"],
+                  vision_end_token_id=ids["<|vision_end|>"],
+                  eos_token_id=ids["<|im_end|>"], pad_token_id=ids["<|endoftext|>"])
+    torch.manual_seed(seed)
+    model = model_cls(cfg).eval()
+    # 128 px frames -> 8x8 patches of 14 px -> 16 merged image tokens: cheap on CPU.
+    image_processor = Qwen2VLImageProcessorPil(min_pixels=56 * 56, max_pixels=112 * 112,
+                                               patch_size=14, merge_size=2)
+    return model, tokenizer, image_processor

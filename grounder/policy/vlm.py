@@ -1,0 +1,237 @@
+"""The command policy: a vision-language model that writes one command per episode.
+
+:class:`CommandPolicy` wraps any ``AutoModelForImageTextToText`` (Qwen3.5-9B for real
+use, loaded by :func:`load_policy`; a tiny random-init Qwen2-VL / Qwen2.5-VL with
+``tiny=True``). Prompt = first frame + instruction + prior (:mod:`.prompts`); the
+completion goes through the ``<answer>`` contract (:mod:`.contract`), whose fallbacks
+are counted in :attr:`CommandPolicy.counter`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from grounder.policy.contract import FallbackCounter, ParsedCommand, parse_completion, token_limit
+from grounder.policy.prompts import DEFAULT_PRIOR, build_messages, load_prior_rules
+
+DEFAULT_MODEL = "Qwen/Qwen3.5-9B"
+# Placeholder tokens an untrained model can emit; generating one breaks the next forward
+# ("Image features and image tokens do not match"), so they are suppressed.
+PLACEHOLDERS = ("<|image_pad|>", "<|video_pad|>", "<|vision_start|>", "<|vision_end|>")
+
+
+class PolicyLoadError(RuntimeError):
+    """The policy model or checkpoint cannot be loaded."""
+
+
+@dataclass
+class PolicyConfig:
+    """Configuration of a :class:`CommandPolicy`.
+
+    Attributes:
+        model: hub name or local path of the VLM (ignored with ``tiny``).
+        tiny: build a tiny random-init Qwen-VL (``tiny_kind``) instead of loading.
+        tiny_kind: ``qwen2_vl`` or ``qwen2_5_vl``.
+        adapter: optional LoRA adapter folder (a trained grounder) loaded with PEFT.
+        prompt_set: ``guided`` or ``simple``.
+        thinking: let the model reason in ``<think>`` before answering.
+        prior_rules: ``derived``, ``reference``, ``none`` or a rules file.
+        vla_name: backend name of the VLA the commands are for (sets the length limit).
+        mode: ``eval`` (150-char tail fallback) or ``train`` (200).
+        temperature / top_p / top_k: sampling (paper's evaluation values); 0 = greedy.
+        max_new_tokens: generation budget (more when thinking).
+        seed: base seed of sampling.
+        dtype: torch dtype name for real models.
+    """
+
+    model: str = DEFAULT_MODEL
+    tiny: bool = False
+    tiny_kind: str = "qwen2_vl"
+    adapter: str | None = None
+    prompt_set: str = "guided"
+    thinking: bool = False
+    prior_rules: str | None = DEFAULT_PRIOR
+    vla_name: str | None = None
+    mode: str = "eval"
+    temperature: float = 0.6
+    top_p: float = 0.95
+    top_k: int = 20
+    max_new_tokens: int = 48
+    seed: int = 0
+    dtype: str = "bfloat16"
+
+
+@dataclass
+class PolicyOutput:
+    """One generated command: the raw completion and its parse."""
+
+    instruction: str
+    completion: str
+    parsed: ParsedCommand
+    extra: dict = field(default_factory=dict)
+
+    @property
+    def command(self) -> str:
+        """The text the VLA receives."""
+        return self.parsed.command
+
+
+class CommandPolicy:
+    """A VLM command policy.
+
+    Args:
+        model: an image-text-to-text model with ``generate``.
+        tokenizer: its tokenizer (with a chat template).
+        image_processor: a Qwen-VL image processor (``Qwen2VLImageProcessorPil``) —
+            inputs are built here, as the processors cannot be built without
+            torchvision (FACTS.md §7); or None when ``processor`` is given.
+        processor: a full multimodal processor (real models where it loads).
+        config: a :class:`PolicyConfig`.
+    """
+
+    def __init__(self, model: Any, tokenizer: Any, image_processor: Any = None, *,
+                 processor: Any = None, config: PolicyConfig | None = None) -> None:
+        self.model = model
+        self.tokenizer = tokenizer
+        self.image_processor = image_processor
+        self.processor = processor
+        self.config = config or PolicyConfig()
+        self.prior_text = load_prior_rules(self.config.prior_rules) if (
+            self.config.prompt_set == "guided") else ""
+        self.counter = FallbackCounter()
+        self.max_tokens = token_limit(self.config.vla_name)
+        vocab = tokenizer.get_vocab()
+        self._suppress = [vocab[t] for t in PLACEHOLDERS if t in vocab]
+        self._image_token = "<|image_pad|>"
+
+    # ---- prompts -------------------------------------------------------------------------
+    def messages(self, instruction: str) -> list[dict]:
+        """The chat messages for one instruction."""
+        c = self.config
+        return build_messages(instruction, prompt_set=c.prompt_set, thinking=c.thinking,
+                              prior_rules=self.prior_text)
+
+    def prompt(self, instruction: str) -> str:
+        """The chat-template text of one instruction (image placeholder unexpanded)."""
+        return self.tokenizer.apply_chat_template(
+            self.messages(instruction), tokenize=False, add_generation_prompt=True,
+            enable_thinking=self.config.thinking)
+
+    def encode(self, images: np.ndarray, instructions: Sequence[str]) -> dict[str, Any]:
+        """Model inputs for a batch (left-padded for generation)."""
+        from PIL import Image
+
+        prompts = [self.prompt(i) for i in instructions]
+        pil = [Image.fromarray(np.asarray(im, np.uint8)) for im in images]
+        if self.processor is not None:
+            return dict(self.processor(text=prompts, images=pil, return_tensors="pt",
+                                       padding=True))
+        vis = self.image_processor(images=pil, return_tensors="pt")
+        merge = getattr(self.image_processor, "merge_size", 2)
+        texts = []
+        for prompt, thw in zip(prompts, vis["image_grid_thw"]):
+            n = int(thw.prod()) // (merge * merge)
+            texts.append(prompt.replace(self._image_token, self._image_token * n, 1))
+        enc = self.tokenizer(texts, return_tensors="pt", padding=True, padding_side="left")
+        return {**dict(enc), "pixel_values": vis["pixel_values"],
+                "image_grid_thw": vis["image_grid_thw"]}
+
+    # ---- generation ----------------------------------------------------------------------
+    def generate(self, images: np.ndarray, instructions: Sequence[str], *,
+                 num_return_sequences: int = 1, seed: int | None = None,
+                 count: bool = True) -> list[PolicyOutput]:
+        """Commands for a batch of (first frame, instruction); ``num_return_sequences``
+        samples per row (a GRPO group), row-major. Never raises on a bad completion."""
+        import torch
+
+        c = self.config
+        images = np.asarray(images)
+        if images.ndim == 3:
+            images = images[None]
+        if len(images) != len(instructions):
+            raise ValueError(f"{len(images)} images but {len(instructions)} instructions")
+        inputs = self.encode(images, instructions)
+        torch.manual_seed(c.seed if seed is None else seed)
+        sample = c.temperature > 0
+        gen_kwargs: dict[str, Any] = dict(
+            max_new_tokens=c.max_new_tokens, do_sample=sample,
+            num_return_sequences=num_return_sequences,
+            pad_token_id=self.tokenizer.pad_token_id,
+            suppress_tokens=self._suppress or None)
+        if sample:
+            gen_kwargs.update(temperature=c.temperature, top_p=c.top_p, top_k=c.top_k)
+        with torch.no_grad():
+            out = self.model.generate(**inputs, **gen_kwargs)
+        new = out[:, inputs["input_ids"].shape[1]:]
+        texts = self.tokenizer.batch_decode(new, skip_special_tokens=False)
+        eos = self.tokenizer.eos_token or "<|im_end|>"
+        outputs = []
+        for k, text in enumerate(texts):
+            text = text.split(eos)[0].replace(self.tokenizer.pad_token or "\0", "")
+            instruction = instructions[k // num_return_sequences]
+            parsed = parse_completion(text, instruction, mode=c.mode,
+                                      max_tokens=self.max_tokens, thinking=c.thinking)
+            if count:
+                self.counter.add(parsed)
+            outputs.append(PolicyOutput(instruction, text, parsed))
+        return outputs
+
+    def describe(self) -> dict[str, Any]:
+        """A JSON-ready description for logs and table notes."""
+        c = self.config
+        return {"model": "tiny-" + c.tiny_kind if c.tiny else c.model, "adapter": c.adapter,
+                "prompt_set": c.prompt_set, "thinking": c.thinking,
+                "prior_rules": c.prior_rules if c.prompt_set == "guided" else None}
+
+
+def load_policy(config: PolicyConfig | None = None, **overrides: Any) -> CommandPolicy:
+    """Build a :class:`CommandPolicy` from a config (fields overridable by keyword).
+
+    Raises:
+        PolicyLoadError: the model path / adapter does not exist or does not load.
+    """
+    import dataclasses
+
+    config = dataclasses.replace(config or PolicyConfig(), **overrides)
+    if config.adapter is not None and not Path(config.adapter).is_dir():
+        raise PolicyLoadError(f"no policy adapter at {config.adapter}")
+    if config.tiny:
+        from grounder.policy.tiny import build_tiny_qwen_vl
+
+        model, tokenizer, image_processor = build_tiny_qwen_vl(config.tiny_kind, config.seed)
+        processor = None
+    else:
+        import torch
+        from transformers import AutoModelForImageTextToText, AutoProcessor, AutoTokenizer
+
+        local = Path(config.model)
+        if (local.exists() or config.model.startswith((".", "/"))) and not (
+                local / "config.json").is_file():
+            raise PolicyLoadError(f"no policy model at {config.model} (config.json missing)")
+        try:
+            model = AutoModelForImageTextToText.from_pretrained(
+                config.model, dtype=getattr(torch, config.dtype)).eval()
+            tokenizer = AutoTokenizer.from_pretrained(config.model)
+        except OSError as err:
+            raise PolicyLoadError(f"cannot load policy model {config.model!r}: "
+                                  f"{str(err).splitlines()[0]}") from None
+        try:
+            processor, image_processor = AutoProcessor.from_pretrained(config.model), None
+        except Exception:  # noqa: BLE001 — no torchvision: build inputs ourselves
+            from transformers.models.qwen2_vl.image_processing_pil_qwen2_vl import (
+                Qwen2VLImageProcessorPil,
+            )
+
+            processor = None
+            patch = getattr(getattr(model.config, "vision_config", None), "patch_size", 14)
+            image_processor = Qwen2VLImageProcessorPil(patch_size=patch)
+    if config.adapter is not None:
+        from peft import PeftModel
+
+        model = PeftModel.from_pretrained(model, config.adapter).eval()
+    return CommandPolicy(model, tokenizer, image_processor, processor=processor, config=config)
