@@ -301,7 +301,10 @@ def test_sigterm_answers_the_call_in_flight_then_exits_0():
         idle = server.client(timeout=10.0)  # an idle client must not hold the server up
         threading.Timer(0.4, server.proc.send_signal, [signal.SIGTERM]).start()
         assert remote.act(IMAGES[:1], COMMANDS[:1]).shape == (1, 7)
-        code, err = server.stop()
+        # Wait for the first SIGTERM's clean exit: a second signal (server.stop) would
+        # force an immediate stop, which a loaded machine can race into.
+        code = server.proc.wait(timeout=60)
+        err = server.proc.stderr.read()
         assert code == 0 and err.strip() == "stopped serving test_token"
         with pytest.raises(VLAError, match=f"{server.address} is gone"):
             idle.act(IMAGES[:1], COMMANDS[:1])
