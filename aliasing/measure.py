@@ -104,8 +104,7 @@ def reference_observations(spec: EpisodeSpec, k: int = 4, *, env: Any = None,
         for _ in range(limit):
             obs, _, _, truncated, _ = env.step(expert.act(obs))
             frames.append(obs["sensor_data"][CAMERA_NAME]["rgb"][0].cpu().numpy())
-            if bool(truncated[0]) or (expert.phase_name == "retreat"
-                                      and expert.steps_in_phase > 3):
+            if bool(truncated[0]) or expert.done:
                 break
     finally:
         if own:

@@ -46,8 +46,7 @@ def _measure(args: tuple[str, str, int, int]) -> dict:
             obs, _, _, truncated, _ = env.step(action)
             step_time += time.perf_counter() - t
             steps += 1
-            if bool(truncated[0]) or (expert.phase_name == "retreat"
-                                      and expert.steps_in_phase > 3):
+            if bool(truncated[0]) or expert.done:
                 break
         episode_time.append(time.perf_counter() - t_ep)
     env.close()

@@ -22,6 +22,7 @@ ROT_SCALE = 0.1  # ... and to 0.1 rad
 OPEN, CLOSE = 1.0, -1.0
 CARRY_Z = 0.13
 APPROACH_DZ = 0.09
+RETREAT_STEPS = 3  # steps of retreat after release before an episode counts as finished
 
 
 @dataclass
@@ -71,6 +72,12 @@ class ScriptedExpert:
         self._rest_yaw = _yaw(self.env.agent.tcp.pose.q[0].cpu().numpy())
         if getattr(self.env, "episode_spec", None) is not None and self.env.episode_spec.start == "grasped":
             self.phase = [p.name for p in PHASES].index("lift")
+
+    @property
+    def done(self) -> bool:
+        """True once the object is released and the hand has retreated a few steps: the
+        demonstration (or expert rollout) is complete."""
+        return self.phase_name == "retreat" and self.steps_in_phase > RETREAT_STEPS
 
     @property
     def phase_name(self) -> str:
@@ -145,7 +152,7 @@ class ScriptedExpert:
         action[6] = grip
         return action
 
-    def settle_grasped(self, spec, half, tcp) -> None:
+    def settle_grasped(self) -> None:
         """Prepare the ``grasped`` start: hand over the source's spot, object in its fingers.
 
         Runs physics steps without rendering (``_step_action`` skips the sensors), so a
@@ -176,7 +183,6 @@ class ScriptedExpert:
             env.source.set_pose(Pose.create_from_pq(p, q))
             env.source.set_linear_velocity(torch.zeros((1, 3)))
             env._step_action(torch.tensor(a).unsqueeze(0))
-        del spec, half
 
 
 def run_expert(env, spec=None, seed: int | None = None, max_steps: int | None = None,
@@ -203,7 +209,7 @@ def run_expert(env, spec=None, seed: int | None = None, max_steps: int | None = 
             frames.append(obs)
         if truncated.any() if hasattr(truncated, "any") else truncated:
             break
-        if expert.phase_name == "retreat" and expert.steps_in_phase > 3:
+        if expert.done:
             break
     return {
         "success": bool(info["success"][0]),

@@ -216,25 +216,16 @@ class TabletopTaskEnv(BaseEnv):
         self._max_grasp_run = zeros.int()
         self._wrong_any = zeros.bool()
         self._wrong_object_any = zeros.bool()
-        self._source_start = self.source.pose.p.clone()
 
     def _arrange(self, spec: EpisodeSpec) -> None:
         raise NotImplementedError
 
     def _start_grasped(self):
         """Put the source between the closed fingers, lifted above its start spot."""
-        spec = self.episode_spec
-        half = self.source_half
-        tcp = self.agent.tcp.pose.p[0]
-        # Move the hand over the object: a few controller steps, then teleport the object
-        # into the fingers and squeeze; physics settles the grasp before the first frame.
         from grounder.envs.expert import ScriptedExpert  # local: expert imports this module
 
-        ScriptedExpert(self).settle_grasped(spec, half, tcp)
-        obs = self.get_obs()
-        info = self.get_info()
-        self._source_start = self.source.pose.p.clone()
-        return obs, info
+        ScriptedExpert(self).settle_grasped()
+        return self.get_obs(), self.get_info()
 
     # ---- success -------------------------------------------------------------------------
     source: Actor

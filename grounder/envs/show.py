@@ -112,7 +112,7 @@ def main(argv: list[str] | None = None) -> int:
     while True:
         obs, _, terminated, truncated, info = env.step(expert.act(obs))
         frames.append(env.render()[0].cpu().numpy())
-        if bool(truncated[0]) or (expert.phase_name == "retreat" and expert.steps_in_phase > 3):
+        if bool(truncated[0]) or expert.done:
             break
     video = out / f"expert.{cfg.video}"
     if cfg.video == "gif":

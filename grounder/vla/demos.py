@@ -78,8 +78,7 @@ def collect_task(task: str, cfg: DemoConfig) -> Path:
             if cfg.noise > 0 and expert.phase_name in ("approach", "transport", "lift"):
                 executed[:3] = np.clip(executed[:3] + rng.normal(0, cfg.noise, 3), -1, 1)
             obs, _, _, truncated, info = env.step(executed)
-            if bool(truncated[0]) or (expert.phase_name == "retreat"
-                                      and expert.steps_in_phase > 3):
+            if bool(truncated[0]) or expert.done:
                 break
         if not bool(info["success"][0]):
             continue  # clone successes only
