@@ -165,15 +165,12 @@ def resolve_checkpoint(checkpoint: str) -> str | None:
 
 def load_backend(name: str, checkpoint: str) -> Any:
     """The VLA for ``--vla``/``--checkpoint`` (``tiny`` builds a random-init model)."""
-    from grounder.vla.base import make_vla
+    from grounder.vla.base import load_vla
 
-    if name in ("minivla", "pi0"):
-        ckpt = resolve_checkpoint(checkpoint) if name == "minivla" else (
-            "tiny" if checkpoint == "auto" else checkpoint)
-        if ckpt == "tiny":
-            return make_vla(name, tiny=True)
-        return make_vla(name, checkpoint=ckpt)
-    return make_vla(name, checkpoint=checkpoint)
+    if checkpoint == "auto":
+        checkpoint = resolve_checkpoint(checkpoint) if name == "minivla" else (
+            "tiny" if name == "pi0" else None)
+    return load_vla(name, checkpoint)
 
 
 def main(argv: list[str] | None = None) -> int:

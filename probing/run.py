@@ -161,18 +161,10 @@ def parse_args(argv: list[str] | None = None) -> ProbeRunConfig:
 
 def load_vla(cfg: ProbeRunConfig) -> Any:
     """The backend named by ``--vla`` / ``--checkpoint``."""
-    from grounder.vla.base import make_vla
+    from grounder.vla.base import load_vla as load_named_vla
 
-    kwargs: dict[str, Any] = {}
-    if cfg.vla in ("minivla", "openvla", "pi0"):
-        kwargs["device"] = cfg.device
-    if cfg.checkpoint == "tiny":
-        kwargs["tiny"] = True
-    elif cfg.checkpoint is not None:
-        kwargs["checkpoint"] = cfg.checkpoint
-    elif cfg.vla == "openvla":
-        kwargs["checkpoint"] = "openvla/openvla-7b"
-    return make_vla(cfg.vla, **kwargs)
+    device = {"device": cfg.device} if cfg.vla in ("minivla", "openvla", "pi0") else {}
+    return load_named_vla(cfg.vla, cfg.checkpoint, **device)
 
 
 def _peak_rss_mb() -> float:

@@ -114,5 +114,9 @@ def build_messages(instruction: str, *, prompt_set: str = "guided", thinking: bo
     """Chat messages: system prompt, then the first frame and the instruction."""
     content: list[dict] = [{"type": "image"}] if with_image else []
     content.append({"type": "text", "text": f"Instruction: {instruction}"})
-    return [{"role": "system", "content": system_prompt(prompt_set, thinking, prior_rules)},
+    # Content is a list of parts in every message: Arrow (TRL's datasets) cannot store a
+    # column that mixes strings and lists.
+    return [{"role": "system",
+             "content": [{"type": "text", "text": system_prompt(prompt_set, thinking,
+                                                                prior_rules)}]},
             {"role": "user", "content": content}]

@@ -218,3 +218,32 @@ def make_vla(name: str, **kwargs: Any) -> VLA:
         module, attr = factory.split(":")
         factory = getattr(importlib.import_module(module), attr)
     return factory(**kwargs)
+
+
+# Checkpoints used when ``--checkpoint`` is not given (minivla: its shipped weights).
+DEFAULT_CHECKPOINTS: dict[str, str] = {"openvla": "openvla/openvla-7b"}
+
+
+def load_vla(name: str, checkpoint: str | None = None, **kwargs: Any) -> VLA:
+    """The frozen VLA named on a command line: ``--vla NAME --checkpoint X``.
+
+    ``checkpoint``: a folder or hub name; None = the backend's default (the shipped
+    weights for ``minivla``); ``tiny`` = a random-init tiny model of the backend's class;
+    for ``remote`` the server address (``ws://host:port`` or ``host:port``; default
+    ``127.0.0.1:8000``). Other keyword arguments go to the backend (e.g. ``device``).
+
+    Raises:
+        UnknownBackendError / VLAError: one line.
+    """
+    if name == "remote":
+        address = checkpoint or "127.0.0.1:8000"
+        if address.startswith(("ws://", "wss://")):
+            return make_vla("remote", host=address, **kwargs)
+        host, _, port = address.rpartition(":")
+        if not port.isdigit():
+            raise VLAError(f"bad VLA server address {address!r}; use host:port or ws://host:port")
+        return make_vla("remote", host=host or "127.0.0.1", port=int(port), **kwargs)
+    if checkpoint == "tiny":
+        return make_vla(name, tiny=True, **kwargs)
+    checkpoint = checkpoint or DEFAULT_CHECKPOINTS.get(name)
+    return make_vla(name, **kwargs, **({} if checkpoint is None else {"checkpoint": checkpoint}))

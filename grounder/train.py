@@ -1,0 +1,724 @@
+"""``python -m grounder.train``: GRPO for the command policy while the VLA stays frozen.
+
+    python -m grounder.train --tasks vl_think --output_dir runs/train            # paper defaults
+    python -m grounder.train --tasks vl_think --resume --output_dir runs/train   # continue
+    accelerate launch -m grounder.train --vla remote --checkpoint ws://vla-host:8000 ...
+
+Reads top to bottom: arguments (:class:`GrounderConfig`, TRL's ``GRPOConfig`` plus the
+grounder's fields) → the frozen VLA and the rollout engine → the command policy (a VLM
+with a LoRA adapter from PEFT) → the dataset (one row per training episode: prompt with
+the first frame and the instruction, plus the episode spec) → TRL's ``GRPOTrainer`` with
+:class:`RolloutReward` as its reward function → checkpoints, ``rollouts.jsonl``,
+TensorBoard metrics and the final adapter (``<output_dir>/adapter``, loadable with
+``PeftModel.from_pretrained``).
+
+The trainer is TRL's, extended only through its arguments: the reward callable receives
+each group's completions plus the dataset's ``spec`` / ``instruction`` / ``image``
+columns, parses the ``<answer>`` of each completion (fallbacks counted), optionally asks
+a *candidate filter* which candidates need no rollout of their own, rolls the commands
+out with the rollout engine (and the raw instruction ``baseline_rollouts`` times on the
+same episode), and returns the reward: by default the reference's *relative* reward,
+``mean value of the command's rollouts − mean value of the baseline rollouts``, with a
+rollout's value ``min(success + 0.1·grasped + 0.2·consecutive_grasp, 1)`` (FACTS.md §1).
+
+Every rollout is appended to ``<output_dir>/rollouts.jsonl`` (one JSON object per line,
+flushed per record; the schema is :data:`LOG_FIELDS`). On ``--resume`` the run continues
+from the last checkpoint and drops the log records of steps after it (they are redone),
+so a crash loses at most one checkpoint interval and never leaves a torn log.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import sys
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from trl import GRPOConfig
+
+PROG = "python -m grounder.train"
+RUN_FILE = "grounder_run.json"  # what a checkpoint was trained with (checked on resume)
+LOG_FILE = "rollouts.jsonl"
+ENGINE_LOG_FILE = "engine_rollouts.jsonl"  # the rollout engine's cache log
+TIMINGS_FILE = "timings.csv"
+# LoRA targets: the language model's attention and MLP projections, plus Qwen3.5's
+# Gated-DeltaNet projections; never the vision tower, embeddings or lm_head (FACTS.md §7).
+LORA_TARGETS = (r".*language_model.*\.(q_proj|k_proj|v_proj|o_proj|gate_proj|up_proj|"
+                r"down_proj|in_proj_qkv|in_proj_z|in_proj_a|in_proj_b|out_proj)")
+LOG_FIELDS = (
+    "step", "group", "candidate", "role", "task", "family", "episode_seed", "split", "start",
+    "spec", "instruction", "completion", "command", "fallback", "rollout", "sampling_seed",
+    "success", "success_any", "grasped_any", "consecutive_grasp", "on_wrong_target_any",
+    "grasped_wrong_object", "steps", "value", "reward", "shared_with", "time",
+)
+
+
+@dataclass
+class GrounderConfig(GRPOConfig):
+    """Arguments of ``grounder.train``: TRL's ``GRPOConfig`` (every field is a flag) with
+    the paper's values as defaults, plus the grounder's own fields below.
+
+    Paper defaults (FACTS.md §1): lr 5e-6 cosine, warmup 0.05, weight decay 0.01,
+    gradient accumulation 8 with one prompt per device step, grad clip 1.0, G = 8,
+    KL beta 0.01, temperature 1.0, top_p 0.95, 1600 steps, a checkpoint every 400.
+    """
+
+    # ---- the world ----
+    tasks: str = field(default="vl_think", metadata={
+        "help": "Comma-separated task names and/or groups (vl_think, rl4vla)."})
+    episodes: int = field(default=256, metadata={
+        "help": "Training episodes per task (train split, episode seeds 0..N-1)."})
+    start: str = field(default="auto", metadata={
+        "help": "auto (grasped for VL-Think, pick for RL4VLA), pick or grasped."})
+    vla: str = field(default="minivla", metadata={
+        "help": "Frozen VLA backend: minivla, openvla, pi0, remote."})
+    checkpoint: str | None = field(default=None, metadata={
+        "help": "VLA checkpoint (minivla default: shipped weights; tiny = random-init); for "
+                "--vla remote the server address ws://host:port."})
+    vla_temperature: float = field(default=0.0, metadata={
+        "help": "VLA action sampling temperature (0 = greedy: repeated rollouts of one "
+                "command are identical, so keep rollouts_per_command 1)."})
+    workers: str = field(default="2", metadata={
+        "help": "Simulator workers: N processes, ray, ray:N or inline."})
+    max_episode_steps: int | None = field(default=None, metadata={
+        "help": "Cap on control steps per episode (default: the task's limit)."})
+    env_factory: str = field(default="grounder.envs:make_env", metadata={
+        "help": "module:callable building an env (tests use a simulator-free one)."})
+    # ---- the command policy ----
+    policy_model: str = field(default="embedded", metadata={
+        "help": "Command-policy VLM: embedded (the shipped tiny grounder), tiny "
+                "(random-init tiny Qwen2-VL), or a model name / path (Qwen/Qwen3.5-9B)."})
+    prompt_set: str = field(default="guided", metadata={"help": "guided or simple."})
+    thinking: bool = field(default=False, metadata={
+        "help": "Let the policy reason in <think> first (adds the format reward)."})
+    prior_rules: str = field(default="derived", metadata={
+        "help": "Prior rules of the guided prompt: derived, reference, none or a file."})
+    lora_r: int = field(default=32, metadata={"help": "LoRA rank."})
+    lora_alpha: int = field(default=64, metadata={"help": "LoRA alpha."})
+    lora_dropout: float = field(default=0.05, metadata={"help": "LoRA dropout."})
+    # ---- the reward ----
+    reward: str = field(default="relative", metadata={
+        "help": "relative (command minus raw-instruction baseline, the reference) or "
+                "success (the command's own value)."})
+    rollout_value: str = field(default="shaped", metadata={
+        "help": "shaped (success + 0.1 grasped + 0.2 consecutive grasp, capped at 1; the "
+                "reference) or success."})
+    rollouts_per_command: int = field(default=1, metadata={
+        "help": "Rollouts of each candidate command (reference VL-Think: 6 with a "
+                "stochastic VLA)."})
+    baseline_rollouts: int = field(default=1, metadata={
+        "help": "Rollouts of the raw instruction per group (reference: 8 / 4)."})
+    format_reward_weight: float = field(default=1.0, metadata={
+        "help": "Weight of the format reward (used only with --thinking)."})
+    candidate_filter: str | None = field(default=None, metadata={
+        "help": "module:factory of a candidate filter, called as factory(vla); e.g. "
+                "aliasing.filter:AliasingCandidateFilter."})
+    # ---- the run ----
+    resume: bool = field(default=False, metadata={
+        "help": "Continue from the last checkpoint in output_dir."})
+    # ---- GRPOConfig fields with the paper's defaults ----
+    output_dir: str | None = field(default="runs/train", metadata={"help": "Output folder."})
+    learning_rate: float = field(default=5e-6, metadata={"help": "AdamW learning rate."})
+    lr_scheduler_type: str = field(default="cosine", metadata={"help": "LR schedule."})
+    warmup_steps: float = field(default=0.05, metadata={
+        "help": "Warm-up: steps, or a fraction of the run when < 1."})
+    weight_decay: float = field(default=0.01, metadata={"help": "AdamW weight decay."})
+    per_device_train_batch_size: int = field(default=1, metadata={
+        "help": "Completions per device step."})
+    gradient_accumulation_steps: int = field(default=8, metadata={
+        "help": "Device steps per optimizer step."})
+    num_generations: int | None = field(default=8, metadata={"help": "Group size G."})
+    max_grad_norm: float = field(default=1.0, metadata={"help": "Gradient clip."})
+    beta: float = field(default=0.01, metadata={"help": "KL coefficient."})
+    temperature: float = field(default=1.0, metadata={"help": "Policy sampling temperature."})
+    top_p: float = field(default=0.95, metadata={"help": "Policy nucleus sampling."})
+    max_completion_length: int | None = field(default=48, metadata={
+        "help": "Completion token budget (raise it with --thinking)."})
+    max_steps: int = field(default=1600, metadata={"help": "Optimizer steps."})
+    save_steps: float = field(default=400, metadata={"help": "Checkpoint interval (steps)."})
+    logging_steps: float = field(default=1, metadata={"help": "Log every N steps."})
+    report_to: None | str | list[str] = field(default="tensorboard", metadata={
+        "help": "Metric sinks (tensorboard, none, ...)."})
+    gradient_checkpointing: bool = field(default=False, metadata={
+        "help": "Off: 3x slower on small models (FACTS.md §7)."})
+    bf16: bool | None = field(default=False, metadata={"help": "bf16 mixed precision."})
+
+
+class TrainInputError(ValueError):
+    """Bad trainer input (one line, exit 2)."""
+
+
+# ---- rewards -----------------------------------------------------------------------------
+def rollout_value(result: Any, kind: str = "shaped") -> float:
+    """The value of one rollout: ``success`` or the reference's shaped value."""
+    if kind == "success":
+        return float(result.success)
+    return min(float(result.success) + 0.1 * result.grasped_any
+               + 0.2 * result.consecutive_grasp, 1.0)
+
+
+def completion_text(completion: Any) -> str:
+    """The text of a TRL completion (a string, or a list of chat messages)."""
+    if isinstance(completion, str):
+        return completion
+    if isinstance(completion, list):
+        return "".join(m.get("content", "") if isinstance(m.get("content"), str) else
+                       "".join(p.get("text", "") for p in m.get("content", []))
+                       for m in completion if isinstance(m, dict))
+    return str(completion)
+
+
+class TrainLog:
+    """``rollouts.jsonl``: one record per rollout, flushed per record.
+
+    Opening with ``resume_step`` drops records of steps ``>= resume_step`` (redone by
+    the resumed run) and any torn last line, rewriting the file atomically first.
+    """
+
+    def __init__(self, path: str | Path, resume_step: int | None = None) -> None:
+        from grounder.rollout import RolloutLog
+
+        self.path = Path(path)
+        if resume_step is not None and self.path.exists():
+            kept = [r for r in RolloutLog.read(self.path) if r.get("step", 0) < resume_step]
+            tmp = self.path.with_suffix(".tmp")
+            tmp.write_text("".join(json.dumps(r, default=str) + "\n" for r in kept))
+            tmp.replace(self.path)
+        elif resume_step is None and self.path.exists():
+            self.path.unlink()  # a fresh run starts a fresh log
+        self._log = RolloutLog(self.path)
+        # Groups are numbered across the run; a resumed run continues the numbering.
+        self.next_group = 1 + max((r.get("group", -1) for r in RolloutLog.read(self.path)),
+                                  default=-1)
+
+    def append(self, record: dict[str, Any]) -> None:
+        """Write one record."""
+        self._log.append(record)
+
+    def close(self) -> None:
+        """Close the file."""
+        self._log.close()
+
+
+class RolloutReward:
+    """TRL reward function: roll each completion's command out on its episode.
+
+    Args:
+        engine: a :class:`grounder.rollout.RolloutEngine` of the frozen VLA.
+        num_generations: group size G (rows of one group share an episode).
+        reward: ``relative`` (minus the raw-instruction baseline) or ``success``.
+        value: per-rollout value, ``shaped`` or ``success`` (:func:`rollout_value`).
+        rollouts_per_command / baseline_rollouts: rollouts per candidate / of the raw
+            instruction per group.
+        vla_sampling: the VLA samples (rollout r uses sampling seed ``seed + r``, the
+            same for candidates and baseline: common random numbers); else greedy.
+        candidate_filter: ``filter(first_frame, commands) -> [index | None]``: for each
+            candidate, an earlier candidate whose rollouts it shares (no rollouts of its
+            own), or None.
+        log: a :class:`TrainLog` (None: no log).
+        thinking / max_tokens: the ``<answer>`` contract's settings (training mode).
+        seed: base sampling seed of the VLA.
+    """
+
+    __name__ = "task_reward"  # TRL names the reward's metrics after this
+
+    def __init__(self, engine: Any, *, num_generations: int, reward: str = "relative",
+                 value: str = "shaped", rollouts_per_command: int = 1,
+                 baseline_rollouts: int = 1, vla_sampling: bool = False,
+                 candidate_filter: Callable[[Any, list[str]], list[int | None]] | None = None,
+                 log: TrainLog | None = None, thinking: bool = False,
+                 max_tokens: int | None = None, seed: int = 0) -> None:
+        from grounder.policy.contract import FallbackCounter
+
+        if reward not in ("relative", "success"):
+            raise TrainInputError(f"unknown reward {reward!r}; choose relative or success")
+        if value not in ("shaped", "success"):
+            raise TrainInputError(f"unknown rollout value {value!r}; choose shaped or success")
+        if rollouts_per_command < 1 or baseline_rollouts < (1 if reward == "relative" else 0):
+            raise TrainInputError("rollouts_per_command must be >= 1 and baseline_rollouts "
+                                  ">= 1 with the relative reward")
+        self.engine, self.G = engine, num_generations
+        self.reward, self.value = reward, value
+        self.R, self.B = rollouts_per_command, baseline_rollouts
+        self.vla_sampling, self.candidate_filter = vla_sampling, candidate_filter
+        self.log, self.thinking, self.max_tokens, self.seed = log, thinking, max_tokens, seed
+        self.counter = FallbackCounter()
+        self.requested = 0  # rollouts the groups asked for (G·R + B each)
+        self.filtered = 0  # of those, skipped because a filter shared another's rollouts
+        self.simulated = 0  # of the rest, actually simulated (not cache hits)
+        self.groups = 0
+        self.last_call: dict[str, float] = {}
+
+    def _seeds(self, n: int) -> list[int | None]:
+        return [self.seed + r if self.vla_sampling else None for r in range(n)]
+
+    def __call__(self, prompts: Sequence[Any], completions: Sequence[Any], *,
+                 spec: Sequence[str], instruction: Sequence[str],
+                 image: Sequence[Any] | None = None, trainer_state: Any = None,
+                 log_metric: Callable[[str, float], None] | None = None,
+                 **_: Any) -> list[float]:
+        """Rewards for one generation batch (``len(completions)`` = k·G)."""
+        import numpy as np
+        import torch
+
+        from grounder.envs.spec import EpisodeSpec
+        from grounder.policy.contract import approx_tokens, parse_completion
+
+        t0 = time.perf_counter()
+        step = int(getattr(trainer_state, "global_step", 0) or 0)
+        texts = [completion_text(c) for c in completions]
+        parsed = [self.counter.add(parse_completion(t, ins, mode="train", thinking=self.thinking,
+                                                    max_tokens=self.max_tokens))
+                  for t, ins in zip(texts, instruction)]
+        commands = [p.command for p in parsed]
+        groups = group_rows(spec)
+        jobs: list[tuple[Any, str, int | None]] = []
+        owners: list[tuple[str, int, int]] = []  # ("cand", row, r) / ("base", group, r)
+        links: dict[int, int] = {}  # row -> row whose rollouts it shares
+        specs = {}
+        for g, idx in enumerate(groups):
+            ep = specs[g] = EpisodeSpec.from_dict(json.loads(spec[idx[0]]))
+            cands = [commands[i] for i in idx]
+            shared = [None] * len(idx)
+            if self.candidate_filter is not None:
+                frame = np.asarray(image[idx[0]]) if image is not None else None
+                shared = list(self.candidate_filter(frame, cands))
+            for k, i in enumerate(idx):
+                if shared[k] is not None:
+                    links[i] = idx[shared[k]]
+                    continue
+                for r, s in enumerate(self._seeds(self.R)):
+                    jobs.append((ep, commands[i], s))
+                    owners.append(("cand", i, r))
+            for r, s in enumerate(self._seeds(self.B)):
+                jobs.append((ep, instruction[idx[0]], s))
+                owners.append(("base", g, r))
+        misses0 = self.engine.stats.misses
+        # An in-process VLA may draw from torch's global generator; fork it so the
+        # policy's sampling and dropout do not depend on which rollouts were cache hits
+        # (a resumed run replays cached ones).
+        with torch.random.fork_rng():
+            results = self.engine.run([j[0] for j in jobs], [j[1] for j in jobs],
+                                      [j[2] for j in jobs]) if jobs else []
+        simulated = self.engine.stats.misses - misses0
+        per_row: dict[int, list[Any]] = {}
+        per_group: dict[int, list[Any]] = {}
+        for (kind, key, _), res in zip(owners, results):
+            (per_row if kind == "cand" else per_group).setdefault(key, []).append(res)
+        for i, j in links.items():
+            per_row[i] = per_row[j]
+        rewards: list[float] = []
+        baseline = {g: float(np.mean([rollout_value(r, self.value) for r in rs]))
+                    for g, rs in per_group.items()}
+        for g, idx in enumerate(groups):
+            for i in idx:
+                mean = float(np.mean([rollout_value(r, self.value) for r in per_row[i]]))
+                rewards.append(mean - baseline[g] if self.reward == "relative" else mean)
+        # ---- accounting, log, metrics ----
+        n_req = sum(len(idx) * self.R + self.B for idx in groups)
+        self.requested += n_req
+        self.filtered += len(links) * self.R
+        self.simulated += simulated
+        first_group = self.groups
+        self.groups += len(groups)
+        if self.log is not None:
+            now = time.time()
+            for g, idx in enumerate(groups):
+                ep = specs[g]
+                common = {"step": step, "group": first_group + g, "task": ep.task,
+                          "family": ep.family, "episode_seed": ep.seed, "split": ep.split,
+                          "start": ep.start, "spec": ep.to_dict(),
+                          "instruction": instruction[idx[0]], "time": now}
+                for k, i in enumerate(idx):
+                    for r, res in enumerate(per_row[i]):
+                        self.log.append({**common, "candidate": k, "role": "candidate",
+                                         "completion": texts[i], "command": commands[i],
+                                         "fallback": parsed[i].fallback, "rollout": r,
+                                         **_outcome(res, self.value), "reward": rewards[i],
+                                         "shared_with": (links[i] - idx[0]) if i in links
+                                         else None})
+                for r, res in enumerate(per_group.get(g, [])):
+                    self.log.append({**common, "candidate": -1, "role": "baseline",
+                                     "completion": None, "command": res.command,
+                                     "fallback": None, "rollout": r,
+                                     **_outcome(res, self.value), "reward": None,
+                                     "shared_with": None})
+        seconds = time.perf_counter() - t0
+        cand_success = [float(r.success) for i in range(len(texts)) for r in per_row[i]]
+        metrics = {
+            "grounder/success": float(np.mean(cand_success)) if cand_success else 0.0,
+            "grounder/baseline_success": float(np.mean([r.success for rs in per_group.values()
+                                                        for r in rs])) if per_group else 0.0,
+            "grounder/fallback_rate": float(np.mean([p.fallback is not None for p in parsed])),
+            "grounder/command_words": float(np.mean([len(c.split()) for c in commands])),
+            "grounder/command_tokens": float(np.mean([len(approx_tokens(c)) for c in commands])),
+            "rollouts/requested": float(n_req),
+            "rollouts/filtered": float(len(links) * self.R),
+            "rollouts/simulated": float(simulated),
+            "time/rollouts": seconds,
+        }
+        self.last_call = {**metrics, "step": step, "end": time.perf_counter()}
+        if log_metric is not None:
+            for name, v in metrics.items():
+                log_metric(name, v)
+        return rewards
+
+
+def group_rows(spec: Sequence[str]) -> list[list[int]]:
+    """Row indices of each group: runs of consecutive rows with the same episode.
+
+    TRL's sampler puts a group's G rows next to each other; under several processes a
+    group may be split between them, so groups are found by episode, not by counting G.
+    """
+    groups: list[list[int]] = []
+    for i, s in enumerate(spec):
+        if groups and spec[groups[-1][0]] == s:
+            groups[-1].append(i)
+        else:
+            groups.append([i])
+    return groups
+
+
+def _outcome(res: Any, value: str) -> dict[str, Any]:
+    return {"sampling_seed": res.sampling_seed, "success": bool(res.success),
+            "success_any": bool(res.success_any), "grasped_any": bool(res.grasped_any),
+            "consecutive_grasp": bool(res.consecutive_grasp),
+            "on_wrong_target_any": bool(res.on_wrong_target_any),
+            "grasped_wrong_object": bool(res.grasped_wrong_object), "steps": int(res.steps),
+            "value": rollout_value(res, value)}
+
+
+def format_reward(completions: Sequence[Any], **_: Any) -> list[float]:
+    """1 for ``<think>…</think>\\n\\n<answer>…</answer>``, else 0 (thinking on)."""
+    from grounder.policy.contract import is_well_formed
+
+    return [float(is_well_formed(completion_text(c), thinking=True)) for c in completions]
+
+
+# ---- pieces ------------------------------------------------------------------------------
+def lora_config(cfg: GrounderConfig) -> Any:
+    """PEFT LoRA on the language model's projections (:data:`LORA_TARGETS`)."""
+    from peft import LoraConfig
+
+    return LoraConfig(r=cfg.lora_r, lora_alpha=cfg.lora_alpha, lora_dropout=cfg.lora_dropout,
+                      target_modules=LORA_TARGETS, task_type="CAUSAL_LM")
+
+
+def load_candidate_filter(path: str | None, vla: Any) -> Callable | None:
+    """``module:factory`` -> ``factory(vla)`` (None stays None)."""
+    if not path:
+        return None
+    import importlib
+
+    module, _, attr = path.partition(":")
+    try:
+        factory = getattr(importlib.import_module(module), attr)
+    except (ImportError, AttributeError, ValueError):
+        raise TrainInputError(f"cannot import candidate filter {path!r}; use module:factory"
+                              ) from None
+    return factory(vla)
+
+
+def episode_schedule(n: int, total: int, seed: int) -> list[int]:
+    """The order episodes are trained in: ``total`` indices, a fresh permutation of
+    ``range(n)`` per epoch, seeded.
+
+    The schedule is fixed up front (and TRL's own shuffling is turned off) so that a run
+    resumed from a checkpoint sees exactly the episodes the uninterrupted run would have:
+    a sampler's random state is not restored across a resume.
+    """
+    import numpy as np
+
+    out: list[int] = []
+    epoch = 0
+    while len(out) < total:
+        out += np.random.default_rng([seed, epoch]).permutation(n).tolist()
+        epoch += 1
+    return out[:total]
+
+
+def build_dataset(cfg: GrounderConfig, engine: Any, policy: Any) -> Any:
+    """The training rows in schedule order (:func:`episode_schedule`), one per prompt:
+    ``prompt`` (chat messages), ``image`` (first frame), ``spec`` (JSON),
+    ``instruction``, ``task``."""
+    from datasets import Dataset
+    from PIL import Image
+
+    from grounder.envs import sample_spec, task_info
+    from grounder.evaluate import resolve_starts
+
+    starts = resolve_starts(cfg.start)
+    specs = [sample_spec(t, i, "train", starts[task_info(t).family])
+             for t in _tasks(cfg) for i in range(cfg.episodes)]
+    frames = engine.first_frames(specs)
+    rows = [{"prompt": policy.messages(s.instruction), "image": Image.fromarray(f),
+             "spec": json.dumps(s.to_dict()), "instruction": s.instruction, "task": s.task}
+            for s, f in zip(specs, frames)]
+    prompts_per_step = (cfg.per_device_train_batch_size * cfg.gradient_accumulation_steps
+                        * max(cfg.world_size, 1) // cfg.num_generations)
+    order = episode_schedule(len(rows), cfg.max_steps * prompts_per_step, cfg.seed)
+    return Dataset.from_list([rows[i] for i in order])
+
+
+def _tasks(cfg: GrounderConfig) -> tuple[str, ...]:
+    from grounder.envs.tasks import UnknownTaskError, resolve_tasks
+
+    try:
+        return resolve_tasks(cfg.tasks)
+    except UnknownTaskError as err:
+        raise TrainInputError(str(err)) from None
+
+
+def run_identity(cfg: GrounderConfig) -> dict[str, Any]:
+    """What a checkpoint depends on; a resume with a different identity is refused."""
+    return {"policy_model": cfg.policy_model, "vla": cfg.vla, "checkpoint": cfg.checkpoint,
+            "tasks": cfg.tasks, "prompt_set": cfg.prompt_set, "thinking": cfg.thinking,
+            "lora_r": cfg.lora_r}
+
+
+def check_config(cfg: GrounderConfig) -> str | None:
+    """Validate before heavy work; returns the checkpoint to resume from (or None).
+
+    Raises:
+        TrainInputError: one line.
+    """
+    from transformers.trainer_utils import get_last_checkpoint
+
+    from grounder.evaluate import EvalInputError, resolve_starts
+    from grounder.policy.prompts import PROMPT_SETS, UnknownPromptError, load_prior_rules
+    from grounder.rollout import parse_workers
+    from grounder.vla.base import available_backends
+
+    _tasks(cfg)
+    if cfg.episodes < 1:
+        raise TrainInputError("the dataset has no episodes: --episodes must be >= 1")
+    try:
+        resolve_starts(cfg.start)
+        parse_workers(cfg.workers)
+    except (EvalInputError, ValueError) as err:
+        raise TrainInputError(str(err)) from None
+    if cfg.vla not in available_backends():
+        raise TrainInputError(f"unknown VLA backend {cfg.vla!r}; choose one of "
+                              f"{', '.join(available_backends())}")
+    if cfg.vla != "remote" and cfg.checkpoint not in (None, "tiny") and not Path(
+            cfg.checkpoint).exists():
+        raise TrainInputError(f"no VLA checkpoint at {cfg.checkpoint}")
+    if cfg.prompt_set not in PROMPT_SETS:
+        raise TrainInputError(f"unknown prompt set {cfg.prompt_set!r}; choose "
+                              f"{', '.join(PROMPT_SETS)}")
+    try:
+        load_prior_rules(cfg.prior_rules)
+    except UnknownPromptError as err:
+        raise TrainInputError(str(err)) from None
+    if cfg.policy_model not in ("embedded", "tiny") and cfg.policy_model.startswith(
+            (".", "/")) and not Path(cfg.policy_model).exists():
+        raise TrainInputError(f"no policy model at {cfg.policy_model}")
+    G = cfg.num_generations or 8
+    batch = cfg.per_device_train_batch_size * cfg.gradient_accumulation_steps
+    if G < 2 or batch % G:
+        raise TrainInputError(f"per_device_train_batch_size x gradient_accumulation_steps "
+                              f"({batch}) must be a multiple of num_generations ({G}) >= 2")
+    # Build the reward's settings once, so bad values fail here and not mid-run.
+    RolloutReward(None, num_generations=G, reward=cfg.reward, value=cfg.rollout_value,
+                  rollouts_per_command=cfg.rollouts_per_command,
+                  baseline_rollouts=cfg.baseline_rollouts)
+    out = Path(cfg.output_dir)
+    if not cfg.resume:
+        return None
+    last = get_last_checkpoint(str(out)) if out.is_dir() else None
+    if last is None:
+        raise TrainInputError(f"--resume: no checkpoint-* folder in {out}")
+    run_file = out / RUN_FILE
+    if run_file.is_file():
+        saved = json.loads(run_file.read_text()).get("identity", {})
+        diff = {k: (saved.get(k), v) for k, v in run_identity(cfg).items() if saved.get(k) != v}
+        if diff:
+            k, (a, b) = next(iter(diff.items()))
+            raise TrainInputError(f"--resume: {last} was trained with {k}={a!r}, not {b!r} "
+                                  "(a checkpoint from another model or setup)")
+    return last
+
+
+class StepTimer:
+    """A ``transformers`` callback that seeds every optimizer step and times it.
+
+    Seeding: at the start of step ``k`` the torch / numpy / Python generators are reset
+    from ``(seed, k)``, so the step's sampled commands and dropout masks depend only on
+    the seed, the step and the weights — a run resumed from a checkpoint redoes the
+    following steps exactly (the generators' states otherwise drift on resume).
+    Timing: each step's wall time split into generation / rollouts / update, appended to
+    ``timings.csv``.
+    """
+
+    def __init__(self, reward: RolloutReward, path: Path, seed: int = 0) -> None:
+        self.reward, self.path, self.seed = reward, path, seed
+        self._t0 = 0.0
+
+    def as_callback(self) -> Any:
+        """The ``TrainerCallback`` to pass to the trainer."""
+        from transformers import TrainerCallback
+
+        timer = self
+
+        class _Callback(TrainerCallback):
+            def on_step_begin(self, args, state, control, **kw):
+                from transformers import set_seed
+
+                set_seed(timer.seed * 100_003 + state.global_step)
+                timer._t0 = time.perf_counter()
+
+            def on_step_end(self, args, state, control, **kw):
+                timer.record(state.global_step)
+
+        return _Callback()
+
+    def record(self, step: int) -> None:
+        """Write one row (rollouts = the reward call; generation = before it)."""
+        end = time.perf_counter()
+        last = self.reward.last_call
+        if not last or last.get("end", 0) < self._t0:
+            return  # the step reused an earlier generation batch
+        rollouts = last["time/rollouts"]
+        reward_start = last["end"] - rollouts
+        new = not self.path.exists()
+        with open(self.path, "a") as fh:
+            if new:
+                fh.write("step,generation_s,rollouts_s,update_s,total_s\n")
+            fh.write(f"{step},{reward_start - self._t0:.3f},{rollouts:.3f},"
+                     f"{end - last['end']:.3f},{end - self._t0:.3f}\n")
+
+
+def make_processor(policy: Any) -> Any:
+    """The multimodal processor TRL needs (``processing_class``)."""
+    if policy.processor is not None:
+        return policy.processor
+    from grounder.policy.processor import image_text_processor
+
+    return image_text_processor(policy.tokenizer, policy.image_processor)
+
+
+# ---- main --------------------------------------------------------------------------------
+def train(cfg: GrounderConfig, resume_from: str | None = None,
+          callbacks: Sequence[Any] = ()) -> dict[str, Any]:
+    """Run GRPO; returns ``{"trainer", "reward", "adapter", ...accounting}``. Writes under
+    ``output_dir``. ``callbacks``: extra ``transformers`` trainer callbacks."""
+    import torch
+    from trl import GRPOTrainer
+
+    from grounder.policy import PolicyConfig, load_policy, token_limit
+    from grounder.policy.vlm import PLACEHOLDERS
+    from grounder.rollout import RolloutConfig, RolloutEngine, parse_workers
+    from grounder.vla.base import load_vla
+
+    torch.set_num_threads(1)
+    out = Path(cfg.output_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    resume_step = int(resume_from.rstrip("/").rsplit("-", 1)[-1]) if resume_from else None
+
+    # 1. the frozen VLA and the rollout engine
+    vla = load_vla(cfg.vla, cfg.checkpoint)
+    backend, workers = parse_workers(cfg.workers)
+    engine = RolloutEngine(vla, RolloutConfig(
+        workers=workers, backend=backend, temperature=cfg.vla_temperature,
+        max_steps=cfg.max_episode_steps, env_factory=cfg.env_factory,
+        log_path=str(out / ENGINE_LOG_FILE)))
+
+    # 2. the command policy; TRL wraps it with the LoRA adapter
+    tiny = cfg.policy_model == "tiny"
+    policy = load_policy(PolicyConfig(model=cfg.policy_model, tiny=tiny,
+                                      prompt_set=cfg.prompt_set, thinking=cfg.thinking,
+                                      prior_rules=cfg.prior_rules, vla_name=cfg.vla,
+                                      mode="train", seed=cfg.seed))
+    vocab = policy.tokenizer.get_vocab()
+    suppress = [vocab[t] for t in PLACEHOLDERS if t in vocab]
+    cfg.generation_kwargs = {**(cfg.generation_kwargs or {}), "suppress_tokens": suppress}
+
+    # 3. the dataset: one row per training episode
+    dataset = build_dataset(cfg, engine, policy)
+
+    cfg.shuffle_dataset = False  # the schedule is already shuffled, per epoch
+
+    # 4. rewards, log, candidate filter
+    log = TrainLog(out / LOG_FILE, resume_step=resume_step)
+    reward = RolloutReward(
+        engine, num_generations=cfg.num_generations, reward=cfg.reward,
+        value=cfg.rollout_value, rollouts_per_command=cfg.rollouts_per_command,
+        baseline_rollouts=cfg.baseline_rollouts, vla_sampling=cfg.vla_temperature > 0,
+        candidate_filter=load_candidate_filter(cfg.candidate_filter, vla), log=log,
+        thinking=cfg.thinking, max_tokens=token_limit(cfg.vla), seed=cfg.seed)
+    reward.groups = log.next_group
+    reward_funcs: list[Any] = [reward]
+    if cfg.thinking:
+        reward_funcs.append(format_reward)
+        cfg.reward_weights = [1.0, cfg.format_reward_weight]
+    (out / RUN_FILE).write_text(json.dumps(
+        {"identity": run_identity(cfg), "policy": policy.describe(),
+         "vla": vla.describe(), "episodes": len(dataset),
+         "config": {k: v for k, v in dataclasses.asdict(cfg).items()
+                    if isinstance(v, (str, int, float, bool, type(None)))}},
+        indent=2, default=str))
+    if resume_step is None and (out / TIMINGS_FILE).exists():
+        (out / TIMINGS_FILE).unlink()
+    timer = StepTimer(reward, out / TIMINGS_FILE, cfg.seed)
+
+    # 5. TRL's trainer, unchanged
+    trainer = GRPOTrainer(model=policy.model, reward_funcs=reward_funcs, args=cfg,
+                          train_dataset=dataset, processing_class=make_processor(policy),
+                          peft_config=lora_config(cfg),
+                          callbacks=[timer.as_callback(), *callbacks])
+    try:
+        trainer.train(resume_from_checkpoint=resume_from)
+        adapter = out / "adapter"
+        trainer.save_model(str(adapter))
+        (adapter / "grounder_policy.json").write_text(json.dumps(
+            {"policy_model": cfg.policy_model, "prompt_set": cfg.prompt_set,
+             "thinking": cfg.thinking, "prior_rules": cfg.prior_rules, "vla": cfg.vla,
+             "tasks": cfg.tasks, "steps": trainer.state.global_step}, indent=2))
+    finally:
+        log.close()
+        engine.close()
+    summary = {"requested": reward.requested, "filtered": reward.filtered,
+               "simulated": reward.simulated, "groups": reward.groups,
+               "fallbacks": reward.counter.as_dict(), "engine": engine.stats.as_dict()}
+    (out / "rollout_accounting.json").write_text(json.dumps(summary, indent=2))
+    return {"trainer": trainer, "reward": reward, "adapter": out / "adapter", **summary}
+
+
+def parse_args(argv: list[str] | None = None) -> tuple[GrounderConfig, str | None]:
+    """Parse (TRL's parser: every config field is a flag) and check; exit 2 on bad input."""
+    from trl import TrlParser
+
+    parser = TrlParser(GrounderConfig, prog=PROG, description=__doc__.split("\n\n")[0])
+    try:
+        (cfg,) = parser.parse_args_and_config(argv)
+        return cfg, check_config(cfg)
+    except (TrainInputError, ValueError) as err:  # GRPOConfig validates in __post_init__
+        parser.error(str(err).strip().splitlines()[0])
+    raise AssertionError  # parser.error exits
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point."""
+    cfg, resume_from = parse_args(argv)
+    from grounder.policy import PolicyLoadError
+    from grounder.vla.base import VLAError
+
+    try:
+        result = train(cfg, resume_from)
+    except (VLAError, PolicyLoadError, TrainInputError, OSError) as err:
+        print(f"{PROG}: error: {str(err).splitlines()[0]}", file=sys.stderr)
+        return 2
+    print(f"adapter: {result['adapter']}; rollouts requested {result['requested']}, "
+          f"filtered {result['filtered']}, simulated {result['simulated']}; "
+          f"{result['fallbacks'].get('total', 0)} completions, "
+          f"{sum(v for k, v in result['fallbacks'].items() if k not in ('total', 'answer', 'truncated'))}"
+          " fallbacks")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

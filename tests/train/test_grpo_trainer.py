@@ -1,0 +1,194 @@
+"""GRPO trainer behaviour on tiny models (TRL's trainer, PEFT LoRA, real rollout engine)."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import pytest
+import torch
+
+from grounder.rollout import RolloutLog
+from grounder.train import TrainInputError, main, parse_args, train
+
+
+def _train(args, **kw):
+    cfg, resume = parse_args(args)
+    for k, v in kw.items():
+        setattr(cfg, k, v)
+    return train(cfg, resume)
+
+
+def _by_step(path) -> dict[int, list[tuple]]:
+    out: dict[int, list[tuple]] = {}
+    for r in RolloutLog.read(path):
+        out.setdefault(r["step"], []).append(
+            (r["group"], r["episode_seed"], r["candidate"], r["role"], r["command"], r["reward"],
+             r["success"]))
+    return out
+
+
+def test_few_steps_change_lora_parameters_and_only_them(run_args):
+    from grounder.policy.tiny import build_tiny_qwen_vl
+
+    result = _train(run_args(max_steps=3, save_steps=10))
+    model = result["trainer"].model
+    reference, _, _ = build_tiny_qwen_vl(seed=0)
+    ref = dict(reference.named_parameters())
+    lora_changed, others = 0, 0
+    for name, p in model.named_parameters():
+        if "lora_" in name:
+            assert p.requires_grad
+            if "lora_B" in name:  # PEFT initialises B at zero; training moves it
+                lora_changed += int(p.detach().abs().sum() > 0)
+            continue
+        base = name.replace("base_model.model.", "").replace(".base_layer", "")
+        assert not p.requires_grad, name
+        assert torch.equal(p.detach(), ref[base].detach()), f"{name} changed"
+        others += 1
+    assert lora_changed > 0 and others > 0
+    # LoRA sits on the language model's projections only, never the vision tower.
+    lora_names = [n for n, _ in model.named_parameters() if "lora_" in n]
+    assert all("language_model" in n for n in lora_names)
+    assert not any("visual" in n for n in lora_names)
+    # The saved adapter loads with PEFT.
+    from peft import PeftModel
+
+    again = PeftModel.from_pretrained(build_tiny_qwen_vl(seed=0)[0], str(result["adapter"]))
+    assert any("lora_" in n for n, _ in again.named_parameters())
+
+
+def test_all_equal_rewards_give_zero_advantage_and_no_nan(run_args):
+    # The random-init tiny MiniVLA ignores the command, so every candidate and the
+    # baseline get the same outcome: rewards are all equal.
+    result = _train(run_args("equal", vla="minivla", checkpoint="tiny", max_steps=2))
+    logs = [h for h in result["trainer"].state.log_history if "loss" in h]
+    assert logs
+    for h in logs:
+        assert h["frac_reward_zero_std"] == 1.0
+        assert h["reward_std"] == 0.0
+        assert math.isfinite(h["loss"]) and h["loss"] == 0.0
+        assert math.isfinite(h["grad_norm"])
+    rewards = [r["reward"] for r in RolloutLog.read(result["adapter"].parent / "rollouts.jsonl")
+               if r["role"] == "candidate"]
+    assert rewards and all(r == 0.0 for r in rewards)
+
+
+def test_kill_and_resume_reproduce_logged_rewards(run_args, tmp_path):
+    from transformers import TrainerCallback
+
+    full = _train(run_args("full", max_steps=4, save_steps=2))
+    expected = _by_step(full["adapter"].parent / "rollouts.jsonl")
+    assert set(expected) == {0, 1, 2, 3}
+
+    class Crash(TrainerCallback):
+        def on_step_end(self, args, state, control, **kw):
+            if state.global_step == 3:
+                raise RuntimeError("simulated crash")
+
+    cfg, _ = parse_args(run_args("crashed", max_steps=4, save_steps=2))
+    with pytest.raises(RuntimeError, match="simulated crash"):
+        train(cfg, None, callbacks=[Crash()])
+    log = tmp_path / "crashed" / "rollouts.jsonl"
+    assert max(_by_step(log)) == 2  # step 2 was logged before the crash
+    resumed = _train(run_args("crashed", max_steps=4, save_steps=2, resume=True))
+    got = _by_step(log)
+    assert resumed["trainer"].state.global_step == 4
+    assert set(got) == {0, 1, 2, 3}
+    for step in (2, 3):  # the steps after the checkpoint: redone identically
+        assert got[step] == expected[step], step
+
+
+def test_malformed_completions_fall_back_to_instruction_and_are_counted(run_args):
+    result = _train(run_args("fallback", max_steps=1))
+    records = [r for r in RolloutLog.read(result["adapter"].parent / "rollouts.jsonl")
+               if r["role"] == "candidate"]
+    counts = result["fallbacks"]
+    assert counts["total"] == len(records) == 8
+    # An untrained model writes no <answer>: every completion takes a fallback, counted.
+    assert sum(counts.get(k, 0) for k in ("unclosed_answer", "after_think", "tail",
+                                          "instruction")) == 8
+    for r in records:
+        assert r["fallback"] is not None
+        assert any(ch.isalpha() for ch in r["command"])
+        if r["fallback"] == "instruction":
+            assert r["command"] == r["instruction"]
+
+
+def test_candidate_filter_shares_rollouts_and_accounting(run_args, tmp_path):
+    result = _train(run_args("filter", max_steps=1,
+                             candidate_filter="train_filters:share_with_first"))
+    # One group of 4 candidates + 1 baseline: the filter leaves 1 candidate to roll out.
+    assert result["requested"] == 2 * (4 + 1)
+    assert result["filtered"] == 2 * 3
+    assert result["simulated"] <= 2 * 2
+    records = [r for r in RolloutLog.read(result["adapter"].parent / "rollouts.jsonl")
+               if r["role"] == "candidate"]
+    shared = [r for r in records if r["shared_with"] is not None]
+    assert len(shared) == 6 and all(r["shared_with"] == 0 for r in shared)
+    for group in {r["group"] for r in records}:
+        rewards = {r["reward"] for r in records if r["group"] == group}
+        assert len(rewards) == 1  # everyone shares candidate 0's rollouts
+
+
+def test_relative_reward_is_command_minus_baseline(run_args):
+    result = _train(run_args("relative", max_steps=1))
+    records = RolloutLog.read(result["adapter"].parent / "rollouts.jsonl")
+    for group in {r["group"] for r in records}:
+        rows = [r for r in records if r["group"] == group]
+        base = [r["value"] for r in rows if r["role"] == "baseline"]
+        assert base
+        for r in rows:
+            if r["role"] == "candidate":
+                assert r["reward"] == pytest.approx(r["value"] - sum(base) / len(base))
+
+
+@pytest.mark.parametrize("flags, message", [
+    ({"tasks": "nope"}, "unknown task"),
+    ({"episodes": 0}, "no episodes"),
+    ({"resume": True}, "no checkpoint"),
+    ({"reward": "bogus"}, "unknown reward"),
+    ({"num_generations": 3}, "num_generations"),
+    ({"candidate_filter": "no.such:thing"}, None),
+])
+def test_bad_input_exits_2(run_args, capsys, flags, message):
+    args = run_args("bad", **flags)
+    if message is None:  # detected when the run starts: still one line, exit 2
+        assert main(args) == 2
+        assert "candidate filter" in capsys.readouterr().err
+        return
+    with pytest.raises(SystemExit) as exc:
+        main(args)
+    assert exc.value.code == 2
+    err = capsys.readouterr().err
+    assert message in err
+
+
+def test_resume_with_another_model_is_refused(run_args, capsys):
+    _train(run_args("other", max_steps=2, save_steps=2))
+    with pytest.raises(SystemExit) as exc:
+        main(run_args("other", max_steps=4, resume=True, lora_r=8))
+    assert exc.value.code == 2
+    assert "another model" in capsys.readouterr().err
+
+
+def test_missing_vla_server_is_one_line(run_args, capsys):
+    assert main(run_args("remote", vla="remote", checkpoint="127.0.0.1:9")) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "VLA server" in err[0]
+
+
+def test_reward_rejects_bad_settings():
+    from grounder.train import RolloutReward
+
+    with pytest.raises(TrainInputError):
+        RolloutReward(None, num_generations=4, baseline_rollouts=0)
+    with pytest.raises(TrainInputError):
+        RolloutReward(None, num_generations=4, value="nope")
+
+
+def test_run_file_records_identity(run_args, tmp_path):
+    _train(run_args("ident", max_steps=1))
+    run = json.loads((tmp_path / "ident" / "grounder_run.json").read_text())
+    assert run["identity"]["policy_model"] == "tiny"
+    assert (tmp_path / "ident" / "timings.csv").read_text().startswith("step,generation_s")
