@@ -317,7 +317,8 @@ class RolloutReward:
         for g, idx in enumerate(groups):
             for i in idx:
                 mean = float(np.mean([rollout_value(r, self.value) for r in per_row[i]]))
-                rewards.append(mean - baseline[g] if self.reward == "relative" else mean)
+                rewards.append(quantize(mean - baseline[g] if self.reward == "relative"
+                                        else mean))
         # ---- accounting, log, metrics ----
         n_req = sum(len(idx) * self.R + self.B for idx in groups)
         self.requested += n_req
@@ -366,6 +367,16 @@ class RolloutReward:
             for name, v in metrics.items():
                 log_metric(name, v)
         return rewards
+
+
+def quantize(reward: float) -> float:
+    """Round to a multiple of 2**-10 (error <= 5e-4).
+
+    TRL computes group means and stds in float32; 0.3 - 1.0 is not exact there, so a group
+    of equal rewards would get a std of ~1e-7 and advantages of ~1e-3 instead of 0. On a
+    dyadic grid the sums are exact: equal rewards give exactly zero std and advantage.
+    """
+    return round(reward * 1024) / 1024
 
 
 def group_rows(spec: Sequence[str]) -> list[list[int]]:

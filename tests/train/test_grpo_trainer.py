@@ -140,7 +140,8 @@ def test_relative_reward_is_command_minus_baseline(run_args):
         assert base
         for r in rows:
             if r["role"] == "candidate":
-                assert r["reward"] == pytest.approx(r["value"] - sum(base) / len(base))
+                assert r["reward"] == pytest.approx(r["value"] - sum(base) / len(base),
+                                                    abs=5e-4)
 
 
 @pytest.mark.parametrize("flags, message", [
@@ -176,6 +177,16 @@ def test_missing_vla_server_is_one_line(run_args, capsys):
     assert main(run_args("remote", vla="remote", checkpoint="127.0.0.1:9")) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "VLA server" in err[0]
+
+
+def test_equal_rewards_stay_equal_through_float32_group_statistics():
+    from grounder.train import quantize
+
+    # 0.3 - 1.0 in float32: the group std of eight copies is not exactly 0 unquantised.
+    rewards = torch.tensor([quantize(0.1 + 0.2 - 1.0)] * 8, dtype=torch.float32)
+    assert rewards.std().item() == 0.0
+    assert (rewards - rewards.mean()).abs().max().item() == 0.0
+    assert abs(quantize(0.1 + 0.2 - 1.0) - (-0.7)) <= 5e-4
 
 
 def test_reward_rejects_bad_settings():
