@@ -29,17 +29,30 @@ CHAT_TEMPLATE = (
 
 
 def _corpus() -> list[str]:
+    """Deterministic training text of the tokenizer: the prompts (with the shipped
+    prior rules), instructions of both splits, oracle commands and commands sampled from
+    the command-space prior (:mod:`.prior_commands`), so that every word the prior writes
+    is in the vocabulary's merges."""
+    import numpy as np
+
     from grounder.envs import TASKS, sample_spec
     from grounder.envs.language import oracle_command, target_phrases
-    from grounder.policy.prompts import PROMPT_SETS, reference_rules
+    from grounder.policy.prior_commands import sample_prior_command
+    from grounder.policy.prompts import PROMPT_SETS, load_prior_rules, reference_rules
 
-    texts = [p.system for p in PROMPT_SETS.values()] + [reference_rules()]
+    texts = [p.system for p in PROMPT_SETS.values()] + [reference_rules(),
+                                                        load_prior_rules("derived")]
+    rng = np.random.default_rng(0)
     for task in TASKS:
-        for seed in range(12):
-            spec = sample_spec(task, seed)
-            texts += [spec.instruction, oracle_command(spec), *target_phrases(spec)]
-            texts.append(f"<think>the target is {spec.target.description}</think>\n\n"
-                         f"<answer>{oracle_command(spec)}</answer>")
+        for split in ("train", "test"):
+            for seed in range(12):
+                spec = sample_spec(task, seed, split)
+                texts += [spec.instruction, oracle_command(spec), *target_phrases(spec)]
+                texts.append(f"<think>the target is {spec.target.description}</think>\n\n"
+                             f"<answer>{oracle_command(spec)}</answer>")
+                for prompt_set in ("guided", "guided", "simple"):
+                    command, _ = sample_prior_command(spec, rng, prompt_set)
+                    texts.append(f"<answer>{command}</answer>")
     return texts
 
 
@@ -63,8 +76,15 @@ def build_tiny_tokenizer(vocab_size: int = 800) -> Any:
 
 
 def build_tiny_qwen_vl(kind: str = "qwen2_vl", seed: int = 0, hidden: int = 64,
-                       layers: int = 2) -> tuple[Any, Any, Any]:
-    """(model, tokenizer, image_processor) of a tiny random-init Qwen2-VL / Qwen2.5-VL."""
+                       layers: int = 2, *, vocab_size: int = 800, vision_depth: int = 1,
+                       vision_dim: int = 32, image_side: int = 112,
+                       tokenizer: Any = None) -> tuple[Any, Any, Any]:
+    """(model, tokenizer, image_processor) of a tiny random-init Qwen2-VL / Qwen2.5-VL.
+
+    The defaults are the test-sized model (``tiny=True``); the embedded grounder
+    (:mod:`.warm_start`) is built wider, deeper, with a larger vocabulary (shorter prompts)
+    and larger images (``image_side`` px: 112 -> 16 image tokens, 140 -> 25).
+    """
     import torch
     from transformers import (
         Qwen2_5_VLConfig,
@@ -78,7 +98,7 @@ def build_tiny_qwen_vl(kind: str = "qwen2_vl", seed: int = 0, hidden: int = 64,
 
     if kind not in ("qwen2_vl", "qwen2_5_vl"):
         raise ValueError(f"unknown tiny policy kind {kind!r}; choose qwen2_vl or qwen2_5_vl")
-    tokenizer = build_tiny_tokenizer()
+    tokenizer = tokenizer if tokenizer is not None else build_tiny_tokenizer(vocab_size)
     ids = {t: tokenizer.convert_tokens_to_ids(t) for t in SPECIAL_TOKENS}
     heads = 4
     head_dim = hidden // heads
@@ -91,10 +111,11 @@ def build_tiny_qwen_vl(kind: str = "qwen2_vl", seed: int = 0, hidden: int = 64,
                                  "mrope_section": mrope},
                 bos_token_id=ids["<|endoftext|>"], eos_token_id=ids["<|im_end|>"],
                 pad_token_id=ids["<|endoftext|>"])
-    vision = dict(depth=1, embed_dim=32, hidden_size=hidden, num_heads=2, patch_size=14,
-                  spatial_merge_size=2, temporal_patch_size=2, in_channels=3)
+    vision = dict(depth=vision_depth, embed_dim=vision_dim, hidden_size=hidden, num_heads=2,
+                  patch_size=14, spatial_merge_size=2, temporal_patch_size=2, in_channels=3)
     if kind == "qwen2_5_vl":
-        vision.update(intermediate_size=64, out_hidden_size=hidden, fullatt_block_indexes=[0])
+        vision.update(intermediate_size=2 * vision_dim, out_hidden_size=hidden,
+                      fullatt_block_indexes=[0])
         cfg_cls, model_cls = Qwen2_5_VLConfig, Qwen2_5_VLForConditionalGeneration
     else:
         cfg_cls, model_cls = Qwen2VLConfig, Qwen2VLForConditionalGeneration
@@ -105,7 +126,8 @@ def build_tiny_qwen_vl(kind: str = "qwen2_vl", seed: int = 0, hidden: int = 64,
                   eos_token_id=ids["<|im_end|>"], pad_token_id=ids["<|endoftext|>"])
     torch.manual_seed(seed)
     model = model_cls(cfg).eval()
-    # 128 px frames -> 8x8 patches of 14 px -> 16 merged image tokens: cheap on CPU.
-    image_processor = Qwen2VLImageProcessorPil(min_pixels=56 * 56, max_pixels=112 * 112,
+    # 128 px frames -> (image_side / 14)^2 patches of 14 px, merged 2x2 into image tokens.
+    image_processor = Qwen2VLImageProcessorPil(min_pixels=56 * 56,
+                                               max_pixels=image_side * image_side,
                                                patch_size=14, merge_size=2)
     return model, tokenizer, image_processor

@@ -1,8 +1,9 @@
 """The command policy: a vision-language model that writes one command per episode.
 
-:class:`CommandPolicy` wraps any ``AutoModelForImageTextToText`` (Qwen3.5-9B for real
-use, loaded by :func:`load_policy`; a tiny random-init Qwen2-VL / Qwen2.5-VL with
-``tiny=True``). Prompt = first frame + instruction + prior (:mod:`.prompts`); the
+:class:`CommandPolicy` wraps any ``AutoModelForImageTextToText``: by default the
+embedded tiny grounder (a Qwen2-VL warm-started here on the command-space prior,
+``model="embedded"``); Qwen3.5-9B or any hub id / folder for real use, loaded by
+:func:`load_policy`; a tiny random-init Qwen2-VL / Qwen2.5-VL with ``tiny=True``. Prompt = first frame + instruction + prior (:mod:`.prompts`); the
 completion goes through the ``<answer>`` contract (:mod:`.contract`), whose fallbacks
 are counted in :attr:`CommandPolicy.counter`.
 """
@@ -19,7 +20,12 @@ import numpy as np
 from grounder.policy.contract import FallbackCounter, ParsedCommand, parse_completion, token_limit
 from grounder.policy.prompts import DEFAULT_PRIOR, build_messages, load_prior_rules
 
-DEFAULT_MODEL = "Qwen/Qwen3.5-9B"
+REAL_MODEL = "Qwen/Qwen3.5-9B"  # the paper's policy (a hub id: not downloadable here)
+EMBEDDED_NAME = "embedded"
+# The embedded tiny grounder: a Qwen2-VL trained here by python -m grounder.policy.warm_start
+# (see its DATA.md). It is the package's default policy, so everything runs offline.
+EMBEDDED_DIR = Path(__file__).parent / "embedded"
+DEFAULT_MODEL = EMBEDDED_NAME
 # Placeholder tokens an untrained model can emit; generating one breaks the next forward
 # ("Image features and image tokens do not match"), so they are suppressed.
 PLACEHOLDERS = ("<|image_pad|>", "<|video_pad|>", "<|vision_start|>", "<|vision_end|>")
@@ -34,7 +40,9 @@ class PolicyConfig:
     """Configuration of a :class:`CommandPolicy`.
 
     Attributes:
-        model: hub name or local path of the VLM (ignored with ``tiny``).
+        model: ``embedded`` (the shipped tiny grounder, :data:`EMBEDDED_DIR`; default),
+            or a hub name / local path of a VLM (``Qwen/Qwen3.5-9B`` for real use);
+            ignored with ``tiny``.
         tiny: build a tiny random-init Qwen-VL (``tiny_kind``) instead of loading.
         tiny_kind: ``qwen2_vl`` or ``qwen2_5_vl``.
         adapter: optional LoRA adapter folder (a trained grounder) loaded with PEFT.
@@ -138,8 +146,13 @@ class CommandPolicy:
             n = int(thw.prod()) // (merge * merge)
             texts.append(prompt.replace(self._image_token, self._image_token * n, 1))
         enc = self.tokenizer(texts, return_tensors="pt", padding=True, padding_side="left")
-        return {**dict(enc), "pixel_values": vis["pixel_values"],
-                "image_grid_thw": vis["image_grid_thw"]}
+        # Token types (0 text, 1 image), as a Qwen-VL processor returns them: without
+        # them a forward pass with images fails and generation falls back to 1-D positions
+        # for the image tokens instead of Qwen-VL's 3-D (M-RoPE) positions.
+        image_id = self.tokenizer.convert_tokens_to_ids(self._image_token)
+        mm_types = (enc["input_ids"] == image_id).int()
+        return {**dict(enc), "mm_token_type_ids": mm_types,
+                "pixel_values": vis["pixel_values"], "image_grid_thw": vis["image_grid_thw"]}
 
     # ---- generation ----------------------------------------------------------------------
     def generate(self, images: np.ndarray, instructions: Sequence[str], *,
@@ -189,6 +202,39 @@ class CommandPolicy:
                 "prior_rules": c.prior_rules if c.prompt_set == "guided" else None}
 
 
+def load_embedded(path: str | Path = EMBEDDED_DIR) -> tuple[Any, Any, Any]:
+    """(model, tokenizer, image_processor) of a folder written by
+    :mod:`grounder.policy.warm_start` (the shipped :data:`EMBEDDED_DIR` by default).
+
+    The image processor is rebuilt from the saved ``preprocessor_config.json`` as the PIL
+    class (no AutoProcessor: it needs torchvision, FACTS.md §7). Always float32: the model
+    is tiny and CPU bf16 is slower.
+
+    Raises:
+        PolicyLoadError: the folder or one of its files is missing / unreadable.
+    """
+    from transformers import PreTrainedTokenizerFast, Qwen2VLForConditionalGeneration
+    from transformers.models.qwen2_vl.image_processing_pil_qwen2_vl import (
+        Qwen2VLImageProcessorPil,
+    )
+
+    folder = Path(path)
+    needed = ("config.json", "model.safetensors", "tokenizer.json", "preprocessor_config.json")
+    missing = [f for f in needed if not (folder / f).is_file()]
+    if missing:
+        raise PolicyLoadError(
+            f"no embedded grounder at {folder} ({', '.join(missing)} missing); train it with "
+            "`python -m grounder.policy.warm_start` (see grounder/policy/embedded/DATA.md)")
+    try:
+        model = Qwen2VLForConditionalGeneration.from_pretrained(folder).float().eval()
+        tokenizer = PreTrainedTokenizerFast.from_pretrained(folder)
+        image_processor = Qwen2VLImageProcessorPil.from_pretrained(folder)
+    except (OSError, ValueError) as err:
+        raise PolicyLoadError(f"cannot load the embedded grounder at {folder}: "
+                              f"{str(err).splitlines()[0]}") from None
+    return model, tokenizer, image_processor
+
+
 def load_policy(config: PolicyConfig | None = None, **overrides: Any) -> CommandPolicy:
     """Build a :class:`CommandPolicy` from a config (fields overridable by keyword).
 
@@ -204,6 +250,9 @@ def load_policy(config: PolicyConfig | None = None, **overrides: Any) -> Command
         from grounder.policy.tiny import build_tiny_qwen_vl
 
         model, tokenizer, image_processor = build_tiny_qwen_vl(config.tiny_kind, config.seed)
+        processor = None
+    elif config.model == EMBEDDED_NAME:
+        model, tokenizer, image_processor = load_embedded(EMBEDDED_DIR)
         processor = None
     else:
         import torch
@@ -228,8 +277,12 @@ def load_policy(config: PolicyConfig | None = None, **overrides: Any) -> Command
             )
 
             processor = None
-            patch = getattr(getattr(model.config, "vision_config", None), "patch_size", 14)
-            image_processor = Qwen2VLImageProcessorPil(patch_size=patch)
+            if (local / "preprocessor_config.json").is_file():
+                # A saved tiny grounder (warm_start / GRPO output): keep its image size.
+                image_processor = Qwen2VLImageProcessorPil.from_pretrained(local)
+            else:
+                patch = getattr(getattr(model.config, "vision_config", None), "patch_size", 14)
+                image_processor = Qwen2VLImageProcessorPil(patch_size=patch)
     if config.adapter is not None:
         from peft import PeftModel
 

@@ -1,0 +1,182 @@
+"""What the embedded tiny grounder writes before GRPO: contract, dimensions, grounding.
+
+    python benchmarks/grounder_prior.py --scenes 40 --samples 4
+
+On ``--scenes`` held-out episodes per task (test split, the evaluator's seeds for
+evaluation seed 0 and its starts: VL-Think grasped, RL4VLA pick) the policy samples
+``--samples`` commands per scene at the evaluator's settings (temperature 0.6, top_p
+0.95, top_k 20), for each prompt set. Every command is read back with the prior sampler's
+vocabulary (:mod:`grounder.policy.prior_commands`):
+
+- ``fallback``: which ``<answer>`` contract rule produced it (None = a proper answer);
+- ``dimension``: concept / colour / position / colour_position / shape / description /
+  other (:func:`classify_command`);
+- grounding: whether the colour / position / shape word of the target phrase (and the
+  source's position when two objects are on the table) is the true target's, with the
+  accuracy of picking a scene item at random as chance (:func:`grounding_check`);
+- ``truthful``: the target phrase is correct as a whole (concept named, description
+  exact, or every attribute word right).
+
+The same is measured on commands drawn from the prior sampler itself (``policy=sampler``,
+the distribution the warm start imitates: its accuracy is 1 by construction). Writes
+``grounder_prior.csv`` (one row per command), ``grounder_prior_summary.csv`` and
+``grounder_prior.png`` under ``--out``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+from tqdm import tqdm
+
+ATTRIBUTES = ("colour", "position", "shape", "source_position")
+
+
+def command_row(command: str, spec, fallback: str | None) -> dict:
+    """The read-back of one command about ``spec``."""
+    from grounder.policy.prior_commands import (
+        chance_of,
+        classify_command,
+        grounding_check,
+        split_command,
+    )
+
+    dim = classify_command(command, spec)
+    checks = grounding_check(command, spec)
+    _, tgt = split_command(command)
+    if dim == "concept":
+        truthful = spec.target.name.lower() in tgt
+    elif dim == "description":
+        truthful = spec.target.description.lower() in tgt
+    elif dim == "other":
+        truthful = False
+    else:
+        truthful = all(v is not False for k, v in checks.items() if k != "source_position")
+    row = {"command": command, "fallback": fallback or "answer", "dimension": dim,
+           "truthful": truthful}
+    for a in ATTRIBUTES:
+        ok = checks.get(a)
+        row[f"{a}_used"] = ok is not None
+        row[f"{a}_ok"] = np.nan if ok is None else float(ok)
+        row[f"{a}_chance"] = chance_of(a, spec) if a in checks else np.nan
+    return row
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--tasks", default="vl_think,rl4vla")
+    p.add_argument("--scenes", type=int, default=40, help="test-split scenes per task")
+    p.add_argument("--samples", type=int, default=4, help="commands per scene")
+    p.add_argument("--prompt-sets", default="guided,simple")
+    p.add_argument("--model", default="embedded", help="policy model (default: shipped)")
+    p.add_argument("--frames", default="data/warm_start/first_frames_test.npz",
+                   help="cache of the rendered first frames")
+    p.add_argument("--batch", type=int, default=8, help="scenes per generate call")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", default="benchmarks/results")
+    a = p.parse_args()
+    import torch
+
+    torch.set_num_threads(1)
+    from grounder.envs import resolve_tasks
+    from grounder.policy import PolicyConfig, load_policy
+    from grounder.policy.prior_commands import prior_commands
+    from grounder.policy.warm_start import episode_specs, first_frames
+
+    tasks = resolve_tasks(a.tasks)
+    specs = episode_specs(tasks, a.scenes, 0, split="test")
+    frames = first_frames(specs, a.frames)
+    rows: list[dict] = []
+    for prompt_set in a.prompt_sets.split(","):
+        policy = load_policy(PolicyConfig(model=a.model, prompt_set=prompt_set))
+        t0 = time.perf_counter()
+        for lo in tqdm(range(0, len(specs), a.batch), desc=f"generate {prompt_set}"):
+            chunk = specs[lo: lo + a.batch]
+            outs = policy.generate(frames[lo: lo + a.batch], [s.instruction for s in chunk],
+                                   num_return_sequences=a.samples, seed=a.seed + lo)
+            for k, o in enumerate(outs):
+                spec = chunk[k // a.samples]
+                rows.append({"policy": "embedded", "prompt_set": prompt_set,
+                             "task": spec.task, "family": spec.family, "episode": spec.seed,
+                             "sample": k % a.samples, "well_formed": o.parsed.well_formed,
+                             "completion": o.completion,
+                             **command_row(o.command, spec, o.parsed.fallback)})
+        seconds = time.perf_counter() - t0
+        print(f"{prompt_set}: {policy.counter.summary()}  ({seconds:.0f} s, "
+              f"{seconds / (len(specs) * a.samples) * 1000:.0f} ms/command)")
+        for spec in specs:
+            for k, (command, _) in enumerate(prior_commands(spec, a.samples, a.seed, prompt_set)):
+                rows.append({"policy": "sampler", "prompt_set": prompt_set, "task": spec.task,
+                             "family": spec.family, "episode": spec.seed, "sample": k,
+                             "well_formed": True, "completion": f"<answer>{command}</answer>",
+                             **command_row(command, spec, None)})
+    df = pd.DataFrame(rows)
+    out = Path(a.out)
+    out.mkdir(parents=True, exist_ok=True)
+    df.to_csv(out / "grounder_prior.csv", index=False)
+    summary = summarize(df)
+    summary.to_csv(out / "grounder_prior_summary.csv", index=False)
+    with pd.option_context("display.width", 200, "display.max_rows", 200):
+        print(summary.to_string(index=False))
+    plot(df, summary, out / "grounder_prior.png")
+
+
+def summarize(df: pd.DataFrame) -> pd.DataFrame:
+    """Long table: (policy, prompt_set, family, metric, value, chance, n)."""
+    recs = []
+    for (policy, prompt_set, family), g in df.groupby(["policy", "prompt_set", "family"]):
+        base = {"policy": policy, "prompt_set": prompt_set, "family": family}
+        recs.append({**base, "metric": "answer_rate", "value": (g.fallback == "answer").mean(),
+                     "chance": np.nan, "n": len(g)})
+        recs.append({**base, "metric": "truthful", "value": g.truthful.mean(),
+                     "chance": np.nan, "n": len(g)})
+        for dim, share in g.dimension.value_counts(normalize=True).items():
+            recs.append({**base, "metric": f"dim_{dim}", "value": share, "chance": np.nan,
+                         "n": len(g)})
+        for attr in ATTRIBUTES:
+            # Only where the attribute is informative (a single plate is always 'middle').
+            used = g[g[f"{attr}_used"] & (g[f"{attr}_chance"] < 1)]
+            if len(used):
+                recs.append({**base, "metric": f"acc_{attr}", "value": used[f"{attr}_ok"].mean(),
+                             "chance": used[f"{attr}_chance"].mean(), "n": len(used)})
+    return pd.DataFrame(recs)
+
+
+def plot(df: pd.DataFrame, summary: pd.DataFrame, path: Path) -> None:
+    """Dimension shares (model vs sampler) and grounding accuracy vs chance."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import seaborn as sns
+
+    fig, axes = plt.subplots(1, 2, figsize=(13, 4.5))
+    guided = df[df.prompt_set == "guided"]
+    shares = (guided.groupby(["policy", "family"]).dimension.value_counts(normalize=True)
+              .rename("share").reset_index())
+    shares["who"] = shares.policy + " / " + shares.family
+    order = ["concept", "colour", "position", "colour_position", "shape", "description",
+             "other"]
+    sns.barplot(data=shares, x="dimension", y="share", hue="who", order=order, ax=axes[0])
+    axes[0].set(title="guided prompt: dimensions of the commands", ylabel="share")
+    axes[0].tick_params(axis="x", rotation=30)
+    acc = summary[(summary.policy == "embedded") & (summary.prompt_set == "guided")
+                  & summary.metric.str.startswith("acc_")].copy()
+    acc["attribute"] = acc.metric.str.removeprefix("acc_") + " / " + acc.family
+    long = pd.concat([acc.assign(kind="embedded", v=acc.value),
+                      acc.assign(kind="chance", v=acc.chance)])
+    sns.barplot(data=long, x="attribute", y="v", hue="kind", ax=axes[1])
+    axes[1].set(title="grounding accuracy of the embedded grounder (guided)",
+                ylabel="word matches the true target", ylim=(0, 1))
+    axes[1].tick_params(axis="x", rotation=30)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,412 @@
+"""Warm-start the embedded tiny grounder on the command-space prior (supervised).
+
+    python -m grounder.policy.warm_start --out runs/warm_start --export grounder/policy/embedded
+
+The policy GRPO starts from ("prior", before GRPO) is a VLM that already writes grounded
+commands the way the guided prompt asks. The real one (Qwen3.5-9B) knows from
+pre-training what a stop sign looks like; a tiny model trained here does not, so it learns
+it from commands sampled by :mod:`grounder.policy.prior_commands` for the suite's scenes:
+
+1. render the first camera frame of ``scenes`` train-split episodes per task (VL-Think
+   with the carrot in the gripper, RL4VLA from the pick start — the evaluator's starts)
+   on a simulator worker, cached in ``frames`` so reruns skip the simulator;
+2. build the chat inputs exactly as :meth:`CommandPolicy.encode` does (guided prompt with
+   the shipped derived prior rules, thinking off; the ``simple`` prompt set for
+   ``simple_fraction`` of the rows), a fresh prior command per row;
+3. train a fresh tiny ``Qwen2VLForConditionalGeneration`` (own byte-level BPE) on the
+   completion ``<answer>{command}</answer><|im_end|>``, loss on completion tokens only.
+
+Rows are drawn from a generator seeded by ``(seed, step)``, so a run resumed from a
+checkpoint (``step_N/`` with ``optimizer.pt``) sees the same data as an unbroken one.
+Measure the result with ``python benchmarks/grounder_prior.py``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import shutil
+import sys
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from grounder.envs.tasks import TASK_INFO, UnknownTaskError, resolve_tasks
+
+# Episode starts of the evaluator (and of GRPO): VL-Think grasped, RL4VLA pick.
+FAMILY_START = {"vl_think": "grasped", "rl4vla": "pick"}
+
+
+@dataclass
+class WarmStartConfig:
+    """Arguments of ``python -m grounder.policy.warm_start`` (defaults made the shipped
+    ``grounder/policy/embedded`` weights)."""
+
+    out: str = "runs/warm_start"
+    """Run folder: ``step_N/`` checkpoints (with optimizer state), ``final/``, logs."""
+    export: str = ""
+    """Also write the final model here (``grounder/policy/embedded`` ships it); empty = no."""
+    tasks: str = "vl_think,rl4vla"
+    """Tasks or groups, comma-separated."""
+    scenes: int = 300
+    """Train-split scenes per task (seeds ``first_seed`` ..)."""
+    first_seed: int = 0
+    """First episode seed."""
+    frames: str = "data/warm_start/first_frames_train.npz"
+    """Cache of rendered first frames; only the scenes it lacks are rendered."""
+    camera_size: int = 128
+    """Camera side in pixels (the evaluator's)."""
+    simple_fraction: float = 0.2
+    """Fraction of rows with the ``simple`` prompt set (the no-reasoning ablation)."""
+    prior_rules: str = "derived"
+    """Prior rules of the guided prompt (as :class:`PolicyConfig.prior_rules`)."""
+    steps: int = 3000
+    """Optimiser steps."""
+    batch_size: int = 8
+    """Rows per step (each: one scene, one freshly sampled command)."""
+    lr: float = 1.5e-3
+    """Peak learning rate (AdamW; linear warm-up, cosine to ``lr * min_lr_ratio``)."""
+    min_lr_ratio: float = 0.1
+    """Final learning rate as a fraction of ``lr``."""
+    warmup: int = 100
+    """Warm-up steps."""
+    weight_decay: float = 0.01
+    """AdamW weight decay."""
+    grad_clip: float = 1.0
+    """Gradient-norm clip."""
+    shift: int = 3
+    """Random-shift augmentation of the frame in pixels (0 = off)."""
+    hidden: int = 128
+    """Language model width."""
+    layers: int = 4
+    """Language model depth."""
+    vision_depth: int = 2
+    """Vision tower blocks."""
+    vision_dim: int = 64
+    """Vision tower width."""
+    image_side: int = 140
+    """Model image side: 140 px -> 10x10 patches -> 25 image tokens."""
+    vocab_size: int = 2000
+    """BPE vocabulary cap (the corpus saturates below it)."""
+    save_every: int = 500
+    """Checkpoint interval (steps)."""
+    max_minutes: float = 0.0
+    """Stop (and save) after this many minutes of training; 0 = no limit."""
+    resume: bool = True
+    """Continue from the newest ``step_N/`` checkpoint in ``out`` if there is one."""
+    log_every: int = 25
+    """Log interval (steps)."""
+    seed: int = 0
+    """Seed of initialisation, tokenizer corpus, data and augmentation."""
+    threads: int = 1
+    """torch threads (one: the machine is shared)."""
+
+
+# ---- 1. first frames ---------------------------------------------------------------------
+class _NoVLA:
+    """Stands in for the VLA: :meth:`RolloutEngine.first_frames` only simulates."""
+
+    def describe(self) -> dict[str, str]:
+        return {"name": "none"}
+
+
+def episode_specs(tasks: tuple[str, ...], scenes: int, first_seed: int = 0,
+                  split: str = "train") -> list[Any]:
+    """The episodes whose first frames are trained on (or, with ``split="test"``,
+    measured on), grouped by task (one env per task on the worker)."""
+    from grounder.envs import sample_spec
+
+    return [sample_spec(t, s, split, FAMILY_START[TASK_INFO[t].family])
+            for t in tasks for s in range(first_seed, first_seed + scenes)]
+
+
+def first_frames(specs: list[Any], cache: str | Path, camera_size: int = 128,
+                 progress: bool = True) -> np.ndarray:
+    """First camera frames (N, H, W, 3) uint8 of ``specs``, rendered on one simulator
+    worker process for those not yet in the ``cache`` .npz (which is then rewritten)."""
+    from tqdm import tqdm
+
+    from grounder.rollout import RolloutConfig, RolloutEngine
+
+    cache = Path(cache)
+    have: dict[str, np.ndarray] = {}
+    if cache.is_file():
+        with np.load(cache) as data:
+            have = dict(zip(data["episode_ids"].tolist(), data["frames"]))
+    todo = [s for s in specs if s.episode_id not in have]
+    if todo:
+        cfg = RolloutConfig(workers=1, backend="process", camera_size=camera_size)
+        with RolloutEngine(_NoVLA(), cfg) as engine, tqdm(
+                total=len(todo), desc="first frames", unit="scene", disable=not progress) as bar:
+            for lo in range(0, len(todo), 50):
+                chunk = todo[lo: lo + 50]
+                for spec, frame in zip(chunk, engine.first_frames(chunk)):
+                    have[spec.episode_id] = frame
+                bar.update(len(chunk))
+        cache.parent.mkdir(parents=True, exist_ok=True)
+        tmp = cache.with_name(cache.stem + ".tmp.npz")
+        ids = sorted(have)
+        np.savez_compressed(tmp, episode_ids=np.array(ids), frames=np.stack([have[i] for i in ids]))
+        tmp.replace(cache)  # atomic: a killed run never leaves half a cache
+    return np.stack([have[s.episode_id] for s in specs])
+
+
+# ---- 2. batches --------------------------------------------------------------------------
+def completion_text(command: str) -> str:
+    """The supervised completion (thinking off): the contract's answer block."""
+    return f"<answer>{command}</answer>"
+
+
+def build_batch(policies: dict[str, Any], frames: np.ndarray, instructions: list[str],
+                prompt_sets: list[str], completions: list[str]) -> dict[str, Any]:
+    """Model inputs + labels: each row's prompt encoded by its prompt set's
+    :meth:`CommandPolicy.encode` (the generation path), then the completion and eos;
+    right-padded, labels -100 outside the completion."""
+    import torch
+
+    rows, labels, types, pixels, grids = [], [], [], [], []
+    for frame, instruction, prompt_set, completion in zip(frames, instructions, prompt_sets,
+                                                          completions):
+        policy = policies[prompt_set]
+        enc = policy.encode(frame[None], [instruction])
+        prompt = enc["input_ids"][0].tolist()
+        target = policy.tokenizer(completion, add_special_tokens=False)["input_ids"]
+        target = target + [policy.tokenizer.eos_token_id]
+        rows.append(prompt + target)
+        labels.append([-100] * len(prompt) + target)
+        types.append(enc["mm_token_type_ids"][0].tolist() + [0] * len(target))
+        pixels.append(enc["pixel_values"])
+        grids.append(enc["image_grid_thw"])
+    pad = next(iter(policies.values())).tokenizer.pad_token_id
+    width = max(len(r) for r in rows)
+    ids = torch.full((len(rows), width), pad, dtype=torch.long)
+    lab = torch.full((len(rows), width), -100, dtype=torch.long)
+    mask = torch.zeros((len(rows), width), dtype=torch.long)
+    mm = torch.zeros((len(rows), width), dtype=torch.int)
+    for j, (r, lb, ty) in enumerate(zip(rows, labels, types)):
+        ids[j, : len(r)] = torch.tensor(r)
+        lab[j, : len(lb)] = torch.tensor(lb)
+        mask[j, : len(r)] = 1
+        mm[j, : len(ty)] = torch.tensor(ty, dtype=torch.int)
+    return {"input_ids": ids, "attention_mask": mask, "mm_token_type_ids": mm,
+            "pixel_values": torch.cat(pixels), "image_grid_thw": torch.cat(grids),
+            "labels": lab}
+
+
+def completion_loss(model: Any, batch: dict[str, Any]) -> tuple[Any, float]:
+    """Mean cross-entropy over completion tokens, and their greedy token accuracy.
+
+    The LM head runs on completion positions only (the prompt is ~95 % of the tokens)."""
+    import torch
+
+    labels = batch["labels"]
+    inputs = {k: v for k, v in batch.items() if k != "labels"}
+    hidden = model.model(**inputs).last_hidden_state
+    target = labels[:, 1:]
+    sel = target != -100
+    logits = model.lm_head(hidden[:, :-1][sel])
+    loss = torch.nn.functional.cross_entropy(logits.float(), target[sel])
+    acc = float((logits.argmax(-1) == target[sel]).float().mean())
+    return loss, acc
+
+
+def sample_rows(specs: list[Any], rng: np.random.Generator, batch_size: int,
+                simple_fraction: float) -> tuple[np.ndarray, list[str], list[str], list[str]]:
+    """(scene indices, prompt sets, completions, dimensions) of one batch."""
+    from grounder.policy.prior_commands import sample_prior_command
+
+    idx = rng.integers(0, len(specs), batch_size)
+    sets, completions, dims = [], [], []
+    for i in idx:
+        prompt_set = "simple" if rng.random() < simple_fraction else "guided"
+        command, dim = sample_prior_command(specs[int(i)], rng, prompt_set)
+        sets.append(prompt_set)
+        completions.append(completion_text(command))
+        dims.append(dim)
+    return idx, sets, completions, dims
+
+
+def shift_frames(frames: np.ndarray, rng: np.random.Generator, shift: int) -> np.ndarray:
+    """Random translation by up to ``shift`` px (edge-replicated), one offset per frame."""
+    if shift <= 0:
+        return frames
+    out = np.empty_like(frames)
+    for k, f in enumerate(frames):
+        padded = np.pad(f, ((shift, shift), (shift, shift), (0, 0)), mode="edge")
+        dy, dx = rng.integers(0, 2 * shift + 1, 2)
+        out[k] = padded[dy: dy + f.shape[0], dx: dx + f.shape[1]]
+    return out
+
+
+# ---- 3. training -------------------------------------------------------------------------
+def latest_checkpoint(out: Path) -> Path | None:
+    """The newest ``step_N/`` in ``out`` that has its optimizer state."""
+    steps = [(int(p.name.split("_")[1]), p) for p in out.glob("step_*")
+             if p.name.split("_")[1].isdigit() and (p / "optimizer.pt").is_file()]
+    return max(steps)[1] if steps else None
+
+
+def save_model(path: Path, model: Any, tokenizer: Any, image_processor: Any,
+               meta: dict[str, Any]) -> Path:
+    """A folder :func:`grounder.policy.vlm.load_embedded` loads."""
+    path.mkdir(parents=True, exist_ok=True)
+    model.save_pretrained(path)
+    tokenizer.save_pretrained(path)
+    image_processor.save_pretrained(path)
+    (path / "train_config.json").write_text(json.dumps(meta, indent=2))
+    return path
+
+
+def train(cfg: WarmStartConfig) -> Path:
+    """Run the warm start; returns the ``final/`` folder."""
+    import torch
+    from tqdm import tqdm
+
+    from grounder.policy.tiny import build_tiny_qwen_vl, build_tiny_tokenizer
+    from grounder.policy.vlm import CommandPolicy, PolicyConfig, load_embedded
+
+    torch.set_num_threads(cfg.threads)
+    torch.manual_seed(cfg.seed)
+    out = Path(cfg.out)
+    out.mkdir(parents=True, exist_ok=True)
+    tasks = resolve_tasks(cfg.tasks)
+    specs = episode_specs(tasks, cfg.scenes, cfg.first_seed)
+    frames = first_frames(specs, cfg.frames, cfg.camera_size)
+
+    start_step, ckpt = 0, latest_checkpoint(out) if cfg.resume else None
+    if ckpt is not None:
+        model, tokenizer, image_processor = load_embedded(ckpt)
+        start_step = int(ckpt.name.split("_")[1])
+        print(f"resuming from {ckpt} (step {start_step})", flush=True)
+    else:
+        tokenizer = build_tiny_tokenizer(cfg.vocab_size)
+        model, tokenizer, image_processor = build_tiny_qwen_vl(
+            "qwen2_vl", cfg.seed, hidden=cfg.hidden, layers=cfg.layers,
+            vision_depth=cfg.vision_depth, vision_dim=cfg.vision_dim,
+            image_side=cfg.image_side, tokenizer=tokenizer)
+    policies = {ps: CommandPolicy(model, tokenizer, image_processor,
+                                  config=PolicyConfig(prompt_set=ps, thinking=False,
+                                                      prior_rules=cfg.prior_rules))
+                for ps in ("guided", "simple")}
+    n_params = sum(p.numel() for p in model.parameters())
+    opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay,
+                            betas=(0.9, 0.98))
+    if ckpt is not None:
+        opt.load_state_dict(torch.load(ckpt / "optimizer.pt", weights_only=True))
+
+    def lr_at(step: int) -> float:
+        if step < cfg.warmup:
+            return cfg.lr * (step + 1) / cfg.warmup
+        t = min((step - cfg.warmup) / max(cfg.steps - cfg.warmup, 1), 1.0)
+        floor = cfg.lr * cfg.min_lr_ratio
+        return floor + (cfg.lr - floor) * 0.5 * (1 + math.cos(math.pi * t))
+
+    def meta(step: int) -> dict[str, Any]:
+        return {**asdict(cfg), "step": step, "params": int(n_params),
+                "scenes_total": len(specs), "tasks_resolved": list(tasks)}
+
+    log = open(out / "train_log.jsonl", "a")
+    model.train()
+    t0 = time.time()
+    done = start_step
+    bar = tqdm(range(start_step, cfg.steps), desc="warm start", unit="step",
+               initial=start_step, total=cfg.steps,
+               mininterval=0.5 if sys.stderr.isatty() else 30)  # a log file: every 30 s
+    for step in bar:
+        rng = np.random.default_rng([cfg.seed, step])  # same rows whether resumed or not
+        idx, sets, completions, dims = sample_rows(specs, rng, cfg.batch_size,
+                                                   cfg.simple_fraction)
+        batch = build_batch(policies, shift_frames(frames[idx], rng, cfg.shift),
+                            [specs[int(i)].instruction for i in idx], sets, completions)
+        for g in opt.param_groups:
+            g["lr"] = lr_at(step)
+        loss, acc = completion_loss(model, batch)
+        loss.backward()
+        grad_norm = float(torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip))
+        opt.step()
+        opt.zero_grad(set_to_none=True)
+        if step % cfg.log_every == 0:
+            rec = {"step": step, "loss": loss.item(), "token_acc": acc, "lr": lr_at(step),
+                   "grad_norm": grad_norm, "minutes": (time.time() - t0) / 60}
+            log.write(json.dumps(rec) + "\n")
+            log.flush()
+            bar.set_postfix(loss=f"{rec['loss']:.3f}", acc=f"{acc:.2f}")
+        done = step + 1
+        over = cfg.max_minutes and (time.time() - t0) / 60 > cfg.max_minutes
+        if done % cfg.save_every == 0 or over:
+            path = save_model(out / f"step_{done}", model, tokenizer, image_processor,
+                              meta(done))
+            torch.save(opt.state_dict(), path / "optimizer.pt")
+        if over:
+            print(f"time budget reached at step {done}", flush=True)
+            break
+    model.eval()
+    final = save_model(out / "final", model, tokenizer, image_processor, meta(done))
+    if cfg.export:
+        export = Path(cfg.export)
+        export.mkdir(parents=True, exist_ok=True)
+        for f in final.iterdir():  # DATA.md and other hand-written files stay
+            shutil.copy2(f, export / f.name)
+        print(f"exported to {export}", flush=True)
+    print(f"saved {final} ({n_params / 1e6:.2f}M parameters)", flush=True)
+    return final
+
+
+def parse_args(argv: list[str] | None = None) -> WarmStartConfig:
+    """CLI built from :class:`WarmStartConfig` (one-line error, exit 2, on bad input)."""
+    d = WarmStartConfig()
+    p = argparse.ArgumentParser(prog="python -m grounder.policy.warm_start",
+                                description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    for name, value in asdict(d).items():
+        flag = "--" + name.replace("_", "-")
+        if isinstance(value, bool):
+            p.add_argument(flag, type=_bool, default=value, metavar="BOOL")
+        else:
+            p.add_argument(flag, type=type(value), default=value)
+    a = p.parse_args(argv)
+    try:
+        resolve_tasks(a.tasks)
+    except UnknownTaskError as err:
+        p.error(str(err))
+    if a.steps < 1 or a.batch_size < 1 or a.scenes < 1:
+        p.error("--steps, --batch-size and --scenes must be >= 1")
+    if a.first_seed < 0:
+        p.error("--first-seed must be >= 0")
+    if not 0.0 <= a.simple_fraction <= 1.0:
+        p.error(f"--simple-fraction must be in [0, 1], got {a.simple_fraction}")
+    if a.lr <= 0 or a.hidden % 4 or a.hidden < 16 or a.layers < 1:
+        p.error("--lr must be > 0, --hidden a multiple of 4 (>= 16), --layers >= 1")
+    if a.image_side < 56 or a.image_side % 28:
+        p.error(f"--image-side must be a multiple of 28 (>= 56), got {a.image_side}")
+    from grounder.policy.prompts import UnknownPromptError, load_prior_rules
+
+    try:
+        load_prior_rules(a.prior_rules)
+    except UnknownPromptError as err:
+        p.error(str(err))
+    return WarmStartConfig(**vars(a))
+
+
+def _bool(text: str) -> bool:
+    low = text.lower()
+    if low in ("1", "true", "yes", "on"):
+        return True
+    if low in ("0", "false", "no", "off"):
+        return False
+    raise argparse.ArgumentTypeError(f"expected true/false, got {text!r}")
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point."""
+    cfg = parse_args(argv)
+    train(cfg)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,71 @@
+"""The shipped embedded grounder loads by name, keeps the contract, and tiny stays random."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from grounder.policy import PolicyConfig, PolicyLoadError, load_policy, vlm
+
+
+@pytest.fixture(scope="module")
+def embedded():
+    torch.set_num_threads(1)
+    return load_policy(PolicyConfig(model="embedded"))
+
+
+def test_embedded_is_the_default_and_loads_with_its_settings(embedded):
+    assert PolicyConfig().model == "embedded"
+    model, tok = embedded.model, embedded.tokenizer
+    assert type(model).__name__ == "Qwen2VLForConditionalGeneration"
+    assert model.config.image_token_id == tok.convert_tokens_to_ids("<|image_pad|>")
+    assert model.dtype == torch.float32 and not model.training
+    # The saved image processor settings: 128 px frames -> 140 px -> 10x10 patches.
+    enc = embedded.encode(np.zeros((1, 128, 128, 3), np.uint8), ["put carrot on stop sign"])
+    assert enc["image_grid_thw"].tolist() == [[1, 10, 10]]
+    assert int(enc["mm_token_type_ids"].sum()) == 25
+    assert embedded.describe()["model"] == "embedded"
+    n_bytes = (vlm.EMBEDDED_DIR / "model.safetensors").stat().st_size
+    assert n_bytes < 16e6, "the shipped weights stay small"
+
+
+def test_embedded_generates_answers(embedded):
+    frames = np.random.default_rng(0).integers(0, 256, (2, 128, 128, 3), dtype=np.uint8)
+    outs = embedded.generate(frames, ["put carrot on stop sign", "put eggplant on blue plate"],
+                             num_return_sequences=2, seed=0)
+    assert len(outs) == 4 and all(o.command for o in outs)
+    assert "<|image_pad|>" not in "".join(o.completion for o in outs)
+
+
+def test_missing_embedded_folder_is_a_clear_error(tmp_path, monkeypatch):
+    monkeypatch.setattr(vlm, "EMBEDDED_DIR", tmp_path / "nothing")
+    with pytest.raises(PolicyLoadError, match="no embedded grounder at .*warm_start"):
+        load_policy(PolicyConfig(model="embedded"))
+
+
+def test_tiny_is_still_a_random_init_model(embedded):
+    tiny = load_policy(PolicyConfig(tiny=True))
+    assert tiny.model.config.text_config.hidden_size == 64
+    assert tiny.model.config.text_config.hidden_size != (
+        embedded.model.config.text_config.hidden_size)
+
+
+@pytest.mark.slow
+def test_embedded_answers_real_scenes(embedded):
+    """On rendered first frames of held-out scenes, most completions keep the contract."""
+    from grounder.envs import make_env, sample_spec
+    from grounder.rollout import EpisodeStepper
+
+    specs = [sample_spec("traffic", 1, "test", "grasped"), sample_spec("traffic", 2, "test",
+                                                                       "grasped")]
+    env = make_env("traffic", split="test", start="grasped")
+    try:
+        frames = np.concatenate([EpisodeStepper(env, s, "").reset() for s in specs])
+    finally:
+        env.close()
+    outs = embedded.generate(frames, [s.instruction for s in specs], num_return_sequences=8,
+                             seed=0, count=False)
+    answered = sum(o.parsed.fallback is None for o in outs)
+    assert answered >= 0.75 * len(outs), [o.completion for o in outs]
+    assert sum("carrot" in o.command for o in outs) >= 0.75 * len(outs)

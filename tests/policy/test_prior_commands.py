@@ -1,0 +1,120 @@
+"""The command-space prior sampler: deterministic, complete, truthful, never leaking."""
+
+from __future__ import annotations
+
+import re
+from collections import Counter
+
+import numpy as np
+import pytest
+
+from grounder.envs import TASKS, sample_spec
+from grounder.policy.prior_commands import (
+    DIMENSIONS,
+    SIMPLE_DIMENSIONS,
+    UnknownPromptSetError,
+    attribute_words,
+    available_dimensions,
+    classify_command,
+    colour_unique,
+    grounding_check,
+    prior_commands,
+    sample_prior_command,
+    split_command,
+)
+
+
+def _specs(split: str = "train", n: int = 30):
+    return [sample_spec(t, s, split) for t in TASKS for s in range(n)]
+
+
+def _samples(prompt_set: str = "guided", per_spec: int = 3, seed: int = 0):
+    rng = np.random.default_rng(seed)
+    return [(spec, *sample_prior_command(spec, rng, prompt_set))
+            for spec in _specs() for _ in range(per_spec)]
+
+
+def test_deterministic_per_seed():
+    a = [c for _, c, _ in _samples(seed=3)]
+    b = [c for _, c, _ in _samples(seed=3)]
+    c = [c for _, c, _ in _samples(seed=4)]
+    assert a == b
+    assert a != c
+    spec = sample_spec("traffic", 5)
+    assert prior_commands(spec, 6, seed=1) == prior_commands(spec, 6, seed=1)
+
+
+def test_covers_every_dimension_roughly_uniformly():
+    dims = Counter(d for _, _, d in _samples())
+    assert set(dims) == set(DIMENSIONS)
+    # Fixed, roughly uniform weights: no dimension starves (colour and shape are only
+    # available in part of the scenes, so they are rarer).
+    assert min(dims.values()) > 0.05 * sum(dims.values())
+    assert {d for _, _, d in _samples("simple")} == set(SIMPLE_DIMENSIONS)
+
+
+def test_colour_only_when_unique():
+    for spec, command, dim in _samples(per_spec=4):
+        if dim == "colour":
+            assert colour_unique(spec), command
+    # Laundry symbols are all black: colour alone never singles one out.
+    laundry = [s for s in _specs() if s.task == "laundry"]
+    assert all("colour" not in available_dimensions(s) for s in laundry)
+    assert all("shape" not in available_dimensions(s) for s in _specs()
+               if s.family == "rl4vla")
+
+
+def _names(text: str, name: str) -> bool:
+    return re.search(rf"(?<![\w-]){re.escape(name.lower())}(?![\w-])", text) is not None
+
+
+def test_never_names_the_concept_outside_the_concept_dimension():
+    for spec, command, dim in _samples(per_spec=4):
+        if dim == "concept":
+            assert _names(command, spec.target.name), command
+            continue
+        _, tgt = split_command(command)
+        concept = set(re.findall(r"[\w-]+", spec.target.name.lower()))
+        if _names(tgt, spec.target.name):
+            # Only where the name is itself a visible attribute ('red' of the colour task,
+            # the shape task's 'star', a 'blue plate', an arrow named after its position).
+            assert concept <= attribute_words(spec.target), (command, spec.target)
+
+
+def test_commands_are_true_to_the_scene_and_read_back():
+    agree = total = 0
+    for spec, command, dim in _samples(per_spec=4):
+        checks = grounding_check(command, spec)
+        assert all(v is not False for v in checks.values()), (command, checks)
+        total += 1
+        agree += classify_command(command, spec) == dim
+    # Disagreements are the inherent ones: a concept named by a colour word ('red',
+    # 'blue plate') reads as colour, an arrow's description is 'purple arrow'.
+    assert agree / total > 0.9
+
+
+def test_simple_prompt_set_keeps_the_names():
+    for spec, command, dim in _samples("simple"):
+        assert dim == "paraphrase"
+        assert _names(command, spec.target.name) and _names(command, spec.source.name)
+
+
+def test_uses_the_scene_attributes():
+    spec = sample_spec("traffic", 0)
+    rng = np.random.default_rng(0)
+    seen = {d: c for c, d in (sample_prior_command(spec, rng) for _ in range(200))}
+    t = spec.target
+    assert t.position in seen["position"] or (t.position == "center" and (
+        "middle" in seen["position"] or "center" in seen["position"]))
+    assert t.colour in seen["colour_position"]
+    assert t.description in seen["description"]
+    assert seen["concept"].endswith(f"the {t.name} sign")
+
+
+def test_split_and_unknown_prompt_set():
+    assert split_command("put the eggplant on the left on the red plate on the right") == (
+        "put the eggplant on the left", "the red plate on the right")
+    assert split_command("move the carrot to the board showing a figure on a wheel")[1] == (
+        "the board showing a figure on a wheel")
+    with pytest.raises(UnknownPromptSetError, match="unknown prompt set"):
+        sample_prior_command(sample_spec("traffic", 0), np.random.default_rng(0), "fancy")
