@@ -12,7 +12,9 @@ grows with later issues — ``grounder``, ``textgrad``, ``gepa``):
 - ``prior``: the command policy with the guided prompt, untrained ("w/o GRPO");
 - ``simple``: the command policy with the generic prompt ("no reasoning");
 - ``oracle``: a command built from the ground truth (the ceiling of language-space
-  optimisation).
+  optimisation);
+- ``grounder``: the GRPO-trained command policy (``--policy-adapter`` or the shipped
+  adapter; its base model and prompt come from the adapter's ``grounder_policy.json``).
 
 Writes under ``--out``, per family (``vl_think``, ``rl4vla``): ``table_{family}.csv`` /
 ``.md`` (rows = tasks + average, columns = policies, cells = success % mean ± std over
@@ -62,11 +64,13 @@ class EvalConfig:
     """Frozen VLA backend."""
     checkpoint: str | None = None
     """VLA checkpoint (default: the shipped MiniVLA; ``tiny`` = random-init tiny MiniVLA)."""
-    policy_model: str = "tiny"
-    """Command-policy VLM: ``tiny`` (random-init tiny Qwen2-VL), ``tiny-qwen2_5_vl``, or a
+    policy_model: str = "embedded"
+    """Command-policy VLM: ``embedded`` (the shipped tiny grounder, warm-started on the
+    command-space prior), ``tiny`` (random-init tiny Qwen2-VL), ``tiny-qwen2_5_vl``, or a
     model name / path (Qwen/Qwen3.5-9B for real use)."""
     policy_adapter: str | None = None
-    """LoRA adapter of a trained grounder (folder)."""
+    """LoRA adapter of the ``grounder`` policy (folder written by grounder.train;
+    default: the shipped adapter). ``prior`` and ``simple`` never use it."""
     prior_rules: str = "derived"
     """Prior rules in the guided prompt: derived, reference, none, or a rules file."""
     thinking: bool = False
@@ -79,6 +83,9 @@ class EvalConfig:
     """Simulator workers: N processes, ray, ray:N, or inline."""
     max_steps: int | None = None
     """Cap on control steps per episode (default: the task's limit)."""
+    baselines_dir: str | None = None
+    """Folder of the optimised commands of the textgrad / gepa policies (written by
+    ``python -m grounder.baselines.optimize --out DIR``)."""
     out: str = "runs/eval"
     """Output folder."""
 
@@ -137,17 +144,27 @@ class VLMPolicy(CommandSource):
 
     needs_frames = True
 
-    def __init__(self, cfg: EvalConfig, prompt_set: str, name: str) -> None:
+    def __init__(self, cfg: EvalConfig, prompt_set: str, name: str,
+                 adapter: str | None = None) -> None:
         from grounder.policy import PolicyConfig, load_policy
 
         self.name = name
-        tiny = cfg.policy_model.startswith("tiny")
-        kind = cfg.policy_model.split("-", 1)[1] if "-" in cfg.policy_model else "qwen2_vl"
+        model, thinking, rules = cfg.policy_model, cfg.thinking, cfg.prior_rules
+        if adapter is not None:
+            # A trained adapter knows its base model and prompt (grounder.train writes it).
+            meta = Path(adapter) / "grounder_policy.json"
+            if meta.is_file():
+                saved = json.loads(meta.read_text())
+                model = saved.get("policy_model", model)
+                prompt_set = saved.get("prompt_set", prompt_set)
+                thinking = saved.get("thinking", thinking)
+                rules = saved.get("prior_rules", rules)
+        tiny = model.startswith("tiny")
+        kind = model.split("-", 1)[1] if tiny and "-" in model else "qwen2_vl"
         self.policy = load_policy(PolicyConfig(
-            model=cfg.policy_model, tiny=tiny, tiny_kind=kind if tiny else "qwen2_vl",
-            adapter=cfg.policy_adapter, prompt_set=prompt_set, thinking=cfg.thinking,
-            prior_rules=cfg.prior_rules, vla_name=cfg.vla,
-            temperature=cfg.policy_temperature, max_new_tokens=160 if cfg.thinking else 48))
+            model=model, tiny=tiny, tiny_kind=kind, adapter=adapter, prompt_set=prompt_set,
+            thinking=thinking, prior_rules=rules, vla_name=cfg.vla,
+            temperature=cfg.policy_temperature, max_new_tokens=160 if thinking else 48))
         self.batch = cfg.policy_batch
         self._last: list[str | None] = []
 
@@ -176,7 +193,20 @@ _POLICIES: dict[str, str | Callable[[EvalConfig], CommandSource]] = {
     "oracle": lambda cfg: OraclePolicy(),
     "prior": lambda cfg: VLMPolicy(cfg, "guided", "prior"),
     "simple": lambda cfg: VLMPolicy(cfg, "simple", "simple"),
+    # The GRPO-trained grounder: --policy-adapter, else the shipped adapter.
+    "grounder": lambda cfg: VLMPolicy(cfg, "guided", "grounder",
+                                      adapter=cfg.policy_adapter or str(shipped_adapter())),
+    "textgrad": "grounder.baselines.textgrad_adapter:eval_policy",
+    "gepa": "grounder.baselines.gepa_adapter:eval_policy",
 }
+
+
+def shipped_adapter() -> Path:
+    """The LoRA adapter GRPO trained on the embedded world (VL-Think, MiniVLA), shipped
+    in the package (``grounder/policy/adapters/embedded_vl_think``)."""
+    import grounder.policy
+
+    return Path(grounder.policy.__file__).parent / "adapters" / "embedded_vl_think"
 
 
 def register_policy(name: str, factory: str | Callable[[EvalConfig], CommandSource]) -> None:
@@ -260,7 +290,8 @@ def check_config(cfg: EvalConfig) -> dict[str, Any]:
     if cfg.vla not in available_backends():
         raise EvalInputError(f"unknown VLA backend {cfg.vla!r}; choose one of "
                              f"{', '.join(available_backends())}")
-    if cfg.checkpoint not in (None, "tiny") and not Path(cfg.checkpoint).exists():
+    if cfg.vla != "remote" and cfg.checkpoint not in (None, "tiny") and not Path(
+            cfg.checkpoint).exists():
         raise EvalInputError(f"no VLA checkpoint at {cfg.checkpoint}")
     if cfg.vla == "minivla" and cfg.checkpoint is None:
         from grounder.vla.minivla import WEIGHTS_DIR
@@ -269,17 +300,40 @@ def check_config(cfg: EvalConfig) -> dict[str, Any]:
             raise EvalInputError(f"no shipped MiniVLA weights at {WEIGHTS_DIR}; pass "
                                  "--checkpoint DIR (or tiny)")
     needs_vlm = any(p in ("prior", "simple") for p in policies)
-    if needs_vlm and not cfg.policy_model.startswith("tiny"):
+    if needs_vlm and cfg.policy_model == "embedded":
+        from grounder.policy.vlm import EMBEDDED_DIR
+
+        if not (EMBEDDED_DIR / "model.safetensors").is_file():
+            raise EvalInputError(f"no embedded grounder at {EMBEDDED_DIR}; train it with "
+                                 "python -m grounder.policy.warm_start, or pass --policy-model")
+    elif needs_vlm and not cfg.policy_model.startswith("tiny"):
         if cfg.policy_model.startswith((".", "/")) and not Path(cfg.policy_model).exists():
             raise EvalInputError(f"no policy model at {cfg.policy_model}")
     if cfg.policy_adapter is not None and not Path(cfg.policy_adapter).is_dir():
         raise EvalInputError(f"no policy adapter at {cfg.policy_adapter}")
+    if "grounder" in policies and cfg.policy_adapter is None and not (
+            shipped_adapter() / "adapter_config.json").is_file():
+        raise EvalInputError(f"no trained grounder adapter at {shipped_adapter()}; pass "
+                             "--policy-adapter DIR (written by python -m grounder.train)")
     if needs_vlm or cfg.prior_rules:
         from grounder.policy.prompts import UnknownPromptError, load_prior_rules
 
         try:
             load_prior_rules(cfg.prior_rules)
         except UnknownPromptError as err:
+            raise EvalInputError(str(err)) from None
+    baselines = [p for p in policies if p in ("textgrad", "gepa")]
+    if baselines:
+        from grounder.baselines.policy import BaselineFileError, check_baseline_commands
+        from grounder.envs import sample_spec, task_info
+
+        starts = resolve_starts(cfg.start)
+        specs = [sample_spec(t, 10_000 * s + i, cfg.split, starts[task_info(t).family])
+                 for t in tasks for s in seeds for i in range(cfg.episodes)]
+        try:
+            for p in baselines:
+                check_baseline_commands(cfg.baselines_dir, p, specs)
+        except BaselineFileError as err:
             raise EvalInputError(str(err)) from None
     try:
         backend, workers = parse_workers(cfg.workers)
@@ -388,17 +442,6 @@ def write_tables(summary: dict[str, Any], out: Path, metric: str) -> None:
 
 
 # ---- main --------------------------------------------------------------------------------
-def load_vla(cfg: EvalConfig) -> Any:
-    """The frozen VLA of the config."""
-    from grounder.vla.base import make_vla
-
-    if cfg.vla == "minivla":
-        return make_vla("minivla", checkpoint=None if cfg.checkpoint == "tiny" else
-                        cfg.checkpoint, tiny=cfg.checkpoint == "tiny")
-    kwargs = {} if cfg.checkpoint is None else {"checkpoint": cfg.checkpoint}
-    return make_vla(cfg.vla, **kwargs)
-
-
 def evaluate(cfg: EvalConfig, resolved: dict[str, Any] | None = None) -> dict[str, Any]:
     """Run the evaluation; returns ``{"episodes": DataFrame, "summary": ..., "stats": ...}``
     and writes the outputs under ``cfg.out``."""
@@ -407,11 +450,12 @@ def evaluate(cfg: EvalConfig, resolved: dict[str, Any] | None = None) -> dict[st
 
     from grounder.envs import sample_spec, task_info
     from grounder.rollout import RolloutConfig, RolloutEngine
+    from grounder.vla.base import load_vla
 
     torch.set_num_threads(1)
     resolved = resolved or check_config(cfg)
     t0 = time.perf_counter()
-    vla = load_vla(cfg)
+    vla = load_vla(cfg.vla, cfg.checkpoint)
     sources = {p: make_policy(p, cfg) for p in resolved["policies"]}
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)

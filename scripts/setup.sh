@@ -49,5 +49,5 @@ echo "installing Python packages into .venv (first run: a few minutes)"
 $PY -m pip install -q --disable-pip-version-check --upgrade pip
 # The CPU wheel must come first: anything that pulls torch otherwise takes a CUDA build.
 $PY -c "import torch" 2>/dev/null || $PY -m pip install -q torch==2.13.0
-$PY -m pip install -q -e ".[dev]"
+$PY -m pip install -q -e ".[dev,baselines]"
 echo "setup done: $($PY -c 'import torch, transformers, mani_skill; print("torch", torch.__version__, "transformers", transformers.__version__, "mani_skill", mani_skill.__version__)')"

@@ -112,7 +112,8 @@ def test_tiny_end_to_end(tmp_path):
     proc = subprocess.run(
         [sys.executable, "-m", "grounder.evaluate", "--tasks", "color,pepper",
          "--policies", "raw,prior,oracle", "--seeds", "0,1", "--episodes", "2",
-         "--checkpoint", "tiny", "--max-steps", "4", "--workers", "2", "--out", str(out)],
+         "--checkpoint", "tiny", "--max-steps", "4", "--workers", "2", "--out", str(out),
+         "--policy-model", "tiny"],  # random-init: its fallbacks must reach the notes
         capture_output=True, text=True, timeout=900)
     assert proc.returncode == 0, proc.stderr[-2000:]
     for fam in ("vl_think", "rl4vla"):
