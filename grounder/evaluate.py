@@ -149,22 +149,13 @@ class VLMPolicy(CommandSource):
         from grounder.policy import PolicyConfig, load_policy
 
         self.name = name
-        model, thinking, rules = cfg.policy_model, cfg.thinking, cfg.prior_rules
-        if adapter is not None:
-            # A trained adapter knows its base model and prompt (grounder.train writes it).
-            meta = Path(adapter) / "grounder_policy.json"
-            if meta.is_file():
-                saved = json.loads(meta.read_text())
-                model = saved.get("policy_model", model)
-                prompt_set = saved.get("prompt_set", prompt_set)
-                thinking = saved.get("thinking", thinking)
-                rules = saved.get("prior_rules", rules)
-        tiny = model.startswith("tiny")
-        kind = model.split("-", 1)[1] if tiny and "-" in model else "qwen2_vl"
+        tiny = cfg.policy_model.startswith("tiny")
+        kind = cfg.policy_model.split("-", 1)[1] if tiny and "-" in cfg.policy_model else "qwen2_vl"
+        # With an adapter, load_policy takes its base model and prompt from the adapter.
         self.policy = load_policy(PolicyConfig(
-            model=model, tiny=tiny, tiny_kind=kind, adapter=adapter, prompt_set=prompt_set,
-            thinking=thinking, prior_rules=rules, vla_name=cfg.vla,
-            temperature=cfg.policy_temperature, max_new_tokens=160 if thinking else 48))
+            model=cfg.policy_model, tiny=tiny, tiny_kind=kind, adapter=adapter,
+            prompt_set=prompt_set, thinking=cfg.thinking, prior_rules=cfg.prior_rules,
+            vla_name=cfg.vla, temperature=cfg.policy_temperature))
         self.batch = cfg.policy_batch
         self._last: list[str | None] = []
 
@@ -203,10 +194,10 @@ _POLICIES: dict[str, str | Callable[[EvalConfig], CommandSource]] = {
 
 def shipped_adapter() -> Path:
     """The LoRA adapter GRPO trained on the embedded world (VL-Think, MiniVLA), shipped
-    in the package (``grounder/policy/adapters/embedded_vl_think``)."""
-    import grounder.policy
+    in the package (:data:`grounder.policy.vlm.SHIPPED_ADAPTER`)."""
+    from grounder.policy.vlm import SHIPPED_ADAPTER
 
-    return Path(grounder.policy.__file__).parent / "adapters" / "embedded_vl_think"
+    return SHIPPED_ADAPTER
 
 
 def register_policy(name: str, factory: str | Callable[[EvalConfig], CommandSource]) -> None:

@@ -139,7 +139,8 @@ def make_command_source(name: str, *, policy: str | None = None, adapter: str | 
             same policy with a trained LoRA ``adapter``) or a registered plug-in.
         policy: the policy VLM (hub id / folder; ``tiny`` = random-init tiny Qwen-VL;
             default: the policy's own default model).
-        adapter: the trained grounder's LoRA folder (``grounder`` only; required).
+        adapter: the trained grounder's LoRA folder (``grounder`` only; default: the
+            shipped adapter, :data:`grounder.policy.vlm.SHIPPED_ADAPTER`).
         vla_name: the probed VLA's backend name (the policy's command length limit).
         seed: sampling seed of the policy.
 
@@ -151,10 +152,14 @@ def make_command_source(name: str, *, policy: str | None = None, adapter: str | 
         return _oracle
     if name in _PLUGINS:
         return _PLUGINS[name]
-    if name == "grounder" and adapter is None:
-        raise ProbeDataError("--rewrite-source grounder needs --adapter (the trained "
-                             "grounder's LoRA folder)")
     from grounder.policy import PolicyConfig, PolicyLoadError, load_policy
+    from grounder.policy.vlm import SHIPPED_ADAPTER
+
+    if name == "grounder" and adapter is None:
+        if not (SHIPPED_ADAPTER / "adapter_config.json").is_file():
+            raise ProbeDataError("--rewrite-source grounder needs --adapter (the trained "
+                                 f"grounder's LoRA folder): none shipped at {SHIPPED_ADAPTER}")
+        adapter = str(SHIPPED_ADAPTER)
 
     overrides: dict[str, Any] = {"vla_name": vla_name, "seed": seed,
                                  "adapter": adapter if name == "grounder" else None}

@@ -49,7 +49,8 @@ class ProbeRunConfig:
     policy: str | None = None
     """Command-policy VLM for ``prior`` / ``grounder`` (``tiny`` = random-init tiny Qwen-VL)."""
     adapter: str | None = None
-    """The trained grounder's LoRA folder (``--rewrite-source grounder``)."""
+    """The trained grounder's LoRA folder (``--rewrite-source grounder``; default: the
+    shipped adapter)."""
     layers: str = "all"
     """Comma-separated stable layer names, ``llm`` for every LLM layer, or ``all``."""
     position: str = "last_prompt"

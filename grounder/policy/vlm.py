@@ -26,6 +26,11 @@ EMBEDDED_NAME = "embedded"
 # (see its DATA.md). It is the package's default policy, so everything runs offline.
 EMBEDDED_DIR = Path(__file__).parent / "embedded"
 DEFAULT_MODEL = EMBEDDED_NAME
+# The LoRA adapter GRPO trained on the embedded world (VL-Think, MiniVLA): the evaluator's
+# and the probes' ``grounder`` (scripts/train_embedded_grounder.sh made it).
+SHIPPED_ADAPTER = Path(__file__).parent / "adapters" / "embedded_vl_think"
+# Written by grounder.train beside an adapter: its base model and prompt.
+ADAPTER_SETTINGS_FILE = "grounder_policy.json"
 # Placeholder tokens an untrained model can emit; generating one breaks the next forward
 # ("Image features and image tokens do not match"), so they are suppressed.
 PLACEHOLDERS = ("<|image_pad|>", "<|video_pad|>", "<|vision_start|>", "<|vision_end|>")
@@ -52,7 +57,7 @@ class PolicyConfig:
         vla_name: backend name of the VLA the commands are for (sets the length limit).
         mode: ``eval`` (150-char tail fallback) or ``train`` (200).
         temperature / top_p / top_k: sampling (paper's evaluation values); 0 = greedy.
-        max_new_tokens: generation budget (more when thinking).
+        max_new_tokens: generation budget (None: 48, or 160 when thinking).
         seed: base seed of sampling.
         dtype: torch dtype name for real models.
     """
@@ -69,7 +74,7 @@ class PolicyConfig:
     temperature: float = 0.6
     top_p: float = 0.95
     top_k: int = 20
-    max_new_tokens: int = 48
+    max_new_tokens: int | None = None
     seed: int = 0
     dtype: str = "bfloat16"
 
@@ -172,7 +177,7 @@ class CommandPolicy:
         torch.manual_seed(c.seed if seed is None else seed)
         sample = c.temperature > 0
         gen_kwargs: dict[str, Any] = dict(
-            max_new_tokens=c.max_new_tokens, do_sample=sample,
+            max_new_tokens=c.max_new_tokens or (160 if c.thinking else 48), do_sample=sample,
             num_return_sequences=num_return_sequences,
             pad_token_id=self.tokenizer.pad_token_id,
             suppress_tokens=self._suppress or None)
@@ -235,8 +240,33 @@ def load_embedded(path: str | Path = EMBEDDED_DIR) -> tuple[Any, Any, Any]:
     return model, tokenizer, image_processor
 
 
+def adapter_settings(adapter: str | Path) -> dict[str, Any]:
+    """The :class:`PolicyConfig` fields an adapter was trained with (base model, prompt
+    set, thinking, prior rules), from the ``grounder_policy.json`` that
+    :mod:`grounder.train` writes beside it; empty for an adapter without one."""
+    import json
+
+    meta = Path(adapter) / ADAPTER_SETTINGS_FILE
+    if not meta.is_file():
+        return {}
+    saved = json.loads(meta.read_text())
+    out: dict[str, Any] = {k: saved[k] for k in ("prompt_set", "thinking", "prior_rules")
+                           if k in saved}
+    model = saved.get("policy_model")
+    if model is not None:
+        tiny = model.startswith("tiny")
+        out.update(model=model, tiny=tiny)
+        if tiny and "-" in model:
+            out["tiny_kind"] = model.split("-", 1)[1]
+    return out
+
+
 def load_policy(config: PolicyConfig | None = None, **overrides: Any) -> CommandPolicy:
     """Build a :class:`CommandPolicy` from a config (fields overridable by keyword).
+
+    With an ``adapter`` that carries its training settings (:func:`adapter_settings`), the
+    base model and prompt are the adapter's: a LoRA only works on the model it was
+    trained on, with the prompt it was trained under.
 
     Raises:
         PolicyLoadError: the model path / adapter does not exist or does not load.
@@ -244,8 +274,10 @@ def load_policy(config: PolicyConfig | None = None, **overrides: Any) -> Command
     import dataclasses
 
     config = dataclasses.replace(config or PolicyConfig(), **overrides)
-    if config.adapter is not None and not Path(config.adapter).is_dir():
-        raise PolicyLoadError(f"no policy adapter at {config.adapter}")
+    if config.adapter is not None:
+        if not Path(config.adapter).is_dir():
+            raise PolicyLoadError(f"no policy adapter at {config.adapter}")
+        config = dataclasses.replace(config, **adapter_settings(config.adapter))
     if config.tiny:
         from grounder.policy.tiny import build_tiny_qwen_vl
 

@@ -21,7 +21,7 @@ BAD = [
      "unknown layer 'llm.layer.7'; available: vision, projector, llm.layer.0..1"),
     (["--rewrite-source", "prior", "--checkpoint", "tiny", "--episodes", "15", "--policy",
       "/no/such/policy"], "no policy model at /no/such/policy"),
-    (["--rewrite-source", "grounder"], "not available yet: needs the trained grounder (issue 5)"),
+    (["--rewrite-source", "grounder", "--adapter", "/no/adapter"], "no policy adapter at /no/adapter"),
     (["--position", "middle"], "unknown position 'middle'"),
     (["--vla", "nope"], "unknown VLA backend 'nope'"),
     (["--checkpoint", "/no/such/ckpt", "--episodes", "15"], "no MiniVLA checkpoint at"),

@@ -203,3 +203,33 @@ def test_run_file_records_identity(run_args, tmp_path):
     run = json.loads((tmp_path / "ident" / "grounder_run.json").read_text())
     assert run["identity"]["policy_model"] == "tiny"
     assert (tmp_path / "ident" / "timings.csv").read_text().startswith("step,generation_s")
+
+
+def test_saved_adapter_carries_its_base_model_and_prompt(run_args):
+    from grounder.policy import PolicyConfig, load_policy
+
+    result = _train(run_args(max_steps=1, save_steps=10, prompt_set="simple"))
+    # The default config asks for the embedded model and the guided prompt; the adapter
+    # was trained on the tiny model with the simple prompt, and that is what loads.
+    policy = load_policy(PolicyConfig(adapter=str(result["adapter"])))
+    assert policy.config.tiny and policy.config.prompt_set == "simple"
+    assert any("lora_" in n for n, _ in policy.model.named_parameters())
+
+
+@pytest.mark.slow
+def test_trained_adapter_runs_as_the_evaluators_grounder_policy(run_args, tmp_path):
+    import subprocess
+    import sys
+
+    import pandas as pd
+
+    result = _train(run_args(max_steps=1, save_steps=10))
+    out = tmp_path / "eval"
+    proc = subprocess.run(
+        [sys.executable, "-m", "grounder.evaluate", "--tasks", "color", "--policies",
+         "raw,grounder", "--policy-adapter", str(result["adapter"]), "--seeds", "0",
+         "--episodes", "2", "--checkpoint", "tiny", "--max-steps", "3", "--workers",
+         "inline", "--out", str(out)], capture_output=True, text=True, timeout=900)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    eps = pd.read_csv(out / "episodes.csv")
+    assert set(eps.policy) == {"raw", "grounder"} and len(eps) == 4
