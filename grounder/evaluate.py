@@ -28,7 +28,6 @@ default; ``--metric any_step`` counts success at any step. VL-Think tasks start 
 
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 import time
@@ -336,19 +335,9 @@ def check_config(cfg: EvalConfig) -> dict[str, Any]:
 
 def parse_args(argv: list[str] | None = None) -> tuple[EvalConfig, dict[str, Any]]:
     """Parse and check arguments (exit 2 with one line on bad input)."""
-    d = EvalConfig()
-    p = argparse.ArgumentParser(prog=PROG, description=__doc__,
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
-    for name, default in asdict(d).items():
-        flag = "--" + name.replace("_", "-")
-        if isinstance(default, bool):
-            p.add_argument(flag, action="store_true", default=default)
-        elif name in ("episodes", "policy_batch", "max_steps"):
-            p.add_argument(flag, type=int, default=default)
-        elif name == "policy_temperature":
-            p.add_argument(flag, type=float, default=default)
-        else:
-            p.add_argument(flag, default=default)
+    from grounder.cli import dataclass_parser
+
+    p = dataclass_parser(EvalConfig, PROG, __doc__)
     a = p.parse_args(argv)
     cfg = EvalConfig(**vars(a))
     try:

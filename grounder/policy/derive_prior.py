@@ -25,7 +25,6 @@ hand-written rules stay available as ``--prior-rules reference``.
 
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 from collections import Counter
@@ -187,21 +186,11 @@ def derive_rules(rows: list[dict[str, Any]], margin: float = 0.15,
 # ---- CLI ---------------------------------------------------------------------------------
 def parse_args(argv: list[str] | None = None) -> DeriveConfig:
     """Parse and check (exit 2 with one line on bad input)."""
+    from grounder.cli import dataclass_parser
     from grounder.envs.tasks import SPLITS, STARTS, UnknownTaskError, resolve_tasks
     from grounder.rollout import parse_workers
 
-    d = DeriveConfig()
-    p = argparse.ArgumentParser(prog=PROG, description=__doc__,
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
-    for name, default in asdict(d).items():
-        if isinstance(default, bool):
-            p.add_argument("--no-" + name.replace("_", "-"), dest=name, action="store_false")
-            continue
-        kind = {int: int, float: float}.get(type(default), None)
-        if name == "max_steps":
-            kind = int
-        p.add_argument("--" + name.replace("_", "-"), default=default,
-                       **({"type": kind} if kind else {}))
+    p = dataclass_parser(DeriveConfig, PROG, __doc__)
     cfg = DeriveConfig(**vars(p.parse_args(argv)))
     try:
         resolve_tasks(cfg.tasks)

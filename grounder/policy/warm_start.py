@@ -23,7 +23,6 @@ Measure the result with ``python benchmarks/grounder_prior.py``.
 
 from __future__ import annotations
 
-import argparse
 import json
 import math
 import shutil
@@ -358,16 +357,9 @@ def train(cfg: WarmStartConfig) -> Path:
 
 def parse_args(argv: list[str] | None = None) -> WarmStartConfig:
     """CLI built from :class:`WarmStartConfig` (one-line error, exit 2, on bad input)."""
-    d = WarmStartConfig()
-    p = argparse.ArgumentParser(prog="python -m grounder.policy.warm_start",
-                                description=__doc__,
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
-    for name, value in asdict(d).items():
-        flag = "--" + name.replace("_", "-")
-        if isinstance(value, bool):
-            p.add_argument(flag, type=_bool, default=value, metavar="BOOL")
-        else:
-            p.add_argument(flag, type=type(value), default=value)
+    from grounder.cli import dataclass_parser
+
+    p = dataclass_parser(WarmStartConfig, "python -m grounder.policy.warm_start", __doc__)
     a = p.parse_args(argv)
     try:
         resolve_tasks(a.tasks)
@@ -390,15 +382,6 @@ def parse_args(argv: list[str] | None = None) -> WarmStartConfig:
     except UnknownPromptError as err:
         p.error(str(err))
     return WarmStartConfig(**vars(a))
-
-
-def _bool(text: str) -> bool:
-    low = text.lower()
-    if low in ("1", "true", "yes", "on"):
-        return True
-    if low in ("0", "false", "no", "off"):
-        return False
-    raise argparse.ArgumentTypeError(f"expected true/false, got {text!r}")
 
 
 def main(argv: list[str] | None = None) -> int:

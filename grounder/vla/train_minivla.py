@@ -13,7 +13,6 @@ model follows grounded words and not abstract symbol names.
 
 from __future__ import annotations
 
-import argparse
 import json
 import math
 import sys
@@ -243,15 +242,9 @@ def main(argv: list[str] | None = None) -> int:
 
 def parse_args(argv: list[str] | None = None) -> TrainMiniVLAConfig:
     """CLI built from :class:`TrainMiniVLAConfig` (exit 2 on bad input)."""
-    d = TrainMiniVLAConfig()
-    p = argparse.ArgumentParser(prog="python -m grounder.vla.train_minivla", description=__doc__,
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
-    for name, value in asdict(d).items():
-        flag = "--" + name.replace("_", "-")
-        if isinstance(value, bool):
-            p.add_argument(flag, type=lambda s: s.lower() in ("1", "true", "yes"), default=value)
-        else:
-            p.add_argument(flag, type=type(value), default=value)
+    from grounder.cli import dataclass_parser
+
+    p = dataclass_parser(TrainMiniVLAConfig, "python -m grounder.vla.train_minivla", __doc__)
     a = p.parse_args(argv)
     if a.init_from and not (Path(a.init_from) / "config.json").is_file():
         p.error(f"--init-from {a.init_from!r} is not a MiniVLA checkpoint (no config.json)")
