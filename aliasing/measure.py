@@ -165,7 +165,7 @@ def token_distributions(vla: TokenActionVLA, frames: np.ndarray, commands: Seque
     frames = np.asarray(frames)
     n_f, n_c = len(frames), len(commands)
     if prefix_tokens is None:
-        prefix_tokens = vla._decode_tokens(frames, [commands[0]] * n_f, 0.0, None)
+        prefix_tokens = vla.greedy_prefix(frames, [commands[0]] * n_f)
     images = np.repeat(frames, n_c, axis=0)
     cmds = [c for _ in range(n_f) for c in commands]
     prefix = np.repeat(np.asarray(prefix_tokens), n_c, axis=0)

@@ -142,6 +142,25 @@ class TokenActionVLA(VLA):
     def bin_centers(self) -> np.ndarray:
         """Normalised action value of each bin (in [-1, 1]), shape (n_action_bins,)."""
 
+    def bins_to_tokens(self, bins: np.ndarray) -> np.ndarray:
+        """Prefix tokens (as :meth:`action_distributions` takes them) of bin indices;
+        identity unless the backend's tokens are vocabulary ids."""
+        return np.asarray(bins)
+
+    def greedy_prefix(self, images: np.ndarray, commands: Sequence[str]) -> np.ndarray:
+        """Each row's greedy action as prefix tokens (B, action_dim), ready for
+        :meth:`action_distributions` (the shared prefix of exact comparisons).
+
+        The default decodes dimension by dimension through :meth:`action_distributions`
+        (``action_dim`` forwards; teacher forcing is causal, so tokens after ``d`` do not
+        change dimension ``d``); backends with a cached decoder override it.
+        """
+        bins = np.zeros((len(images), ACTION_DIM), dtype=np.int64)
+        for d in range(ACTION_DIM):
+            probs = self.action_distributions(images, commands, self.bins_to_tokens(bins))
+            bins[:, d] = probs[:, d].argmax(-1)
+        return self.bins_to_tokens(bins)
+
 
 class ContinuousVLA(VLA):
     """A VLA that generates continuous actions from noise (flow matching, diffusion)."""

@@ -408,6 +408,12 @@ class RemoteTokenActionVLA(RemoteVLA, TokenActionVLA):
         return np.asarray(self._method("action_distributions", images=images,
                                        commands=commands, prefix_tokens=prefix))
 
+    def greedy_prefix(self, images: np.ndarray, commands: Sequence[str]) -> np.ndarray:
+        """See :meth:`grounder.vla.base.TokenActionVLA.greedy_prefix` (served)."""
+        images = check_images(images)
+        commands = check_batch(images, commands)
+        return np.asarray(self._method("greedy_prefix", images=images, commands=commands))
+
     def bin_centers(self) -> np.ndarray:
         """See :meth:`grounder.vla.base.TokenActionVLA.bin_centers` (fetched once)."""
         if "bin_centers" not in self._cache:

@@ -14,7 +14,7 @@ Protocol (binary msgpack frames, numpy arrays as in :mod:`grounder.vla.remote`):
   "chunk_size", "n_bins" (token backends), "image_key", "state_key", "prompt_key"}``;
 - ``{"method": "act", "images", "commands", "states"?, "temperature"?, "seed"?}``,
   ``{"method": "action_distributions", "images", "commands", "prefix_tokens"?}``,
-  ``{"method": "bin_centers"}``, ``{"method": "noise_shape", "batch"}``,
+  ``{"method": "greedy_prefix", "images", "commands"}``, ``{"method": "bin_centers"}``, ``{"method": "noise_shape", "batch"}``,
   ``{"method": "sample_actions", "images", "commands", "noise", "states"?}``,
   ``{"method": "describe"}`` -> ``{"result": value}`` (1:1 with the VLA protocol);
 - any map without ``"method"`` is an openpi observation: ``{image_key: (H, W, 3) uint8,
@@ -115,6 +115,11 @@ def _distributions(vla: Any, req: dict[str, Any]) -> Any:
                                     _optional_array(req, "prefix_tokens", len(images)))
 
 
+def _greedy_prefix(vla: Any, req: dict[str, Any]) -> Any:
+    images, commands = _images(req)
+    return vla.greedy_prefix(images, commands)
+
+
 def _sample(vla: Any, req: dict[str, Any]) -> Any:
     images, commands = _images(req)
     noise = _optional_array(req, "noise", len(images))
@@ -136,6 +141,7 @@ METHODS: dict[str, tuple[type, Callable[[Any, dict[str, Any]], Any], frozenset[s
     "act": (VLA, _act, frozenset({"images", "commands", "states", "temperature", "seed"})),
     "action_distributions": (TokenActionVLA, _distributions,
                              frozenset({"images", "commands", "prefix_tokens"})),
+    "greedy_prefix": (TokenActionVLA, _greedy_prefix, frozenset({"images", "commands"})),
     "bin_centers": (TokenActionVLA, lambda vla, req: vla.bin_centers(), frozenset()),
     "sample_actions": (ContinuousVLA, _sample,
                        frozenset({"images", "commands", "noise", "states"})),

@@ -149,6 +149,15 @@ class OpenVLAFormatVLA(TokenActionVLA, WhiteBoxVLA):
         logits = self._teacher_forced_logits(images, commands, prefix_tokens)  # (B,7,V)
         return self._centre_probs(logits).double().cpu().numpy()
 
+    def greedy_prefix(self, images: np.ndarray, commands: Sequence[str]) -> np.ndarray:
+        """Greedy action token ids (B, 7): one cached decode (see the base class)."""
+        images = check_images(images, self.expected_image_hw)
+        commands = check_batch(images, commands)
+        return np.concatenate([
+            self._decode_tokens(images[i:i + self.max_batch], commands[i:i + self.max_batch],
+                                0.0, None)
+            for i in range(0, len(images), self.max_batch)])
+
     def tokens_to_bins(self, tokens: np.ndarray) -> np.ndarray:
         """Bin-centre indices of action token ids (for ``prefix_tokens`` bookkeeping)."""
         return self.actions.token_to_bin(tokens)

@@ -233,3 +233,19 @@ def test_trained_adapter_runs_as_the_evaluators_grounder_policy(run_args, tmp_pa
     assert proc.returncode == 0, proc.stderr[-2000:]
     eps = pd.read_csv(out / "episodes.csv")
     assert set(eps.policy) == {"raw", "grounder"} and len(eps) == 4
+
+
+def test_aliasing_filter_plugs_into_the_trainer(run_args):
+    # The real filter (one VLA forward per candidate on the first frame) on the test VLA:
+    # every shared candidate points at an earlier one and copies its reward.
+    result = _train(run_args("aliasing", max_steps=1,
+                             candidate_filter="aliasing.filter:AliasingCandidateFilter"))
+    assert result["requested"] == 2 * (4 + 1)
+    records = [r for r in RolloutLog.read(result["adapter"].parent / "rollouts.jsonl")
+               if r["role"] == "candidate"]
+    by_key = {(r["group"], r["candidate"]): r for r in records}
+    for r in records:
+        if r["shared_with"] is not None:
+            assert r["shared_with"] < r["candidate"]
+            assert r["reward"] == by_key[(r["group"], r["shared_with"])]["reward"]
+    assert result["filtered"] == sum(r["shared_with"] is not None for r in records)

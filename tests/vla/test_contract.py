@@ -84,6 +84,13 @@ def test_capabilities(vla):
         probs = vla.action_distributions(images, commands)
         assert probs.shape == (3, vla.action_dim, len(vla.bin_centers()))
         np.testing.assert_allclose(probs.sum(-1), 1.0, atol=1e-5)
+        # The greedy prefix is the argmax chain of the distributions it conditions.
+        prefix = vla.greedy_prefix(images, commands)
+        assert prefix.shape == (3, vla.action_dim)
+        forced = vla.action_distributions(images, commands, prefix)
+        np.testing.assert_allclose(forced, probs, atol=1e-6)
+        if isinstance(vla, TokenActionVLA) and hasattr(vla, "tokens_to_bins"):
+            np.testing.assert_array_equal(vla.tokens_to_bins(prefix), forced.argmax(-1))
     if isinstance(vla, ContinuousVLA):
         noise = np.random.default_rng(0).standard_normal(vla.noise_shape(3)).astype(np.float32)
         a = vla.sample_actions(images, commands, noise)
