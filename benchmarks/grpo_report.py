@@ -14,7 +14,8 @@ Reads what ``python -m grounder.train`` wrote under each ``--run`` (``rollouts.j
 - ``grpo_step_time.csv`` / ``.png``: seconds per step split into generation / rollouts /
   update (mean, median over steps);
 - ``grpo_rollouts.csv``: rollouts requested by the groups, shared by a candidate filter,
-  simulated, and served from the cache;
+  simulated (counted from the log; ``--max-step`` cuts every run at one step), candidate
+  success;
 - ``grpo_table_*.md``: the evaluator's tables, copied.
 """
 
@@ -48,11 +49,30 @@ def parse_runs(specs: list[str]) -> dict[str, Path]:
     return runs
 
 
-def training_curve(log: Path, window: int) -> pd.DataFrame:
-    """Per step: candidate and baseline success, plus a rolling mean over ``window``."""
+def read_log(log: Path, max_step: int | None = None) -> pd.DataFrame:
+    """The run's ``rollouts.jsonl`` as a frame, steps ``<= max_step`` only when given."""
     df = pd.DataFrame(RolloutLog.read(log))
     if df.empty:
         raise SystemExit(f"no records in {log}")
+    return df if max_step is None else df[df.step <= max_step]
+
+
+def rollout_accounting(df: pd.DataFrame) -> dict[str, float]:
+    """Rollouts requested by the groups, shared by the candidate filter and simulated
+    (distinct episode x command x sampling seed among the rest: the engine's cache runs
+    each once), from the log itself so that runs cut at the same step compare."""
+    own = df[df.shared_with.isna()]
+    simulated = own.drop_duplicates(["task", "episode_seed", "command", "sampling_seed"])
+    cands = df[df.role == "candidate"]
+    return {"requested by groups": len(df), "shared by filter": int(df.shared_with.notna().sum()),
+            "simulated": len(simulated), "steps": int(df.step.max()) + 1,
+            "candidate success": round(float(cands.success.mean()), 4),
+            "candidate success, last 25 steps": round(float(
+                cands[cands.step > cands.step.max() - 25].success.mean()), 4)}
+
+
+def training_curve(df: pd.DataFrame, window: int) -> pd.DataFrame:
+    """Per step: candidate and baseline success, plus a rolling mean over ``window``."""
     per = (df.groupby(["step", "role"]).success.mean().unstack("role")
            .rename(columns={"candidate": "commands", "baseline": "raw instruction"}))
     per = per.reset_index()
@@ -71,6 +91,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--eval", default=None, help="output folder of grounder.evaluate")
     p.add_argument("--window", type=int, default=20, help="rolling-mean window (steps)")
     p.add_argument("--prefix", default="grpo", help="file-name prefix of the outputs")
+    p.add_argument("--max-step", type=int, default=None,
+                   help="only steps <= this (compare runs cut at the same step)")
     p.add_argument("--out", default=str(ROOT / "benchmarks" / "results"))
     a = p.parse_args(argv)
     runs, out = parse_runs(a.run), Path(a.out)
@@ -80,8 +102,9 @@ def main(argv: list[str] | None = None) -> int:
     out.mkdir(parents=True, exist_ok=True)
     pre = a.prefix
 
-    curve = pd.concat([training_curve(run / "rollouts.jsonl", a.window).assign(run=label)
-                       for label, run in runs.items()], ignore_index=True)
+    logs = {label: read_log(run / "rollouts.jsonl", a.max_step) for label, run in runs.items()}
+    curve = pd.concat([training_curve(df, a.window).assign(run=label)
+                       for label, df in logs.items()], ignore_index=True)
     curve.to_csv(out / f"{pre}_curve.csv", index=False)
     long = curve.melt(id_vars=["step", "run"], value_vars=[c for c in curve if "rolling" in c],
                       var_name="series", value_name="success").dropna()
@@ -97,6 +120,8 @@ def main(argv: list[str] | None = None) -> int:
     parts = ["generation_s", "rollouts_s", "update_s", "total_s"]
     times = [pd.read_csv(run / "timings.csv").assign(run=label)
              for label, run in runs.items() if (run / "timings.csv").is_file()]
+    if a.max_step is not None:
+        times = [t[t.step <= a.max_step] for t in times]
     if times:
         t = pd.concat(times, ignore_index=True)
         summary = (t.groupby("run")[parts].agg(["mean", "median", "sum"]).stack(0)
@@ -114,16 +139,16 @@ def main(argv: list[str] | None = None) -> int:
 
     rows = []
     for label, run in runs.items():
-        if (run / "rollout_accounting.json").is_file():
-            acc = json.loads((run / "rollout_accounting.json").read_text())
-            eng = acc.get("engine", {})
-            rows.append({"run": label, "requested by groups": acc["requested"],
-                         "shared by filter": acc["filtered"],
-                         "sent to engine": eng.get("requested"), "cache hits": eng.get("hits"),
-                         "simulated": acc["simulated"], "groups": acc["groups"]})
-    if rows:
-        pd.DataFrame(rows).to_csv(out / f"{pre}_rollouts.csv", index=False)
-        print(pd.DataFrame(rows).to_string(index=False))
+        row = {"run": label, **rollout_accounting(logs[label])}
+        acc_file = run / "rollout_accounting.json"
+        if a.max_step is None and acc_file.is_file():  # the trainer's own count, to compare
+            acc = json.loads(acc_file.read_text())
+            row.update({"trainer: simulated": acc["simulated"],
+                        "engine: cache hits": acc.get("engine", {}).get("hits")})
+        rows.append(row)
+    table = pd.DataFrame(rows)
+    table.to_csv(out / f"{pre}_rollouts.csv", index=False)
+    print(table.to_string(index=False))
 
     if a.eval:
         for table in Path(a.eval).glob("table_*.md"):

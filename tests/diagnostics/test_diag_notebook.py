@@ -55,3 +55,12 @@ def test_rewrites_report_reads_a_given_log(tmp_path):
     text = "".join(o.get("text", "") for o in outputs)
     assert text.startswith(f"log: {log}") and "skipped 1 malformed" in text
     assert "SYNTHETIC" not in text and "embedder: tfidf" in text
+
+
+@pytest.mark.slow
+def test_rewrites_report_defaults_to_the_shipped_training_run(monkeypatch):
+    monkeypatch.delenv("REWRITES_LOG", raising=False)
+    outputs = _execute({"REWRITES_EMBEDDER": "tfidf"})
+    text = "".join(o.get("text", "") for o in outputs)
+    assert text.startswith("log: benchmarks/results/grpo_embedded/rollouts.jsonl")
+    assert "SYNTHETIC" not in text and "1200 candidate commands" in text
