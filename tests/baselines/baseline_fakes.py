@@ -56,3 +56,13 @@ class ScriptedLM:
             reply = self.proposals[0] if len(self.proposals) == 1 else self.proposals.pop(0)
             return reply
         return "The robot went to the wrong board: name the board by its colour."
+
+
+STARTS = {"vl_think": "grasped", "rl4vla": "pick"}
+
+
+def color_key(granularity: str = "template", episodes: int = 4, val: int = 2) -> Any:
+    """The first key of the ``color`` task (as both adapters' tests use it)."""
+    from grounder.baselines.common import build_keys
+
+    return build_keys(["color"], granularity, STARTS, episodes=episodes, val_episodes=val)[0]

@@ -1,24 +1,21 @@
-"""The GEPA adapter: real ``gepa`` package; fake rollouts (fast), then the real simulator
-with the tiny random-init grounder as reflection LM (slow)."""
+"""The GEPA adapter on the real ``gepa`` package with fake rollouts (the simulator run is
+in test_adapters_on_simulator.py)."""
 
 from __future__ import annotations
 
 import pytest
-from baseline_fakes import FakeRun, ScriptedLM
+from baseline_fakes import FakeRun, ScriptedLM, color_key
 
-from grounder.baselines.common import EpisodeBudget, EpisodeScorer, build_keys
+from grounder.baselines.common import EpisodeBudget, EpisodeScorer
 from grounder.baselines.gepa_adapter import RolloutAdapter, optimize_key
 
-STARTS = {"vl_think": "grasped", "rl4vla": "pick"}
 GOOD = "Here it is:\n```\nput the carrot on the red {target} board\n```"
 
 
-def _key(granularity="template", episodes=4, val=2):
-    return build_keys(["color"], granularity, STARTS, episodes=episodes, val_episodes=val)[0]
 
 
 def test_garbage_is_skipped_and_a_good_proposal_wins(tmp_path):
-    data = _key()
+    data = color_key()
     run = FakeRun("red")
     lm = ScriptedLM(["no block at all", "```\nput on %% $$ ## @@ !!\n```", GOOD], "```")
     history: list = []
@@ -35,7 +32,7 @@ def test_garbage_is_skipped_and_a_good_proposal_wins(tmp_path):
 
 
 def test_answer_contract_rescues_a_proposal_without_a_block():
-    data = _key(granularity="instruction", episodes=2, val=1)
+    data = color_key(granularity="instruction", episodes=2, val=1)
     lm = ScriptedLM(["<answer>put the carrot on the red board</answer>"], "```")
     scorer = EpisodeScorer(FakeRun("red"), EpisodeBudget(20), key=data.key, val=data.val)
     res = optimize_key(data, scorer, lm, minibatch=1)
@@ -43,7 +40,7 @@ def test_answer_contract_rescues_a_proposal_without_a_block():
 
 
 def test_reflective_dataset_has_instruction_command_feedback():
-    data = _key(val=1)
+    data = color_key(val=1)
     scorer = EpisodeScorer(FakeRun("red"), EpisodeBudget(5), key=data.key, val=data.val)
     adapter = RolloutAdapter(data, scorer)
     batch = adapter.evaluate(data.train[:2], {"command": "put carrot on the {target} board"},
@@ -58,35 +55,10 @@ def test_reflective_dataset_has_instruction_command_feedback():
 
 @pytest.mark.parametrize("budget", [2, 3, 5, 8, 13])
 def test_the_budget_is_never_exceeded(budget):
-    data = _key(episodes=5, val=2)
+    data = color_key(episodes=5, val=2)
     run = FakeRun("never")
     lm = ScriptedLM([GOOD], "```")
     scorer = EpisodeScorer(run, EpisodeBudget(budget), key=data.key, val=data.val)
     res = optimize_key(data, scorer, lm, minibatch=3)
     assert res.episodes_used == run.requested <= budget
     assert res.text in (data.seed_text, "put the carrot on the red {target} board")
-
-
-@pytest.mark.slow
-def test_gepa_on_the_simulator_with_the_tiny_grounder(tmp_path):
-    import torch
-
-    torch.set_num_threads(1)
-    from grounder.baselines.lm import make_reflection_lm
-    from grounder.rollout import RolloutConfig, RolloutEngine
-    from grounder.vla.base import make_vla
-
-    data = _key(episodes=2, val=1)
-    lm = make_reflection_lm("tiny", max_new_tokens=24)
-    vla = make_vla("minivla", tiny=True)
-    budget = EpisodeBudget(5)
-    with RolloutEngine(vla, RolloutConfig(workers=1, backend="inline", max_steps=5)) as eng:
-        scorer = EpisodeScorer(eng.run, budget, key=data.key, val=data.val,
-                               counter=lambda: eng.stats.misses)
-        res = optimize_key(data, scorer, lm, minibatch=1, log_dir=tmp_path)
-        requested = eng.stats.requested
-    assert isinstance(res.text, str) and res.text
-    assert 0.0 <= res.success <= 1.0 and 0.0 <= res.seed_success <= 1.0
-    assert res.episodes_used == requested == budget.used <= 5
-    assert res.proposals >= 1 and res.iterations >= 1
-    assert res.garbage_total + res.accepted + res.rejected == res.proposals
