@@ -146,15 +146,14 @@ class VLMPolicy(CommandSource):
     def __init__(self, cfg: EvalConfig, prompt_set: str, name: str,
                  adapter: str | None = None) -> None:
         from grounder.policy import PolicyConfig, load_policy
+        from grounder.policy.vlm import model_fields
 
         self.name = name
-        tiny = cfg.policy_model.startswith("tiny")
-        kind = cfg.policy_model.split("-", 1)[1] if tiny and "-" in cfg.policy_model else "qwen2_vl"
         # With an adapter, load_policy takes its base model and prompt from the adapter.
         self.policy = load_policy(PolicyConfig(
-            model=cfg.policy_model, tiny=tiny, tiny_kind=kind, adapter=adapter,
-            prompt_set=prompt_set, thinking=cfg.thinking, prior_rules=cfg.prior_rules,
-            vla_name=cfg.vla, temperature=cfg.policy_temperature))
+            **model_fields(cfg.policy_model), adapter=adapter, prompt_set=prompt_set,
+            thinking=cfg.thinking, prior_rules=cfg.prior_rules, vla_name=cfg.vla,
+            temperature=cfg.policy_temperature))
         self.batch = cfg.policy_batch
         self._last: list[str | None] = []
 

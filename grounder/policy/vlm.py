@@ -240,6 +240,15 @@ def load_embedded(path: str | Path = EMBEDDED_DIR) -> tuple[Any, Any, Any]:
     return model, tokenizer, image_processor
 
 
+def model_fields(name: str) -> dict[str, Any]:
+    """The :class:`PolicyConfig` fields of a policy-model name as the CLIs take it:
+    ``tiny`` / ``tiny-qwen2_5_vl`` (random-init, of that kind), ``embedded``, or a hub id /
+    folder."""
+    tiny = name.startswith("tiny")
+    kind = name.split("-", 1)[1] if tiny and "-" in name else "qwen2_vl"
+    return {"model": name, "tiny": tiny, "tiny_kind": kind}
+
+
 def adapter_settings(adapter: str | Path) -> dict[str, Any]:
     """The :class:`PolicyConfig` fields an adapter was trained with (base model, prompt
     set, thinking, prior rules), from the ``grounder_policy.json`` that
@@ -252,12 +261,8 @@ def adapter_settings(adapter: str | Path) -> dict[str, Any]:
     saved = json.loads(meta.read_text())
     out: dict[str, Any] = {k: saved[k] for k in ("prompt_set", "thinking", "prior_rules")
                            if k in saved}
-    model = saved.get("policy_model")
-    if model is not None:
-        tiny = model.startswith("tiny")
-        out.update(model=model, tiny=tiny)
-        if tiny and "-" in model:
-            out["tiny_kind"] = model.split("-", 1)[1]
+    if saved.get("policy_model") is not None:
+        out.update(model_fields(saved["policy_model"]))
     return out
 
 

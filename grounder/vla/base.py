@@ -155,8 +155,8 @@ class TokenActionVLA(VLA):
         (``action_dim`` forwards; teacher forcing is causal, so tokens after ``d`` do not
         change dimension ``d``); backends with a cached decoder override it.
         """
-        bins = np.zeros((len(images), ACTION_DIM), dtype=np.int64)
-        for d in range(ACTION_DIM):
+        bins = np.zeros((len(images), self.action_dim), dtype=np.int64)
+        for d in range(self.action_dim):
             probs = self.action_distributions(images, commands, self.bins_to_tokens(bins))
             bins[:, d] = probs[:, d].argmax(-1)
         return self.bins_to_tokens(bins)

@@ -126,11 +126,7 @@ class OpenVLAFormatVLA(TokenActionVLA, WhiteBoxVLA):
         images = check_images(images, self.expected_image_hw)
         commands = check_batch(images, commands)
         gen = torch.Generator().manual_seed(int(seed)) if seed is not None else None
-        tokens = np.concatenate([
-            self._decode_tokens(images[i:i + self.max_batch], commands[i:i + self.max_batch],
-                                temperature, gen)
-            for i in range(0, len(images), self.max_batch)
-        ])
+        tokens = self._decode_chunked(images, commands, temperature, gen)
         normalized = self.actions.decode(tokens)
         return unnormalize_actions(normalized, self.norm_stats, self.unnorm_key).astype(
             np.float32)
@@ -153,10 +149,7 @@ class OpenVLAFormatVLA(TokenActionVLA, WhiteBoxVLA):
         """Greedy action token ids (B, 7): one cached decode (see the base class)."""
         images = check_images(images, self.expected_image_hw)
         commands = check_batch(images, commands)
-        return np.concatenate([
-            self._decode_tokens(images[i:i + self.max_batch], commands[i:i + self.max_batch],
-                                0.0, None)
-            for i in range(0, len(images), self.max_batch)])
+        return self._decode_chunked(images, commands, 0.0, None)
 
     def tokens_to_bins(self, tokens: np.ndarray) -> np.ndarray:
         """Bin-centre indices of action token ids (for ``prefix_tokens`` bookkeeping)."""
@@ -228,6 +221,14 @@ class OpenVLAFormatVLA(TokenActionVLA, WhiteBoxVLA):
         probs = self._centre_probs(logits, temperature if temperature > 0 else 1.0)
         k = torch.multinomial(probs, 1, generator=gen)[:, 0] if temperature > 0 else probs.argmax(-1)
         return self.actions.bin_to_token(k.cpu().numpy())
+
+    def _decode_chunked(self, images: np.ndarray, commands: list[str], temperature: float,
+                        gen: torch.Generator | None) -> np.ndarray:
+        """:meth:`_decode_tokens` in chunks of ``max_batch`` rows (bounds memory)."""
+        return np.concatenate([
+            self._decode_tokens(images[i:i + self.max_batch], commands[i:i + self.max_batch],
+                                temperature, gen)
+            for i in range(0, len(images), self.max_batch)])
 
     def _decode_tokens(self, images: np.ndarray, commands: list[str], temperature: float,
                        gen: torch.Generator | None) -> np.ndarray:
