@@ -5,7 +5,8 @@
 On ``--scenes`` held-out episodes per task (test split, the evaluator's seeds for
 evaluation seed 0 and its starts: VL-Think grasped, RL4VLA pick) the policy samples
 ``--samples`` commands per scene at the evaluator's settings (temperature 0.6, top_p
-0.95, top_k 20), for each prompt set. Every command is read back with the prior sampler's
+0.95, top_k 20), for each prompt set with thinking off (``--thinking off,on`` adds thinking), and for a
+GRPO adapter (``--adapter``, with its own prompt settings). Every command is read back with the prior sampler's
 vocabulary (:mod:`grounder.policy.prior_commands`):
 
 - ``fallback``: which ``<answer>`` contract rule produced it (None = a proper answer);
@@ -74,6 +75,10 @@ def main() -> None:
     p.add_argument("--samples", type=int, default=4, help="commands per scene")
     p.add_argument("--prompt-sets", default="guided,simple")
     p.add_argument("--model", default="embedded", help="policy model (default: shipped)")
+    p.add_argument("--adapter", default=None,
+                   help="also measure this GRPO LoRA adapter (rows policy=grounder)")
+    p.add_argument("--thinking", default="off",
+                   help="comma-separated: off (answer only), on (<think> first)")
     p.add_argument("--frames", default="data/warm_start/first_frames_test.npz",
                    help="cache of the rendered first frames")
     p.add_argument("--batch", type=int, default=8, help="scenes per generate call")
@@ -92,8 +97,14 @@ def main() -> None:
     specs = episode_specs(tasks, a.scenes, 0, split="test")
     frames = first_frames(specs, a.frames)
     rows: list[dict] = []
-    for prompt_set in a.prompt_sets.split(","):
-        policy = load_policy(PolicyConfig(model=a.model, prompt_set=prompt_set))
+    runs = [("embedded", ps, th == "on", None) for ps in a.prompt_sets.split(",")
+            for th in a.thinking.split(",")]
+    if a.adapter:
+        runs.append(("grounder", "guided", None, a.adapter))  # the adapter's own settings
+    for who, prompt_set, thinking, adapter in runs:
+        extra = {} if adapter else {"prompt_set": prompt_set, "thinking": thinking}
+        policy = load_policy(PolicyConfig(model=a.model, adapter=adapter, **extra))
+        prompt_set, thinking = policy.config.prompt_set, policy.config.thinking
         t0 = time.perf_counter()
         for lo in tqdm(range(0, len(specs), a.batch), desc=f"generate {prompt_set}"):
             chunk = specs[lo: lo + a.batch]
@@ -101,17 +112,20 @@ def main() -> None:
                                    num_return_sequences=a.samples, seed=a.seed + lo)
             for k, o in enumerate(outs):
                 spec = chunk[k // a.samples]
-                rows.append({"policy": "embedded", "prompt_set": prompt_set,
+                rows.append({"policy": who, "prompt_set": prompt_set, "thinking": thinking,
                              "task": spec.task, "family": spec.family, "episode": spec.seed,
                              "sample": k % a.samples, "well_formed": o.parsed.well_formed,
                              "completion": o.completion,
                              **command_row(o.command, spec, o.parsed.fallback)})
         seconds = time.perf_counter() - t0
-        print(f"{prompt_set}: {policy.counter.summary()}  ({seconds:.0f} s, "
-              f"{seconds / (len(specs) * a.samples) * 1000:.0f} ms/command)")
+        print(f"{who} {prompt_set} thinking={thinking}: {policy.counter.summary()}  "
+              f"({seconds:.0f} s, {seconds / (len(specs) * a.samples) * 1000:.0f} ms/command)")
+        if who != "embedded" or (thinking and "off" in a.thinking.split(",")):
+            continue  # the sampler's rows once per prompt set
         for spec in specs:
             for k, (command, _) in enumerate(prior_commands(spec, a.samples, a.seed, prompt_set)):
-                rows.append({"policy": "sampler", "prompt_set": prompt_set, "task": spec.task,
+                rows.append({"policy": "sampler", "prompt_set": prompt_set,
+                             "thinking": False, "task": spec.task,
                              "family": spec.family, "episode": spec.seed, "sample": k,
                              "well_formed": True, "completion": f"<answer>{command}</answer>",
                              **command_row(command, spec, None)})
@@ -127,10 +141,12 @@ def main() -> None:
 
 
 def summarize(df: pd.DataFrame) -> pd.DataFrame:
-    """Long table: (policy, prompt_set, family, metric, value, chance, n)."""
+    """Long table: (policy, prompt_set, thinking, family, metric, value, chance, n)."""
     recs = []
-    for (policy, prompt_set, family), g in df.groupby(["policy", "prompt_set", "family"]):
-        base = {"policy": policy, "prompt_set": prompt_set, "family": family}
+    for (policy, prompt_set, thinking, family), g in df.groupby(
+            ["policy", "prompt_set", "thinking", "family"]):
+        base = {"policy": policy, "prompt_set": prompt_set, "thinking": thinking,
+                "family": family}
         recs.append({**base, "metric": "answer_rate", "value": (g.fallback == "answer").mean(),
                      "chance": np.nan, "n": len(g)})
         recs.append({**base, "metric": "truthful", "value": g.truthful.mean(),
@@ -156,22 +172,23 @@ def plot(df: pd.DataFrame, summary: pd.DataFrame, path: Path) -> None:
     import seaborn as sns
 
     fig, axes = plt.subplots(1, 2, figsize=(13, 4.5))
-    guided = df[df.prompt_set == "guided"]
-    shares = (guided.groupby(["policy", "family"]).dimension.value_counts(normalize=True)
+    guided = df[df.prompt_set == "guided"].assign(
+        who=lambda d: d.policy + np.where(d.thinking, " (think)", "") + " / " + d.family)
+    shares = (guided.groupby("who").dimension.value_counts(normalize=True)
               .rename("share").reset_index())
-    shares["who"] = shares.policy + " / " + shares.family
     order = ["concept", "colour", "position", "colour_position", "shape", "description",
              "other"]
     sns.barplot(data=shares, x="dimension", y="share", hue="who", order=order, ax=axes[0])
     axes[0].set(title="guided prompt: dimensions of the commands", ylabel="share")
     axes[0].tick_params(axis="x", rotation=30)
-    acc = summary[(summary.policy == "embedded") & (summary.prompt_set == "guided")
+    acc = summary[(summary.policy != "sampler") & (summary.prompt_set == "guided")
                   & summary.metric.str.startswith("acc_")].copy()
     acc["attribute"] = acc.metric.str.removeprefix("acc_") + " / " + acc.family
-    long = pd.concat([acc.assign(kind="embedded", v=acc.value),
-                      acc.assign(kind="chance", v=acc.chance)])
+    acc["kind"] = acc.policy + np.where(acc.thinking, " (think)", "")
+    chance = acc.drop_duplicates("attribute").assign(kind="chance", value=acc.chance)
+    long = pd.concat([acc, chance]).assign(v=lambda d: d.value)
     sns.barplot(data=long, x="attribute", y="v", hue="kind", ax=axes[1])
-    axes[1].set(title="grounding accuracy of the embedded grounder (guided)",
+    axes[1].set(title="grounding accuracy of the command policy (guided)",
                 ylabel="word matches the true target", ylim=(0, 1))
     axes[1].tick_params(axis="x", rotation=30)
     fig.tight_layout()

@@ -235,6 +235,30 @@ def sample_prior_command(spec: EpisodeSpec, rng: np.random.Generator,
     return frame.format(src=src, tgt=tgt), dim
 
 
+_LEFT_TO_RIGHT = {"left": 0, "center": 1, "right": 2}
+
+
+def scene_layout(spec: EpisodeSpec) -> str:
+    """The grounding reasoning of a ``<think>`` block: the scene's items of the target's
+    kind (and the objects, when there are several) left to right as the camera sees them,
+    each as colour + shape, then the target's, e.g. ``left: purple arrow; middle: blue
+    arrow; right: green arrow. target: blue arrow``.
+
+    Reading each position's item is a local look-up; the answer's position word is then a
+    copy from this text, so a small policy need not bind concept and place in one step.
+    """
+    def listing(items: Sequence[SceneItem]) -> str:
+        ordered = sorted(items, key=lambda i: _LEFT_TO_RIGHT[i.position])
+        return "; ".join(f"{POSITION_WORDS[i.position][0]}: {i.colour} {i.shape}"
+                         for i in ordered)
+
+    t = spec.target
+    text = listing(_peers(spec, t))
+    if spec.source is not None and len(_peers(spec, spec.source)) > 1:
+        text = f"{listing(_peers(spec, spec.source))}. {text}"
+    return f"{text}. target: {t.colour} {t.shape}"
+
+
 def prior_commands(spec: EpisodeSpec, n: int, seed: int = 0,
                    prompt_set: str = "guided") -> list[tuple[str, str]]:
     """``n`` samples for one episode from a generator seeded by ``(seed, episode)``."""

@@ -3,7 +3,7 @@
 No hub access: the tokenizer is a byte-level BPE trained here on the prompts and on
 commands of the embedded world, wrapped in :class:`PreTrainedTokenizerFast` with a
 Qwen-style chat template; the model is a real ``Qwen2VLForConditionalGeneration`` (or
-Qwen2.5-VL) built from a small config whose special-token ids equal the tokenizer's and
+Qwen2.5-VL / Qwen3-VL) built from a small config whose special-token ids equal the tokenizer's and
 whose ``mrope_section`` sums to ``head_dim / 2``. Untrained, it emits noise — its
 completions exercise every fallback of the ``<answer>`` contract.
 """
@@ -75,11 +75,14 @@ def build_tiny_tokenizer(vocab_size: int = 800) -> Any:
     return fast
 
 
+TINY_KINDS = ("qwen2_vl", "qwen2_5_vl", "qwen3_vl")
+
+
 def build_tiny_qwen_vl(kind: str = "qwen2_vl", seed: int = 0, hidden: int = 64,
                        layers: int = 2, *, vocab_size: int = 800, vision_depth: int = 1,
                        vision_dim: int = 32, image_side: int = 112,
                        tokenizer: Any = None) -> tuple[Any, Any, Any]:
-    """(model, tokenizer, image_processor) of a tiny random-init Qwen2-VL / Qwen2.5-VL.
+    """(model, tokenizer, image_processor) of a tiny random-init Qwen2-VL / 2.5-VL / 3-VL.
 
     The defaults are the test-sized model (``tiny=True``); the embedded grounder
     (:mod:`.warm_start`) is built wider, deeper, with a larger vocabulary (shorter prompts)
@@ -91,13 +94,16 @@ def build_tiny_qwen_vl(kind: str = "qwen2_vl", seed: int = 0, hidden: int = 64,
         Qwen2_5_VLForConditionalGeneration,
         Qwen2VLConfig,
         Qwen2VLForConditionalGeneration,
+        Qwen3VLConfig,
+        Qwen3VLForConditionalGeneration,
     )
     from transformers.models.qwen2_vl.image_processing_pil_qwen2_vl import (
         Qwen2VLImageProcessorPil,
     )
 
-    if kind not in ("qwen2_vl", "qwen2_5_vl"):
-        raise ValueError(f"unknown tiny policy kind {kind!r}; choose qwen2_vl or qwen2_5_vl")
+    if kind not in TINY_KINDS:
+        raise ValueError(f"unknown tiny policy kind {kind!r}; choose one of "
+                         f"{', '.join(TINY_KINDS)}")
     tokenizer = tokenizer if tokenizer is not None else build_tiny_tokenizer(vocab_size)
     ids = {t: tokenizer.convert_tokens_to_ids(t) for t in SPECIAL_TOKENS}
     heads = 4
@@ -117,13 +123,30 @@ def build_tiny_qwen_vl(kind: str = "qwen2_vl", seed: int = 0, hidden: int = 64,
         vision.update(intermediate_size=2 * vision_dim, out_hidden_size=hidden,
                       fullatt_block_indexes=[0])
         cfg_cls, model_cls = Qwen2_5_VLConfig, Qwen2_5_VLForConditionalGeneration
+    elif kind == "qwen3_vl":
+        # Qwen3-VL adds a learned absolute position embedding to the vision tower (sized
+        # to the patch grid, so its interpolation is exact): the tiny model can then tell
+        # left from right, which rotary offsets alone did not teach it (DATA.md).
+        side = image_side // 14
+        vision = dict(depth=vision_depth, hidden_size=vision_dim,
+                      intermediate_size=4 * vision_dim, num_heads=2, patch_size=14,
+                      spatial_merge_size=2, temporal_patch_size=2, in_channels=3,
+                      out_hidden_size=hidden, num_position_embeddings=side * side,
+                      deepstack_visual_indexes=[0], hidden_act="gelu_pytorch_tanh")
+        text.update(head_dim=head_dim, rope_parameters={
+            "rope_type": "default", "rope_theta": 10000.0, "mrope_section": mrope,
+            "mrope_interleaved": True})
+        for key in ("bos_token_id", "eos_token_id"):
+            text.pop(key)
+        cfg_cls, model_cls = Qwen3VLConfig, Qwen3VLForConditionalGeneration
     else:
         cfg_cls, model_cls = Qwen2VLConfig, Qwen2VLForConditionalGeneration
-    cfg = cfg_cls(text_config=text, vision_config=vision,
-                  image_token_id=ids["<|image_pad|>"], video_token_id=ids["<|video_pad|>"],
-                  vision_start_token_id=ids["<|vision_start|>"],
-                  vision_end_token_id=ids["<|vision_end|>"],
-                  eos_token_id=ids["<|im_end|>"], pad_token_id=ids["<|endoftext|>"])
+    token_ids = dict(image_token_id=ids["<|image_pad|>"], video_token_id=ids["<|video_pad|>"],
+                     vision_start_token_id=ids["<|vision_start|>"],
+                     vision_end_token_id=ids["<|vision_end|>"])
+    if kind != "qwen3_vl":
+        token_ids.update(eos_token_id=ids["<|im_end|>"], pad_token_id=ids["<|endoftext|>"])
+    cfg = cfg_cls(text_config=text, vision_config=vision, **token_ids)
     torch.manual_seed(seed)
     model = model_cls(cfg).eval()
     # 128 px frames -> (image_side / 14)^2 patches of 14 px, merged 2x2 into image tokens.

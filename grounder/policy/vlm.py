@@ -49,7 +49,7 @@ class PolicyConfig:
             or a hub name / local path of a VLM (``Qwen/Qwen3.5-9B`` for real use);
             ignored with ``tiny``.
         tiny: build a tiny random-init Qwen-VL (``tiny_kind``) instead of loading.
-        tiny_kind: ``qwen2_vl`` or ``qwen2_5_vl``.
+        tiny_kind: ``qwen2_vl``, ``qwen2_5_vl`` or ``qwen3_vl``.
         adapter: optional LoRA adapter folder (a trained grounder) loaded with PEFT.
         prompt_set: ``guided`` or ``simple``.
         thinking: let the model reason in ``<think>`` before answering.
@@ -218,7 +218,7 @@ def load_embedded(path: str | Path = EMBEDDED_DIR) -> tuple[Any, Any, Any]:
     Raises:
         PolicyLoadError: the folder or one of its files is missing / unreadable.
     """
-    from transformers import PreTrainedTokenizerFast, Qwen2VLForConditionalGeneration
+    from transformers import AutoModelForImageTextToText, PreTrainedTokenizerFast
     from transformers.models.qwen2_vl.image_processing_pil_qwen2_vl import (
         Qwen2VLImageProcessorPil,
     )
@@ -231,7 +231,7 @@ def load_embedded(path: str | Path = EMBEDDED_DIR) -> tuple[Any, Any, Any]:
             f"no embedded grounder at {folder} ({', '.join(missing)} missing); train it with "
             "`python -m grounder.policy.warm_start` (see grounder/policy/embedded/DATA.md)")
     try:
-        model = Qwen2VLForConditionalGeneration.from_pretrained(folder).float().eval()
+        model = AutoModelForImageTextToText.from_pretrained(folder).float().eval()
         tokenizer = PreTrainedTokenizerFast.from_pretrained(folder)
         image_processor = Qwen2VLImageProcessorPil.from_pretrained(folder)
     except (OSError, ValueError) as err:

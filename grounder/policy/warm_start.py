@@ -47,6 +47,9 @@ class WarmStartConfig:
 
     out: str = "runs/warm_start"
     """Run folder: ``step_N/`` checkpoints (with optimizer state), ``final/``, logs."""
+    init: str = ""
+    """Start from this saved model (a warm-start ``final/`` or export; weights only, fresh
+    optimizer and schedule) instead of a random init; empty = random init."""
     export: str = ""
     """Also write the final model here (``grounder/policy/embedded`` ships it); empty = no."""
     tasks: str = "vl_think,rl4vla"
@@ -61,6 +64,13 @@ class WarmStartConfig:
     """Camera side in pixels (the evaluator's)."""
     simple_fraction: float = 0.2
     """Fraction of rows with the ``simple`` prompt set (the no-reasoning ablation)."""
+    describe_steps: int = 0
+    """Alignment stage first (as LLaVA's): this many steps where every row is the image with
+    a one-line request to describe it and the completion is the scene layout, so that the
+    language model learns to read image tokens before the long guided prompt hides them."""
+    think_fraction: float = 0.0
+    """Fraction of rows with thinking on: the prompt asks for ``<think>`` and the
+    completion reasons with the scene layout (:func:`prior_commands.scene_layout`) first."""
     prior_rules: str = "derived"
     """Prior rules of the guided prompt (as :class:`PolicyConfig.prior_rules`)."""
     steps: int = 3000
@@ -75,10 +85,20 @@ class WarmStartConfig:
     """Warm-up steps."""
     weight_decay: float = 0.01
     """AdamW weight decay."""
+    vision_lr_ratio: float = 1.0
+    """Learning rate of the vision tower (and its mergers) as a fraction of ``lr``."""
     grad_clip: float = 1.0
     """Gradient-norm clip."""
+    feature_scale: float = 4.0
+    """Bound on the image features' mean norm, as a multiple of the mean norm of the text
+    embeddings; above it a squared penalty applies (:func:`feature_scale_penalty`)."""
+    feature_penalty: float = 0.0
+    """Weight of that penalty (0 = off)."""
     shift: int = 3
     """Random-shift augmentation of the frame in pixels (0 = off)."""
+    kind: str = "qwen2_vl"
+    """Model class (``grounder.policy.tiny.TINY_KINDS``); ``qwen3_vl`` adds an absolute
+    position embedding to the vision tower."""
     hidden: int = 128
     """Language model width."""
     layers: int = 4
@@ -155,22 +175,25 @@ def first_frames(specs: list[Any], cache: str | Path, camera_size: int = 128,
 
 
 # ---- 2. batches --------------------------------------------------------------------------
-def completion_text(command: str) -> str:
-    """The supervised completion (thinking off): the contract's answer block."""
-    return f"<answer>{command}</answer>"
+def completion_text(command: str, think: str | None = None) -> str:
+    """The supervised completion: the contract's answer block, after a ``<think>`` block
+    when ``think`` is given (thinking on)."""
+    answer = f"<answer>{command}</answer>"
+    return answer if think is None else f"<think>{think}</think>\n\n{answer}"
 
 
-def build_batch(policies: dict[str, Any], frames: np.ndarray, instructions: list[str],
-                prompt_sets: list[str], completions: list[str]) -> dict[str, Any]:
-    """Model inputs + labels: each row's prompt encoded by its prompt set's
-    :meth:`CommandPolicy.encode` (the generation path), then the completion and eos;
-    right-padded, labels -100 outside the completion."""
+def build_batch(policies: dict[Any, Any], frames: np.ndarray, instructions: list[str],
+                prompt_keys: list[Any], completions: list[str]) -> dict[str, Any]:
+    """Model inputs + labels: each row's prompt encoded by the :meth:`CommandPolicy.encode`
+    (the generation path) of ``policies[prompt_keys[i]]`` (a prompt set, or a
+    ``(prompt set, thinking)`` pair), then the completion and eos; right-padded, labels
+    -100 outside the completion."""
     import torch
 
     rows, labels, types, pixels, grids = [], [], [], [], []
-    for frame, instruction, prompt_set, completion in zip(frames, instructions, prompt_sets,
-                                                          completions):
-        policy = policies[prompt_set]
+    for frame, instruction, key, completion in zip(frames, instructions, prompt_keys,
+                                                   completions):
+        policy = policies[key]
         enc = policy.encode(frame[None], [instruction])
         prompt = enc["input_ids"][0].tolist()
         target = policy.tokenizer(completion, add_special_tokens=False)["input_ids"]
@@ -213,20 +236,88 @@ def completion_loss(model: Any, batch: dict[str, Any]) -> tuple[Any, float]:
     return loss, acc
 
 
+class MergerCapture:
+    """Forward hooks on a Qwen-VL vision tower's patch mergers (the main one and Qwen3-VL's
+    deepstack ones): their outputs are what the language model receives as image tokens."""
+
+    def __init__(self, model: Any) -> None:
+        self.outputs: list[Any] = []
+        self._handles = [m.register_forward_hook(self._keep) for m in model.modules()
+                         if type(m).__name__.endswith("PatchMerger")]
+
+    def _keep(self, module: Any, args: Any, output: Any) -> None:
+        self.outputs.append(output)
+
+    def pop(self) -> list[Any]:
+        """The outputs captured since the last call."""
+        out, self.outputs = self.outputs, []
+        return out
+
+    def remove(self) -> None:
+        """Detach the hooks."""
+        for h in self._handles:
+            h.remove()
+
+
+def feature_scale_penalty(features: list[Any], text_embeddings: Any, scale: float) -> Any:
+    """Mean over mergers of ``relu(norm / (scale * text norm) - 1) ** 2``.
+
+    Why: trained from scratch, the image features' norm grows by three orders of magnitude
+    (0.6 -> 1000 in 3500 steps) while their variation across images and positions shrinks
+    to 0.2 %: the language model turns image tokens into constant attention sinks and the
+    vision tower stops receiving gradient (RMSNorm divides it by the norm), so the policy
+    ignores the image. Bounding the scale keeps the image in play.
+    """
+    import torch
+
+    bound = scale * text_embeddings.detach().norm(dim=-1).mean()
+    terms = [torch.relu(f.norm(dim=-1).mean() / bound - 1) ** 2 for f in features]
+    return torch.stack(terms).mean() if terms else torch.zeros(())
+
+
+DESCRIBE_REQUEST = "List the boards and objects from left to right."
+
+
+class DescribePolicy:
+    """Encodes the alignment stage's rows: the image and :data:`DESCRIBE_REQUEST`, no system
+    prompt (a :class:`CommandPolicy` whose messages are replaced)."""
+
+    def __new__(cls, model: Any, tokenizer: Any, image_processor: Any) -> Any:
+        from grounder.policy.vlm import CommandPolicy, PolicyConfig
+
+        class _Describe(CommandPolicy):
+            def messages(self, instruction: str) -> list[dict]:
+                return [{"role": "user", "content": [{"type": "image"},
+                                                     {"type": "text", "text": instruction}]}]
+
+        return _Describe(model, tokenizer, image_processor, config=PolicyConfig())
+
+
 def sample_rows(specs: list[Any], rng: np.random.Generator, batch_size: int,
-                simple_fraction: float) -> tuple[np.ndarray, list[str], list[str], list[str]]:
-    """(scene indices, prompt sets, completions, dimensions) of one batch."""
-    from grounder.policy.prior_commands import sample_prior_command
+                simple_fraction: float, think_fraction: float = 0.0, describe: bool = False
+                ) -> tuple[np.ndarray, list[tuple[str, bool]], list[str], list[str]]:
+    """(scene indices, (prompt set, thinking) keys, completions, dimensions) of one batch;
+    with ``describe``, alignment rows (key ``("describe", False)``, the layout as
+    completion)."""
+    from grounder.policy.prior_commands import sample_prior_command, scene_layout
 
     idx = rng.integers(0, len(specs), batch_size)
-    sets, completions, dims = [], [], []
+    keys, completions, dims = [], [], []
     for i in idx:
+        spec = specs[int(i)]
+        if describe:
+            keys.append(("describe", False))
+            completions.append(scene_layout(spec))
+            dims.append("layout")
+            continue
         prompt_set = "simple" if rng.random() < simple_fraction else "guided"
-        command, dim = sample_prior_command(specs[int(i)], rng, prompt_set)
-        sets.append(prompt_set)
-        completions.append(completion_text(command))
+        # No draw when thinking is off: the row stream of the shipped run stays the same.
+        thinking = think_fraction > 0 and bool(rng.random() < think_fraction)
+        command, dim = sample_prior_command(spec, rng, prompt_set)
+        keys.append((prompt_set, thinking))
+        completions.append(completion_text(command, scene_layout(spec) if thinking else None))
         dims.append(dim)
-    return idx, sets, completions, dims
+    return idx, keys, completions, dims
 
 
 def shift_frames(frames: np.ndarray, rng: np.random.Generator, shift: int) -> np.ndarray:
@@ -281,18 +372,26 @@ def train(cfg: WarmStartConfig) -> Path:
         model, tokenizer, image_processor = load_embedded(ckpt)
         start_step = int(ckpt.name.split("_")[1])
         print(f"resuming from {ckpt} (step {start_step})", flush=True)
+    elif cfg.init:
+        model, tokenizer, image_processor = load_embedded(cfg.init)
+        print(f"initialised from {cfg.init}", flush=True)
     else:
         tokenizer = build_tiny_tokenizer(cfg.vocab_size)
         model, tokenizer, image_processor = build_tiny_qwen_vl(
-            "qwen2_vl", cfg.seed, hidden=cfg.hidden, layers=cfg.layers,
+            cfg.kind, cfg.seed, hidden=cfg.hidden, layers=cfg.layers,
             vision_depth=cfg.vision_depth, vision_dim=cfg.vision_dim,
             image_side=cfg.image_side, tokenizer=tokenizer)
-    policies = {ps: CommandPolicy(model, tokenizer, image_processor,
-                                  config=PolicyConfig(prompt_set=ps, thinking=False,
-                                                      prior_rules=cfg.prior_rules))
-                for ps in ("guided", "simple")}
+    policies = {(ps, th): CommandPolicy(model, tokenizer, image_processor,
+                                        config=PolicyConfig(prompt_set=ps, thinking=th,
+                                                            prior_rules=cfg.prior_rules))
+                for ps in ("guided", "simple") for th in (False, True)}
+    policies[("describe", False)] = DescribePolicy(model, tokenizer, image_processor)
     n_params = sum(p.numel() for p in model.parameters())
-    opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay,
+    visual = {id(p) for p in model.model.visual.parameters()}
+    groups = [{"params": [p for p in model.parameters() if id(p) not in visual], "ratio": 1.0},
+              {"params": [p for p in model.parameters() if id(p) in visual],
+               "ratio": cfg.vision_lr_ratio}]
+    opt = torch.optim.AdamW(groups, lr=cfg.lr, weight_decay=cfg.weight_decay,
                             betas=(0.9, 0.98))
     if ckpt is not None:
         opt.load_state_dict(torch.load(ckpt / "optimizer.pt", weights_only=True))
@@ -310,6 +409,8 @@ def train(cfg: WarmStartConfig) -> Path:
 
     log = open(out / "train_log.jsonl", "a")
     model.train()
+    mergers = MergerCapture(model)
+    embeddings = model.get_input_embeddings()
     t0 = time.time()
     done = start_step
     bar = tqdm(range(start_step, cfg.steps), desc="warm start", unit="step",
@@ -317,20 +418,25 @@ def train(cfg: WarmStartConfig) -> Path:
                mininterval=0.5 if sys.stderr.isatty() else 30)  # a log file: every 30 s
     for step in bar:
         rng = np.random.default_rng([cfg.seed, step])  # same rows whether resumed or not
-        idx, sets, completions, dims = sample_rows(specs, rng, cfg.batch_size,
-                                                   cfg.simple_fraction)
-        batch = build_batch(policies, shift_frames(frames[idx], rng, cfg.shift),
-                            [specs[int(i)].instruction for i in idx], sets, completions)
+        describe = step < cfg.describe_steps
+        idx, keys, completions, dims = sample_rows(specs, rng, cfg.batch_size,
+                                                   cfg.simple_fraction, cfg.think_fraction,
+                                                   describe)
+        requests = [DESCRIBE_REQUEST if describe else specs[int(i)].instruction for i in idx]
+        batch = build_batch(policies, shift_frames(frames[idx], rng, cfg.shift), requests,
+                            keys, completions)
         for g in opt.param_groups:
-            g["lr"] = lr_at(step)
+            g["lr"] = lr_at(step) * g["ratio"]
         loss, acc = completion_loss(model, batch)
-        loss.backward()
+        scale_pen = feature_scale_penalty(mergers.pop(), embeddings.weight, cfg.feature_scale)
+        (loss + cfg.feature_penalty * scale_pen).backward()
         grad_norm = float(torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip))
         opt.step()
         opt.zero_grad(set_to_none=True)
         if step % cfg.log_every == 0:
             rec = {"step": step, "loss": loss.item(), "token_acc": acc, "lr": lr_at(step),
-                   "grad_norm": grad_norm, "minutes": (time.time() - t0) / 60}
+                   "grad_norm": grad_norm, "feature_scale_penalty": float(scale_pen),
+                   "minutes": (time.time() - t0) / 60}
             log.write(json.dumps(rec) + "\n")
             log.flush()
             bar.set_postfix(loss=f"{rec['loss']:.3f}", acc=f"{acc:.2f}")
@@ -343,6 +449,7 @@ def train(cfg: WarmStartConfig) -> Path:
         if over:
             print(f"time budget reached at step {done}", flush=True)
             break
+    mergers.remove()
     model.eval()
     final = save_model(out / "final", model, tokenizer, image_processor, meta(done))
     if cfg.export:

@@ -15,6 +15,7 @@ from grounder.policy import (
     system_prompt,
 )
 from grounder.policy.derive_prior import derive_rules, failure_mode, instruction_features
+from grounder.policy.tiny import TINY_KINDS
 
 
 def test_prompt_sets_and_prior():
@@ -35,7 +36,7 @@ def test_prompt_sets_and_prior():
         system_prompt("fancy", False)
 
 
-@pytest.mark.parametrize("kind", ["qwen2_vl", "qwen2_5_vl"])
+@pytest.mark.parametrize("kind", TINY_KINDS)
 def test_tiny_policy_generates_and_counts_fallbacks(kind):
     torch.set_num_threads(1)
     policy = load_policy(PolicyConfig(tiny=True, tiny_kind=kind, max_new_tokens=24,

@@ -20,6 +20,7 @@ from grounder.policy.prior_commands import (
     grounding_check,
     prior_commands,
     sample_prior_command,
+    scene_layout,
     split_command,
 )
 
@@ -118,3 +119,20 @@ def test_split_and_unknown_prompt_set():
         "the board showing a figure on a wheel")
     with pytest.raises(UnknownPromptSetError, match="unknown prompt set"):
         sample_prior_command(sample_spec("traffic", 0), np.random.default_rng(0), "fancy")
+
+
+def test_scene_layout_lists_the_boards_left_to_right_and_names_the_target():
+    order = {"left": 0, "middle": 1, "right": 2}
+    for spec in _specs(n=10):
+        text = scene_layout(spec)
+        body, target = text.rsplit(". target: ", 1)
+        assert target == f"{spec.target.colour} {spec.target.shape}"
+        listing = body.split(". ")[-1].split("; ")  # the target's kind comes last
+        positions = [entry.split(": ", 1)[0] for entry in listing]
+        assert positions == sorted(positions, key=order.__getitem__)
+        word = "middle" if spec.target.position == "center" else spec.target.position
+        assert f"{word}: {spec.target.colour} {spec.target.shape}" in listing
+        # only what the camera shows: every entry is an item's place, colour and shape
+        seen = {f"{'middle' if i.position == 'center' else i.position}: {i.colour} {i.shape}"
+                for i in spec.items}
+        assert set(listing) <= seen

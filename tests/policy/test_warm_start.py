@@ -7,6 +7,8 @@ import pytest
 import torch
 
 from grounder.policy import warm_start
+from grounder.policy.contract import is_well_formed
+from grounder.policy.prior_commands import scene_layout
 from grounder.policy.warm_start import WarmStartConfig, episode_specs
 
 # A model small enough for a unit test (the shipped one is 128 wide, 4 layers).
@@ -72,6 +74,94 @@ def test_batch_supervises_only_the_completion(tmp_path):
     assert loss.item() > 0 and 0 <= acc <= 1
 
 
+def test_thinking_rows_reason_with_the_layout_under_the_thinking_prompt():
+    from grounder.policy.tiny import build_tiny_qwen_vl
+    from grounder.policy.vlm import CommandPolicy, PolicyConfig
+
+    specs = episode_specs(("traffic",), 3)
+    idx, keys, completions, _ = warm_start.sample_rows(specs, np.random.default_rng(0), 6,
+                                                       simple_fraction=0.0, think_fraction=1.0)
+    assert keys == [("guided", True)] * 6
+    for i, text in zip(idx, completions):
+        assert is_well_formed(text, thinking=True)
+        assert text.startswith(f"<think>{scene_layout(specs[int(i)])}</think>")
+    _, keys, completions, _ = warm_start.sample_rows(specs, np.random.default_rng(0), 6,
+                                                     simple_fraction=0.0, think_fraction=0.0)
+    assert all(not k[1] and is_well_formed(c, thinking=False) for k, c in zip(keys, completions))
+    model, tok, ip = build_tiny_qwen_vl(hidden=32, layers=1, vision_dim=16, image_side=56)
+    policies = {(ps, th): CommandPolicy(model, tok, ip, config=PolicyConfig(prompt_set=ps,
+                                                                            thinking=th))
+                for ps in ("guided", "simple") for th in (False, True)}
+    frames = np.zeros((1, 128, 128, 3), np.uint8)
+    batch = warm_start.build_batch(policies, frames, [specs[0].instruction],
+                                   [("guided", True)], completions[:1])
+    prompt = policies[("guided", True)].encode(frames, [specs[0].instruction])["input_ids"][0]
+    assert torch.equal(batch["input_ids"][0, : len(prompt)], prompt)
+    assert "<think>" in tok.decode(prompt)  # the thinking system prompt
+    plain = policies[("guided", False)].encode(frames, [specs[0].instruction])["input_ids"][0]
+    assert "<think>" not in tok.decode(plain)
+
+
+def test_describe_rows_are_the_image_and_a_short_request():
+    from grounder.policy.tiny import build_tiny_qwen_vl
+
+    specs = episode_specs(("traffic",), 3)
+    idx, keys, completions, _ = warm_start.sample_rows(specs, np.random.default_rng(0), 4,
+                                                       0.2, 0.5, describe=True)
+    assert keys == [("describe", False)] * 4
+    assert completions == [scene_layout(specs[int(i)]) for i in idx]
+    model, tok, ip = build_tiny_qwen_vl(hidden=32, layers=1, vision_dim=16, image_side=56)
+    prompt = warm_start.DescribePolicy(model, tok, ip).prompt(warm_start.DESCRIBE_REQUEST)
+    assert "system" not in prompt and prompt.count("<|image_pad|>") == 1
+    assert warm_start.DESCRIBE_REQUEST in prompt
+
+
+@pytest.mark.parametrize("kind", ["qwen2_vl", "qwen3_vl"])
+def test_merger_capture_and_feature_scale_penalty(kind):
+    from grounder.policy.tiny import build_tiny_qwen_vl
+    from grounder.policy.vlm import CommandPolicy, PolicyConfig
+
+    torch.set_num_threads(1)
+    model, tok, ip = build_tiny_qwen_vl(kind, hidden=32, layers=1, vision_dim=16,
+                                        image_side=56)
+    cap = warm_start.MergerCapture(model)
+    enc = CommandPolicy(model, tok, ip, config=PolicyConfig()).encode(
+        np.zeros((1, 128, 128, 3), np.uint8), ["put carrot on stop sign"])
+    model(**enc)
+    feats = cap.pop()
+    assert feats and all(f.shape[-1] == 32 for f in feats)  # what the LM gets per token
+    assert cap.pop() == []
+    emb = model.get_input_embeddings().weight
+    norm = float(feats[0].norm(dim=-1).mean() / emb.norm(dim=-1).mean())
+    assert float(warm_start.feature_scale_penalty(feats[:1], emb, 2 * norm)) == 0.0
+    big = warm_start.feature_scale_penalty([f * 10 for f in feats[:1]], emb, 2 * norm)
+    assert abs(float(big) - 16.0) < 1e-2  # (10 / 2 - 1) ** 2
+    cap.remove()
+    model(**enc)
+    assert cap.pop() == []
+
+
+def test_frozen_vision_tower_stays_put(tmp_path):
+    from grounder.policy.vlm import load_embedded
+
+    torch.set_num_threads(1)
+    cfg = _cfg(tmp_path, "--steps", "2", "--vision-lr-ratio", "0")
+    first = load_embedded(warm_start.train(cfg))[0]
+    (tmp_path / "b").mkdir()
+    cfg2 = _cfg(tmp_path / "b", "--steps", "2", "--vision-lr-ratio", "1")
+    second = load_embedded(warm_start.train(cfg2))[0]
+    from grounder.policy.tiny import build_tiny_qwen_vl
+
+    init = build_tiny_qwen_vl(cfg.kind, hidden=32, layers=1, vision_depth=1, vision_dim=16,
+                              image_side=56)[0].state_dict()
+    vis = [k for k in init if ".visual." in k or k.startswith("model.visual")]
+    assert vis
+    assert all(torch.equal(init[k], first.state_dict()[k]) for k in vis)
+    assert not all(torch.equal(init[k], second.state_dict()[k]) for k in vis)
+    lm = [k for k in init if "language_model" in k]
+    assert not all(torch.equal(init[k], first.state_dict()[k]) for k in lm)
+
+
 def test_two_steps_change_the_parameters_and_resume(tmp_path, capsys):
     from grounder.policy.tiny import build_tiny_qwen_vl
     from grounder.policy.vlm import load_embedded
@@ -79,8 +169,8 @@ def test_two_steps_change_the_parameters_and_resume(tmp_path, capsys):
     torch.set_num_threads(1)
     cfg = _cfg(tmp_path, "--steps", "2", "--save-every", "1")
     final = warm_start.train(cfg)
-    init, _, _ = build_tiny_qwen_vl(hidden=32, layers=1, vision_depth=1, vision_dim=16,
-                                    image_side=56)
+    init, _, _ = build_tiny_qwen_vl(cfg.kind, hidden=32, layers=1, vision_depth=1,
+                                    vision_dim=16, image_side=56)
     trained, tok, ip = load_embedded(final)
     before, after = init.state_dict(), trained.state_dict()
     changed = [k for k in before if not torch.equal(before[k], after[k])]

@@ -1,0 +1,155 @@
+"""Does a tiny grounder use its image? Feature scale, feature variation, and the loss test.
+
+    python benchmarks/grounder_vision_use.py embedded runs/warm_start/step_2000 init:qwen3_vl
+
+For each model (``embedded`` = the shipped grounder, a saved warm-start folder, or
+``init:KIND`` = a random-init model of the shipped size), on train-split first frames of
+the VL-Think family (``data/warm_start/first_frames_train.npz``, the warm start's cache):
+
+- ``feature_norm`` / ``text_norm``: mean norm of the image features the language model
+  receives (the patch merger's output) and of its text-token embeddings;
+- ``across_images`` / ``across_positions``: the features' standard deviation across
+  images (same token) and across the 25 token positions (same image), relative to their
+  norm — how much of what the language model sees is not a constant vector;
+- ``probe_left_colour``: 3-fold accuracy of a logistic regression that reads the colour
+  of the left board from the standardised features (``probe_majority``: majority class) —
+  whether the information is there at all;
+- ``loss_true`` / ``loss_shuffled`` / ``loss_black``: the warm start's completion loss on
+  the same batches with each row's own frame, another row's frame, or a black frame —
+  the direct test: a policy that uses the image has ``loss_true < loss_shuffled``.
+
+Writes ``grounder_vision_use.csv`` and ``grounder_vision_use.png`` under ``--out``.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+VL_THINK_TASKS = ("arrow", "color", "shape", "traffic", "weather", "laundry", "public_info")
+
+
+def load(name: str):
+    """(model, tokenizer, image_processor) of a model argument."""
+    from grounder.policy.tiny import build_tiny_qwen_vl, build_tiny_tokenizer
+    from grounder.policy.vlm import EMBEDDED_DIR, load_embedded
+
+    if name.startswith("init:"):
+        return build_tiny_qwen_vl(name.split(":", 1)[1], 0, hidden=128, layers=4,
+                                  vision_depth=2, vision_dim=64, image_side=140,
+                                  tokenizer=build_tiny_tokenizer(2000))
+    return load_embedded(EMBEDDED_DIR if name == "embedded" else name)
+
+
+def image_features(model, policy, frames: np.ndarray, batch: int = 50):
+    """(N, tokens, d) image features the language model receives."""
+    import torch
+
+    out = []
+    with torch.no_grad():
+        for lo in range(0, len(frames), batch):
+            enc = policy.encode(frames[lo: lo + batch], ["x"] * len(frames[lo: lo + batch]))
+            feats = model.model.get_image_features(enc["pixel_values"], enc["image_grid_thw"])
+            feats = getattr(feats, "pooler_output", feats)
+            feats = torch.cat(list(feats)) if isinstance(feats, (list, tuple)) else feats
+            n = int(enc["image_grid_thw"][0].prod()) // 4
+            out.append(feats.float().reshape(-1, n, feats.shape[-1]).numpy())
+    return np.concatenate(out)
+
+
+def measure(name: str, specs, frames: np.ndarray, batches: int, seed: int) -> dict:
+    """One row of the table for one model."""
+    import torch
+    from sklearn.linear_model import LogisticRegression
+    from sklearn.model_selection import cross_val_score
+
+    from grounder.policy import warm_start as ws
+    from grounder.policy.vlm import CommandPolicy, PolicyConfig
+
+    model, tok, ip = load(name)
+    model.eval()
+    policies = {(ps, th): CommandPolicy(model, tok, ip, config=PolicyConfig(prompt_set=ps,
+                                                                            thinking=th))
+                for ps in ("guided", "simple") for th in (False, True)}
+    feats = image_features(model, policies[("guided", False)], frames)
+    norm = np.linalg.norm(feats, axis=-1).mean()
+    text = float(model.get_input_embeddings().weight.detach().norm(dim=-1).mean())
+    y = [next(i.colour for i in s.items if i.kind == "board" and i.position == "left")
+         for s in specs]
+    x = feats.reshape(len(feats), -1)
+    x = (x - x.mean(0)) / (x.std(0) + 1e-6)
+    probe = cross_val_score(LogisticRegression(max_iter=300, C=0.1), x, y, cv=3).mean()
+    rng = np.random.default_rng(seed)
+    losses = {"true": [], "shuffled": [], "black": []}
+    with torch.no_grad():
+        for _ in range(batches):
+            idx, keys, completions, _ = ws.sample_rows(specs, rng, 16, 0.2)
+            instructions = [specs[int(i)].instruction for i in idx]
+            for kind, fr in (("true", frames[idx]), ("shuffled", frames[np.roll(idx, 1)]),
+                             ("black", np.zeros_like(frames[idx]))):
+                batch = ws.build_batch(policies, fr, instructions, keys, completions)
+                losses[kind].append(ws.completion_loss(model, batch)[0].item())
+    return {"model": name, "feature_norm": norm, "text_norm": text,
+            "across_images": float(np.linalg.norm(feats.std(0), axis=-1).mean() / norm),
+            "across_positions": float(np.linalg.norm(feats.std(1), axis=-1).mean() / norm),
+            "probe_left_colour": float(probe),
+            "probe_majority": float(pd.Series(y).value_counts(normalize=True).iloc[0]),
+            **{f"loss_{k}": float(np.mean(v)) for k, v in losses.items()}}
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("models", nargs="+", help="embedded, a model folder, or init:KIND")
+    p.add_argument("--scenes", type=int, default=120, help="train scenes per task")
+    p.add_argument("--batches", type=int, default=6, help="loss-test batches of 16 rows")
+    p.add_argument("--frames", default="data/warm_start/first_frames_train.npz")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", default="benchmarks/results")
+    a = p.parse_args()
+    import torch
+    from tqdm import tqdm
+
+    from grounder.policy.warm_start import episode_specs, first_frames
+
+    torch.set_num_threads(2)
+    specs = episode_specs(VL_THINK_TASKS, a.scenes)
+    frames = first_frames(specs, a.frames, progress=False)
+    df = pd.DataFrame([measure(m, specs, frames, a.batches, a.seed)
+                       for m in tqdm(a.models, desc="models")])
+    out = Path(a.out)
+    out.mkdir(parents=True, exist_ok=True)
+    df.to_csv(out / "grounder_vision_use.csv", index=False)
+    with pd.option_context("display.width", 200):
+        print(df.to_string(index=False, float_format=lambda v: f"{v:.4f}"))
+    plot(df, out / "grounder_vision_use.png")
+
+
+def plot(df: pd.DataFrame, path: Path) -> None:
+    """Feature variation and the loss test per model."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import seaborn as sns
+
+    fig, axes = plt.subplots(1, 2, figsize=(13, 4.5))
+    var = df.melt(id_vars="model", value_vars=["across_images", "across_positions"],
+                  var_name="variation", value_name="relative std")
+    sns.barplot(data=var, x="model", y="relative std", hue="variation", ax=axes[0])
+    axes[0].set(title="image features: variation / norm", yscale="log")
+    loss = df.melt(id_vars="model", value_vars=["loss_true", "loss_shuffled", "loss_black"],
+                   var_name="frames", value_name="completion loss")
+    sns.barplot(data=loss, x="model", y="completion loss", hue="frames", ax=axes[1])
+    axes[1].set(title="loss test: own frame vs another row's vs black")
+    for ax in axes:
+        ax.tick_params(axis="x", rotation=20)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+
+
+if __name__ == "__main__":
+    main()
