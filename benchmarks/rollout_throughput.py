@@ -13,7 +13,9 @@ Measured in one run, on the same machine state:
 
 In lockstep every round is one parallel sim step then one batched VLA call, so the floor
 is ``workers / (t_sim + t_vla)`` steps per second; the report gives engine / floor
-(target >= 0.85). The cache part builds GRPO groups the way the trainer does (8 sampled
+(target >= 0.85). The three are measured back to back ``--repeats`` times, interleaved
+(these machines are noisy), and the repeat with the median ratio is reported; every
+repeat goes to ``rollout_throughput.csv``. The cache part builds GRPO groups the way the trainer does (8 sampled
 commands per episode, a peaked distribution over the episode's grounded phrasings as a
 trained policy produces, plus the raw-instruction baseline rolled out 8 times) and runs
 them greedily through the engine: identical pairs are simulated once.
@@ -29,6 +31,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 
 
 def _sim_only(args: tuple[str, str, int, int]) -> tuple[int, float]:
@@ -93,6 +96,7 @@ def main() -> None:
     p.add_argument("--sim-steps", type=int, default=60, help="steps per worker, floor 1")
     p.add_argument("--vla-calls", type=int, default=30, help="calls, floor 2")
     p.add_argument("--groups", type=int, default=2, help="GRPO groups for the cache part")
+    p.add_argument("--repeats", type=int, default=5, help="interleaved measurement rounds")
     p.add_argument("--max-steps", type=int, default=None)
     p.add_argument("--checkpoint", default=None, help="default: shipped; 'tiny' = random")
     p.add_argument("--out", default="benchmarks/results")
@@ -104,30 +108,46 @@ def main() -> None:
     from grounder.rollout import RolloutConfig, RolloutEngine
 
     vla = load_vla(a.checkpoint)
-    # 1. simulator + render alone (one env per process, in parallel, like the engine).
-    with mp.get_context("spawn").Pool(a.workers) as pool:
-        sims = pool.map(_sim_only, [(a.task, a.start, a.sim_steps, 100 + i)
-                                    for i in range(a.workers)])
-    t_sim = float(np.mean([el / n for n, el in sims]))
-    # 2. batched VLA forward alone, on real first frames.
-    specs = [sample_spec(a.task, 10_000 + i, "test", a.start) for i in range(a.episodes)]
-    cfg = RolloutConfig(workers=a.workers, max_steps=a.max_steps)
-    with RolloutEngine(vla, cfg) as engine:
-        frames = engine.first_frames(specs[: a.workers])
-        commands = [s.instruction for s in specs[: a.workers]]
-        vla.act(frames, commands)  # warm-up
-        t0 = time.perf_counter()
-        for _ in range(a.vla_calls):
-            vla.act(frames, commands)
-        t_vla = (time.perf_counter() - t0) / a.vla_calls
-        # 3. the engine (workers already warm: env built by first_frames).
-        t0 = time.perf_counter()
-        results = engine.run(specs, [s.instruction for s in specs])
-        wall = time.perf_counter() - t0
-        steps = sum(r.steps for r in results)
-        engine_sps = steps / wall
-        floor_sps = a.workers / (t_sim + t_vla)
-        # 4. cache hit rate in GRPO groups.
+    rounds = []
+    with RolloutEngine(vla, RolloutConfig(workers=a.workers, max_steps=a.max_steps)) as engine, \
+            mp.get_context("spawn").Pool(a.workers) as sim_pool:
+        for r in range(a.repeats):
+            # Interleaved: each repeat measures all three back to back, so a slow moment of
+            # the machine hits the floor and the engine alike; the median repeat is reported.
+            # 1. simulator + render alone (one env per process, in parallel, like the engine).
+            sims = sim_pool.map(_sim_only, [(a.task, a.start, a.sim_steps, 100 + i)
+                                            for i in range(a.workers)])
+            t_sim = float(np.mean([el / n for n, el in sims]))
+            # 2. batched VLA forward alone, on real first frames (new episodes per repeat:
+            # the engine's cache must not answer part 3).
+            specs = [sample_spec(a.task, 10_000 + 1000 * r + i, "test", a.start)
+                     for i in range(a.episodes)]
+            frames = engine.first_frames(specs[: a.workers])
+            commands = [s.instruction for s in specs[: a.workers]]
+            vla.act(frames, commands)  # warm-up
+            t0 = time.perf_counter()
+            for _ in range(a.vla_calls):
+                vla.act(frames, commands)
+            t_vla = (time.perf_counter() - t0) / a.vla_calls
+            # 3. the engine (workers already warm: env built by first_frames).
+            t0 = time.perf_counter()
+            results = engine.run(specs, [s.instruction for s in specs])
+            wall = time.perf_counter() - t0
+            steps = sum(res.steps for res in results)
+            floor_sps = a.workers / (t_sim + t_vla)
+            rounds.append({"repeat": r, "sim_seconds_per_step": t_sim,
+                           "vla_seconds_per_batched_call": t_vla, "engine_steps": steps,
+                           "engine_seconds": wall, "engine_steps_per_s": steps / wall,
+                           "floor_steps_per_s": floor_sps,
+                           "engine_over_floor": steps / wall / floor_sps})
+        table = pd.DataFrame(rounds)
+        median = table.iloc[(table.engine_over_floor
+                             - table.engine_over_floor.median()).abs().argmin()]
+        t_sim, t_vla = median.sim_seconds_per_step, median.vla_seconds_per_batched_call
+        steps, wall = int(median.engine_steps), median.engine_seconds
+        engine_sps, floor_sps = median.engine_steps_per_s, median.floor_steps_per_s
+        # 4. cache hit rate in GRPO groups (the last repeat's episodes: their raw baseline
+        # was run in part 3).
         before = engine.stats.as_dict()
         gspecs, gcmds = grpo_groups(specs[: a.groups], 8, 8, np.random.default_rng(0))
         t0 = time.perf_counter()
@@ -145,6 +165,8 @@ def main() -> None:
         "vla_seconds_per_batched_call": t_vla, "vla_batch": a.workers,
         "engine_steps": steps, "engine_seconds": wall, "engine_steps_per_s": engine_sps,
         "floor_steps_per_s": floor_sps, "engine_over_floor": engine_sps / floor_sps,
+        "repeats": a.repeats, "engine_over_floor_per_repeat":
+            table.engine_over_floor.round(4).tolist(),
         "engine_stats": after,
         "grpo": {"groups": a.groups, "requests": requested, "hits": hits,
                  "hit_rate": hits / requested, "unique_pairs": unique,
@@ -154,12 +176,32 @@ def main() -> None:
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "rollout_throughput.json").write_text(json.dumps(report, indent=2))
+    table.to_csv(out / "rollout_throughput.csv", index=False)
+    plot(table, out / "rollout_throughput.png")
     print(f"sim alone {1 / t_sim:.1f} steps/s/worker; batched VLA ({a.workers} rows) "
           f"{1000 * t_vla:.1f} ms/call; floor {floor_sps:.1f} steps/s")
     print(f"engine {engine_sps:.1f} steps/s = {engine_sps / floor_sps:.2f} of the floor "
           f"({steps} steps, {wall:.1f} s)")
     print(f"GRPO groups: {requested} rollouts, {hits} cache hits "
           f"({100 * hits / requested:.0f} %), {unique} unique (episode, command) pairs")
+
+
+def plot(table: pd.DataFrame, path: Path) -> None:
+    """Engine and floor steps/s per repeat."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import seaborn as sns
+
+    long = table.melt(id_vars="repeat", value_vars=["engine_steps_per_s", "floor_steps_per_s"],
+                      var_name="measure", value_name="env steps / s")
+    fig, ax = plt.subplots(figsize=(6, 4))
+    sns.barplot(data=long, x="repeat", y="env steps / s", hue="measure", ax=ax)
+    ax.set(title=f"rollout engine vs floor (median ratio "
+                 f"{table.engine_over_floor.median():.2f})")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
 
 
 if __name__ == "__main__":
