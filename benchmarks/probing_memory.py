@@ -9,10 +9,10 @@ the number of language-model forwards is counted (one per batch: all layers from
 forward). The peak RSS of the extraction (``VmHWM``, reset through
 ``/proc/self/clear_refs`` after a warm-up batch of the same size) is compared with the
 process's RSS before it plus the bytes of the features kept (the issue's bound: peak <=
-1.2 x (model + features)). Each batch size runs twice: the first pass of a fresh process
-over new inputs grows RSS once by ~150-250 MB (allocator / library caches; it happens at
-batch 1 too and does not recur), the second pass is the steady state the bound is checked
-on. A reference row keeps ``output_hidden_states`` instead of hooks, to show what the
+1.2 x (model + features)). Each batch size runs twice (a fresh process's first pass over
+new inputs, then the steady state). Without :func:`probing.hooks.release_freed_memory`
+(glibc's ``malloc_trim`` after every batch) the first pass grew RSS once by ~150-250 MB
+that glibc kept in its heap; the ratio at large batches is the forward's own activations. A reference row keeps ``output_hidden_states`` instead of hooks, to show what the
 hooks save. Writes ``probing_memory.csv`` under ``--out``.
 """
 
@@ -120,11 +120,12 @@ def main() -> None:
     df.to_csv(out / "probing_memory.csv", index=False)
     print(f"{a.vla} ({vla.describe().get('checkpoint')}), {a.examples} examples")
     print(df.to_string(index=False, float_format=lambda v: f"{v:.2f}"))
-    hooks = df[(df["mode"] == "hooks") & (df["pass"] == 2)]
-    ok = bool((hooks.ratio <= 1.2).all() and (hooks.forwards == np.ceil(
-        a.examples / hooks.batch)).all())
-    print(f"steady state: peak <= 1.2 x (model + kept features) and one forward per batch: "
-          f"{ok}")
+    hooks = df[df["mode"] == "hooks"]
+    one_forward = bool((hooks.forwards == np.ceil(a.examples / hooks.batch)).all())
+    print(f"one forward per batch: {one_forward}")
+    for batch, g in hooks.groupby("batch"):
+        print(f"batch {batch}: peak <= 1.2 x (model + kept features) on both passes: "
+              f"{bool((g.ratio <= 1.2).all())} (max {g.ratio.max():.2f})")
 
 
 if __name__ == "__main__":

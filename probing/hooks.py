@@ -315,6 +315,31 @@ def load_features(folder: str | Path) -> tuple[Any, dict[str, np.ndarray]]:
     return meta, {k: np.concatenate(v) for k, v in parts.items()}
 
 
+def _glibc_trim() -> Any:
+    """``malloc_trim`` of glibc, or None (musl, macOS, Windows)."""
+    import ctypes
+    import ctypes.util
+
+    try:
+        return ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6").malloc_trim
+    except (OSError, AttributeError):
+        return None
+
+
+_MALLOC_TRIM = _glibc_trim()
+
+
+def release_freed_memory() -> None:
+    """Give the heap pages freed by the last forward back to the OS (glibc only).
+
+    Why: glibc keeps freed activation buffers in its heap, so the first pass over new
+    inputs grows RSS by 150-250 MB that never comes back (measured at batch 1:
+    peak 1.29x model + features without, 1.05x with; ``benchmarks/probing_memory.py``).
+    """
+    if _MALLOC_TRIM is not None:
+        _MALLOC_TRIM(0)
+
+
 def extract_features(vla: WhiteBoxVLA, images: np.ndarray, commands: Sequence[str], *,
                      layers: Sequence[str] | None = None,
                      positions: Sequence[str] = POSITIONS, batch_size: int = 16,
@@ -344,6 +369,7 @@ def extract_features(vla: WhiteBoxVLA, images: np.ndarray, commands: Sequence[st
                 writer.add(feats, rows)
             if progress is not None:
                 progress.update(len(feats[next(iter(feats))]))
+            release_freed_memory()
     return {k: np.concatenate(v) for k, v in chunks.items()}
 
 

@@ -154,3 +154,32 @@ def test_openvla_remote_class_layers(tmp_path, images):
     ref = out.hidden_states[1][torch.arange(3), inputs["positions"]["last_prompt"]]
     np.testing.assert_allclose(feats[("llm.layer.0", "last_prompt")], ref.numpy(), atol=1e-5)
     assert random_init_like(vla).model.config.to_dict() == vla.model.config.to_dict()
+
+
+def test_release_freed_memory_returns_heap_pages_to_the_os():
+    from pathlib import Path
+
+    from probing import hooks
+
+    if hooks._MALLOC_TRIM is None:
+        pytest.skip("not glibc")
+
+    def rss_mb() -> float:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) / 1024
+        raise RuntimeError("no VmRSS")
+
+    # 100 KB blocks stay under glibc's mmap threshold; a block allocated after them pins
+    # the top of the heap, so freeing them leaves their pages in the heap (as a forward's
+    # activations are left behind the features it keeps).
+    blocks = [bytearray(b"x" * 100_000) for _ in range(2000)]
+    pin = bytearray(b"x" * 100_000)
+    before_free = rss_mb()
+    del blocks
+    kept = rss_mb()
+    hooks.release_freed_memory()
+    after = rss_mb()
+    assert kept > before_free - 50, "glibc kept the freed pages"
+    assert after < kept - 100, (before_free, kept, after)
+    del pin
