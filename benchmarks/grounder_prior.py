@@ -85,6 +85,9 @@ def main() -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", default="benchmarks/results")
     a = p.parse_args()
+    bad = set(a.thinking.split(",")) - {"off", "on"}
+    if bad:
+        p.error(f"--thinking takes off and/or on, got {', '.join(sorted(bad))}")
     import torch
 
     torch.set_num_threads(1)
@@ -120,8 +123,7 @@ def main() -> None:
         seconds = time.perf_counter() - t0
         print(f"{who} {prompt_set} thinking={thinking}: {policy.counter.summary()}  "
               f"({seconds:.0f} s, {seconds / (len(specs) * a.samples) * 1000:.0f} ms/command)")
-        if who != "embedded" or (thinking and "off" in a.thinking.split(",")):
-            continue  # the sampler's rows once per prompt set
+    for prompt_set in a.prompt_sets.split(","):  # the prior sampler itself, once per set
         for spec in specs:
             for k, (command, _) in enumerate(prior_commands(spec, a.samples, a.seed, prompt_set)):
                 rows.append({"policy": "sampler", "prompt_set": prompt_set,

@@ -36,11 +36,14 @@ def load(name: str):
     """(model, tokenizer, image_processor) of a model argument."""
     from grounder.policy.tiny import build_tiny_qwen_vl, build_tiny_tokenizer
     from grounder.policy.vlm import EMBEDDED_DIR, load_embedded
+    from grounder.policy.warm_start import WarmStartConfig
 
     if name.startswith("init:"):
-        return build_tiny_qwen_vl(name.split(":", 1)[1], 0, hidden=128, layers=4,
-                                  vision_depth=2, vision_dim=64, image_side=140,
-                                  tokenizer=build_tiny_tokenizer(2000))
+        c = WarmStartConfig()  # the shipped size, as the warm start builds it
+        return build_tiny_qwen_vl(name.split(":", 1)[1], c.seed, hidden=c.hidden,
+                                  layers=c.layers, vision_depth=c.vision_depth,
+                                  vision_dim=c.vision_dim, image_side=c.image_side,
+                                  tokenizer=build_tiny_tokenizer(c.vocab_size))
     return load_embedded(EMBEDDED_DIR if name == "embedded" else name)
 
 
@@ -55,7 +58,7 @@ def image_features(model, policy, frames: np.ndarray, batch: int = 50):
             feats = model.model.get_image_features(enc["pixel_values"], enc["image_grid_thw"])
             feats = getattr(feats, "pooler_output", feats)
             feats = torch.cat(list(feats)) if isinstance(feats, (list, tuple)) else feats
-            n = int(enc["image_grid_thw"][0].prod()) // 4
+            n = int(enc["image_grid_thw"][0].prod()) // policy.image_processor.merge_size ** 2
             out.append(feats.float().reshape(-1, n, feats.shape[-1]).numpy())
     return np.concatenate(out)
 
@@ -110,6 +113,14 @@ def main() -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", default="benchmarks/results")
     a = p.parse_args()
+    from grounder.policy.tiny import TINY_KINDS
+
+    for name in a.models:
+        if name.startswith("init:") and name[5:] not in TINY_KINDS:
+            p.error(f"{name}: choose init:KIND with KIND in {', '.join(TINY_KINDS)}")
+        if not name.startswith("init:") and name != "embedded" and not (
+                Path(name) / "config.json").is_file():
+            p.error(f"no saved model at {name} (config.json missing)")
     import torch
     from tqdm import tqdm
 

@@ -101,6 +101,8 @@ def main() -> None:
     p.add_argument("--checkpoint", default=None, help="default: shipped; 'tiny' = random")
     p.add_argument("--out", default="benchmarks/results")
     a = p.parse_args()
+    if a.repeats < 1:
+        p.error(f"--repeats must be >= 1, got {a.repeats}")
     import torch
 
     torch.set_num_threads(1)

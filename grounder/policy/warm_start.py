@@ -35,6 +35,8 @@ from typing import Any
 import numpy as np
 
 from grounder.envs.tasks import TASK_INFO, UnknownTaskError, resolve_tasks
+from grounder.policy.tiny import TINY_KINDS
+from grounder.policy.vlm import CommandPolicy
 
 # Episode starts of the evaluator (and of GRPO): VL-Think grasped, RL4VLA pick.
 FAMILY_START = {"vl_think": "grasped", "rl4vla": "pick"}
@@ -278,19 +280,14 @@ def feature_scale_penalty(features: list[Any], text_embeddings: Any, scale: floa
 DESCRIBE_REQUEST = "List the boards and objects from left to right."
 
 
-class DescribePolicy:
-    """Encodes the alignment stage's rows: the image and :data:`DESCRIBE_REQUEST`, no system
-    prompt (a :class:`CommandPolicy` whose messages are replaced)."""
+class DescribePolicy(CommandPolicy):
+    """Encodes the alignment stage's rows: the image and the request
+    (:data:`DESCRIBE_REQUEST`) in one user message, no system prompt."""
 
-    def __new__(cls, model: Any, tokenizer: Any, image_processor: Any) -> Any:
-        from grounder.policy.vlm import CommandPolicy, PolicyConfig
-
-        class _Describe(CommandPolicy):
-            def messages(self, instruction: str) -> list[dict]:
-                return [{"role": "user", "content": [{"type": "image"},
-                                                     {"type": "text", "text": instruction}]}]
-
-        return _Describe(model, tokenizer, image_processor, config=PolicyConfig())
+    def messages(self, instruction: str) -> list[dict]:
+        """One user message: the image, then ``instruction``."""
+        return [{"role": "user", "content": [{"type": "image"},
+                                             {"type": "text", "text": instruction}]}]
 
 
 def sample_rows(specs: list[Any], rng: np.random.Generator, batch_size: int,
@@ -357,7 +354,7 @@ def train(cfg: WarmStartConfig) -> Path:
     from tqdm import tqdm
 
     from grounder.policy.tiny import build_tiny_qwen_vl, build_tiny_tokenizer
-    from grounder.policy.vlm import CommandPolicy, PolicyConfig, load_embedded
+    from grounder.policy.vlm import PolicyConfig, load_embedded
 
     torch.set_num_threads(cfg.threads)
     torch.manual_seed(cfg.seed)
@@ -476,8 +473,18 @@ def parse_args(argv: list[str] | None = None) -> WarmStartConfig:
         p.error("--steps, --batch-size and --scenes must be >= 1")
     if a.first_seed < 0:
         p.error("--first-seed must be >= 0")
-    if not 0.0 <= a.simple_fraction <= 1.0:
-        p.error(f"--simple-fraction must be in [0, 1], got {a.simple_fraction}")
+    for flag, value in (("--simple-fraction", a.simple_fraction),
+                        ("--think-fraction", a.think_fraction)):
+        if not 0.0 <= value <= 1.0:
+            p.error(f"{flag} must be in [0, 1], got {value}")
+    if a.kind not in TINY_KINDS:
+        p.error(f"--kind must be one of {', '.join(TINY_KINDS)}, got {a.kind!r}")
+    if a.describe_steps < 0 or a.vision_lr_ratio < 0 or a.feature_penalty < 0:
+        p.error("--describe-steps, --vision-lr-ratio and --feature-penalty must be >= 0")
+    if a.feature_scale <= 0:
+        p.error(f"--feature-scale must be > 0, got {a.feature_scale}")
+    if a.init and not (Path(a.init) / "config.json").is_file():
+        p.error(f"--init: no saved model at {a.init} (config.json missing)")
     if a.lr <= 0 or a.hidden % 4 or a.hidden < 16 or a.layers < 1:
         p.error("--lr must be > 0, --hidden a multiple of 4 (>= 16), --layers >= 1")
     if a.image_side < 56 or a.image_side % 28:

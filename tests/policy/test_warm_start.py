@@ -24,6 +24,12 @@ SMALL = ["--hidden", "32", "--layers", "1", "--vision-depth", "1", "--vision-dim
     (["--image-side", "100"], "--image-side"),
     (["--resume", "maybe"], "expected true/false"),
     (["--prior-rules", "nope"], "unknown prior rules"),
+    (["--kind", "qwen9_vl"], "--kind must be one of"),
+    (["--think-fraction", "2"], "--think-fraction"),
+    (["--vision-lr-ratio", "-1"], "--vision-lr-ratio"),
+    (["--describe-steps", "-3"], "--describe-steps"),
+    (["--feature-scale", "0"], "--feature-scale"),
+    (["--init", "/no/such/model"], "--init: no saved model"),
     (["--bogus"], "unrecognized arguments"),
 ])
 def test_bad_input_exits_2_with_one_line(argv, message, capsys):
