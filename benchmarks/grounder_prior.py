@@ -16,7 +16,9 @@ vocabulary (:mod:`grounder.policy.prior_commands`):
   source's position when two objects are on the table) is the true target's, with the
   accuracy of picking a scene item at random as chance (:func:`grounding_check`);
 - ``truthful``: the target phrase is correct as a whole (concept named, description
-  exact, or every attribute word right).
+  exact, or every attribute word right);
+- ``layout_accuracy`` (thinking on): the share of the scene's ``position: colour shape``
+  entries that the ``<think>`` block states exactly — read from the image or not at all.
 
 The same is measured on commands drawn from the prior sampler itself (``policy=sampler``,
 the distribution the warm start imitates: its accuracy is 1 by construction). Writes
@@ -35,6 +37,17 @@ import pandas as pd
 from tqdm import tqdm
 
 ATTRIBUTES = ("colour", "position", "shape", "source_position")
+
+
+def think_layout_ok(completion: str, spec) -> float | None:
+    """Share of the scene's layout entries the ``<think>`` block states (None without
+    one): :func:`grounder.policy.prior_commands.layout_accuracy`."""
+    import re
+
+    from grounder.policy.prior_commands import layout_accuracy
+
+    m = re.search(r"<think>(.*?)</think>", completion, re.S)
+    return layout_accuracy(m.group(1), spec) if m else None
 
 
 def command_row(command: str, spec, fallback: str | None) -> dict:
@@ -119,6 +132,7 @@ def main() -> None:
                              "task": spec.task, "family": spec.family, "episode": spec.seed,
                              "sample": k % a.samples, "well_formed": o.parsed.well_formed,
                              "completion": o.completion,
+                             "layout_ok": think_layout_ok(o.completion, spec),
                              **command_row(o.command, spec, o.parsed.fallback)})
         seconds = time.perf_counter() - t0
         print(f"{who} {prompt_set} thinking={thinking}: {policy.counter.summary()}  "
@@ -130,6 +144,7 @@ def main() -> None:
                              "thinking": False, "task": spec.task,
                              "family": spec.family, "episode": spec.seed, "sample": k,
                              "well_formed": True, "completion": f"<answer>{command}</answer>",
+                             "layout_ok": None,
                              **command_row(command, spec, None)})
     df = pd.DataFrame(rows)
     out = Path(a.out)
@@ -153,6 +168,9 @@ def summarize(df: pd.DataFrame) -> pd.DataFrame:
                      "chance": np.nan, "n": len(g)})
         recs.append({**base, "metric": "truthful", "value": g.truthful.mean(),
                      "chance": np.nan, "n": len(g)})
+        if g.layout_ok.notna().any():  # thinking on: is the <think> layout the scene's?
+            recs.append({**base, "metric": "layout_accuracy", "value": g.layout_ok.mean(),
+                         "chance": np.nan, "n": int(g.layout_ok.notna().sum())})
         for dim, share in g.dimension.value_counts(normalize=True).items():
             recs.append({**base, "metric": f"dim_{dim}", "value": share, "chance": np.nan,
                          "n": len(g)})

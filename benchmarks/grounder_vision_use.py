@@ -16,7 +16,13 @@ the VL-Think family (``data/warm_start/first_frames_train.npz``, the warm start'
   whether the information is there at all;
 - ``loss_true`` / ``loss_shuffled`` / ``loss_black``: the warm start's completion loss on
   the same batches with each row's own frame, another row's frame, or a black frame —
-  the direct test: a policy that uses the image has ``loss_true < loss_shuffled``.
+  the direct test: a policy that uses the image has ``loss_true < loss_shuffled``;
+- ``think_true`` / ``think_shuffled``: the same test on thinking-on rows, whose
+  completion starts with the scene's layout (``<think>left: purple arrow; …</think>``):
+  the colour and shape words at each position can only come from the image.
+
+``--split test`` (default) measures on held-out scenes (the evaluator's test split),
+``--split train`` on the warm start's own scenes.
 
 Writes ``grounder_vision_use.csv`` and ``grounder_vision_use.png`` under ``--out``.
 """
@@ -86,30 +92,36 @@ def measure(name: str, specs, frames: np.ndarray, batches: int, seed: int) -> di
     x = (x - x.mean(0)) / (x.std(0) + 1e-6)
     probe = cross_val_score(LogisticRegression(max_iter=300, C=0.1), x, y, cv=3).mean()
     rng = np.random.default_rng(seed)
-    losses = {"true": [], "shuffled": [], "black": []}
+    losses = {"loss_true": [], "loss_shuffled": [], "loss_black": [], "think_true": [],
+              "think_shuffled": []}
     with torch.no_grad():
         for _ in range(batches):
-            idx, keys, completions, _ = ws.sample_rows(specs, rng, 16, 0.2)
-            instructions = [specs[int(i)].instruction for i in idx]
-            for kind, fr in (("true", frames[idx]), ("shuffled", frames[np.roll(idx, 1)]),
-                             ("black", np.zeros_like(frames[idx]))):
-                batch = ws.build_batch(policies, fr, instructions, keys, completions)
-                losses[kind].append(ws.completion_loss(model, batch)[0].item())
+            for test, think in (("loss", 0.0), ("think", 1.0)):
+                idx, keys, completions, _ = ws.sample_rows(specs, rng, 16, 0.2, think)
+                instructions = [specs[int(i)].instruction for i in idx]
+                for kind, fr in (("true", frames[idx]), ("shuffled", frames[np.roll(idx, 1)]),
+                                 ("black", np.zeros_like(frames[idx]))):
+                    if f"{test}_{kind}" not in losses:
+                        continue
+                    batch = ws.build_batch(policies, fr, instructions, keys, completions)
+                    losses[f"{test}_{kind}"].append(ws.completion_loss(model, batch)[0].item())
     return {"model": name, "feature_norm": norm, "text_norm": text,
             "across_images": float(np.linalg.norm(feats.std(0), axis=-1).mean() / norm),
             "across_positions": float(np.linalg.norm(feats.std(1), axis=-1).mean() / norm),
             "probe_left_colour": float(probe),
             "probe_majority": float(pd.Series(y).value_counts(normalize=True).iloc[0]),
-            **{f"loss_{k}": float(np.mean(v)) for k, v in losses.items()}}
+            **{k: float(np.mean(v)) for k, v in losses.items()}}
 
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("models", nargs="+", help="embedded, a model folder, or init:KIND")
-    p.add_argument("--scenes", type=int, default=120, help="train scenes per task")
+    p.add_argument("--scenes", type=int, default=120, help="scenes per task")
+    p.add_argument("--split", default="test", choices=("test", "train"))
     p.add_argument("--batches", type=int, default=6, help="loss-test batches of 16 rows")
-    p.add_argument("--frames", default="data/warm_start/first_frames_train.npz")
+    p.add_argument("--frames", default=None,
+                   help="first-frame cache (default: data/warm_start/first_frames_SPLIT.npz)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", default="benchmarks/results")
     a = p.parse_args()
@@ -127,8 +139,9 @@ def main() -> None:
     from grounder.policy.warm_start import episode_specs, first_frames
 
     torch.set_num_threads(2)
-    specs = episode_specs(VL_THINK_TASKS, a.scenes)
-    frames = first_frames(specs, a.frames, progress=False)
+    specs = episode_specs(VL_THINK_TASKS, a.scenes, split=a.split)
+    frames = first_frames(specs, a.frames or f"data/warm_start/first_frames_{a.split}.npz",
+                          progress=False)
     df = pd.DataFrame([measure(m, specs, frames, a.batches, a.seed)
                        for m in tqdm(a.models, desc="models")])
     out = Path(a.out)
@@ -147,14 +160,15 @@ def plot(df: pd.DataFrame, path: Path) -> None:
     import matplotlib.pyplot as plt
     import seaborn as sns
 
-    fig, axes = plt.subplots(1, 2, figsize=(13, 4.5))
+    fig, axes = plt.subplots(1, 2, figsize=(15, 4.5))
     var = df.melt(id_vars="model", value_vars=["across_images", "across_positions"],
                   var_name="variation", value_name="relative std")
     sns.barplot(data=var, x="model", y="relative std", hue="variation", ax=axes[0])
     axes[0].set(title="image features: variation / norm", yscale="log")
-    loss = df.melt(id_vars="model", value_vars=["loss_true", "loss_shuffled", "loss_black"],
-                   var_name="frames", value_name="completion loss")
-    sns.barplot(data=loss, x="model", y="completion loss", hue="frames", ax=axes[1])
+    loss = df.melt(id_vars="model", value_vars=["loss_true", "loss_shuffled", "loss_black",
+                                                "think_true", "think_shuffled"],
+                   var_name="rows / frames", value_name="completion loss")
+    sns.barplot(data=loss, x="model", y="completion loss", hue="rows / frames", ax=axes[1])
     axes[1].set(title="loss test: own frame vs another row's vs black")
     for ax in axes:
         ax.tick_params(axis="x", rotation=20)

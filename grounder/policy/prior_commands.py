@@ -259,6 +259,20 @@ def scene_layout(spec: EpisodeSpec) -> str:
     return f"{text}. target: {t.colour} {t.shape}"
 
 
+def layout_accuracy(think: str, spec: EpisodeSpec) -> float | None:
+    """Fraction of the scene's ``position: colour shape`` entries of :func:`scene_layout`
+    that a generated ``think`` text states exactly (None when the scene lists nothing).
+
+    The direct measure of whether a thinking policy reads its image: the colour and shape
+    at each position are in the frame, not in the instruction.
+    """
+    truth = [e.strip() for part in scene_layout(spec).split(". target:")[0].split(". ")
+             for e in part.split(";")]
+    truth = [e for e in truth if ":" in e]
+    said = {e.strip() for part in think.split(". ") for e in part.split(";")}
+    return sum(e in said for e in truth) / len(truth) if truth else None
+
+
 def prior_commands(spec: EpisodeSpec, n: int, seed: int = 0,
                    prompt_set: str = "guided") -> list[tuple[str, str]]:
     """``n`` samples for one episode from a generator seeded by ``(seed, episode)``."""

@@ -70,6 +70,9 @@ class WarmStartConfig:
     """Alignment stage first (as LLaVA's): this many steps where every row is the image with
     a one-line request to describe it and the completion is the scene layout, so that the
     language model learns to read image tokens before the long guided prompt hides them."""
+    describe_fraction: float = 0.0
+    """After the alignment stage, the fraction of rows that stay alignment rows (image +
+    request -> layout), so the image-reading skill is rehearsed while the prior is learnt."""
     think_fraction: float = 0.0
     """Fraction of rows with thinking on: the prompt asks for ``<think>`` and the
     completion reasons with the scene layout (:func:`prior_commands.scene_layout`) first."""
@@ -291,18 +294,20 @@ class DescribePolicy(CommandPolicy):
 
 
 def sample_rows(specs: list[Any], rng: np.random.Generator, batch_size: int,
-                simple_fraction: float, think_fraction: float = 0.0, describe: bool = False
+                simple_fraction: float, think_fraction: float = 0.0, describe: bool = False,
+                describe_fraction: float = 0.0
                 ) -> tuple[np.ndarray, list[tuple[str, bool]], list[str], list[str]]:
     """(scene indices, (prompt set, thinking) keys, completions, dimensions) of one batch;
-    with ``describe``, alignment rows (key ``("describe", False)``, the layout as
-    completion)."""
+    with ``describe``, alignment rows only (key ``("describe", False)``, the layout as
+    completion); otherwise each row is one with probability ``describe_fraction``."""
     from grounder.policy.prior_commands import sample_prior_command, scene_layout
 
     idx = rng.integers(0, len(specs), batch_size)
     keys, completions, dims = [], [], []
     for i in idx:
         spec = specs[int(i)]
-        if describe:
+        # No draw when the fraction is 0: the row stream of the shipped run stays the same.
+        if describe or (describe_fraction > 0 and rng.random() < describe_fraction):
             keys.append(("describe", False))
             completions.append(scene_layout(spec))
             dims.append("layout")
@@ -418,8 +423,9 @@ def train(cfg: WarmStartConfig) -> Path:
         describe = step < cfg.describe_steps
         idx, keys, completions, dims = sample_rows(specs, rng, cfg.batch_size,
                                                    cfg.simple_fraction, cfg.think_fraction,
-                                                   describe)
-        requests = [DESCRIBE_REQUEST if describe else specs[int(i)].instruction for i in idx]
+                                                   describe, cfg.describe_fraction)
+        requests = [DESCRIBE_REQUEST if key[0] == "describe" else specs[int(i)].instruction
+                    for i, key in zip(idx, keys)]
         batch = build_batch(policies, shift_frames(frames[idx], rng, cfg.shift), requests,
                             keys, completions)
         for g in opt.param_groups:
@@ -474,7 +480,8 @@ def parse_args(argv: list[str] | None = None) -> WarmStartConfig:
     if a.first_seed < 0:
         p.error("--first-seed must be >= 0")
     for flag, value in (("--simple-fraction", a.simple_fraction),
-                        ("--think-fraction", a.think_fraction)):
+                        ("--think-fraction", a.think_fraction),
+                        ("--describe-fraction", a.describe_fraction)):
         if not 0.0 <= value <= 1.0:
             p.error(f"{flag} must be in [0, 1], got {value}")
     if a.kind not in TINY_KINDS:

@@ -18,6 +18,7 @@ from grounder.policy.prior_commands import (
     classify_command,
     colour_unique,
     grounding_check,
+    layout_accuracy,
     prior_commands,
     sample_prior_command,
     scene_layout,
@@ -119,6 +120,19 @@ def test_split_and_unknown_prompt_set():
         "the board showing a figure on a wheel")
     with pytest.raises(UnknownPromptSetError, match="unknown prompt set"):
         sample_prior_command(sample_spec("traffic", 0), np.random.default_rng(0), "fancy")
+
+
+def test_layout_accuracy_scores_each_stated_entry_of_the_scene():
+    spec = sample_spec("color", 0)
+    text = scene_layout(spec)
+    assert layout_accuracy(text, spec) == 1.0
+    entries = text.split(". target:")[0].split("; ")
+    assert layout_accuracy("; ".join(entries[:1]), spec) == pytest.approx(1 / len(entries))
+    assert layout_accuracy("left: nothing; middle: nothing", spec) == 0.0
+    swapped = text.replace("left:", "LEFT:").replace("right:", "left:").replace("LEFT:",
+                                                                               "right:")
+    if entries[0].split(": ")[1] != entries[-1].split(": ")[1]:  # two different boards
+        assert layout_accuracy(swapped, spec) < 1.0
 
 
 def test_scene_layout_lists_the_boards_left_to_right_and_names_the_target():

@@ -122,6 +122,22 @@ def test_describe_rows_are_the_image_and_a_short_request():
     assert warm_start.DESCRIBE_REQUEST in prompt
 
 
+def test_describe_fraction_mixes_alignment_rows_into_the_prior_rows():
+    specs = episode_specs(("traffic", "multi_carrot"), 3)
+    _, keys, completions, _ = warm_start.sample_rows(specs, np.random.default_rng(0), 8,
+                                                     0.2, 0.5, describe_fraction=1.0)
+    assert keys == [("describe", False)] * 8
+    # fraction 0 draws nothing extra: the same rows as before the option existed
+    plain = warm_start.sample_rows(specs, np.random.default_rng(1), 8, 0.2, 0.5)
+    zero = warm_start.sample_rows(specs, np.random.default_rng(1), 8, 0.2, 0.5,
+                                  describe_fraction=0.0)
+    assert plain[1:] == zero[1:] and np.array_equal(plain[0], zero[0])
+    _, keys, _, _ = warm_start.sample_rows(specs, np.random.default_rng(2), 400, 0.2, 0.5,
+                                           describe_fraction=0.3)
+    share = sum(k[0] == "describe" for k in keys) / len(keys)
+    assert 0.2 < share < 0.4
+
+
 @pytest.mark.parametrize("kind", ["qwen2_vl", "qwen3_vl"])
 def test_merger_capture_and_feature_scale_penalty(kind):
     from grounder.policy.tiny import build_tiny_qwen_vl
