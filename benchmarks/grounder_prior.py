@@ -18,7 +18,8 @@ vocabulary (:mod:`grounder.policy.prior_commands`):
 - ``truthful``: the target phrase is correct as a whole (concept named, description
   exact, or every attribute word right);
 - ``layout_accuracy`` (thinking on): the share of the scene's ``position: colour shape``
-  entries that the ``<think>`` block states exactly — read from the image or not at all.
+  entries that the ``<think>`` block states exactly — read from the image or not at all
+  (its chance: the same text scored against another scene of the task).
 
 The same is measured on commands drawn from the prior sampler itself (``policy=sampler``,
 the distribution the warm start imitates: its accuracy is 1 by construction). Writes
@@ -37,6 +38,13 @@ import pandas as pd
 from tqdm import tqdm
 
 ATTRIBUTES = ("colour", "position", "shape", "source_position")
+
+
+def same_task_neighbour(specs: list, i: int):
+    """Another scene of ``specs[i]``'s task (the next one, cyclically): the layout a policy
+    that ignores its image would score against."""
+    same = [s for s in specs if s.task == specs[i].task]
+    return same[(same.index(specs[i]) + 1) % len(same)]
 
 
 def think_layout_ok(completion: str, spec) -> float | None:
@@ -128,11 +136,13 @@ def main() -> None:
                                    num_return_sequences=a.samples, seed=a.seed + lo)
             for k, o in enumerate(outs):
                 spec = chunk[k // a.samples]
+                other = same_task_neighbour(specs, lo + k // a.samples)
                 rows.append({"policy": who, "prompt_set": prompt_set, "thinking": thinking,
                              "task": spec.task, "family": spec.family, "episode": spec.seed,
                              "sample": k % a.samples, "well_formed": o.parsed.well_formed,
                              "completion": o.completion,
                              "layout_ok": think_layout_ok(o.completion, spec),
+                             "layout_ok_other": think_layout_ok(o.completion, other),
                              **command_row(o.command, spec, o.parsed.fallback)})
         seconds = time.perf_counter() - t0
         print(f"{who} {prompt_set} thinking={thinking}: {policy.counter.summary()}  "
@@ -144,7 +154,7 @@ def main() -> None:
                              "thinking": False, "task": spec.task,
                              "family": spec.family, "episode": spec.seed, "sample": k,
                              "well_formed": True, "completion": f"<answer>{command}</answer>",
-                             "layout_ok": None,
+                             "layout_ok": None, "layout_ok_other": None,
                              **command_row(command, spec, None)})
     df = pd.DataFrame(rows)
     out = Path(a.out)
@@ -170,7 +180,8 @@ def summarize(df: pd.DataFrame) -> pd.DataFrame:
                      "chance": np.nan, "n": len(g)})
         if g.layout_ok.notna().any():  # thinking on: is the <think> layout the scene's?
             recs.append({**base, "metric": "layout_accuracy", "value": g.layout_ok.mean(),
-                         "chance": np.nan, "n": int(g.layout_ok.notna().sum())})
+                         "chance": g.layout_ok_other.mean(),
+                         "n": int(g.layout_ok.notna().sum())})
         for dim, share in g.dimension.value_counts(normalize=True).items():
             recs.append({**base, "metric": f"dim_{dim}", "value": share, "chance": np.nan,
                          "n": len(g)})

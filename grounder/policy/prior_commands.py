@@ -236,39 +236,52 @@ def sample_prior_command(spec: EpisodeSpec, rng: np.random.Generator,
 
 
 _LEFT_TO_RIGHT = {"left": 0, "center": 1, "right": 2}
+PLACE_PHRASES = {"left": "on the left", "center": "in the middle", "right": "on the right"}
 
 
-def scene_layout(spec: EpisodeSpec) -> str:
+def scene_layout(spec: EpisodeSpec, with_target: bool = True) -> str:
     """The grounding reasoning of a ``<think>`` block: the scene's items of the target's
     kind (and the objects, when there are several) left to right as the camera sees them,
-    each as colour + shape, then the target's, e.g. ``left: purple arrow; middle: blue
-    arrow; right: green arrow. target: blue arrow``.
+    each as colour + shape + place, then the object's (when there are several) and the
+    target's, e.g. ``purple arrow on the left; blue arrow in the middle; green arrow on
+    the right. target: blue arrow in the middle`` (``with_target=False``: the listing only,
+    what the image alone determines).
 
-    Reading each position's item is a local look-up; the answer's position word is then a
-    copy from this text, so a small policy need not bind concept and place in one step.
+    Reading each place's item is a local look-up. The place comes after the item so that
+    naming the target's place is a copy from where the same words appeared before (the
+    induction pattern small transformers learn early), and the answer's place word is then
+    a copy of the last words of this text: a small policy need not bind concept and place
+    in one step.
     """
+    def entry(item: SceneItem) -> str:
+        return f"{item.colour} {item.shape} {PLACE_PHRASES[item.position]}"
+
     def listing(items: Sequence[SceneItem]) -> str:
-        ordered = sorted(items, key=lambda i: _LEFT_TO_RIGHT[i.position])
-        return "; ".join(f"{POSITION_WORDS[i.position][0]}: {i.colour} {i.shape}"
-                         for i in ordered)
+        return "; ".join(entry(i) for i in sorted(items, key=lambda i: _LEFT_TO_RIGHT[i.position]))
 
     t = spec.target
-    text = listing(_peers(spec, t))
-    if spec.source is not None and len(_peers(spec, spec.source)) > 1:
-        text = f"{listing(_peers(spec, spec.source))}. {text}"
-    return f"{text}. target: {t.colour} {t.shape}"
+    parts = [listing(_peers(spec, t))]
+    several = spec.source is not None and len(_peers(spec, spec.source)) > 1
+    if several:
+        parts.insert(0, listing(_peers(spec, spec.source)))
+    if with_target:
+        if several:
+            parts.append(f"object: {entry(spec.source)}")
+        parts.append(f"target: {entry(t)}")
+    return ". ".join(parts)
 
 
 def layout_accuracy(think: str, spec: EpisodeSpec) -> float | None:
-    """Fraction of the scene's ``position: colour shape`` entries of :func:`scene_layout`
-    that a generated ``think`` text states exactly (None when the scene lists nothing).
+    """Fraction of the scene's ``colour shape place`` entries (:func:`scene_layout`'s
+    listing) that a generated ``think`` text states exactly (None when the scene lists
+    nothing).
 
     The direct measure of whether a thinking policy reads its image: the colour and shape
-    at each position are in the frame, not in the instruction.
+    at each place are in the frame, not in the instruction.
     """
-    truth = [e.strip() for part in scene_layout(spec).split(". target:")[0].split(". ")
+    truth = [e.strip() for part in scene_layout(spec, with_target=False).split(". ")
              for e in part.split(";")]
-    truth = [e for e in truth if ":" in e]
+    truth = [e for e in truth if e]
     said = {e.strip() for part in think.split(". ") for e in part.split(";")}
     return sum(e in said for e in truth) / len(truth) if truth else None
 

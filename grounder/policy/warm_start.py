@@ -309,7 +309,7 @@ def sample_rows(specs: list[Any], rng: np.random.Generator, batch_size: int,
         # No draw when the fraction is 0: the row stream of the shipped run stays the same.
         if describe or (describe_fraction > 0 and rng.random() < describe_fraction):
             keys.append(("describe", False))
-            completions.append(scene_layout(spec))
+            completions.append(scene_layout(spec, with_target=False))
             dims.append("layout")
             continue
         prompt_set = "simple" if rng.random() < simple_fraction else "guided"

@@ -115,7 +115,7 @@ def test_describe_rows_are_the_image_and_a_short_request():
     idx, keys, completions, _ = warm_start.sample_rows(specs, np.random.default_rng(0), 4,
                                                        0.2, 0.5, describe=True)
     assert keys == [("describe", False)] * 4
-    assert completions == [scene_layout(specs[int(i)]) for i in idx]
+    assert completions == [scene_layout(specs[int(i)], with_target=False) for i in idx]
     model, tok, ip = build_tiny_qwen_vl(hidden=32, layers=1, vision_dim=16, image_side=56)
     prompt = warm_start.DescribePolicy(model, tok, ip).prompt(warm_start.DESCRIBE_REQUEST)
     assert "system" not in prompt and prompt.count("<|image_pad|>") == 1
