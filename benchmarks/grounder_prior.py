@@ -40,6 +40,32 @@ from tqdm import tqdm
 ATTRIBUTES = ("colour", "position", "shape", "source_position")
 
 
+def describe_layouts(policy, specs: list, frames: np.ndarray, samples: int, batch: int,
+                     seed: int) -> pd.DataFrame:
+    """The alignment task of the warm start on held-out scenes: the image and
+    :data:`~grounder.policy.warm_start.DESCRIBE_REQUEST` in, the layout out, sampled at
+    the policy's settings; one row per sample with its layout accuracy against the scene
+    and against another scene of the task (what ignoring the image scores)."""
+    from grounder.policy.prior_commands import layout_accuracy
+    from grounder.policy.warm_start import DESCRIBE_REQUEST, DescribePolicy
+
+    describer = DescribePolicy(policy.model, policy.tokenizer, policy.image_processor,
+                               config=policy.config)
+    rows = []
+    for lo in range(0, len(specs), batch):
+        chunk = specs[lo: lo + batch]
+        outs = describer.generate(frames[lo: lo + batch], [DESCRIBE_REQUEST] * len(chunk),
+                                  num_return_sequences=samples, seed=seed + lo, count=False)
+        for k, o in enumerate(outs):
+            i = lo + k // samples
+            rows.append({"task": specs[i].task, "family": specs[i].family,
+                         "episode": specs[i].seed, "completion": o.completion,
+                         "layout_ok": layout_accuracy(o.completion, specs[i]),
+                         "layout_ok_other": layout_accuracy(
+                             o.completion, same_task_neighbour(specs, i))})
+    return pd.DataFrame(rows)
+
+
 def same_task_neighbour(specs: list, i: int):
     """Another scene of ``specs[i]``'s task (the next one, cyclically): the layout a policy
     that ignores its image would score against."""
@@ -102,6 +128,9 @@ def main() -> None:
                    help="comma-separated: off (answer only), on (<think> first)")
     p.add_argument("--frames", default="data/warm_start/first_frames_test.npz",
                    help="cache of the rendered first frames")
+    p.add_argument("--describe", action="store_true",
+                   help="also measure the alignment task: image + describe request -> layout "
+                        "(writes grounder_prior_describe.csv)")
     p.add_argument("--batch", type=int, default=8, help="scenes per generate call")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", default="benchmarks/results")
@@ -159,6 +188,12 @@ def main() -> None:
     df = pd.DataFrame(rows)
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
+    if a.describe:
+        described = describe_layouts(policy, specs, frames, a.samples, a.batch, a.seed)
+        described.to_csv(out / "grounder_prior_describe.csv", index=False)
+        print("alignment task (describe the image):",
+              described.groupby("family")[["layout_ok", "layout_ok_other"]].mean().round(3)
+              .to_dict("index"))
     df.to_csv(out / "grounder_prior.csv", index=False)
     summary = summarize(df)
     summary.to_csv(out / "grounder_prior_summary.csv", index=False)
