@@ -19,7 +19,10 @@ vocabulary (:mod:`grounder.policy.prior_commands`):
   exact, or every attribute word right);
 - ``layout_accuracy`` (thinking on): the share of the scene's ``position: colour shape``
   entries that the ``<think>`` block states exactly — read from the image or not at all
-  (its chance: the same text scored against another scene of the task).
+  (its chance: the same text scored against another scene of the task);
+- ``think_target_ok`` / ``answer_follows_think`` (thinking on): whether the block's closing
+  ``target: colour shape place`` is the scene's, and whether the answer's place word
+  repeats that place (the two hops from layout to command).
 
 The same is measured on commands drawn from the prior sampler itself (``policy=sampler``,
 the distribution the warm start imitates: its accuracy is 1 by construction). Writes
@@ -64,6 +67,27 @@ def describe_layouts(policy, specs: list, frames: np.ndarray, samples: int, batc
                          "layout_ok_other": layout_accuracy(
                              o.completion, same_task_neighbour(specs, i))})
     return pd.DataFrame(rows)
+
+
+def think_target_checks(completion: str, command: str, spec) -> dict:
+    """For a ``<think>`` block: is its closing ``target: colour shape place`` the scene's
+    (``think_target_ok``), and does the answer's place word, when it has one, repeat that
+    place (``answer_follows_think``)? None where they do not apply."""
+    import re
+
+    from grounder.policy.prior_commands import PLACE_PHRASES, scene_layout
+
+    m = re.search(r"<think>(.*?)</think>", completion, re.S)
+    if not m or "target: " not in m.group(1):
+        return {"think_target_ok": None if not m else False, "answer_follows_think": None}
+    said = m.group(1).rsplit("target: ", 1)[1].strip()
+    ok = said == scene_layout(spec).rsplit("target: ", 1)[1]
+    words = {"left": "left", "middle": "center", "center": "center", "right": "right"}
+    placed = [w for w in words if re.search(rf"\b{w}\b", command)]
+    follows = None
+    if placed:
+        follows = said.endswith(PLACE_PHRASES[words[placed[0]]])
+    return {"think_target_ok": ok, "answer_follows_think": follows}
 
 
 def same_task_neighbour(specs: list, i: int):
@@ -172,6 +196,7 @@ def main() -> None:
                              "completion": o.completion,
                              "layout_ok": think_layout_ok(o.completion, spec),
                              "layout_ok_other": think_layout_ok(o.completion, other),
+                             **think_target_checks(o.completion, o.command, spec),
                              **command_row(o.command, spec, o.parsed.fallback)})
         seconds = time.perf_counter() - t0
         print(f"{who} {prompt_set} thinking={thinking}: {policy.counter.summary()}  "
@@ -184,6 +209,7 @@ def main() -> None:
                              "family": spec.family, "episode": spec.seed, "sample": k,
                              "well_formed": True, "completion": f"<answer>{command}</answer>",
                              "layout_ok": None, "layout_ok_other": None,
+                             "think_target_ok": None, "answer_follows_think": None,
                              **command_row(command, spec, None)})
     df = pd.DataFrame(rows)
     out = Path(a.out)
@@ -217,6 +243,11 @@ def summarize(df: pd.DataFrame) -> pd.DataFrame:
             recs.append({**base, "metric": "layout_accuracy", "value": g.layout_ok.mean(),
                          "chance": g.layout_ok_other.mean(),
                          "n": int(g.layout_ok.notna().sum())})
+        for metric in ("think_target_ok", "answer_follows_think"):
+            known = g[metric].dropna()
+            if len(known):
+                recs.append({**base, "metric": metric, "value": known.astype(float).mean(),
+                             "chance": np.nan, "n": len(known)})
         for dim, share in g.dimension.value_counts(normalize=True).items():
             recs.append({**base, "metric": f"dim_{dim}", "value": share, "chance": np.nan,
                          "n": len(g)})
