@@ -21,6 +21,12 @@ the VL-Think family (``data/warm_start/first_frames_train.npz``, the warm start'
   completion starts with the scene's layout (``<think>left: purple arrow; …</think>``):
   the colour and shape words at each position can only come from the image.
 
+- ``hop_accuracy`` (``hop_chance``): the second hop from layout to command, teacher-forced.
+  Given the thinking prompt and a ``<think>`` block that holds the scene's true layout up
+  to ``target: blue arrow``, does the model rank the target's true place phrase (``in the
+  middle``) above the other items' places? It reads the place from its own text, so this is
+  the copy a thinking policy must make before its answer can name a position.
+
 ``--split test`` (default) measures on held-out scenes (the evaluator's test split),
 ``--split train`` on the warm start's own scenes.
 
@@ -69,6 +75,46 @@ def image_features(model, policy, frames: np.ndarray, batch: int = 50):
     return np.concatenate(out)
 
 
+def hop_accuracy(model, policies, specs, frames: np.ndarray, rows: int = 96,
+                 seed: int = 0) -> tuple[float, float]:
+    """(accuracy, chance) of ranking the target's place phrase first after a true-layout
+    ``<think>`` prefix (see the module docstring); VL-Think scenes with several boards."""
+    import torch
+
+    from grounder.policy import warm_start as ws
+    from grounder.policy.prior_commands import PLACE_PHRASES, scene_layout
+
+    policy = policies[("guided", True)]
+    tok = policy.tokenizer
+    rng = np.random.default_rng(seed)
+    picks = [i for i in rng.permutation(len(specs))
+             if len({it.position for it in specs[i].items if it.kind == "board"}) > 1][:rows]
+    hits, chance = [], []
+    with torch.no_grad():
+        for i in picks:
+            spec = specs[int(i)]
+            layout = scene_layout(spec)
+            prefix = "<think>" + layout.rsplit(" ", 3)[0]  # cut the target's place phrase
+            places = sorted({PLACE_PHRASES[it.position] for it in spec.items
+                             if it.kind == "board"})
+            completions = [f"{prefix} {p}" for p in places]
+            batch = ws.build_batch(policies, np.repeat(frames[i:i + 1], len(places), 0),
+                                   [spec.instruction] * len(places),
+                                   [("guided", True)] * len(places), completions)
+            logits = model(**{k: v for k, v in batch.items() if k != "labels"}).logits
+            logp = torch.log_softmax(logits[:, :-1].float(), -1)
+            target = batch["labels"][:, 1:]
+            scores = []
+            for j, p in enumerate(places):
+                n = len(tok(" " + p, add_special_tokens=False)["input_ids"])
+                pos = (target[j] != -100).nonzero().flatten()[-1 - n:-1]  # before the eos
+                scores.append(float(logp[j, pos, target[j, pos]].sum()))
+            truth = PLACE_PHRASES[spec.target.position]
+            hits.append(places[int(np.argmax(scores))] == truth)
+            chance.append(1 / len(places))
+    return float(np.mean(hits)), float(np.mean(chance))
+
+
 def measure(name: str, specs, frames: np.ndarray, batches: int, seed: int) -> dict:
     """One row of the table for one model."""
     import torch
@@ -105,7 +151,9 @@ def measure(name: str, specs, frames: np.ndarray, batches: int, seed: int) -> di
                         continue
                     batch = ws.build_batch(policies, fr, instructions, keys, completions)
                     losses[f"{test}_{kind}"].append(ws.completion_loss(model, batch)[0].item())
+    hop, hop_chance = hop_accuracy(model, policies, specs, frames, seed=seed)
     return {"model": name, "feature_norm": norm, "text_norm": text,
+            "hop_accuracy": hop, "hop_chance": hop_chance,
             "across_images": float(np.linalg.norm(feats.std(0), axis=-1).mean() / norm),
             "across_positions": float(np.linalg.norm(feats.std(1), axis=-1).mean() / norm),
             "probe_left_colour": float(probe),
