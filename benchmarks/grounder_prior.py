@@ -43,12 +43,13 @@ from tqdm import tqdm
 ATTRIBUTES = ("colour", "position", "shape", "source_position")
 
 
-def describe_layouts(policy, specs: list, frames: np.ndarray, samples: int, batch: int,
-                     seed: int) -> pd.DataFrame:
+def describe_layouts(policy, specs: list, others: list, frames: np.ndarray, samples: int,
+                     batch: int, seed: int) -> pd.DataFrame:
     """The alignment task of the warm start on held-out scenes: the image and
     :data:`~grounder.policy.warm_start.DESCRIBE_REQUEST` in, the layout out, sampled at
     the policy's settings; one row per sample with its layout accuracy against the scene
-    and against another scene of the task (what ignoring the image scores)."""
+    and against ``others[i]``, another scene of the task (what ignoring the image
+    scores)."""
     from grounder.policy.prior_commands import layout_accuracy
     from grounder.policy.warm_start import DESCRIBE_REQUEST, DescribePolicy
 
@@ -64,9 +65,16 @@ def describe_layouts(policy, specs: list, frames: np.ndarray, samples: int, batc
             rows.append({"task": specs[i].task, "family": specs[i].family,
                          "episode": specs[i].seed, "completion": o.completion,
                          "layout_ok": layout_accuracy(o.completion, specs[i]),
-                         "layout_ok_other": layout_accuracy(
-                             o.completion, same_task_neighbour(specs, i))})
+                         "layout_ok_other": layout_accuracy(o.completion, others[i])})
     return pd.DataFrame(rows)
+
+
+def think_block(completion: str) -> str | None:
+    """The text inside a completion's ``<think>…</think>``, or None."""
+    import re
+
+    m = re.search(r"<think>(.*?)</think>", completion, re.S)
+    return m.group(1) if m else None
 
 
 def think_target_checks(completion: str, command: str, spec) -> dict:
@@ -75,37 +83,39 @@ def think_target_checks(completion: str, command: str, spec) -> dict:
     place (``answer_follows_think``)? None where they do not apply."""
     import re
 
-    from grounder.policy.prior_commands import PLACE_PHRASES, scene_layout
+    from grounder.policy.prior_commands import PLACE_PHRASES, POSITION_VOCAB, scene_layout
 
-    m = re.search(r"<think>(.*?)</think>", completion, re.S)
-    if not m or "target: " not in m.group(1):
-        return {"think_target_ok": None if not m else False, "answer_follows_think": None}
-    said = m.group(1).rsplit("target: ", 1)[1].strip()
+    think = think_block(completion)
+    if think is None or "target: " not in think:
+        return {"think_target_ok": None if think is None else False,
+                "answer_follows_think": None}
+    said = think.rsplit("target: ", 1)[1].strip()
     ok = said == scene_layout(spec).rsplit("target: ", 1)[1]
-    words = {"left": "left", "middle": "center", "center": "center", "right": "right"}
-    placed = [w for w in words if re.search(rf"\b{w}\b", command)]
-    follows = None
-    if placed:
-        follows = said.endswith(PLACE_PHRASES[words[placed[0]]])
+    placed = [w for w in POSITION_VOCAB if re.search(rf"\b{w}\b", command)]
+    follows = said.endswith(PLACE_PHRASES[POSITION_VOCAB[placed[0]]]) if placed else None
     return {"think_target_ok": ok, "answer_follows_think": follows}
 
 
-def same_task_neighbour(specs: list, i: int):
-    """Another scene of ``specs[i]``'s task (the next one, cyclically): the layout a policy
-    that ignores its image would score against."""
-    same = [s for s in specs if s.task == specs[i].task]
-    return same[(same.index(specs[i]) + 1) % len(same)]
+def same_task_neighbours(specs: list) -> list:
+    """For each scene, another scene of its task (the next one, cyclically): the layout a
+    policy that ignores its image would score against."""
+    by_task: dict[str, list[int]] = {}
+    for i, s in enumerate(specs):
+        by_task.setdefault(s.task, []).append(i)
+    out = [None] * len(specs)
+    for same in by_task.values():
+        for k, i in enumerate(same):
+            out[i] = specs[same[(k + 1) % len(same)]]
+    return out
 
 
 def think_layout_ok(completion: str, spec) -> float | None:
     """Share of the scene's layout entries the ``<think>`` block states (None without
     one): :func:`grounder.policy.prior_commands.layout_accuracy`."""
-    import re
-
     from grounder.policy.prior_commands import layout_accuracy
 
-    m = re.search(r"<think>(.*?)</think>", completion, re.S)
-    return layout_accuracy(m.group(1), spec) if m else None
+    think = think_block(completion)
+    return layout_accuracy(think, spec) if think is not None else None
 
 
 def command_row(command: str, spec, fallback: str | None) -> dict:
@@ -173,6 +183,7 @@ def main() -> None:
     tasks = resolve_tasks(a.tasks)
     specs = episode_specs(tasks, a.scenes, 0, split="test")
     frames = first_frames(specs, a.frames)
+    others = same_task_neighbours(specs)
     rows: list[dict] = []
     runs = [("embedded", ps, th == "on", None) for ps in a.prompt_sets.split(",")
             for th in a.thinking.split(",")]
@@ -189,7 +200,7 @@ def main() -> None:
                                    num_return_sequences=a.samples, seed=a.seed + lo)
             for k, o in enumerate(outs):
                 spec = chunk[k // a.samples]
-                other = same_task_neighbour(specs, lo + k // a.samples)
+                other = others[lo + k // a.samples]
                 rows.append({"policy": who, "prompt_set": prompt_set, "thinking": thinking,
                              "task": spec.task, "family": spec.family, "episode": spec.seed,
                              "sample": k % a.samples, "well_formed": o.parsed.well_formed,
@@ -215,7 +226,8 @@ def main() -> None:
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
     if a.describe:
-        described = describe_layouts(policy, specs, frames, a.samples, a.batch, a.seed)
+        described = describe_layouts(policy, specs, others, frames, a.samples, a.batch,
+                                     a.seed)
         described.to_csv(out / "grounder_prior_describe.csv", index=False)
         print("alignment task (describe the image):",
               described.groupby("family")[["layout_ok", "layout_ok_other"]].mean().round(3)

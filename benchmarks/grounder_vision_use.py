@@ -18,9 +18,8 @@ the VL-Think family (``data/warm_start/first_frames_train.npz``, the warm start'
   the same batches with each row's own frame, another row's frame, or a black frame —
   the direct test: a policy that uses the image has ``loss_true < loss_shuffled``;
 - ``think_true`` / ``think_shuffled``: the same test on thinking-on rows, whose
-  completion starts with the scene's layout (``<think>left: purple arrow; …</think>``):
-  the colour and shape words at each position can only come from the image.
-
+  completion starts with the scene's layout (``<think>purple arrow on the left; …``):
+  the colour and shape words at each place can only come from the image;
 - ``hop_accuracy`` (``hop_chance``): the second hop from layout to command, teacher-forced.
   Given the thinking prompt and a ``<think>`` block that holds the scene's true layout up
   to ``target: blue arrow``, does the model rank the target's true place phrase (``in the
@@ -93,8 +92,8 @@ def hop_accuracy(model, policies, specs, frames: np.ndarray, rows: int = 96,
     with torch.no_grad():
         for i in picks:
             spec = specs[int(i)]
-            layout = scene_layout(spec)
-            prefix = "<think>" + layout.rsplit(" ", 3)[0]  # cut the target's place phrase
+            truth = PLACE_PHRASES[spec.target.position]
+            prefix = "<think>" + scene_layout(spec).removesuffix(" " + truth)
             places = sorted({PLACE_PHRASES[it.position] for it in spec.items
                              if it.kind == "board"})
             completions = [f"{prefix} {p}" for p in places]
@@ -109,7 +108,6 @@ def hop_accuracy(model, policies, specs, frames: np.ndarray, rows: int = 96,
                 n = len(tok(" " + p, add_special_tokens=False)["input_ids"])
                 pos = (target[j] != -100).nonzero().flatten()[-1 - n:-1]  # before the eos
                 scores.append(float(logp[j, pos, target[j, pos]].sum()))
-            truth = PLACE_PHRASES[spec.target.position]
             hits.append(places[int(np.argmax(scores))] == truth)
             chance.append(1 / len(places))
     return float(np.mean(hits)), float(np.mean(chance))
@@ -138,18 +136,19 @@ def measure(name: str, specs, frames: np.ndarray, batches: int, seed: int) -> di
     x = (x - x.mean(0)) / (x.std(0) + 1e-6)
     probe = cross_val_score(LogisticRegression(max_iter=300, C=0.1), x, y, cv=3).mean()
     rng = np.random.default_rng(seed)
-    losses = {"loss_true": [], "loss_shuffled": [], "loss_black": [], "think_true": [],
-              "think_shuffled": []}
+    # (test, share of thinking rows, frames the rows are scored with)
+    tests = (("loss", 0.0, ("true", "shuffled", "black")), ("think", 1.0, ("true", "shuffled")))
+    losses = {f"{test}_{kind}": [] for test, _, kinds in tests for kind in kinds}
     with torch.no_grad():
         for _ in range(batches):
-            for test, think in (("loss", 0.0), ("think", 1.0)):
+            for test, think, kinds in tests:
                 idx, keys, completions, _ = ws.sample_rows(specs, rng, 16, 0.2, think)
                 instructions = [specs[int(i)].instruction for i in idx]
-                for kind, fr in (("true", frames[idx]), ("shuffled", frames[np.roll(idx, 1)]),
-                                 ("black", np.zeros_like(frames[idx]))):
-                    if f"{test}_{kind}" not in losses:
-                        continue
-                    batch = ws.build_batch(policies, fr, instructions, keys, completions)
+                views = {"true": frames[idx], "shuffled": frames[np.roll(idx, 1)],
+                         "black": np.zeros_like(frames[idx])}
+                for kind in kinds:
+                    batch = ws.build_batch(policies, views[kind], instructions, keys,
+                                           completions)
                     losses[f"{test}_{kind}"].append(ws.completion_loss(model, batch)[0].item())
     hop, hop_chance = hop_accuracy(model, policies, specs, frames, seed=seed)
     return {"model": name, "feature_norm": norm, "text_norm": text,

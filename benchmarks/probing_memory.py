@@ -12,8 +12,9 @@ process's RSS before it plus the bytes of the features kept (the issue's bound: 
 1.2 x (model + features)). Each batch size runs twice (a fresh process's first pass over
 new inputs, then the steady state). Without :func:`probing.hooks.release_freed_memory`
 (glibc's ``malloc_trim`` after every batch) the first pass grew RSS once by ~150-250 MB
-that glibc kept in its heap; the ratio at large batches is the forward's own activations. A reference row keeps ``output_hidden_states`` instead of hooks, to show what the
-hooks save. Writes ``probing_memory.csv`` under ``--out``.
+that glibc kept in its heap; the ratio at large batches is the forward's own activations.
+A reference row keeps ``output_hidden_states`` instead of hooks, to show what the hooks
+save. Writes ``probing_memory.csv`` under ``--out``.
 """
 
 from __future__ import annotations
