@@ -17,7 +17,7 @@ vocabulary (:mod:`grounder.policy.prior_commands`):
   accuracy of picking a scene item at random as chance (:func:`grounding_check`);
 - ``truthful``: the target phrase is correct as a whole (concept named, description
   exact, or every attribute word right);
-- ``layout_accuracy`` (thinking on): the share of the scene's ``position: colour shape``
+- ``layout_accuracy`` (thinking on): the share of the scene's ``colour shape place``
   entries that the ``<think>`` block states exactly — read from the image or not at all
   (its chance: the same text scored against another scene of the task);
 - ``think_target_ok`` / ``answer_follows_think`` (thinking on): whether the block's closing
