@@ -72,8 +72,9 @@ class EvalConfig:
     default: the shipped adapter). ``prior`` and ``simple`` never use it."""
     prior_rules: str = "derived"
     """Prior rules in the guided prompt: derived, reference, none, or a rules file."""
-    thinking: bool = False
-    """Let the command policy reason in <think> before answering."""
+    thinking: bool | None = None
+    """Let the command policy reason in <think> before answering (default: the policy
+    model's own, on for the shipped embedded grounder, which is trained to think)."""
     policy_temperature: float = 0.6
     """Command-policy sampling temperature (paper: 0.6, top_p 0.95, top_k 20)."""
     policy_batch: int = 8

@@ -93,8 +93,9 @@ class GrounderConfig(GRPOConfig):
         "help": "Command-policy VLM: embedded (the shipped tiny grounder), tiny "
                 "(random-init tiny Qwen2-VL), or a model name / path (Qwen/Qwen3.5-9B)."})
     prompt_set: str = field(default="guided", metadata={"help": "guided or simple."})
-    thinking: bool = field(default=False, metadata={
-        "help": "Let the policy reason in <think> first (adds the format reward)."})
+    thinking: bool | None = field(default=None, metadata={
+        "help": "Let the policy reason in <think> first (adds the format reward); default: "
+                "the policy model's own (on for the embedded grounder, trained to think)."})
     prior_rules: str = field(default="derived", metadata={
         "help": "Prior rules of the guided prompt: derived, reference, none or a file."})
     lora_r: int = field(default=32, metadata={"help": "LoRA rank."})
@@ -501,8 +502,12 @@ def check_config(cfg: GrounderConfig) -> str | None:
 
     from grounder.evaluate import EvalInputError, resolve_starts
     from grounder.policy.prompts import PROMPT_SETS, UnknownPromptError, load_prior_rules
+    from grounder.policy.vlm import default_thinking
     from grounder.rollout import parse_workers
     from grounder.vla.base import available_backends
+
+    if cfg.thinking is None:
+        cfg.thinking = default_thinking(cfg.policy_model)
 
     _tasks(cfg)
     if cfg.episodes < 1:

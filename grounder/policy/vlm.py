@@ -11,7 +11,7 @@ are counted in :attr:`CommandPolicy.counter`.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -52,7 +52,8 @@ class PolicyConfig:
         tiny_kind: ``qwen2_vl``, ``qwen2_5_vl`` or ``qwen3_vl``.
         adapter: optional LoRA adapter folder (a trained grounder) loaded with PEFT.
         prompt_set: ``guided`` or ``simple``.
-        thinking: let the model reason in ``<think>`` before answering.
+        thinking: let the model reason in ``<think>`` before answering; None = the model's
+            own default (:func:`default_thinking`).
         prior_rules: ``derived``, ``reference``, ``none`` or a rules file.
         vla_name: backend name of the VLA the commands are for (sets the length limit).
         mode: ``eval`` (150-char tail fallback) or ``train`` (200).
@@ -67,7 +68,7 @@ class PolicyConfig:
     tiny_kind: str = "qwen2_vl"
     adapter: str | None = None
     prompt_set: str = "guided"
-    thinking: bool = False
+    thinking: bool | None = None
     prior_rules: str | None = DEFAULT_PRIOR
     vla_name: str | None = None
     mode: str = "eval"
@@ -114,6 +115,9 @@ class CommandPolicy:
         self.image_processor = image_processor
         self.processor = processor
         self.config = config or PolicyConfig()
+        if self.config.thinking is None:
+            self.config = replace(self.config, thinking=not self.config.tiny
+                                  and default_thinking(self.config.model))
         self.prior_text = load_prior_rules(self.config.prior_rules) if (
             self.config.prompt_set == "guided") else ""
         self.counter = FallbackCounter()
@@ -247,6 +251,20 @@ def model_fields(name: str) -> dict[str, Any]:
     tiny = name.startswith("tiny")
     kind = name.split("-", 1)[1] if tiny and "-" in name else "qwen2_vl"
     return {"model": name, "tiny": tiny, "tiny_kind": kind}
+
+
+def default_thinking(model: str) -> bool:
+    """Whether a policy model thinks by default: the embedded grounder does when its warm
+    start put a ``<think>`` on most rows (``train_config.json``'s ``think_fraction``), as
+    the shipped one is trained; any other model answers directly (the paper's setting)."""
+    import json
+
+    if model != EMBEDDED_NAME:
+        return False
+    meta = EMBEDDED_DIR / "train_config.json"
+    if not meta.is_file():
+        return False
+    return float(json.loads(meta.read_text()).get("think_fraction", 0.0)) >= 0.5
 
 
 def adapter_settings(adapter: str | Path) -> dict[str, Any]:

@@ -21,10 +21,14 @@ def test_embedded_is_the_default_and_loads_with_its_settings(embedded):
     assert type(model).__name__ == "Qwen2VLForConditionalGeneration"
     assert model.config.image_token_id == tok.convert_tokens_to_ids("<|image_pad|>")
     assert model.dtype == torch.float32 and not model.training
-    # The saved image processor settings: 128 px frames -> 140 px -> 10x10 patches.
+    # The saved image processor settings: 128 px frames -> 84 px -> 6x6 patches, 3x3 tokens.
     enc = embedded.encode(np.zeros((1, 128, 128, 3), np.uint8), ["put carrot on stop sign"])
-    assert enc["image_grid_thw"].tolist() == [[1, 10, 10]]
-    assert int(enc["mm_token_type_ids"].sum()) == 25
+    assert enc["image_grid_thw"].tolist() == [[1, 6, 6]]
+    assert int(enc["mm_token_type_ids"].sum()) == 9
+    # Trained to think first, it thinks by default; an explicit setting wins.
+    assert embedded.config.thinking is True and vlm.default_thinking("embedded")
+    assert load_policy(PolicyConfig(model="embedded", thinking=False)).config.thinking is False
+    assert not vlm.default_thinking("Qwen/Qwen3.5-9B")
     assert embedded.describe()["model"] == "embedded"
     n_bytes = (vlm.EMBEDDED_DIR / "model.safetensors").stat().st_size
     assert n_bytes < 16e6, "the shipped weights stay small"
