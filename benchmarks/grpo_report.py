@@ -16,6 +16,10 @@ Reads what ``python -m grounder.train`` wrote under each ``--run`` (``rollouts.j
 - ``grpo_rollouts.csv``: rollouts requested by the groups, shared by a candidate filter,
   simulated (counted from the log; ``--max-step`` cuts every run at one step), candidate
   success;
+- ``grpo_position.csv``: candidate success by what the command says about the target's
+  position (right / wrong / not named, read by ``prior_commands.grounding_check``), for
+  the first and last third of the steps: whether naming the position pays, and whether
+  GRPO moves the mix toward it;
 - ``grpo_table_*.md``: the evaluator's tables, copied.
 """
 
@@ -69,6 +73,25 @@ def rollout_accounting(df: pd.DataFrame) -> dict[str, float]:
             "candidate success": round(float(cands.success.mean()), 4),
             "candidate success, last 25 steps": round(float(
                 cands[cands.step > cands.step.max() - 25].success.mean()), 4)}
+
+
+def position_outcomes(df: pd.DataFrame) -> pd.DataFrame:
+    """Candidate rollouts grouped by the target position their command names (right,
+    wrong, none) and by third of the run: count, share of the third, success rate."""
+    from grounder.envs.spec import EpisodeSpec
+    from grounder.policy.prior_commands import grounding_check
+
+    cands = df[df.role == "candidate"].copy()
+    said = [grounding_check(c, EpisodeSpec.from_dict(spec))["position"]
+            for c, spec in zip(cands.command, cands.spec)]
+    cands["position"] = ["none" if ok is None else "right" if ok else "wrong" for ok in said]
+    last = int(cands.step.max())
+    cands["steps"] = pd.cut(cands.step, bins=[-1, last // 3, 2 * last // 3, last],
+                            labels=["first third", "middle third", "last third"])
+    out = (cands.groupby(["steps", "position"], observed=True).success.agg(["size", "mean"])
+           .rename(columns={"size": "commands", "mean": "success"}).reset_index())
+    out["share"] = out.commands / out.groupby("steps", observed=True).commands.transform("sum")
+    return out
 
 
 def training_curve(df: pd.DataFrame, window: int) -> pd.DataFrame:
@@ -149,6 +172,11 @@ def main(argv: list[str] | None = None) -> int:
     table = pd.DataFrame(rows)
     table.to_csv(out / f"{pre}_rollouts.csv", index=False)
     print(table.to_string(index=False))
+
+    pos = pd.concat([position_outcomes(df).assign(run=label) for label, df in logs.items()],
+                    ignore_index=True)
+    pos.to_csv(out / f"{pre}_position.csv", index=False)
+    print(pos.to_string(index=False))
 
     if a.eval:
         for table in Path(a.eval).glob("table_*.md"):

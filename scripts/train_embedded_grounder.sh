@@ -2,7 +2,7 @@
 # Retrain the shipped embedded grounder: the warm start (supervised, on the command-space
 # prior) and then GRPO against the shipped MiniVLA on the VL-Think family, exactly as the
 # files in grounder/policy/embedded and grounder/policy/adapters/embedded_vl_think were
-# made. CPU only; about 35 + 35 minutes on a 2-core machine.
+# made. CPU only; about 65 + 40 minutes on a 2-core machine.
 #
 #   bash scripts/train_embedded_grounder.sh            # both stages
 #   bash scripts/train_embedded_grounder.sh grpo       # GRPO only (the warm start exists)
@@ -20,8 +20,25 @@ shift || true
 export OMP_NUM_THREADS=1
 
 if [ "$STAGE" = "all" ] || [ "$STAGE" = "warm_start" ]; then
-  $PY -m grounder.policy.warm_start --scenes 400 --steps 6000 --threads 2 \
-    --out runs/warm_start --export grounder/policy/embedded
+  # The vision tower stays frozen at random init throughout (--vision-lr-ratio 0): trained
+  # from scratch on this little data it collapses to near-constant features.
+  WS=($PY -m grounder.policy.warm_start --image-side 84 --vision-lr-ratio 0 --threads 2
+      --log-every 50)
+  # 1. Alignment: image + "describe the scene" in, the scene's layout out (VL-Think only).
+  "${WS[@]}" --out runs/grounder_ws1_align --tasks vl_think --scenes 300 \
+    --describe-steps 6000 --steps 6000 --lr 1e-3 --save-every 1000
+  # 2. The command-space prior, thinking (layout first) on 70 % of rows, alignment rows kept.
+  "${WS[@]}" --out runs/grounder_ws2_prior --init runs/grounder_ws1_align/final \
+    --scenes 400 --steps 4000 --lr 5e-4 --think-fraction 0.7 --describe-fraction 0.3 \
+    --save-every 500
+  # 3-4. Thinking on every row: this is where the layout-to-place lookup (the second hop)
+  # is learned.
+  "${WS[@]}" --out runs/grounder_ws3_think --init runs/grounder_ws2_prior/final \
+    --scenes 400 --steps 3000 --lr 1e-3 --think-fraction 1.0 --describe-fraction 0.2 \
+    --save-every 1000
+  "${WS[@]}" --out runs/grounder_ws4_think --init runs/grounder_ws3_think/final \
+    --scenes 400 --steps 2000 --lr 1e-3 --think-fraction 1.0 --describe-fraction 0.2 \
+    --save-every 1000 --export grounder/policy/embedded
 fi
 
 if [ "$STAGE" = "all" ] || [ "$STAGE" = "grpo" ]; then
@@ -39,6 +56,7 @@ if [ "$STAGE" = "all" ] || [ "$STAGE" = "grpo" ]; then
     --num_generations 8 --per_device_train_batch_size 8 --gradient_accumulation_steps 1 \
     --learning_rate 2e-4 --max_steps 150 --save_steps 25 --logging_steps 1 \
     --reward relative --rollout_value success --baseline_rollouts 1 \
+    --thinking true --max_completion_length 64 \
     --workers 2 --seed 0 --output_dir runs/grpo_embedded --resume "$RESUME" "$@"
   if [ "$OUT" = runs/grpo_embedded ]; then
     mkdir -p grounder/policy/adapters/embedded_vl_think
