@@ -1,0 +1,182 @@
+"""Would a pretrained vision tower let the tiny grounder read the scene better?
+
+    python benchmarks/grounder_vision_features.py --train-scenes 300 --test-scenes 40
+
+The shipped embedded grounder keeps its vision tower frozen at random init (trained end
+to end it collapses, ``grounder/policy/embedded/DATA.md``), and it names the target's
+position right only 47 % of the time. This benchmark asks how much of the scene those
+frozen features still carry, against two references, on held-out VL-Think first frames:
+
+- ``pixels``: the frame itself, average-pooled to 21 x 21 x 3;
+- ``frozen random``: the image features the shipped grounder's language model receives;
+- ``supervised``: a fresh tower of the same shape (same class, same init), trained on
+  train-split frames with linear heads to name the colour and the shape of the board at
+  each place (left / middle / right) — the vision pretraining stage the grounder lacks.
+
+For every feature set a linear probe (a ridge classifier on standardised inputs, 3-fold
+CV on the test frames) predicts each of the six attributes; the table gives its accuracy beside the
+majority class. Writes ``grounder_vision_features.csv`` / ``.png`` under ``--out``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "benchmarks"))
+
+from grounder_vision_use import VL_THINK_TASKS, image_features, load  # noqa: E402
+
+PLACES = ("left", "center", "right")
+ATTRIBUTES = tuple(f"{a}_{p}" for p in PLACES for a in ("colour", "shape"))
+
+
+def labels(specs: list) -> pd.DataFrame:
+    """Colour and shape of the board at each place, one row per scene."""
+    rows = []
+    for s in specs:
+        boards = {it.position: it for it in s.items if it.kind == "board"}
+        rows.append({f"{a}_{p}": getattr(boards[p], a) if p in boards else "none"
+                     for p in PLACES for a in ("colour", "shape")})
+    return pd.DataFrame(rows)
+
+
+def pooled_pixels(frames: np.ndarray, side: int = 21) -> np.ndarray:
+    """Frames average-pooled to ``side`` x ``side`` x 3, flattened."""
+    n, h, w, _ = frames.shape
+    k = h // side
+    crop = frames[:, : k * side, : k * side].astype(np.float32) / 255.0
+    return crop.reshape(n, side, k, side, k, 3).mean((2, 4)).reshape(n, -1)
+
+
+def train_supervised_tower(frames: np.ndarray, y: pd.DataFrame, steps: int, seed: int):
+    """A fresh grounder of the shipped shape (``train_config.json``; ``seed`` as its init)
+    whose vision tower (plus linear heads on its
+    image features) is trained to name each place's colour and shape; returns the model."""
+    import json
+
+    import torch
+    from tqdm import tqdm
+
+    from grounder.policy.tiny import build_tiny_qwen_vl
+    from grounder.policy.vlm import EMBEDDED_DIR, CommandPolicy, PolicyConfig
+
+    c = json.loads((EMBEDDED_DIR / "train_config.json").read_text())
+    _, tok, _ = load("embedded")
+    model, tok, ip = build_tiny_qwen_vl(c["kind"], seed, hidden=c["hidden"], layers=c["layers"],
+                                        vision_depth=c["vision_depth"],
+                                        vision_dim=c["vision_dim"], image_side=c["image_side"],
+                                        tokenizer=tok)
+    policy = CommandPolicy(model, tok, ip, config=PolicyConfig(thinking=False))
+    codes = {a: pd.Categorical(y[a]) for a in ATTRIBUTES}
+    targets = torch.tensor(np.stack([codes[a].codes for a in ATTRIBUTES], 1), dtype=torch.long)
+    enc = policy.encode(frames[:1], ["x"])
+    tokens = int(enc["image_grid_thw"][0].prod()) // ip.merge_size ** 2
+    width = model.config.text_config.hidden_size * tokens
+    heads = torch.nn.ModuleList(torch.nn.Linear(width, len(codes[a].categories))
+                                for a in ATTRIBUTES)
+    visual = model.model.visual
+    params = list(visual.parameters()) + list(heads.parameters())
+    opt = torch.optim.AdamW(params, lr=1e-3, weight_decay=0.01)
+    # Encode every frame once; a batch is then a slice of patch rows (same grid per image).
+    enc = policy.encode(frames, ["x"] * len(frames))
+    pixels = enc["pixel_values"].reshape(len(frames), -1, enc["pixel_values"].shape[-1])
+    grid = enc["image_grid_thw"][:1]
+    rng = np.random.default_rng(seed)
+    visual.train()
+    for _ in tqdm(range(steps), desc="vision pretraining", mininterval=5):
+        idx = rng.integers(0, len(frames), 32)
+        feats = model.model.get_image_features(pixels[idx].reshape(-1, pixels.shape[-1]),
+                                               grid.repeat(len(idx), 1))
+        feats = getattr(feats, "pooler_output", feats)
+        feats = torch.cat(list(feats)) if isinstance(feats, (list, tuple)) else feats
+        x = feats.reshape(len(idx), -1)
+        loss = sum(torch.nn.functional.cross_entropy(h(x), targets[idx, k])
+                   for k, h in enumerate(heads))
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    visual.eval()
+    return model, policy
+
+
+def probe_table(features: dict[str, np.ndarray], y: pd.DataFrame) -> pd.DataFrame:
+    """Accuracy of a standardised linear probe (ridge classifier, 3-fold CV) per feature
+    set and attribute, with the majority class."""
+    from sklearn.linear_model import RidgeClassifier
+    from sklearn.model_selection import cross_val_score
+    from sklearn.pipeline import make_pipeline
+    from sklearn.preprocessing import StandardScaler
+
+    rows = []
+    for name, x in features.items():
+        for a in ATTRIBUTES:
+            clf = make_pipeline(StandardScaler(), RidgeClassifier(alpha=100.0))
+            acc = cross_val_score(clf, x, y[a], cv=3).mean()
+            rows.append({"features": name, "attribute": a, "accuracy": float(acc),
+                         "majority": float(y[a].value_counts(normalize=True).iloc[0])})
+    return pd.DataFrame(rows)
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--train-scenes", type=int, default=300, help="train scenes per task")
+    p.add_argument("--test-scenes", type=int, default=40, help="held-out scenes per task")
+    p.add_argument("--steps", type=int, default=1500, help="vision pretraining steps")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", default="benchmarks/results")
+    a = p.parse_args()
+    if min(a.train_scenes, a.test_scenes, a.steps) < 1:
+        p.error("--train-scenes, --test-scenes and --steps must be >= 1")
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import seaborn as sns
+    import torch
+
+    from grounder.policy.vlm import CommandPolicy, PolicyConfig
+    from grounder.policy.warm_start import episode_specs, first_frames
+
+    torch.set_num_threads(2)
+    train = episode_specs(VL_THINK_TASKS, a.train_scenes, split="train")
+    test = episode_specs(VL_THINK_TASKS, a.test_scenes, split="test")
+    train_frames = first_frames(train, "data/warm_start/first_frames_train.npz", progress=False)
+    test_frames = first_frames(test, "data/warm_start/first_frames_test.npz", progress=False)
+    y_test = labels(test)
+
+    shipped, tok, ip = load("embedded")
+    shipped_policy = CommandPolicy(shipped, tok, ip, config=PolicyConfig(thinking=False))
+    pretrained, pre_policy = train_supervised_tower(train_frames, labels(train), a.steps, a.seed)
+    with torch.no_grad():
+        features = {
+            "pixels": pooled_pixels(test_frames),
+            "frozen random (shipped)": image_features(shipped, shipped_policy, test_frames)
+            .reshape(len(test_frames), -1),
+            "supervised tower": image_features(pretrained, pre_policy, test_frames)
+            .reshape(len(test_frames), -1),
+        }
+    df = probe_table(features, y_test)
+    out = Path(a.out)
+    out.mkdir(parents=True, exist_ok=True)
+    df.to_csv(out / "grounder_vision_features.csv", index=False)
+    wide = df.pivot(index="attribute", columns="features", values="accuracy")
+    wide["majority"] = df.groupby("attribute").majority.first()
+    with pd.option_context("display.width", 200):
+        print(wide.round(3).to_string())
+        print(wide.mean().round(3).to_string())
+    fig, ax = plt.subplots(figsize=(8, 4))
+    sns.barplot(data=df, x="attribute", y="accuracy", hue="features", ax=ax)
+    ax.set(ylim=(0, 1), title="what the grounder's image features carry (held-out scenes)")
+    fig.tight_layout()
+    fig.savefig(out / "grounder_vision_features.png", dpi=120)
+
+
+if __name__ == "__main__":
+    main()
