@@ -15,7 +15,9 @@ frozen features still carry, against two references, on held-out VL-Think first 
 
 For every feature set a linear probe (a ridge classifier on standardised inputs, 3-fold
 CV on the test frames) predicts each of the six attributes; the table gives its accuracy beside the
-majority class. Writes ``grounder_vision_features.csv`` / ``.png`` under ``--out``.
+majority class. Writes ``grounder_vision_features.csv`` / ``.png`` under ``--out``;
+``--save DIR`` also saves the grounder with the pretrained tower (its language model still
+at random init) where ``python -m grounder.policy.warm_start --init DIR`` starts from it.
 """
 
 from __future__ import annotations
@@ -131,6 +133,8 @@ def main() -> None:
     p.add_argument("--steps", type=int, default=1500, help="vision pretraining steps")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", default="benchmarks/results")
+    p.add_argument("--save", default=None,
+                   help="save the grounder with the pretrained tower here (warm_start --init)")
     a = p.parse_args()
     if min(a.train_scenes, a.test_scenes, a.steps) < 1:
         p.error("--train-scenes, --test-scenes and --steps must be >= 1")
@@ -162,6 +166,13 @@ def main() -> None:
             "supervised tower": image_features(pretrained, pre_policy, test_frames)
             .reshape(len(test_frames), -1),
         }
+    if a.save:
+        from grounder.policy.warm_start import save_model
+
+        save_model(Path(a.save), pretrained, pre_policy.tokenizer, pre_policy.image_processor,
+                   {"vision_pretrain_steps": a.steps, "train_scenes": a.train_scenes,
+                    "seed": a.seed, "source": "benchmarks/grounder_vision_features.py"})
+        print(f"saved {a.save}")
     df = probe_table(features, y_test)
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
