@@ -14,8 +14,8 @@ frozen features still carry, against two references, on held-out VL-Think first 
   each place (left / middle / right) — the vision pretraining stage the grounder lacks.
 
 For every feature set a linear probe (a ridge classifier on standardised inputs, 3-fold
-CV on the test frames) predicts each of the six attributes; the table gives its accuracy beside the
-majority class. Writes ``grounder_vision_features.csv`` / ``.png`` under ``--out``;
+CV on the test frames) predicts each of the six attributes; the table gives its accuracy
+beside the majority class. Writes ``grounder_vision_features.csv`` / ``.png`` under ``--out``;
 ``--save DIR`` also saves the grounder with the pretrained tower (its language model still
 at random init) where ``python -m grounder.policy.warm_start --init DIR`` starts from it.
 """
@@ -56,10 +56,11 @@ def pooled_pixels(frames: np.ndarray, side: int = 21) -> np.ndarray:
     return crop.reshape(n, side, k, side, k, 3).mean((2, 4)).reshape(n, -1)
 
 
-def train_supervised_tower(frames: np.ndarray, y: pd.DataFrame, steps: int, seed: int):
-    """A fresh grounder of the shipped shape (``train_config.json``; ``seed`` as its init)
-    whose vision tower (plus linear heads on its
-    image features) is trained to name each place's colour and shape; returns the model."""
+def train_supervised_tower(frames: np.ndarray, y: pd.DataFrame, tokenizer, steps: int,
+                           seed: int):
+    """A fresh grounder of the shipped shape (``train_config.json``; ``seed`` as its init,
+    the shipped ``tokenizer``) whose vision tower, with linear heads on its image features,
+    is trained to name each place's colour and shape; returns (model, policy)."""
     import json
 
     import torch
@@ -69,26 +70,24 @@ def train_supervised_tower(frames: np.ndarray, y: pd.DataFrame, steps: int, seed
     from grounder.policy.vlm import EMBEDDED_DIR, CommandPolicy, PolicyConfig
 
     c = json.loads((EMBEDDED_DIR / "train_config.json").read_text())
-    _, tok, _ = load("embedded")
     model, tok, ip = build_tiny_qwen_vl(c["kind"], seed, hidden=c["hidden"], layers=c["layers"],
                                         vision_depth=c["vision_depth"],
                                         vision_dim=c["vision_dim"], image_side=c["image_side"],
-                                        tokenizer=tok)
+                                        tokenizer=tokenizer)
     policy = CommandPolicy(model, tok, ip, config=PolicyConfig(thinking=False))
     codes = {a: pd.Categorical(y[a]) for a in ATTRIBUTES}
     targets = torch.tensor(np.stack([codes[a].codes for a in ATTRIBUTES], 1), dtype=torch.long)
-    enc = policy.encode(frames[:1], ["x"])
-    tokens = int(enc["image_grid_thw"][0].prod()) // ip.merge_size ** 2
+    # Encode every frame once; a batch is then a slice of patch rows (same grid per image).
+    enc = policy.encode(frames, ["x"] * len(frames))
+    pixels = enc["pixel_values"].reshape(len(frames), -1, enc["pixel_values"].shape[-1])
+    grid = enc["image_grid_thw"][:1]
+    tokens = int(grid[0].prod()) // ip.merge_size ** 2
     width = model.config.text_config.hidden_size * tokens
     heads = torch.nn.ModuleList(torch.nn.Linear(width, len(codes[a].categories))
                                 for a in ATTRIBUTES)
     visual = model.model.visual
     params = list(visual.parameters()) + list(heads.parameters())
     opt = torch.optim.AdamW(params, lr=1e-3, weight_decay=0.01)
-    # Encode every frame once; a batch is then a slice of patch rows (same grid per image).
-    enc = policy.encode(frames, ["x"] * len(frames))
-    pixels = enc["pixel_values"].reshape(len(frames), -1, enc["pixel_values"].shape[-1])
-    grid = enc["image_grid_thw"][:1]
     rng = np.random.default_rng(seed)
     visual.train()
     for _ in tqdm(range(steps), desc="vision pretraining", mininterval=5):
@@ -157,7 +156,8 @@ def main() -> None:
 
     shipped, tok, ip = load("embedded")
     shipped_policy = CommandPolicy(shipped, tok, ip, config=PolicyConfig(thinking=False))
-    pretrained, pre_policy = train_supervised_tower(train_frames, labels(train), a.steps, a.seed)
+    pretrained, pre_policy = train_supervised_tower(train_frames, labels(train), tok,
+                                                    a.steps, a.seed)
     with torch.no_grad():
         features = {
             "pixels": pooled_pixels(test_frames),

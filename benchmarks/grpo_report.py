@@ -18,7 +18,7 @@ Reads what ``python -m grounder.train`` wrote under each ``--run`` (``rollouts.j
   success;
 - ``grpo_position.csv``: candidate success by what the command says about the target's
   position (right / wrong / not named, read by ``prior_commands.grounding_check``), for
-  the first and last third of the steps: whether naming the position pays, and whether
+  each third of the steps: whether naming the position pays, and whether
   GRPO moves the mix toward it;
 - ``grpo_table_*.md``: the evaluator's tables, copied.
 """
@@ -85,9 +85,10 @@ def position_outcomes(df: pd.DataFrame) -> pd.DataFrame:
     said = [grounding_check(c, EpisodeSpec.from_dict(spec))["position"]
             for c, spec in zip(cands.command, cands.spec)]
     cands["position"] = ["none" if ok is None else "right" if ok else "wrong" for ok in said]
-    last = int(cands.step.max())
-    cands["steps"] = pd.cut(cands.step, bins=[-1, last // 3, 2 * last // 3, last],
-                            labels=["first third", "middle third", "last third"])
+    # Thirds by step index; robust to runs shorter than three steps.
+    thirds = ["first third", "middle third", "last third"]
+    third = cands.step * 3 // (int(cands.step.max()) + 1)
+    cands["steps"] = pd.Categorical.from_codes(third.clip(upper=2), thirds)
     out = (cands.groupby(["steps", "position"], observed=True).success.agg(["size", "mean"])
            .rename(columns={"size": "commands", "mean": "success"}).reset_index())
     out["share"] = out.commands / out.groupby("steps", observed=True).commands.transform("sum")
