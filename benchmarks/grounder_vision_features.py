@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -34,18 +35,7 @@ sys.path.insert(0, str(ROOT / "benchmarks"))
 
 from grounder_vision_use import VL_THINK_TASKS, image_features, load  # noqa: E402
 
-PLACES = ("left", "center", "right")
-ATTRIBUTES = tuple(f"{a}_{p}" for p in PLACES for a in ("colour", "shape"))
-
-
-def labels(specs: list) -> pd.DataFrame:
-    """Colour and shape of the board at each place, one row per scene."""
-    rows = []
-    for s in specs:
-        boards = {it.position: it for it in s.items if it.kind == "board"}
-        rows.append({f"{a}_{p}": getattr(boards[p], a) if p in boards else "none"
-                     for p in PLACES for a in ("colour", "shape")})
-    return pd.DataFrame(rows)
+from grounder.policy.warm_start import BOARD_ATTRIBUTES  # noqa: E402
 
 
 def pooled_pixels(frames: np.ndarray, side: int = 21) -> np.ndarray:
@@ -54,56 +44,6 @@ def pooled_pixels(frames: np.ndarray, side: int = 21) -> np.ndarray:
     k = h // side
     crop = frames[:, : k * side, : k * side].astype(np.float32) / 255.0
     return crop.reshape(n, side, k, side, k, 3).mean((2, 4)).reshape(n, -1)
-
-
-def train_supervised_tower(frames: np.ndarray, y: pd.DataFrame, tokenizer, steps: int,
-                           seed: int):
-    """A fresh grounder of the shipped shape (``train_config.json``; ``seed`` as its init,
-    the shipped ``tokenizer``) whose vision tower, with linear heads on its image features,
-    is trained to name each place's colour and shape; returns (model, policy)."""
-    import json
-
-    import torch
-    from tqdm import tqdm
-
-    from grounder.policy.tiny import build_tiny_qwen_vl
-    from grounder.policy.vlm import EMBEDDED_DIR, CommandPolicy, PolicyConfig
-
-    c = json.loads((EMBEDDED_DIR / "train_config.json").read_text())
-    model, tok, ip = build_tiny_qwen_vl(c["kind"], seed, hidden=c["hidden"], layers=c["layers"],
-                                        vision_depth=c["vision_depth"],
-                                        vision_dim=c["vision_dim"], image_side=c["image_side"],
-                                        tokenizer=tokenizer)
-    policy = CommandPolicy(model, tok, ip, config=PolicyConfig(thinking=False))
-    codes = {a: pd.Categorical(y[a]) for a in ATTRIBUTES}
-    targets = torch.tensor(np.stack([codes[a].codes for a in ATTRIBUTES], 1), dtype=torch.long)
-    # Encode every frame once; a batch is then a slice of patch rows (same grid per image).
-    enc = policy.encode(frames, ["x"] * len(frames))
-    pixels = enc["pixel_values"].reshape(len(frames), -1, enc["pixel_values"].shape[-1])
-    grid = enc["image_grid_thw"][:1]
-    tokens = int(grid[0].prod()) // ip.merge_size ** 2
-    width = model.config.text_config.hidden_size * tokens
-    heads = torch.nn.ModuleList(torch.nn.Linear(width, len(codes[a].categories))
-                                for a in ATTRIBUTES)
-    visual = model.model.visual
-    params = list(visual.parameters()) + list(heads.parameters())
-    opt = torch.optim.AdamW(params, lr=1e-3, weight_decay=0.01)
-    rng = np.random.default_rng(seed)
-    visual.train()
-    for _ in tqdm(range(steps), desc="vision pretraining", mininterval=5):
-        idx = rng.integers(0, len(frames), 32)
-        feats = model.model.get_image_features(pixels[idx].reshape(-1, pixels.shape[-1]),
-                                               grid.repeat(len(idx), 1))
-        feats = getattr(feats, "pooler_output", feats)
-        feats = torch.cat(list(feats)) if isinstance(feats, (list, tuple)) else feats
-        x = feats.reshape(len(idx), -1)
-        loss = sum(torch.nn.functional.cross_entropy(h(x), targets[idx, k])
-                   for k, h in enumerate(heads))
-        opt.zero_grad()
-        loss.backward()
-        opt.step()
-    visual.eval()
-    return model, policy
 
 
 def probe_table(features: dict[str, np.ndarray], y: pd.DataFrame) -> pd.DataFrame:
@@ -116,7 +56,7 @@ def probe_table(features: dict[str, np.ndarray], y: pd.DataFrame) -> pd.DataFram
 
     rows = []
     for name, x in features.items():
-        for a in ATTRIBUTES:
+        for a in BOARD_ATTRIBUTES:
             clf = make_pipeline(StandardScaler(), RidgeClassifier(alpha=100.0))
             acc = cross_val_score(clf, x, y[a], cv=3).mean()
             rows.append({"features": name, "attribute": a, "accuracy": float(acc),
@@ -144,20 +84,31 @@ def main() -> None:
     import seaborn as sns
     import torch
 
-    from grounder.policy.vlm import CommandPolicy, PolicyConfig
-    from grounder.policy.warm_start import episode_specs, first_frames
+    from grounder.policy.vlm import EMBEDDED_DIR, CommandPolicy, PolicyConfig
+    from grounder.policy.warm_start import (
+        WarmStartConfig,
+        board_labels,
+        build_fresh_model,
+        episode_specs,
+        first_frames,
+        pretrain_vision_tower,
+    )
 
     torch.set_num_threads(2)
     train = episode_specs(VL_THINK_TASKS, a.train_scenes, split="train")
     test = episode_specs(VL_THINK_TASKS, a.test_scenes, split="test")
     train_frames = first_frames(train, "data/warm_start/first_frames_train.npz", progress=False)
     test_frames = first_frames(test, "data/warm_start/first_frames_test.npz", progress=False)
-    y_test = labels(test)
+    y_test = board_labels(test)
 
     shipped, tok, ip = load("embedded")
     shipped_policy = CommandPolicy(shipped, tok, ip, config=PolicyConfig(thinking=False))
-    pretrained, pre_policy = train_supervised_tower(train_frames, labels(train), tok,
-                                                    a.steps, a.seed)
+    # A fresh grounder of the shipped shape (and tokenizer), its tower pretrained.
+    shape = replace(WarmStartConfig.from_saved(EMBEDDED_DIR), seed=a.seed)
+    pretrained, _, pre_ip = build_fresh_model(shape, tokenizer=tok)
+    pre_policy = CommandPolicy(pretrained, tok, pre_ip, config=PolicyConfig(thinking=False))
+    pretrain_vision_tower(pretrained, pre_policy, train_frames, board_labels(train), a.steps,
+                          a.seed)
     with torch.no_grad():
         features = {
             "pixels": pooled_pixels(test_frames),

@@ -45,16 +45,14 @@ VL_THINK_TASKS = ("arrow", "color", "shape", "traffic", "weather", "laundry", "p
 
 def load(name: str):
     """(model, tokenizer, image_processor) of a model argument."""
-    from grounder.policy.tiny import build_tiny_qwen_vl, build_tiny_tokenizer
-    from grounder.policy.vlm import EMBEDDED_DIR, load_embedded
-    from grounder.policy.warm_start import WarmStartConfig
+    from dataclasses import replace
 
-    if name.startswith("init:"):
-        c = WarmStartConfig()  # the shipped size, as the warm start builds it
-        return build_tiny_qwen_vl(name.split(":", 1)[1], c.seed, hidden=c.hidden,
-                                  layers=c.layers, vision_depth=c.vision_depth,
-                                  vision_dim=c.vision_dim, image_side=c.image_side,
-                                  tokenizer=build_tiny_tokenizer(c.vocab_size))
+    from grounder.policy.vlm import EMBEDDED_DIR, load_embedded
+    from grounder.policy.warm_start import WarmStartConfig, build_fresh_model
+
+    if name.startswith("init:"):  # the shipped shape, as the warm start builds it
+        shape = WarmStartConfig.from_saved(EMBEDDED_DIR)
+        return build_fresh_model(replace(shape, kind=name.split(":", 1)[1]))
     return load_embedded(EMBEDDED_DIR if name == "embedded" else name)
 
 
@@ -62,13 +60,13 @@ def image_features(model, policy, frames: np.ndarray, batch: int = 50):
     """(N, tokens, d) image features the language model receives."""
     import torch
 
+    from grounder.policy.warm_start import image_features as language_side_features
+
     out = []
     with torch.no_grad():
         for lo in range(0, len(frames), batch):
             enc = policy.encode(frames[lo: lo + batch], ["x"] * len(frames[lo: lo + batch]))
-            feats = model.model.get_image_features(enc["pixel_values"], enc["image_grid_thw"])
-            feats = getattr(feats, "pooler_output", feats)
-            feats = torch.cat(list(feats)) if isinstance(feats, (list, tuple)) else feats
+            feats = language_side_features(model, enc["pixel_values"], enc["image_grid_thw"])
             n = int(enc["image_grid_thw"][0].prod()) // policy.image_processor.merge_size ** 2
             out.append(feats.float().reshape(-1, n, feats.shape[-1]).numpy())
     return np.concatenate(out)

@@ -7,6 +7,9 @@ commands the way the guided prompt asks. The real one (Qwen3.5-9B) knows from
 pre-training what a stop sign looks like; a tiny model trained here does not, so it learns
 it from commands sampled by :mod:`grounder.policy.prior_commands` for the suite's scenes:
 
+0. optionally (``vision_pretrain_steps``, on the frames of step 1), pretrain the fresh
+   vision tower to name each board's colour and shape at each place, so that its
+   features carry the layout;
 1. render the first camera frame of ``scenes`` train-split episodes per task (VL-Think
    with the carrot in the gripper, RL4VLA from the pick start — the evaluator's starts)
    on a simulator worker, cached in ``frames`` so reruns skip the simulator;
@@ -66,6 +69,13 @@ class WarmStartConfig:
     """Camera side in pixels (the evaluator's)."""
     simple_fraction: float = 0.2
     """Fraction of rows with the ``simple`` prompt set (the no-reasoning ablation)."""
+    vision_pretrain_steps: int = 0
+    """Stage 0, on a random init only: train the vision tower first, with linear heads on
+    its image features that name the colour and shape of the board at each place
+    (:func:`pretrain_vision_tower`), on the VL-Think scenes among ``tasks``. Its features
+    then carry the layout that a frozen random tower mostly loses."""
+    vision_pretrain_lr: float = 1e-3
+    """Learning rate of stage 0 (AdamW)."""
     describe_steps: int = 0
     """Alignment stage first (as LLaVA's): this many steps where every row is the image with
     a one-line request to describe it and the completion is the scene layout, so that the
@@ -128,6 +138,92 @@ class WarmStartConfig:
     """Seed of initialisation, tokenizer corpus, data and augmentation."""
     threads: int = 1
     """torch threads (one: the machine is shared)."""
+
+    @classmethod
+    def from_saved(cls, path: str | Path) -> WarmStartConfig:
+        """The config a saved model was trained with (its ``train_config.json``; keys that
+        are not fields, such as ``step``, are dropped)."""
+        saved = json.loads(Path(path, "train_config.json").read_text())
+        return cls(**{k: v for k, v in saved.items() if k in cls.__dataclass_fields__})
+
+
+def build_fresh_model(cfg: WarmStartConfig, tokenizer: Any = None) -> tuple[Any, Any, Any]:
+    """(model, tokenizer, image_processor) at random init, of ``cfg``'s shape and seed; a
+    fresh byte-level BPE tokenizer unless one is given."""
+    from grounder.policy.tiny import build_tiny_qwen_vl, build_tiny_tokenizer
+
+    return build_tiny_qwen_vl(cfg.kind, cfg.seed, hidden=cfg.hidden, layers=cfg.layers,
+                              vision_depth=cfg.vision_depth, vision_dim=cfg.vision_dim,
+                              image_side=cfg.image_side,
+                              tokenizer=tokenizer or build_tiny_tokenizer(cfg.vocab_size))
+
+
+# ---- 0. vision pretraining ---------------------------------------------------------------
+PLACES = ("left", "center", "right")
+BOARD_ATTRIBUTES = tuple(f"{a}_{p}" for p in PLACES for a in ("colour", "shape"))
+
+
+def board_labels(specs: list[Any]) -> Any:
+    """Colour and shape of the board at each place (``"none"`` where there is none), one
+    row per scene: a ``pandas.DataFrame`` with columns :data:`BOARD_ATTRIBUTES`."""
+    import pandas as pd
+
+    rows = []
+    for s in specs:
+        boards = {it.position: it for it in s.items if it.kind == "board"}
+        rows.append({f"{a}_{p}": getattr(boards[p], a) if p in boards else "none"
+                     for p in PLACES for a in ("colour", "shape")})
+    return pd.DataFrame(rows, columns=list(BOARD_ATTRIBUTES))
+
+
+def image_features(model: Any, pixel_values: Any, image_grid_thw: Any) -> Any:
+    """The image features (one row per image token, all images stacked) that the language
+    model receives, whatever form this transformers version returns them in."""
+    import torch
+
+    feats = model.model.get_image_features(pixel_values, image_grid_thw)
+    feats = getattr(feats, "pooler_output", feats)
+    return torch.cat(list(feats)) if isinstance(feats, (list, tuple)) else feats
+
+
+def pretrain_vision_tower(model: Any, policy: CommandPolicy, frames: np.ndarray,
+                          labels: Any, steps: int, seed: int = 0, lr: float = 1e-3,
+                          batch_size: int = 32) -> Any:
+    """Train ``model``'s vision tower in place so that linear heads on its image features
+    (all tokens of an image, concatenated) name every column of ``labels``
+    (:func:`board_labels` of the scenes of ``frames``); returns the model. The heads are
+    thrown away: what is kept is a tower whose features carry the scene layout."""
+    import pandas as pd
+    import torch
+    from tqdm import tqdm
+
+    codes = {c: pd.Categorical(labels[c]) for c in labels.columns}
+    targets = torch.tensor(np.stack([codes[c].codes for c in labels.columns], 1),
+                           dtype=torch.long)
+    # Encode every frame once; a batch is then a slice of patch rows (same grid per image).
+    enc = policy.encode(frames, ["x"] * len(frames))
+    pixels = enc["pixel_values"].reshape(len(frames), -1, enc["pixel_values"].shape[-1])
+    grid = enc["image_grid_thw"][:1]
+    tokens = int(grid[0].prod()) // policy.image_processor.merge_size ** 2
+    width = model.config.text_config.hidden_size * tokens
+    heads = torch.nn.ModuleList(torch.nn.Linear(width, len(codes[c].categories))
+                                for c in labels.columns)
+    visual = model.model.visual
+    opt = torch.optim.AdamW(list(visual.parameters()) + list(heads.parameters()), lr=lr,
+                            weight_decay=0.01)
+    rng = np.random.default_rng(seed)
+    visual.train()
+    for _ in tqdm(range(steps), desc="vision pretraining", mininterval=5):
+        idx = rng.integers(0, len(frames), batch_size)
+        x = image_features(model, pixels[idx].reshape(-1, pixels.shape[-1]),
+                           grid.repeat(len(idx), 1)).reshape(len(idx), -1)
+        loss = sum(torch.nn.functional.cross_entropy(h(x), targets[idx, k])
+                   for k, h in enumerate(heads))
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    visual.eval()
+    return model
 
 
 # ---- 1. first frames ---------------------------------------------------------------------
@@ -358,7 +454,6 @@ def train(cfg: WarmStartConfig) -> Path:
     import torch
     from tqdm import tqdm
 
-    from grounder.policy.tiny import build_tiny_qwen_vl, build_tiny_tokenizer
     from grounder.policy.vlm import PolicyConfig, load_embedded
 
     torch.set_num_threads(cfg.threads)
@@ -378,11 +473,12 @@ def train(cfg: WarmStartConfig) -> Path:
         model, tokenizer, image_processor = load_embedded(cfg.init)
         print(f"initialised from {cfg.init}", flush=True)
     else:
-        tokenizer = build_tiny_tokenizer(cfg.vocab_size)
-        model, tokenizer, image_processor = build_tiny_qwen_vl(
-            cfg.kind, cfg.seed, hidden=cfg.hidden, layers=cfg.layers,
-            vision_depth=cfg.vision_depth, vision_dim=cfg.vision_dim,
-            image_side=cfg.image_side, tokenizer=tokenizer)
+        model, tokenizer, image_processor = build_fresh_model(cfg)
+        if cfg.vision_pretrain_steps:
+            boarded = [k for k, s in enumerate(specs) if TASK_INFO[s.task].family == "vl_think"]
+            pretrain_vision_tower(model, CommandPolicy(model, tokenizer, image_processor),
+                                  frames[boarded], board_labels([specs[k] for k in boarded]),
+                                  cfg.vision_pretrain_steps, cfg.seed, cfg.vision_pretrain_lr)
     policies = {(ps, th): CommandPolicy(model, tokenizer, image_processor,
                                         config=PolicyConfig(prompt_set=ps, thinking=th,
                                                             prior_rules=cfg.prior_rules))
@@ -438,7 +534,7 @@ def train(cfg: WarmStartConfig) -> Path:
         opt.zero_grad(set_to_none=True)
         if step % cfg.log_every == 0:
             rec = {"step": step, "loss": loss.item(), "token_acc": acc, "lr": lr_at(step),
-                   "grad_norm": grad_norm, "feature_scale_penalty": float(scale_pen),
+                   "grad_norm": grad_norm, "feature_scale_penalty": scale_pen.item(),
                    "minutes": (time.time() - t0) / 60}
             log.write(json.dumps(rec) + "\n")
             log.flush()
@@ -486,6 +582,13 @@ def parse_args(argv: list[str] | None = None) -> WarmStartConfig:
             p.error(f"{flag} must be in [0, 1], got {value}")
     if a.kind not in TINY_KINDS:
         p.error(f"--kind must be one of {', '.join(TINY_KINDS)}, got {a.kind!r}")
+    if a.vision_pretrain_steps < 0 or a.vision_pretrain_lr <= 0:
+        p.error("--vision-pretrain-steps must be >= 0 and --vision-pretrain-lr > 0")
+    if a.vision_pretrain_steps and a.init:
+        p.error("--vision-pretrain-steps trains a fresh tower: it cannot go with --init")
+    if a.vision_pretrain_steps and not any(TASK_INFO[t].family == "vl_think"
+                                           for t in resolve_tasks(a.tasks)):
+        p.error("--vision-pretrain-steps needs VL-Think tasks (their boards are the labels)")
     if a.describe_steps < 0 or a.vision_lr_ratio < 0 or a.feature_penalty < 0:
         p.error("--describe-steps, --vision-lr-ratio and --feature-penalty must be >= 0")
     if a.feature_scale <= 0:

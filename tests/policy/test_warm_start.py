@@ -30,6 +30,9 @@ SMALL = ["--hidden", "32", "--layers", "1", "--vision-depth", "1", "--vision-dim
     (["--describe-steps", "-3"], "--describe-steps"),
     (["--feature-scale", "0"], "--feature-scale"),
     (["--init", "/no/such/model"], "--init: no saved model"),
+    (["--vision-pretrain-steps", "-1"], "--vision-pretrain-steps"),
+    (["--vision-pretrain-steps", "5", "--init", "/no/such/model"], "cannot go with --init"),
+    (["--vision-pretrain-steps", "5", "--tasks", "pepper"], "needs VL-Think tasks"),
     (["--bogus"], "unrecognized arguments"),
 ])
 def test_bad_input_exits_2_with_one_line(argv, message, capsys):
@@ -154,7 +157,7 @@ def test_merger_capture_and_feature_scale_penalty(kind):
     assert feats and all(f.shape[-1] == 32 for f in feats)  # what the LM gets per token
     assert cap.pop() == []
     emb = model.get_input_embeddings().weight
-    norm = float(feats[0].norm(dim=-1).mean() / emb.norm(dim=-1).mean())
+    norm = (feats[0].norm(dim=-1).mean() / emb.norm(dim=-1).mean()).item()
     assert float(warm_start.feature_scale_penalty(feats[:1], emb, 2 * norm)) == 0.0
     big = warm_start.feature_scale_penalty([f * 10 for f in feats[:1]], emb, 2 * norm)
     assert abs(float(big) - 16.0) < 1e-2  # (10 / 2 - 1) ** 2
@@ -220,3 +223,32 @@ def test_two_steps_on_rendered_frames(tmp_path):
     specs = episode_specs(("traffic", "pepper"), 2)
     again = warm_start.first_frames(specs, frames, progress=False)  # from the cache only
     assert again.shape == (4, 128, 128, 3)
+
+
+def test_board_labels_name_each_place_of_a_vl_think_scene():
+    specs = episode_specs(("traffic", "color"), 3)
+    labels = warm_start.board_labels(specs)
+    assert list(labels.columns) == list(warm_start.BOARD_ATTRIBUTES) and len(labels) == 6
+    for spec, (_, row) in zip(specs, labels.iterrows()):
+        boards = [it for it in spec.items if it.kind == "board"]
+        assert boards
+        for b in boards:
+            assert row[f"colour_{b.position}"] == b.colour
+            assert row[f"shape_{b.position}"] == b.shape
+        empty = set(warm_start.PLACES) - {b.position for b in boards}
+        assert all(row[f"colour_{p}"] == "none" for p in empty)
+
+
+def test_vision_pretraining_moves_the_tower_and_only_the_tower(tmp_path):
+    """Stage 0 trains the vision tower; with --vision-lr-ratio 0 it then stays where stage
+    0 left it, while the language model (untouched by stage 0) trains."""
+    from grounder.policy.vlm import load_embedded
+
+    torch.set_num_threads(1)
+    cfg = _cfg(tmp_path, "--steps", "1", "--vision-lr-ratio", "0",
+               "--vision-pretrain-steps", "3")
+    trained = load_embedded(warm_start.train(cfg))[0].state_dict()
+    init = warm_start.build_fresh_model(cfg)[0].state_dict()
+    vis = [k for k in init if "visual" in k]
+    assert vis and not all(torch.equal(init[k], trained[k]) for k in vis)
+    assert warm_start.WarmStartConfig.from_saved(tmp_path / "run" / "final") == cfg
