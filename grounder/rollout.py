@@ -790,15 +790,19 @@ class RolloutEngine:
             from tqdm.auto import tqdm
 
             bar = tqdm(total=len(jobs), desc="rollouts", unit="ep")
+
+        def start(w: int) -> None:
+            job = self._pick(queue, worker_env.get(w))
+            slots[w] = job
+            calls[w] = 0
+            worker_env[w] = (job.spec.task, job.spec.split, job.spec.start)
+            pool.send(w, ("reset", job.spec, job.command, job.seed))
+            sent.append(w)
+
         while queue or any(slots.values()):
             for w in range(pool.n):
                 if slots[w] is None and queue:
-                    job = self._pick(queue, worker_env.get(w))
-                    slots[w] = job
-                    calls[w] = 0
-                    worker_env[w] = (job.spec.task, job.spec.split, job.spec.start)
-                    pool.send(w, ("reset", job.spec, job.command, job.seed))
-                    sent.append(w)
+                    start(w)
             replies = pool.gather(sent)
             sent = []
             ready: list[int] = []
@@ -818,6 +822,8 @@ class RolloutEngine:
                     self.stats.steps += res.steps
                     self._record(job, res)
                     slots[w] = None
+                    if queue:  # reset now, while the VLA acts for the others
+                        start(w)
                     if bar is not None:
                         bar.update()
                     yield job, res
