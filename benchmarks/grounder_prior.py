@@ -22,7 +22,10 @@ vocabulary (:mod:`grounder.policy.prior_commands`):
   (its chance: the same text scored against another scene of the task);
 - ``think_target_ok`` / ``answer_follows_think`` (thinking on): whether the block's closing
   ``target: colour shape place`` is the scene's, and whether the answer's place word
-  repeats that place (the two hops from layout to command).
+  repeats that place (the two hops from layout to command);
+- ``target_copies_listing`` (thinking on): where the block's target colour and shape
+  name exactly one entry of its own listing, whether the target's place is that entry's
+  (the copy from layout to target line, whatever the image; chance about 1/3).
 
 The same is measured on commands drawn from the prior sampler itself (``policy=sampler``,
 the distribution the warm start imitates: its accuracy is 1 by construction). Writes
@@ -88,12 +91,25 @@ def think_target_checks(completion: str, command: str, spec) -> dict:
     think = think_block(completion)
     if think is None or "target: " not in think:
         return {"think_target_ok": None if think is None else False,
-                "answer_follows_think": None}
-    said = think.rsplit("target: ", 1)[1].strip()
+                "answer_follows_think": None, "target_copies_listing": None}
+    listing, said = (part.strip() for part in think.rsplit("target: ", 1))
     ok = said == scene_layout(spec).rsplit("target: ", 1)[1]
     placed = [w for w in POSITION_VOCAB if re.search(rf"\b{w}\b", command)]
     follows = said.endswith(PLACE_PHRASES[POSITION_VOCAB[placed[0]]]) if placed else None
-    return {"think_target_ok": ok, "answer_follows_think": follows}
+
+    def split_place(entry: str) -> tuple[str, str | None]:
+        for phrase in PLACE_PHRASES.values():
+            if entry.endswith(" " + phrase):
+                return entry[: -len(phrase) - 1], phrase
+        return entry, None
+
+    name, place = split_place(said)
+    listed = [split_place(e.strip()) for part in listing.rstrip(".").split(". ")
+              for e in part.split(";")]
+    same = [p for n, p in listed if n == name]
+    copies = same[0] == place if len(same) == 1 and place is not None else None
+    return {"think_target_ok": ok, "answer_follows_think": follows,
+            "target_copies_listing": copies}
 
 
 def same_task_neighbours(specs: list) -> list:
@@ -221,6 +237,7 @@ def main() -> None:
                              "well_formed": True, "completion": f"<answer>{command}</answer>",
                              "layout_ok": None, "layout_ok_other": None,
                              "think_target_ok": None, "answer_follows_think": None,
+                             "target_copies_listing": None,
                              **command_row(command, spec, None)})
     df = pd.DataFrame(rows)
     out = Path(a.out)
@@ -255,7 +272,7 @@ def summarize(df: pd.DataFrame) -> pd.DataFrame:
             recs.append({**base, "metric": "layout_accuracy", "value": g.layout_ok.mean(),
                          "chance": g.layout_ok_other.mean(),
                          "n": int(g.layout_ok.notna().sum())})
-        for metric in ("think_target_ok", "answer_follows_think"):
+        for metric in ("think_target_ok", "answer_follows_think", "target_copies_listing"):
             known = g[metric].dropna()
             if len(known):
                 recs.append({**base, "metric": metric, "value": known.astype(float).mean(),
