@@ -38,6 +38,7 @@ from typing import Any
 import numpy as np
 
 from grounder.envs.tasks import TASK_INFO, UnknownTaskError, resolve_tasks
+from grounder.policy.prior_commands import PLACE_PHRASES
 from grounder.policy.tiny import TINY_KINDS
 from grounder.policy.vlm import CommandPolicy
 
@@ -159,7 +160,7 @@ def build_fresh_model(cfg: WarmStartConfig, tokenizer: Any = None) -> tuple[Any,
 
 
 # ---- 0. vision pretraining ---------------------------------------------------------------
-PLACES = ("left", "center", "right")
+PLACES = tuple(PLACE_PHRASES)  # left, center, right
 BOARD_ATTRIBUTES = tuple(f"{a}_{p}" for p in PLACES for a in ("colour", "shape"))
 
 

@@ -239,16 +239,23 @@ def test_board_labels_name_each_place_of_a_vl_think_scene():
         assert all(row[f"colour_{p}"] == "none" for p in empty)
 
 
-def test_vision_pretraining_moves_the_tower_and_only_the_tower(tmp_path):
+def test_vision_pretraining_moves_the_tower_and_a_frozen_tower_stays_there(tmp_path):
     """Stage 0 trains the vision tower; with --vision-lr-ratio 0 it then stays where stage
-    0 left it, while the language model (untouched by stage 0) trains."""
+    0 left it (1 or 2 later steps: the same tower), while the language model trains."""
     from grounder.policy.vlm import load_embedded
 
     torch.set_num_threads(1)
-    cfg = _cfg(tmp_path, "--steps", "1", "--vision-lr-ratio", "0",
-               "--vision-pretrain-steps", "3")
-    trained = load_embedded(warm_start.train(cfg))[0].state_dict()
+    runs = {}
+    for steps in ("1", "2"):
+        (tmp_path / steps).mkdir()
+        cfg = _cfg(tmp_path / steps, "--steps", steps, "--vision-lr-ratio", "0",
+                   "--vision-pretrain-steps", "3")
+        runs[steps] = load_embedded(warm_start.train(cfg))[0].state_dict()
+        assert warm_start.WarmStartConfig.from_saved(tmp_path / steps / "run" / "final") == cfg
     init = warm_start.build_fresh_model(cfg)[0].state_dict()
     vis = [k for k in init if "visual" in k]
-    assert vis and not all(torch.equal(init[k], trained[k]) for k in vis)
-    assert warm_start.WarmStartConfig.from_saved(tmp_path / "run" / "final") == cfg
+    lm = [k for k in init if "language_model" in k]
+    assert vis and lm
+    assert not all(torch.equal(init[k], runs["1"][k]) for k in vis)
+    assert all(torch.equal(runs["1"][k], runs["2"][k]) for k in vis)
+    assert not all(torch.equal(runs["1"][k], runs["2"][k]) for k in lm)
