@@ -44,7 +44,8 @@ class TrainMiniVLAConfig:
     weight_decay: float = 0.01
     """AdamW weight decay."""
     image_size: int = 96
-    """Model input side (camera frames are resized)."""
+    """Model input side (camera frames are resized). With ``init_from`` at another side
+    the vision tower's position grid is resized to it."""
     shift: int = 4
     """Random-shift augmentation in model pixels."""
     variants: int = 24
@@ -59,6 +60,11 @@ class TrainMiniVLAConfig:
     """torch threads."""
     bf16: bool = True
     """bf16 autocast on CPU (AMX/AVX512-BF16 machines train ~2x faster)."""
+    keep_after_release: int = 0
+    """Frames kept after the expert's release starts (its last close -> open switch);
+    0 keeps every frame. The later retreat frames show the hand hovering over the target
+    with the gripper open, which at 96 px looks like the pre-release hover with the
+    object still held, and teaches the policy to let go early."""
     init_from: str = ""
     """Continue from this checkpoint (its tokenizer and norm_stats are kept) with a fresh
     warm-up + cosine schedule; empty = train from scratch."""
@@ -83,6 +89,22 @@ def load_demos(folder: str | Path) -> tuple[dict[str, np.ndarray], list[dict]]:
         specs += ep_specs
     return ({"frames": np.concatenate(frames), "actions": np.concatenate(actions),
              "episode": np.concatenate(episode)}, specs)
+
+
+def training_frames(actions: np.ndarray, episode: np.ndarray,
+                    keep_after_release: int) -> np.ndarray:
+    """Indices of the frames to train on: every frame, or with ``keep_after_release`` > 0
+    only those before the episode's last close -> open gripper switch plus that many."""
+    if keep_after_release <= 0:
+        return np.arange(len(actions))
+    keep = np.ones(len(actions), bool)
+    for ep in np.unique(episode):
+        idx = np.flatnonzero(episode == ep)
+        is_open = actions[idx, 6] > 0
+        opens = np.flatnonzero(is_open[1:] & ~is_open[:-1]) + 1
+        if len(opens):
+            keep[idx[opens[-1] + keep_after_release:]] = False
+    return np.flatnonzero(keep)
 
 
 def build_corpus(specs, rng: np.random.Generator, known: frozenset[str]) -> list[str]:
@@ -118,7 +140,11 @@ def main(argv: list[str] | None = None) -> int:
         normalize_actions,
         openvla_prompt,
     )
-    from grounder.vla.minivla.modeling import MiniVLAForActionPrediction, tiny_config
+    from grounder.vla.minivla.modeling import (
+        MiniVLAForActionPrediction,
+        tiny_config,
+        with_image_size,
+    )
     from grounder.vla.minivla.tokenizer import train_tokenizer
 
     torch.manual_seed(cfg.seed)
@@ -132,6 +158,8 @@ def main(argv: list[str] | None = None) -> int:
         from transformers import PreTrainedTokenizerFast
 
         model = MiniVLAForActionPrediction.from_pretrained(cfg.init_from)
+        if model.config.vision_config.image_size != cfg.image_size:
+            model = with_image_size(model, cfg.image_size)
         tokenizer = PreTrainedTokenizerFast.from_pretrained(cfg.init_from)
         norm_stats = model.config.norm_stats
         model_cfg = model.config
@@ -176,18 +204,18 @@ def main(argv: list[str] | None = None) -> int:
         model.save_pretrained(path)
         tokenizer.save_pretrained(path)
         (path / "train_config.json").write_text(json.dumps(
-            {**asdict(cfg), "frames": int(len(resized)), "episodes": len(specs),
+            {**asdict(cfg), "frames": int(len(pool)), "episodes": len(specs),
              "params": int(n_params)}, indent=2))
         return path
 
-    n = len(resized)
+    pool = training_frames(data["actions"], data["episode"], cfg.keep_after_release)
     pad_id = tokenizer.pad_token_id
     t0 = time.time()
     log = open(out / "train_log.jsonl", "a")
     model.train()
     bar = tqdm(range(cfg.steps), desc="minivla bc", unit="step")
     for step in bar:
-        idx = rng.integers(0, n, cfg.batch_size)
+        idx = pool[rng.integers(0, len(pool), cfg.batch_size)]
         x = resized[idx].float()
         if cfg.shift:
             x = torch.nn.functional.pad(x, [cfg.shift] * 4, mode="replicate")
@@ -250,6 +278,8 @@ def parse_args(argv: list[str] | None = None) -> TrainMiniVLAConfig:
         p.error(f"--init-from {a.init_from!r} is not a MiniVLA checkpoint (no config.json)")
     if not Path(a.demos).is_dir():
         p.error(f"--demos folder {a.demos!r} does not exist; run python -m grounder.vla.demos")
+    if a.keep_after_release < 0:
+        p.error("--keep-after-release must be >= 0")
     if a.steps < 1 or a.batch_size < 1:
         p.error("--steps and --batch-size must be >= 1")
     return TrainMiniVLAConfig(**vars(a))

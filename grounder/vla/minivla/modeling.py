@@ -9,6 +9,7 @@ model is an OpenVLA-format checkpoint: the same backend code drives MiniVLA and 
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass
 
 import torch
@@ -178,6 +179,31 @@ class MiniVLAForActionPrediction(PreTrainedModel):
             hidden_states=out.hidden_states,
             projector_features=projected if output_projector_features else None,
         )
+
+
+def with_image_size(model: MiniVLAForActionPrediction,
+                    image_size: int) -> MiniVLAForActionPrediction:
+    """A copy of ``model`` for ``image_size`` px inputs: same patch size, the vision
+    tower's learned position grid resized bicubically (as ViTs are fine-tuned at a new
+    resolution), every other weight kept."""
+    vision = model.config.vision_config
+    if image_size % vision.patch_size:
+        raise ValueError(f"image_size {image_size} is not a multiple of the patch size "
+                         f"{vision.patch_size}")
+    old_side = vision.image_size // vision.patch_size
+    new_side = image_size // vision.patch_size
+    config = copy.deepcopy(model.config)
+    config.vision_config.image_size = image_size
+    resized = MiniVLAForActionPrediction(config)
+    state = model.state_dict()
+    key = "vision_backbone.featurizer.embeddings.position_embedding.weight"
+    grid = state[key].T.reshape(1, -1, old_side, old_side)
+    grid = nn.functional.interpolate(grid, size=(new_side, new_side), mode="bicubic",
+                                     align_corners=False)
+    state[key] = grid.reshape(-1, new_side * new_side).T.contiguous()
+    state = {k: v for k, v in state.items() if not k.endswith("position_ids")}
+    resized.load_state_dict(state, strict=False)
+    return resized
 
 
 def tiny_config(vocab_size: int, image_size: int = 128, patch_size: int = 16,

@@ -1,0 +1,81 @@
+"""MiniVLA training data selection and CLI errors."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from grounder.vla.train_minivla import main, training_frames
+
+OPEN, CLOSE = 1.0, -1.0
+
+
+def _episode(grippers: list[float]) -> np.ndarray:
+    actions = np.zeros((len(grippers), 7), np.float32)
+    actions[:, 6] = grippers
+    return actions
+
+
+def test_training_frames_keeps_everything_by_default() -> None:
+    actions = _episode([CLOSE, CLOSE, OPEN, OPEN, OPEN])
+    np.testing.assert_array_equal(training_frames(actions, np.zeros(5, int), 0), np.arange(5))
+
+
+def test_training_frames_cuts_each_episode_after_its_release() -> None:
+    # Episode 0 starts grasped (closed), releases at frame 2; episode 1 is a full pick:
+    # open approach, close, release at its frame 4. Only frames past release + 2 go.
+    grasped = [CLOSE, CLOSE, OPEN, OPEN, OPEN, OPEN]
+    pick = [OPEN, OPEN, CLOSE, CLOSE, OPEN, OPEN, OPEN]
+    actions = np.concatenate([_episode(grasped), _episode(pick)])
+    episode = np.array([0] * len(grasped) + [1] * len(pick))
+    kept = training_frames(actions, episode, 2)
+    np.testing.assert_array_equal(kept, [0, 1, 2, 3, 6, 7, 8, 9, 10, 11])
+
+
+def test_training_frames_keeps_an_episode_that_never_releases() -> None:
+    actions = _episode([OPEN, CLOSE, CLOSE])
+    np.testing.assert_array_equal(training_frames(actions, np.zeros(3, int), 1), [0, 1, 2])
+
+
+@pytest.mark.parametrize("argv", [
+    ["--keep-after-release", "-1"],
+    ["--demos", "/nonexistent/demos"],
+    ["--steps", "0"],
+])
+def test_cli_bad_input_exits_2(argv: list[str], tmp_path, capsys) -> None:
+    demos = tmp_path / "demos"
+    demos.mkdir()
+    with pytest.raises(SystemExit) as exc:
+        main(["--demos", str(demos), "--out", str(tmp_path / "out"), *argv])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err and "error:" in err[-1]
+
+
+def test_with_image_size_resizes_the_position_grid_and_keeps_the_rest() -> None:
+    import torch
+
+    from grounder.vla.minivla import build_tiny_minivla
+    from grounder.vla.minivla.modeling import with_image_size
+
+    model, _ = build_tiny_minivla(seed=0, image_size=96)
+    resized = with_image_size(model, 128)
+    key = "vision_backbone.featurizer.embeddings.position_embedding.weight"
+    old, new = model.state_dict(), resized.state_dict()
+    assert resized.config.vision_config.image_size == 128
+    assert model.config.vision_config.image_size == 96  # the original is untouched
+    assert new[key].shape == (64, old[key].shape[1])
+    # Bicubic resizing of a constant grid is that constant: the grid is resampled, not
+    # re-initialised.
+    flat = model.state_dict()
+    flat[key] = torch.ones_like(flat[key])
+    model.load_state_dict(flat)
+    torch.testing.assert_close(with_image_size(model, 128).state_dict()[key],
+                               torch.ones_like(new[key]))
+    for name, value in old.items():
+        if name != key and not name.endswith("position_ids"):
+            assert torch.equal(new[name], value), name
+    out = resized(input_ids=torch.tensor([[1, 5, 6]]), pixel_values=torch.zeros(1, 3, 128, 128))
+    assert out.logits.shape[1] == 1 + 64 + 2
+    with pytest.raises(ValueError, match="multiple of the patch size"):
+        with_image_size(model, 100)
