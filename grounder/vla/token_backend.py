@@ -83,7 +83,8 @@ class OpenVLAFormatVLA(TokenActionVLA, WhiteBoxVLA):
                  n_bins: int = 256, append_token_id: int | None = None,
                  device: str = "cpu", name: str = "openvla",
                  checkpoint: str | None = None, expected_image_hw: tuple | None = None,
-                 max_batch: int = 64, use_cache: bool = True) -> None:
+                 max_batch: int = 64, use_cache: bool = True,
+                 weights_fingerprint: str | None = None) -> None:
         self.model = model.to(device).eval()
         self.tokenizer = tokenizer
         self.image_transform = image_transform
@@ -100,6 +101,9 @@ class OpenVLAFormatVLA(TokenActionVLA, WhiteBoxVLA):
         self.device = device
         self.name = name
         self.checkpoint = checkpoint
+        # Content identity of the weights: a checkpoint folder can be retrained in place,
+        # and rollout caches must not mistake the new weights for the old.
+        self.weights_fingerprint = weights_fingerprint
         self.expected_image_hw = expected_image_hw
         self.max_batch = max_batch
         self._core = _unwrap(model)
@@ -113,7 +117,9 @@ class OpenVLAFormatVLA(TokenActionVLA, WhiteBoxVLA):
 
     # ---- protocol ------------------------------------------------------------------------
     def describe(self) -> dict[str, Any]:
-        return {**super().describe(), "checkpoint": self.checkpoint,
+        extra = ({"weights_sha256": self.weights_fingerprint}
+                 if self.weights_fingerprint else {})
+        return {**super().describe(), "checkpoint": self.checkpoint, **extra,
                 "unnorm_key": self.unnorm_key, "n_bins": self.n_bins,
                 "layers": list(self.layer_modules())}
 

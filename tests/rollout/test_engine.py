@@ -181,3 +181,19 @@ def test_first_frames_and_input_checks(vla, batch):
         with pytest.raises(ValueError, match="sampling seeds"):
             eng.run(specs, commands, [0, 1])
         assert eng.run([], []) == []
+
+
+def test_cache_key_follows_the_weights_not_the_folder(tmp_path) -> None:
+    """A checkpoint folder retrained in place must not hit rollouts of its old weights."""
+    from grounder.vla.minivla import build_tiny_minivla, load_minivla
+
+    folder = tmp_path / "minivla"
+    keys = []
+    for seed in (0, 0, 1):
+        model, tokenizer = build_tiny_minivla(seed=seed)
+        model.save_pretrained(folder)
+        tokenizer.save_pretrained(folder)
+        engine = RolloutEngine(load_minivla(folder), cfg())
+        keys.append(engine.cache_key(sample_spec("color", 0), "put it", None))
+    assert keys[0] == keys[1]
+    assert keys[1] != keys[2]

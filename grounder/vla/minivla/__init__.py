@@ -56,6 +56,7 @@ def load_minivla(checkpoint: str | Path | None = None, *, tiny: bool = False,
     if tiny:
         model, tokenizer = build_tiny_minivla(seed)
         checkpoint = "tiny-random"
+        fingerprint = None
     else:
         path = Path(checkpoint) if checkpoint is not None else WEIGHTS_DIR
         if not (path / "config.json").is_file():
@@ -64,10 +65,22 @@ def load_minivla(checkpoint: str | Path | None = None, *, tiny: bool = False,
         model = MiniVLAForActionPrediction.from_pretrained(path)
         tokenizer = PreTrainedTokenizerFast.from_pretrained(path)
         checkpoint = str(path)
+        fingerprint = weights_sha256(path)
     cfg = model.config
     size = cfg.vision_config.image_size
     return OpenVLAFormatVLA(
         model, tokenizer, resize_normalize(size, cfg.image_mean, cfg.image_std),
         norm_stats=cfg.norm_stats, unnorm_key=unnorm_key, vocab_size=cfg.text_config.vocab_size,
         n_bins=cfg.n_action_bins, device=device, name="minivla", checkpoint=checkpoint,
+        weights_fingerprint=fingerprint,
     )
+
+
+def weights_sha256(folder: str | Path) -> str:
+    """First 16 hex digits of the sha256 over a checkpoint's ``*.safetensors`` files."""
+    import hashlib
+
+    digest = hashlib.sha256()
+    for f in sorted(Path(folder).glob("*.safetensors")):
+        digest.update(f.read_bytes())
+    return digest.hexdigest()[:16]
