@@ -52,6 +52,9 @@ class TrainMiniVLAConfig:
     """Instruction variants drawn per episode."""
     save_every: int = 1000
     """Checkpoint interval (steps)."""
+    stop_at: int = 0
+    """Stop (and save) after this many steps, keeping the ``--steps`` schedule; 0 = run
+    all ``--steps``."""
     max_minutes: float = 0.0
     """Stop (and save) after this many minutes; 0 = no limit."""
     seed: int = 0
@@ -260,6 +263,9 @@ def main(argv: list[str] | None = None) -> int:
             bar.set_postfix(loss=f"{rec['loss']:.3f}", acc=f"{acc:.2f}")
         if (step + 1) % cfg.save_every == 0:
             save(f"step_{step + 1}")
+        if cfg.stop_at and step + 1 >= cfg.stop_at:
+            print(f"stopped at step {step + 1} (--stop-at)", flush=True)
+            break
         if cfg.max_minutes and (time.time() - t0) / 60 > cfg.max_minutes:
             print(f"time budget reached at step {step + 1}", flush=True)
             break
@@ -280,6 +286,8 @@ def parse_args(argv: list[str] | None = None) -> TrainMiniVLAConfig:
         p.error(f"--demos folder {a.demos!r} does not exist; run python -m grounder.vla.demos")
     if a.keep_after_release < 0:
         p.error("--keep-after-release must be >= 0")
+    if a.stop_at < 0:
+        p.error("--stop-at must be >= 0")
     if a.steps < 1 or a.batch_size < 1:
         p.error("--steps and --batch-size must be >= 1")
     return TrainMiniVLAConfig(**vars(a))

@@ -39,6 +39,7 @@ def test_training_frames_keeps_an_episode_that_never_releases() -> None:
 
 @pytest.mark.parametrize("argv", [
     ["--keep-after-release", "-1"],
+    ["--stop-at", "-1"],
     ["--demos", "/nonexistent/demos"],
     ["--steps", "0"],
 ])

@@ -1,0 +1,97 @@
+"""When does MiniVLA open the gripper? Teacher-forced on the expert's demonstration frames.
+
+    python benchmarks/minivla_release_timing.py --checkpoints old=/tmp/old,new=default
+
+For every VL-Think demonstration shard under ``--demos`` (``grasped`` start), the first
+``--episodes`` episodes are replayed frame by frame: each checkpoint predicts the action
+for the expert's frame under the episode's oracle command (greedy), and we record whether
+its gripper action is "open" next to the expert's. The expert lowers the carrot and opens
+at step ~8; a policy that opens at step 3 drops the carrot from carrying height.
+Writes ``minivla_release_timing.csv`` (per checkpoint and step: the expert's and the
+model's open rate) and ``minivla_release_timing.png`` under ``--out``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+
+def open_rates(checkpoint: str | None, demos: Path, episodes: int) -> pd.DataFrame:
+    """Per demonstration step: fraction of frames where the expert / the model opens."""
+    import torch
+
+    from grounder.envs.language import oracle_command
+    from grounder.envs.spec import EpisodeSpec
+    from grounder.vla.minivla import load_minivla
+
+    torch.set_num_threads(1)
+    vla = load_minivla(checkpoint)
+    rows = []
+    for shard in sorted(demos.glob("*_grasped.npz")):
+        data = np.load(shard)
+        with open(shard.with_suffix(".jsonl")) as f:
+            specs = [EpisodeSpec.from_dict(json.loads(line)) for line in f]
+        for ep in range(min(episodes, len(specs))):
+            idx = np.flatnonzero(data["episode"] == ep)
+            command = oracle_command(specs[ep])
+            actions = vla.act(data["frames"][idx], [command] * len(idx))
+            for step, (expert, model) in enumerate(zip(data["actions"][idx], actions)):
+                rows.append({"task": specs[ep].task, "episode": ep, "step": step,
+                             "expert_open": float(expert[6] > 0),
+                             "model_open": float(model[6] > 0)})
+    return pd.DataFrame(rows)
+
+
+def main() -> None:
+    """Entry point."""
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--checkpoints", default="shipped=default",
+                   help="comma-separated NAME=PATH; PATH 'default' is the shipped weights")
+    p.add_argument("--demos", default="data/demos")
+    p.add_argument("--episodes", type=int, default=20, help="per task")
+    p.add_argument("--max-step", type=int, default=12)
+    p.add_argument("--out", default="benchmarks/results")
+    a = p.parse_args()
+    pairs = [c.split("=", 1) for c in a.checkpoints.split(",")]
+    if any(len(c) != 2 for c in pairs):
+        p.error("--checkpoints takes NAME=PATH pairs")
+    demos = Path(a.demos)
+    if not any(demos.glob("*_grasped.npz")):
+        p.error(f"no *_grasped.npz demonstration shards in {demos}")
+    frames = []
+    for name, path in pairs:
+        df = open_rates(None if path == "default" else path, demos, a.episodes)
+        frames.append(df.assign(checkpoint=name))
+    df = pd.concat(frames)
+    df = df[df.step <= a.max_step]
+    table = (df.groupby(["checkpoint", "step"])[["expert_open", "model_open"]].mean()
+             .reset_index())
+    out = Path(a.out)
+    out.mkdir(parents=True, exist_ok=True)
+    table.to_csv(out / "minivla_release_timing.csv", index=False)
+    print(table.pivot(index="step", columns="checkpoint", values="model_open")
+          .assign(expert=table.groupby("step").expert_open.first()).round(2).to_string())
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import seaborn as sns
+
+    long = table.melt(id_vars=["checkpoint", "step"], value_vars=["model_open"],
+                      value_name="open rate")
+    expert = table[table.checkpoint == pairs[0][0]].assign(checkpoint="expert")
+    long = pd.concat([long, expert.rename(columns={"expert_open": "open rate"})])
+    ax = sns.lineplot(data=long, x="step", y="open rate", hue="checkpoint", marker="o")
+    ax.set(title="Gripper 'open' on the expert's frames (teacher-forced)",
+           xlabel="demonstration step")
+    ax.figure.tight_layout()
+    ax.figure.savefig(out / "minivla_release_timing.png", dpi=120)
+
+
+if __name__ == "__main__":
+    main()
