@@ -139,5 +139,7 @@ def test_filter_on_trained_minivla(trained_minivla, first_frame_shape):
     cmds = build_command_set(spec, ("base", "grounding"))
     base = cmds[0].text
     others = [c.text for c in cmds if c.kind == "board"]
-    links = AliasingCandidateFilter(trained_minivla)(frame, [base, base + ".", *others])
+    # A politeness prefix is a shallow edit the shipped MiniVLA ignores on this frame (a
+    # trailing period is not: the current weights react to it); the board rewrites are not.
+    links = AliasingCandidateFilter(trained_minivla)(frame, [base, "please " + base, *others])
     assert links[:2] == [None, 0] and all(link is None for link in links[2:])
