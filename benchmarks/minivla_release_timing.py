@@ -14,36 +14,35 @@ model's open rate) and ``minivla_release_timing.png`` under ``--out``.
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
 
-def open_rates(checkpoint: str | None, demos: Path, episodes: int) -> pd.DataFrame:
-    """Per demonstration step: fraction of frames where the expert / the model opens."""
+def open_rates(checkpoint: str | None, data: dict[str, np.ndarray], specs: list,
+               episodes: int) -> pd.DataFrame:
+    """Per frame of the first ``episodes`` demonstrations of each task: whether the expert
+    and the model open the gripper (``data``, ``specs``: :func:`load_demos`)."""
     import torch
 
     from grounder.envs.language import oracle_command
-    from grounder.envs.spec import EpisodeSpec
     from grounder.vla.minivla import load_minivla
 
     torch.set_num_threads(1)
     vla = load_minivla(checkpoint)
+    per_task: dict[str, int] = {}
     rows = []
-    for shard in sorted(demos.glob("*_grasped.npz")):
-        data = np.load(shard)
-        with open(shard.with_suffix(".jsonl")) as f:
-            specs = [EpisodeSpec.from_dict(json.loads(line)) for line in f]
-        for ep in range(min(episodes, len(specs))):
-            idx = np.flatnonzero(data["episode"] == ep)
-            command = oracle_command(specs[ep])
-            actions = vla.act(data["frames"][idx], [command] * len(idx))
-            for step, (expert, model) in enumerate(zip(data["actions"][idx], actions)):
-                rows.append({"task": specs[ep].task, "episode": ep, "step": step,
-                             "expert_open": float(expert[6] > 0),
-                             "model_open": float(model[6] > 0)})
+    for ep, spec in enumerate(specs):
+        per_task[spec.task] = per_task.get(spec.task, 0) + 1
+        if per_task[spec.task] > episodes:
+            continue
+        idx = np.flatnonzero(data["episode"] == ep)
+        actions = vla.act(data["frames"][idx], [oracle_command(spec)] * len(idx))
+        for step, (expert, model) in enumerate(zip(data["actions"][idx], actions)):
+            rows.append({"task": spec.task, "episode": ep, "step": step,
+                         "expert_open": float(expert[6] > 0),
+                         "model_open": float(model[6] > 0)})
     return pd.DataFrame(rows)
 
 
@@ -60,12 +59,15 @@ def main() -> None:
     pairs = [c.split("=", 1) for c in a.checkpoints.split(",")]
     if any(len(c) != 2 for c in pairs):
         p.error("--checkpoints takes NAME=PATH pairs")
-    demos = Path(a.demos)
-    if not any(demos.glob("*_grasped.npz")):
-        p.error(f"no *_grasped.npz demonstration shards in {demos}")
+    from grounder.vla.train_minivla import load_demos
+
+    try:
+        data, specs = load_demos(a.demos, "*_grasped.npz")
+    except FileNotFoundError as e:
+        p.error(str(e))
     frames = []
     for name, path in pairs:
-        df = open_rates(None if path == "default" else path, demos, a.episodes)
+        df = open_rates(None if path == "default" else path, data, specs, a.episodes)
         frames.append(df.assign(checkpoint=name))
     df = pd.concat(frames)
     df = df[df.step <= a.max_step]

@@ -73,13 +73,15 @@ class TrainMiniVLAConfig:
     warm-up + cosine schedule; empty = train from scratch."""
 
 
-def load_demos(folder: str | Path) -> tuple[dict[str, np.ndarray], list[dict]]:
-    """Concatenate every shard under ``folder``; episode ids become global."""
+def load_demos(folder: str | Path, pattern: str = "*.npz"
+               ) -> tuple[dict[str, np.ndarray], list[dict]]:
+    """Concatenate every shard under ``folder`` matching ``pattern`` (e.g.
+    ``*_grasped.npz``); episode ids become global."""
     from grounder.envs.spec import EpisodeSpec
 
-    shards = sorted(Path(folder).glob("*.npz"))
+    shards = sorted(Path(folder).glob(pattern))
     if not shards:
-        raise FileNotFoundError(f"no demonstration shards (*.npz) in {folder}; run "
+        raise FileNotFoundError(f"no demonstration shards ({pattern}) in {folder}; run "
                                 "python -m grounder.vla.demos first")
     frames, actions, episode, specs = [], [], [], []
     for shard in shards:

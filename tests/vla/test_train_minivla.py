@@ -66,6 +66,9 @@ def test_with_image_size_resizes_the_position_grid_and_keeps_the_rest() -> None:
     assert resized.config.vision_config.image_size == 128
     assert model.config.vision_config.image_size == 96  # the original is untouched
     assert new[key].shape == (64, old[key].shape[1])
+    for name, value in old.items():
+        if name != key:
+            assert torch.equal(new[name], value), name
     # Bicubic resizing of a constant grid is that constant: the grid is resampled, not
     # re-initialised.
     flat = model.state_dict()
@@ -73,9 +76,6 @@ def test_with_image_size_resizes_the_position_grid_and_keeps_the_rest() -> None:
     model.load_state_dict(flat)
     torch.testing.assert_close(with_image_size(model, 128).state_dict()[key],
                                torch.ones_like(new[key]))
-    for name, value in old.items():
-        if name != key and not name.endswith("position_ids"):
-            assert torch.equal(new[name], value), name
     out = resized(input_ids=torch.tensor([[1, 5, 6]]), pixel_values=torch.zeros(1, 3, 128, 128))
     assert out.logits.shape[1] == 1 + 64 + 2
     with pytest.raises(ValueError, match="multiple of the patch size"):

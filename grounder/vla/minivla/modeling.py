@@ -201,8 +201,7 @@ def with_image_size(model: MiniVLAForActionPrediction,
     grid = nn.functional.interpolate(grid, size=(new_side, new_side), mode="bicubic",
                                      align_corners=False)
     state[key] = grid.reshape(-1, new_side * new_side).T.contiguous()
-    state = {k: v for k, v in state.items() if not k.endswith("position_ids")}
-    resized.load_state_dict(state, strict=False)
+    resized.load_state_dict(state)
     return resized
 
 
