@@ -78,14 +78,25 @@ def source_phrases(spec: EpisodeSpec, name_known: bool = True) -> list[str]:
     return list(dict.fromkeys(out))
 
 
+def names_position(phrase: str) -> bool:
+    """Whether a phrase uses a position word (left / middle / center / right)."""
+    words = set(phrase.split())
+    return any(w in words for ws in POSITION_WORDS.values() for w in ws)
+
+
 def training_instruction(spec: EpisodeSpec, rng: np.random.Generator,
-                         known_object_names: frozenset[str] = frozenset()) -> str:
+                         known_object_names: frozenset[str] = frozenset(),
+                         position_free: bool = False) -> str:
     """One random Bridge-like instruction for a demonstration of ``spec``.
 
     Object names are used only for objects in ``known_object_names`` (the ones a real
-    robot dataset would name); boards are never named by their concept.
+    robot dataset would name); boards are never named by their concept. With
+    ``position_free`` the target is described without a position word where the scene
+    allows it (by colour or colour + shape), so the policy must find it in the image.
     """
     tgt = target_phrases(spec, rng)
+    if position_free:
+        tgt = [t for t in tgt if not names_position(t)] or tgt
     src = source_phrases(spec, name_known=spec.source.name in known_object_names)
     template = TEMPLATES[int(rng.integers(len(TEMPLATES)))]
     return template.format(src=src[int(rng.integers(len(src)))],

@@ -30,7 +30,7 @@ class TrainMiniVLAConfig:
     """Arguments of ``grounder.vla.train_minivla`` (defaults made the shipped weights)."""
 
     demos: str = "data/demos"
-    """Folder of demonstration shards (``grounder.vla.demos``)."""
+    """Folder of demonstration shards (``grounder.vla.demos``); several comma-separated."""
     out: str = "runs/minivla"
     """Output folder: checkpoints ``step_*/`` and ``final/``."""
     steps: int = 6000
@@ -68,6 +68,11 @@ class TrainMiniVLAConfig:
     0 keeps every frame. The later retreat frames show the hand hovering over the target
     with the gripper open, which at 96 px looks like the pre-release hover with the
     object still held, and teaches the policy to let go early."""
+    position_free_fraction: float = 0.0
+    """Fraction of each episode's instruction variants that describe the target without
+    a position word where the scene allows it (colour, colour + shape). Position words
+    alone identify the target, so at the natural mix (about 3 in 8 phrases position-free)
+    the policy learns to ignore colour; raising it makes it find the target by colour."""
     init_from: str = ""
     """Continue from this checkpoint (its tokenizer and norm_stats are kept) with a fresh
     warm-up + cosine schedule; empty = train from scratch."""
@@ -75,11 +80,12 @@ class TrainMiniVLAConfig:
 
 def load_demos(folder: str | Path, pattern: str = "*.npz"
                ) -> tuple[dict[str, np.ndarray], list[dict]]:
-    """Concatenate every shard under ``folder`` matching ``pattern`` (e.g.
-    ``*_grasped.npz``); episode ids become global."""
+    """Concatenate every shard matching ``pattern`` (e.g. ``*_grasped.npz``) under
+    ``folder`` (or several, comma-separated); episode ids become global."""
     from grounder.envs.spec import EpisodeSpec
 
-    shards = sorted(Path(folder).glob(pattern))
+    folders = [folder] if isinstance(folder, Path) else str(folder).split(",")
+    shards = [s for f in folders for s in sorted(Path(f).glob(pattern))]
     if not shards:
         raise FileNotFoundError(f"no demonstration shards ({pattern}) in {folder}; run "
                                 "python -m grounder.vla.demos first")
@@ -190,9 +196,10 @@ def main(argv: list[str] | None = None) -> int:
         for i in range(0, len(frames), 2048)
     ])
     del frames
+    n_free = round(cfg.position_free_fraction * cfg.variants)
     prompt_pool = [
-        [tokenizer(openvla_prompt(training_instruction(s, rng, known)))["input_ids"]
-         for _ in range(cfg.variants)] for s in specs
+        [tokenizer(openvla_prompt(training_instruction(s, rng, known, position_free=v < n_free))
+                   )["input_ids"] for v in range(cfg.variants)] for s in specs
     ]
     mean = torch.tensor(model_cfg.image_mean).view(1, 3, 1, 1)
     std = torch.tensor(model_cfg.image_std).view(1, 3, 1, 1)
@@ -284,10 +291,13 @@ def parse_args(argv: list[str] | None = None) -> TrainMiniVLAConfig:
     a = p.parse_args(argv)
     if a.init_from and not (Path(a.init_from) / "config.json").is_file():
         p.error(f"--init-from {a.init_from!r} is not a MiniVLA checkpoint (no config.json)")
-    if not Path(a.demos).is_dir():
-        p.error(f"--demos folder {a.demos!r} does not exist; run python -m grounder.vla.demos")
+    for folder in a.demos.split(","):
+        if not Path(folder).is_dir():
+            p.error(f"--demos folder {folder!r} does not exist; run python -m grounder.vla.demos")
     if a.keep_after_release < 0:
         p.error("--keep-after-release must be >= 0")
+    if not 0.0 <= a.position_free_fraction <= 1.0:
+        p.error("--position-free-fraction must be in [0, 1]")
     if a.stop_at < 0:
         p.error("--stop-at must be >= 0")
     if a.steps < 1 or a.batch_size < 1:

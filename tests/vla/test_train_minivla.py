@@ -37,11 +37,41 @@ def test_training_frames_keeps_an_episode_that_never_releases() -> None:
     np.testing.assert_array_equal(training_frames(actions, np.zeros(3, int), 1), [0, 1, 2])
 
 
+def test_cli_rejects_a_missing_folder_among_several(tmp_path, capsys) -> None:
+    demos = tmp_path / "demos"
+    demos.mkdir()
+    with pytest.raises(SystemExit) as exc:
+        main(["--demos", f"{demos},{tmp_path / 'missing'}", "--out", str(tmp_path / "out")])
+    assert exc.value.code == 2
+    assert "missing" in capsys.readouterr().err.strip().splitlines()[-1]
+
+
+def test_load_demos_concatenates_folders_with_global_episode_ids(tmp_path) -> None:
+    import json
+
+    from grounder.envs import sample_spec
+    from grounder.vla.train_minivla import load_demos
+
+    for k, folder in enumerate(("a", "b")):
+        d = tmp_path / folder
+        d.mkdir()
+        np.savez(d / "color_grasped.npz", frames=np.full((3, 4, 4, 3), k, np.uint8),
+                 actions=np.zeros((3, 7), np.float32), episode=np.array([0, 0, 1]))
+        specs = [sample_spec("color", s, "train", "grasped") for s in (2 * k, 2 * k + 1)]
+        (d / "color_grasped.jsonl").write_text(
+            "".join(json.dumps(s.to_dict()) + "\n" for s in specs))
+    data, specs = load_demos(f"{tmp_path / 'a'},{tmp_path / 'b'}")
+    np.testing.assert_array_equal(data["episode"], [0, 0, 1, 2, 2, 3])
+    np.testing.assert_array_equal(data["frames"][:, 0, 0, 0], [0, 0, 0, 1, 1, 1])
+    assert [s.seed for s in specs] == [0, 1, 2, 3]
+
+
 @pytest.mark.parametrize("argv", [
     ["--keep-after-release", "-1"],
     ["--stop-at", "-1"],
     ["--demos", "/nonexistent/demos"],
     ["--steps", "0"],
+    ["--position-free-fraction", "1.5"],
 ])
 def test_cli_bad_input_exits_2(argv: list[str], tmp_path, capsys) -> None:
     demos = tmp_path / "demos"
