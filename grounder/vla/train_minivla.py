@@ -73,6 +73,13 @@ class TrainMiniVLAConfig:
     a position word where the scene allows it (colour, colour + shape). Position words
     alone identify the target, so at the natural mix (about 3 in 8 phrases position-free)
     the policy learns to ignore colour; raising it makes it find the target by colour."""
+    early_steps: int = 0
+    """With ``early_repeat`` > 1: frames at episode steps below this are oversampled."""
+    early_repeat: int = 1
+    """How many times each frame at a step below ``early_steps`` enters the sampling pool.
+    In a ``grasped`` demonstration the expert's whole lateral move, which depends on where
+    the object is in the image, happens in the first two steps; drawn uniformly they are
+    1 in 8 of the samples and the policy learns the mean move per target place instead."""
     init_from: str = ""
     """Continue from this checkpoint (its tokenizer and norm_stats are kept) with a fresh
     warm-up + cosine schedule; empty = train from scratch."""
@@ -89,7 +96,7 @@ def load_demos(folder: str | Path, pattern: str = "*.npz"
     if not shards:
         raise FileNotFoundError(f"no demonstration shards ({pattern}) in {folder}; run "
                                 "python -m grounder.vla.demos first")
-    frames, actions, episode, specs = [], [], [], []
+    frames, actions, episode, step, specs = [], [], [], [], []
     for shard in shards:
         data = np.load(shard)
         with open(shard.with_suffix(".jsonl")) as f:
@@ -97,9 +104,10 @@ def load_demos(folder: str | Path, pattern: str = "*.npz"
         frames.append(data["frames"])
         actions.append(data["actions"])
         episode.append(data["episode"] + len(specs))
+        step.append(data["step"])
         specs += ep_specs
     return ({"frames": np.concatenate(frames), "actions": np.concatenate(actions),
-             "episode": np.concatenate(episode)}, specs)
+             "episode": np.concatenate(episode), "step": np.concatenate(step)}, specs)
 
 
 def training_frames(actions: np.ndarray, episode: np.ndarray,
@@ -221,6 +229,8 @@ def main(argv: list[str] | None = None) -> int:
         return path
 
     pool = training_frames(data["actions"], data["episode"], cfg.keep_after_release)
+    early = pool[data["step"][pool] < cfg.early_steps]
+    pool = np.concatenate([pool, *[early] * (cfg.early_repeat - 1)])
     pad_id = tokenizer.pad_token_id
     t0 = time.time()
     log = open(out / "train_log.jsonl", "a")
@@ -298,6 +308,8 @@ def parse_args(argv: list[str] | None = None) -> TrainMiniVLAConfig:
         p.error("--keep-after-release must be >= 0")
     if not 0.0 <= a.position_free_fraction <= 1.0:
         p.error("--position-free-fraction must be in [0, 1]")
+    if a.early_steps < 0 or a.early_repeat < 1:
+        p.error("--early-steps must be >= 0 and --early-repeat >= 1")
     if a.stop_at < 0:
         p.error("--stop-at must be >= 0")
     if a.steps < 1 or a.batch_size < 1:

@@ -56,7 +56,8 @@ def test_load_demos_concatenates_folders_with_global_episode_ids(tmp_path) -> No
         d = tmp_path / folder
         d.mkdir()
         np.savez(d / "color_grasped.npz", frames=np.full((3, 4, 4, 3), k, np.uint8),
-                 actions=np.zeros((3, 7), np.float32), episode=np.array([0, 0, 1]))
+                 actions=np.zeros((3, 7), np.float32), episode=np.array([0, 0, 1]),
+                 step=np.array([0, 1, 0]))
         specs = [sample_spec("color", s, "train", "grasped") for s in (2 * k, 2 * k + 1)]
         (d / "color_grasped.jsonl").write_text(
             "".join(json.dumps(s.to_dict()) + "\n" for s in specs))
@@ -72,6 +73,7 @@ def test_load_demos_concatenates_folders_with_global_episode_ids(tmp_path) -> No
     ["--demos", "/nonexistent/demos"],
     ["--steps", "0"],
     ["--position-free-fraction", "1.5"],
+    ["--early-repeat", "0"],
 ])
 def test_cli_bad_input_exits_2(argv: list[str], tmp_path, capsys) -> None:
     demos = tmp_path / "demos"
