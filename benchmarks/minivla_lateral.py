@@ -23,10 +23,14 @@ features of the first frames) and ``minivla_lateral.png`` under
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from minivla_release_timing import checkpoints_and_demos  # noqa: E402
 
 
 def lateral_moves(checkpoint: str | None, data: dict[str, np.ndarray], specs: list,
@@ -94,21 +98,11 @@ def main() -> None:
     p.add_argument("--steps", type=int, default=4, help="first frames of each episode")
     p.add_argument("--out", default="benchmarks/results")
     a = p.parse_args()
-    pairs = [c.split("=", 1) for c in a.checkpoints.split(",")]
-    if any(len(c) != 2 for c in pairs):
-        p.error("--checkpoints takes NAME=PATH pairs")
-    from grounder.vla.train_minivla import load_demos
-
-    try:
-        data, specs = load_demos(a.demos, "*_grasped.npz")
-    except FileNotFoundError as e:
-        p.error(str(e))
-    moves = pd.concat([lateral_moves(None if path == "default" else path, data, specs,
-                                     a.steps).assign(checkpoint=name)
+    pairs, data, specs = checkpoints_and_demos(p, a.checkpoints, a.demos)
+    moves = pd.concat([lateral_moves(path, data, specs, a.steps).assign(checkpoint=name)
                        for name, path in pairs], ignore_index=True)
     table = summarise(moves)
-    probe = {name: carrot_place_probe(None if path == "default" else path, data, specs)
-             for name, path in pairs}
+    probe = {name: carrot_place_probe(path, data, specs) for name, path in pairs}
     table["carrot_y_probe_r2"] = table.checkpoint.map(probe)
     print("carrot start y from the projector features, ridge R^2:",
           {k: round(v, 3) for k, v in probe.items()})
