@@ -20,6 +20,8 @@ Reads what ``python -m grounder.train`` wrote under each ``--run`` (``rollouts.j
   position (right / wrong / not named, read by ``prior_commands.grounding_check``), for
   each third of the steps: whether naming the position pays, and whether
   GRPO moves the mix toward it;
+- ``grpo_grounding.csv``: candidate success by colour x position (each right / wrong /
+  not named): which grounding word the VLA acts on;
 - ``grpo_table_*.md``: the evaluator's tables, copied.
 """
 
@@ -92,6 +94,25 @@ def position_outcomes(df: pd.DataFrame) -> pd.DataFrame:
     out = (cands.groupby(["steps", "position"], observed=True).success.agg(["size", "mean"])
            .rename(columns={"size": "commands", "mean": "success"}).reset_index())
     out["share"] = out.commands / out.groupby("steps", observed=True).commands.transform("sum")
+    return out
+
+
+def grounding_outcomes(df: pd.DataFrame) -> pd.DataFrame:
+    """Candidate rollouts grouped by whether the command names the target's colour and
+    its position rightly, wrongly or not at all: count, share, success rate. Shows which
+    grounding word the VLA acts on."""
+    from grounder.envs.spec import EpisodeSpec
+    from grounder.policy.prior_commands import grounding_check
+
+    cands = df[df.role == "candidate"]
+    word = {None: "not named", True: "right", False: "wrong"}
+    checks = [grounding_check(c, EpisodeSpec.from_dict(spec))
+              for c, spec in zip(cands.command, cands.spec)]
+    tagged = cands.assign(colour=[word[c["colour"]] for c in checks],
+                          position=[word[c["position"]] for c in checks])
+    out = (tagged.groupby(["colour", "position"]).success.agg(["size", "mean"])
+           .rename(columns={"size": "commands", "mean": "success"}).reset_index())
+    out["share"] = out.commands / out.commands.sum()
     return out
 
 
@@ -178,6 +199,10 @@ def main(argv: list[str] | None = None) -> int:
                     ignore_index=True)
     pos.to_csv(out / f"{pre}_position.csv", index=False)
     print(pos.to_string(index=False))
+    grounding = pd.concat([grounding_outcomes(df).assign(run=label)
+                           for label, df in logs.items()], ignore_index=True)
+    grounding.to_csv(out / f"{pre}_grounding.csv", index=False)
+    print(grounding.to_string(index=False))
 
     if a.eval:
         for table in Path(a.eval).glob("table_*.md"):
