@@ -21,7 +21,7 @@ Reads what ``python -m grounder.train`` wrote under each ``--run`` (``rollouts.j
   each third of the steps: whether naming the position pays, and whether
   GRPO moves the mix toward it;
 - ``grpo_grounding.csv``: candidate success by colour x position (each right / wrong /
-  not named): which grounding word the VLA acts on;
+  none): which grounding word the VLA acts on;
 - ``grpo_table_*.md``: the evaluator's tables, copied.
 """
 
@@ -77,40 +77,38 @@ def rollout_accounting(df: pd.DataFrame) -> dict[str, float]:
                 cands[cands.step > cands.step.max() - 25].success.mean()), 4)}
 
 
-def position_outcomes(df: pd.DataFrame) -> pd.DataFrame:
-    """Candidate rollouts grouped by the target position their command names (right,
-    wrong, none) and by third of the run: count, share of the third, success rate."""
+def tag_candidates(df: pd.DataFrame) -> pd.DataFrame:
+    """The candidate rollouts with ``colour`` and ``position`` columns: whether the
+    command names the target's colour / position rightly (``right``), wrongly
+    (``wrong``) or not at all (``none``), read by ``prior_commands.grounding_check``."""
     from grounder.envs.spec import EpisodeSpec
     from grounder.policy.prior_commands import grounding_check
 
-    cands = df[df.role == "candidate"].copy()
-    said = [grounding_check(c, EpisodeSpec.from_dict(spec))["position"]
-            for c, spec in zip(cands.command, cands.spec)]
-    cands["position"] = ["none" if ok is None else "right" if ok else "wrong" for ok in said]
+    cands = df[df.role == "candidate"]
+    word = {None: "none", True: "right", False: "wrong"}
+    checks = [grounding_check(c, EpisodeSpec.from_dict(spec))
+              for c, spec in zip(cands.command, cands.spec)]
+    return cands.assign(colour=[word[c["colour"]] for c in checks],
+                        position=[word[c["position"]] for c in checks])
+
+
+def position_outcomes(cands: pd.DataFrame) -> pd.DataFrame:
+    """Tagged candidates (:func:`tag_candidates`) grouped by the target position their
+    command names and by third of the run: count, share of the third, success rate."""
     # Thirds by step index; robust to runs shorter than three steps.
     thirds = ["first third", "middle third", "last third"]
     third = cands.step * 3 // (int(cands.step.max()) + 1)
-    cands["steps"] = pd.Categorical.from_codes(third.clip(upper=2), thirds)
+    cands = cands.assign(steps=pd.Categorical.from_codes(third.clip(upper=2), thirds))
     out = (cands.groupby(["steps", "position"], observed=True).success.agg(["size", "mean"])
            .rename(columns={"size": "commands", "mean": "success"}).reset_index())
     out["share"] = out.commands / out.groupby("steps", observed=True).commands.transform("sum")
     return out
 
 
-def grounding_outcomes(df: pd.DataFrame) -> pd.DataFrame:
-    """Candidate rollouts grouped by whether the command names the target's colour and
-    its position rightly, wrongly or not at all: count, share, success rate. Shows which
-    grounding word the VLA acts on."""
-    from grounder.envs.spec import EpisodeSpec
-    from grounder.policy.prior_commands import grounding_check
-
-    cands = df[df.role == "candidate"]
-    word = {None: "not named", True: "right", False: "wrong"}
-    checks = [grounding_check(c, EpisodeSpec.from_dict(spec))
-              for c, spec in zip(cands.command, cands.spec)]
-    tagged = cands.assign(colour=[word[c["colour"]] for c in checks],
-                          position=[word[c["position"]] for c in checks])
-    out = (tagged.groupby(["colour", "position"]).success.agg(["size", "mean"])
+def grounding_outcomes(cands: pd.DataFrame) -> pd.DataFrame:
+    """Tagged candidates (:func:`tag_candidates`) grouped by colour x position named:
+    count, share, success rate. Shows which grounding word the VLA acts on."""
+    out = (cands.groupby(["colour", "position"]).success.agg(["size", "mean"])
            .rename(columns={"size": "commands", "mean": "success"}).reset_index())
     out["share"] = out.commands / out.commands.sum()
     return out
@@ -195,12 +193,13 @@ def main(argv: list[str] | None = None) -> int:
     table.to_csv(out / f"{pre}_rollouts.csv", index=False)
     print(table.to_string(index=False))
 
-    pos = pd.concat([position_outcomes(df).assign(run=label) for label, df in logs.items()],
+    tagged = {label: tag_candidates(df) for label, df in logs.items()}
+    pos = pd.concat([position_outcomes(c).assign(run=label) for label, c in tagged.items()],
                     ignore_index=True)
     pos.to_csv(out / f"{pre}_position.csv", index=False)
     print(pos.to_string(index=False))
-    grounding = pd.concat([grounding_outcomes(df).assign(run=label)
-                           for label, df in logs.items()], ignore_index=True)
+    grounding = pd.concat([grounding_outcomes(c).assign(run=label)
+                           for label, c in tagged.items()], ignore_index=True)
     grounding.to_csv(out / f"{pre}_grounding.csv", index=False)
     print(grounding.to_string(index=False))
 

@@ -33,17 +33,11 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from minivla_release_timing import checkpoints_and_demos  # noqa: E402
 
 
-def lateral_moves(checkpoint: str | None, data: dict[str, np.ndarray], specs: list,
-                  steps: int) -> pd.DataFrame:
-    """Expert and predicted y action on each demonstration's first ``steps`` frames
-    (``data``, ``specs``: :func:`grounder.vla.train_minivla.load_demos`)."""
-    import torch
-
+def lateral_moves(vla, data: dict[str, np.ndarray], specs: list, steps: int) -> pd.DataFrame:
+    """Expert and ``vla``'s predicted y action on each demonstration's first ``steps``
+    frames (``data``, ``specs``: :func:`grounder.vla.train_minivla.load_demos`)."""
     from grounder.envs.language import oracle_command
-    from grounder.vla.minivla import load_minivla
 
-    torch.set_num_threads(1)
-    vla = load_minivla(checkpoint)
     rows = []
     for ep, spec in enumerate(specs):
         idx = np.flatnonzero((data["episode"] == ep) & (data["step"] < steps))
@@ -55,20 +49,18 @@ def lateral_moves(checkpoint: str | None, data: dict[str, np.ndarray], specs: li
     return pd.DataFrame(rows)
 
 
-def carrot_place_probe(checkpoint: str | None, data: dict[str, np.ndarray],
-                       specs: list) -> float:
-    """Cross-validated R^2 (ridge, 3 folds) of the carrot's start y from the projector's
-    patch features of each episode's first frame: does the image reach the language
-    model with the carrot's place in it?"""
+def carrot_place_probe(vla, data: dict[str, np.ndarray], specs: list) -> float:
+    """Cross-validated R^2 (ridge, 3 folds) of the carrot's start y from ``vla``'s
+    projector patch features of each episode's first frame: does the image reach the
+    language model with the carrot's place in it?"""
     import torch
     from sklearn.linear_model import RidgeCV
     from sklearn.model_selection import cross_val_score
 
-    from grounder.vla.minivla import load_minivla
-
-    vla = load_minivla(checkpoint)
     idx = np.flatnonzero(data["step"] == 0)
     y = np.array([specs[e].source.xy[1] for e in data["episode"][idx]])
+    # Every patch flattened, in order: the place is which patch shows the carrot, so the
+    # pooled positions of probing.hooks would lose it.
     with torch.no_grad():
         feats = [vla._core.projector(vla._core.vision_backbone(
             vla.image_transform(data["frames"][idx[i:i + 100]]))).flatten(1).numpy()
@@ -99,10 +91,18 @@ def main() -> None:
     p.add_argument("--out", default="benchmarks/results")
     a = p.parse_args()
     pairs, data, specs = checkpoints_and_demos(p, a.checkpoints, a.demos)
-    moves = pd.concat([lateral_moves(path, data, specs, a.steps).assign(checkpoint=name)
-                       for name, path in pairs], ignore_index=True)
+    import torch
+
+    from grounder.vla.minivla import load_minivla
+
+    torch.set_num_threads(1)
+    moves, probe = [], {}
+    for name, path in pairs:
+        vla = load_minivla(path)
+        moves.append(lateral_moves(vla, data, specs, a.steps).assign(checkpoint=name))
+        probe[name] = carrot_place_probe(vla, data, specs)
+    moves = pd.concat(moves, ignore_index=True)
     table = summarise(moves)
-    probe = {name: carrot_place_probe(path, data, specs) for name, path in pairs}
     table["carrot_y_probe_r2"] = table.checkpoint.map(probe)
     print("carrot start y from the projector features, ridge R^2:",
           {k: round(v, 3) for k, v in probe.items()})
