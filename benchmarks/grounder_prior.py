@@ -86,7 +86,7 @@ def think_target_checks(completion: str, command: str, spec) -> dict:
     place (``answer_follows_think``)? None where they do not apply."""
     import re
 
-    from grounder.policy.prior_commands import PLACE_PHRASES, POSITION_VOCAB, scene_layout
+    from grounder.policy.prior_commands import LAYOUT_PLACES, POSITION_VOCAB, scene_layout
 
     think = think_block(completion)
     if think is None or "target: " not in think:
@@ -95,10 +95,10 @@ def think_target_checks(completion: str, command: str, spec) -> dict:
     listing, said = (part.strip() for part in think.rsplit("target: ", 1))
     ok = said == scene_layout(spec).rsplit("target: ", 1)[1]
     placed = [w for w in POSITION_VOCAB if re.search(rf"\b{w}\b", command)]
-    follows = said.endswith(PLACE_PHRASES[POSITION_VOCAB[placed[0]]]) if placed else None
+    follows = said.endswith(LAYOUT_PLACES[POSITION_VOCAB[placed[0]]]) if placed else None
 
     def split_place(entry: str) -> tuple[str, str | None]:
-        for phrase in PLACE_PHRASES.values():
+        for phrase in LAYOUT_PLACES.values():
             if entry.endswith(" " + phrase):
                 return entry[: -len(phrase) - 1], phrase
         return entry, None

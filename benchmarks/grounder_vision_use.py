@@ -18,12 +18,11 @@ the VL-Think family (``data/warm_start/first_frames_train.npz``, the warm start'
   the same batches with each row's own frame, another row's frame, or a black frame —
   the direct test: a policy that uses the image has ``loss_true < loss_shuffled``;
 - ``think_true`` / ``think_shuffled``: the same test on thinking-on rows, whose
-  completion starts with the scene's layout (``<think>purple arrow on the left; …``):
+  completion starts with the scene's layout (``<think>purple arrow left; …``):
   the colour and shape words at each place can only come from the image;
 - ``hop_accuracy`` (``hop_chance``): the second hop from layout to command, teacher-forced.
   Given the thinking prompt and a ``<think>`` block that holds the scene's true layout up
-  to ``target: blue arrow``, does the model rank the target's true place phrase (``in the
-  middle``) above the other items' places? It reads the place from its own text, so this is
+  to ``target: blue arrow``, does the model rank the target's true place word (``middle``) above the other items' places? It reads the place from its own text, so this is
   the copy a thinking policy must make before its answer can name a position.
 
 ``--split test`` (default) measures on held-out scenes (the evaluator's test split),
@@ -79,7 +78,7 @@ def hop_accuracy(model, policies, specs, frames: np.ndarray, rows: int = 96,
     import torch
 
     from grounder.policy import warm_start as ws
-    from grounder.policy.prior_commands import PLACE_PHRASES, scene_layout
+    from grounder.policy.prior_commands import LAYOUT_PLACES, scene_layout
 
     policy = policies[("guided", True)]
     tok = policy.tokenizer
@@ -90,9 +89,9 @@ def hop_accuracy(model, policies, specs, frames: np.ndarray, rows: int = 96,
     with torch.no_grad():
         for i in picks:
             spec = specs[int(i)]
-            truth = PLACE_PHRASES[spec.target.position]
+            truth = LAYOUT_PLACES[spec.target.position]
             prefix = "<think>" + scene_layout(spec).removesuffix(" " + truth)
-            places = sorted({PLACE_PHRASES[it.position] for it in spec.items
+            places = sorted({LAYOUT_PLACES[it.position] for it in spec.items
                              if it.kind == "board"})
             completions = [f"{prefix} {p}" for p in places]
             batch = ws.build_batch(policies, np.repeat(frames[i:i + 1], len(places), 0),

@@ -2,7 +2,7 @@
 # Retrain the shipped embedded grounder: the warm start (supervised, on the command-space
 # prior) and then GRPO against the shipped MiniVLA on the VL-Think family, exactly as the
 # files in grounder/policy/embedded and grounder/policy/adapters/embedded_vl_think were
-# made. CPU only; about 65 + 40 minutes on a 2-core machine.
+# made. CPU only; about 85 + 45 minutes on a 2-core machine.
 #
 #   bash scripts/train_embedded_grounder.sh            # both stages
 #   bash scripts/train_embedded_grounder.sh grpo       # GRPO only (the warm start exists)
@@ -20,25 +20,34 @@ shift || true
 export OMP_NUM_THREADS=1
 
 if [ "$STAGE" = "all" ] || [ "$STAGE" = "warm_start" ]; then
-  # The vision tower stays frozen at random init throughout (--vision-lr-ratio 0): trained
-  # from scratch on this little data it collapses to near-constant features.
+  # 0. Pretrain the vision tower to name each board's colour and shape at each place; it
+  # stays frozen afterwards (--vision-lr-ratio 0): trained with the language model on this
+  # little data it collapses to near-constant features.
+  $PY benchmarks/grounder_vision_features.py --save runs/grounder_ws0_vision \
+    --out runs/grounder_ws0_vision
   WS=($PY -m grounder.policy.warm_start --image-side 84 --vision-lr-ratio 0 --threads 2
       --log-every 50)
   # 1. Alignment: image + "describe the scene" in, the scene's layout out (VL-Think only).
-  "${WS[@]}" --out runs/grounder_ws1_align --tasks vl_think --scenes 300 \
-    --describe-steps 6000 --steps 6000 --lr 1e-3 --save-every 1000
+  "${WS[@]}" --out runs/grounder_ws1_align --init runs/grounder_ws0_vision --tasks vl_think \
+    --scenes 300 --describe-steps 6000 --steps 6000 --lr 1e-3 --save-every 1000
   # 2. The command-space prior, thinking (layout first) on 70 % of rows, alignment rows kept.
   "${WS[@]}" --out runs/grounder_ws2_prior --init runs/grounder_ws1_align/final \
     --scenes 400 --steps 4000 --lr 5e-4 --think-fraction 0.7 --describe-fraction 0.3 \
     --save-every 500
-  # 3-4. Thinking on every row: this is where the layout-to-place lookup (the second hop)
-  # is learned.
+  # 3-4. Thinking on every row.
   "${WS[@]}" --out runs/grounder_ws3_think --init runs/grounder_ws2_prior/final \
     --scenes 400 --steps 3000 --lr 1e-3 --think-fraction 1.0 --describe-fraction 0.2 \
-    --save-every 1000
+    --save-every 500
   "${WS[@]}" --out runs/grounder_ws4_think --init runs/grounder_ws3_think/final \
     --scenes 400 --steps 2000 --lr 1e-3 --think-fraction 1.0 --describe-fraction 0.2 \
-    --save-every 1000 --export grounder/policy/embedded
+    --save-every 500
+  # 6. Half the thinking rows list the boards at other places than the image shows (no loss
+  # on the listing): the target's place must be copied from the listing, the step that
+  # stages 3-4 leave near chance. (Stage 5 of DATA.md only moved the shipped model from
+  # three-word to one-word places; this code writes one-word places from stage 1.)
+  "${WS[@]}" --out runs/grounder_ws6_copy --init runs/grounder_ws4_think/final \
+    --scenes 400 --steps 2000 --lr 1e-3 --think-fraction 1.0 --describe-fraction 0.2 \
+    --swapped-layout-fraction 0.5 --save-every 500 --export grounder/policy/embedded
 fi
 
 if [ "$STAGE" = "all" ] || [ "$STAGE" = "grpo" ]; then

@@ -237,24 +237,27 @@ def sample_prior_command(spec: EpisodeSpec, rng: np.random.Generator,
 
 _LEFT_TO_RIGHT = {"left": 0, "center": 1, "right": 2}
 PLACE_PHRASES = {"left": "on the left", "center": "in the middle", "right": "on the right"}
+# One token per place in the think block's layout (see scene_layout).
+LAYOUT_PLACES = {"left": "left", "center": "middle", "right": "right"}
 
 
 def scene_layout(spec: EpisodeSpec, with_target: bool = True) -> str:
     """The grounding reasoning of a ``<think>`` block: the scene's items of the target's
     kind (and the objects, when there are several) left to right as the camera sees them,
-    each as colour + shape + place, then the object's (when there are several) and the
-    target's, e.g. ``purple arrow on the left; blue arrow in the middle; green arrow on
-    the right. target: blue arrow in the middle`` (``with_target=False``: the listing only,
-    what the image alone determines).
+    each as colour + shape + place word, then the object's (when there are several) and
+    the target's, e.g. ``purple arrow left; blue arrow middle; green arrow right. target:
+    blue arrow middle`` (``with_target=False``: the listing only, what the image alone
+    determines).
 
-    Reading each place's item is a local look-up. The place comes after the item so that
-    naming the target's place is a copy from where the same words appeared before (the
-    induction pattern small transformers learn early), and the answer's place word is then
-    a copy of the last words of this text: a small policy need not bind concept and place
-    in one step.
+    Reading each place's item is a local look-up. The place is one word right after the
+    item so that naming the target's place is a plain induction copy (the token that
+    followed the same two words before), which small transformers learn early; with the
+    three-word phrases of commands (``on the left`` / ``on the right`` share two tokens)
+    the copy needed a four-token match and the grounders stayed near chance on it. The
+    answer's place phrase then maps the last word of this text (:data:`LAYOUT_PLACES`).
     """
     def entry(item: SceneItem) -> str:
-        return f"{item.colour} {item.shape} {PLACE_PHRASES[item.position]}"
+        return f"{item.colour} {item.shape} {LAYOUT_PLACES[item.position]}"
 
     def listing(items: Sequence[SceneItem]) -> str:
         return "; ".join(entry(i) for i in sorted(items, key=lambda i: _LEFT_TO_RIGHT[i.position]))
@@ -272,7 +275,7 @@ def scene_layout(spec: EpisodeSpec, with_target: bool = True) -> str:
 
 
 def layout_accuracy(think: str, spec: EpisodeSpec) -> float | None:
-    """Fraction of the scene's ``colour shape place`` entries (:func:`scene_layout`'s
+    """Fraction of the scene's ``colour shape place-word`` entries (:func:`scene_layout`'s
     listing) that a generated ``think`` text states exactly (None when the scene lists
     nothing).
 

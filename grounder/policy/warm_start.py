@@ -87,6 +87,12 @@ class WarmStartConfig:
     think_fraction: float = 0.0
     """Fraction of rows with thinking on: the prompt asks for ``<think>`` and the
     completion reasons with the scene layout (:func:`prior_commands.scene_layout`) first."""
+    swapped_layout_fraction: float = 0.0
+    """Fraction of thinking rows whose ``<think>`` listing moves the target's peers to other
+    places than the image shows (:func:`swap_places`). The listing is teacher-forced without
+    loss; the target line and the answer follow it. The target's place can then only be
+    copied from the listing, not read from the image: this trains the copy from layout to
+    command that plain rows teach too weakly (the place is one token among ~40)."""
     prior_rules: str = "derived"
     """Prior rules of the guided prompt (as :class:`PolicyConfig.prior_rules`)."""
     steps: int = 3000
@@ -284,12 +290,17 @@ def completion_text(command: str, think: str | None = None) -> str:
     return answer if think is None else f"<think>{think}</think>\n\n{answer}"
 
 
+Completion = str | tuple[str, str]
+"""A supervised completion, or ``(unsupervised prefix, supervised rest)``: the prefix is
+teacher-forced without loss (the swapped-layout rows' listing)."""
+
+
 def build_batch(policies: dict[Any, Any], frames: np.ndarray, instructions: list[str],
-                prompt_keys: list[Any], completions: list[str]) -> dict[str, Any]:
+                prompt_keys: list[Any], completions: list[Completion]) -> dict[str, Any]:
     """Model inputs + labels: each row's prompt encoded by the :meth:`CommandPolicy.encode`
     (the generation path) of ``policies[prompt_keys[i]]`` (a prompt set, or a
     ``(prompt set, thinking)`` pair), then the completion and eos; right-padded, labels
-    -100 outside the completion."""
+    -100 outside the completion (and on a completion's unsupervised prefix)."""
     import torch
 
     rows, labels, types, pixels, grids = [], [], [], [], []
@@ -298,11 +309,13 @@ def build_batch(policies: dict[Any, Any], frames: np.ndarray, instructions: list
         policy = policies[key]
         enc = policy.encode(frame[None], [instruction])
         prompt = enc["input_ids"][0].tolist()
-        target = policy.tokenizer(completion, add_special_tokens=False)["input_ids"]
+        prefix, rest = completion if isinstance(completion, tuple) else ("", completion)
+        free = policy.tokenizer(prefix, add_special_tokens=False)["input_ids"] if prefix else []
+        target = policy.tokenizer(rest, add_special_tokens=False)["input_ids"]
         target = target + [policy.tokenizer.eos_token_id]
-        rows.append(prompt + target)
-        labels.append([-100] * len(prompt) + target)
-        types.append(enc["mm_token_type_ids"][0].tolist() + [0] * len(target))
+        rows.append(prompt + free + target)
+        labels.append([-100] * (len(prompt) + len(free)) + target)
+        types.append(enc["mm_token_type_ids"][0].tolist() + [0] * (len(free) + len(target)))
         pixels.append(enc["pixel_values"])
         grids.append(enc["image_grid_thw"])
     pad = next(iter(policies.values())).tokenizer.pad_token_id
@@ -390,13 +403,35 @@ class DescribePolicy(CommandPolicy):
                                              {"type": "text", "text": instruction}]}]
 
 
+def swap_places(spec: Any, rng: np.random.Generator) -> Any:
+    """``spec`` with its target and the target's peers (the boards or plates) moved to
+    other places: a random permutation of their places that moves at least one of them
+    (the spec as is when there is only one)."""
+    from dataclasses import replace
+
+    peers = [k for k, it in enumerate(spec.items) if it.kind == spec.target.kind]
+    places = [spec.items[k].position for k in peers]
+    if len(set(places)) < 2:
+        return spec
+    order = list(places)
+    while order == places:
+        order = [places[j] for j in rng.permutation(len(places))]
+    items = list(spec.items)
+    for k, place in zip(peers, order):
+        items[k] = replace(items[k], position=place)
+    target = next(items[k] for k in peers if spec.items[k] == spec.target)
+    return replace(spec, items=tuple(items), target=target)
+
+
 def sample_rows(specs: list[Any], rng: np.random.Generator, batch_size: int,
                 simple_fraction: float, think_fraction: float = 0.0, describe: bool = False,
-                describe_fraction: float = 0.0
-                ) -> tuple[np.ndarray, list[tuple[str, bool]], list[str], list[str]]:
+                describe_fraction: float = 0.0, swapped_layout_fraction: float = 0.0
+                ) -> tuple[np.ndarray, list[tuple[str, bool]], list[Completion], list[str]]:
     """(scene indices, (prompt set, thinking) keys, completions, dimensions) of one batch;
     with ``describe``, alignment rows only (key ``("describe", False)``, the layout as
-    completion); otherwise each row is one with probability ``describe_fraction``."""
+    completion); otherwise each row is one with probability ``describe_fraction``, and a
+    thinking row has a swapped layout (:func:`swap_places`; the listing an unsupervised
+    prefix) with probability ``swapped_layout_fraction``."""
     from grounder.policy.prior_commands import sample_prior_command, scene_layout
 
     idx = rng.integers(0, len(specs), batch_size)
@@ -412,9 +447,19 @@ def sample_rows(specs: list[Any], rng: np.random.Generator, batch_size: int,
         prompt_set = "simple" if rng.random() < simple_fraction else "guided"
         # No draw when thinking is off: the row stream of the shipped run stays the same.
         thinking = think_fraction > 0 and bool(rng.random() < think_fraction)
+        # No draw without swapped rows: the row stream of earlier runs stays the same.
+        swapped = thinking and swapped_layout_fraction > 0 and bool(
+            rng.random() < swapped_layout_fraction)
+        if swapped:
+            spec = swap_places(spec, rng)
         command, dim = sample_prior_command(spec, rng, prompt_set)
         keys.append((prompt_set, thinking))
-        completions.append(completion_text(command, scene_layout(spec) if thinking else None))
+        text = completion_text(command, scene_layout(spec) if thinking else None)
+        if swapped:  # the listing (up to " target:") is given, not taught
+            cut = text.index(" target: ")
+            completions.append((text[:cut], text[cut:]))
+        else:
+            completions.append(text)
         dims.append(dim)
     return idx, keys, completions, dims
 
@@ -520,7 +565,8 @@ def train(cfg: WarmStartConfig) -> Path:
         describe = step < cfg.describe_steps
         idx, keys, completions, dims = sample_rows(specs, rng, cfg.batch_size,
                                                    cfg.simple_fraction, cfg.think_fraction,
-                                                   describe, cfg.describe_fraction)
+                                                   describe, cfg.describe_fraction,
+                                                   cfg.swapped_layout_fraction)
         requests = [DESCRIBE_REQUEST if key[0] == "describe" else specs[int(i)].instruction
                     for i, key in zip(idx, keys)]
         batch = build_batch(policies, shift_frames(frames[idx], rng, cfg.shift), requests,
@@ -578,7 +624,8 @@ def parse_args(argv: list[str] | None = None) -> WarmStartConfig:
         p.error("--first-seed must be >= 0")
     for flag, value in (("--simple-fraction", a.simple_fraction),
                         ("--think-fraction", a.think_fraction),
-                        ("--describe-fraction", a.describe_fraction)):
+                        ("--describe-fraction", a.describe_fraction),
+                        ("--swapped-layout-fraction", a.swapped_layout_fraction)):
         if not 0.0 <= value <= 1.0:
             p.error(f"{flag} must be in [0, 1], got {value}")
     if a.kind not in TINY_KINDS:

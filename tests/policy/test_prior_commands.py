@@ -129,23 +129,22 @@ def test_layout_accuracy_scores_each_stated_entry_of_the_scene():
     assert layout_accuracy(scene_layout(spec, with_target=False), spec) == 1.0
     entries = scene_layout(spec, with_target=False).split("; ")
     assert layout_accuracy(entries[0], spec) == pytest.approx(1 / len(entries))
-    assert layout_accuracy("nothing on the left; nothing in the middle", spec) == 0.0
-    swapped = text.replace("on the left", "ON THE LEFT").replace(
-        "on the right", "on the left").replace("ON THE LEFT", "on the right")
-    if entries[0].rsplit(" on the", 1)[0] != entries[-1].rsplit(" on the", 1)[0]:
+    assert layout_accuracy("nothing left; nothing middle", spec) == 0.0
+    swapped = text.replace(" left", " LEFT").replace(" right", " left").replace(" LEFT", " right")
+    if entries[0].rsplit(" ", 1)[0] != entries[-1].rsplit(" ", 1)[0]:
         assert layout_accuracy(swapped, spec) < 1.0
 
 
 def test_scene_layout_lists_the_boards_left_to_right_and_names_the_target():
-    order = {"on the left": 0, "in the middle": 1, "on the right": 2}
-    place = {"left": "on the left", "center": "in the middle", "right": "on the right"}
+    order = {"left": 0, "middle": 1, "right": 2}
+    place = {"left": "left", "center": "middle", "right": "right"}
     for spec in _specs(n=10):
         text = scene_layout(spec)
         body, target = text.rsplit(". target: ", 1)
         entry = f"{spec.target.colour} {spec.target.shape} {place[spec.target.position]}"
         assert target == entry  # the target's place comes last: the answer copies it
         listing = scene_layout(spec, with_target=False).split(". ")[-1].split("; ")
-        places = [next(p for p in order if e.endswith(p)) for e in listing]
+        places = [e.rsplit(" ", 1)[1] for e in listing]
         assert places == sorted(places, key=order.__getitem__)
         assert entry in listing
         # only what the camera shows: every entry is an item's colour, shape and place

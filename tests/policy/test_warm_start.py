@@ -26,6 +26,7 @@ SMALL = ["--hidden", "32", "--layers", "1", "--vision-depth", "1", "--vision-dim
     (["--prior-rules", "nope"], "unknown prior rules"),
     (["--kind", "qwen9_vl"], "--kind must be one of"),
     (["--think-fraction", "2"], "--think-fraction"),
+    (["--swapped-layout-fraction", "-0.1"], "--swapped-layout-fraction"),
     (["--vision-lr-ratio", "-1"], "--vision-lr-ratio"),
     (["--describe-steps", "-3"], "--describe-steps"),
     (["--feature-scale", "0"], "--feature-scale"),
@@ -109,6 +110,42 @@ def test_thinking_rows_reason_with_the_layout_under_the_thinking_prompt():
     assert "<think>" in tok.decode(prompt)  # the thinking system prompt
     plain = policies[("guided", False)].encode(frames, [specs[0].instruction])["input_ids"][0]
     assert "<think>" not in tok.decode(plain)
+
+
+def test_swap_places_moves_the_boards_and_keeps_what_they_are():
+    for spec in episode_specs(("arrow", "shape", "weather"), 4):
+        moved = warm_start.swap_places(spec, np.random.default_rng(spec.seed))
+        boards = [(i.colour, i.shape) for i in spec.items if i.kind == spec.target.kind]
+        assert sorted(boards) == sorted((i.colour, i.shape) for i in moved.items
+                                        if i.kind == spec.target.kind)
+        assert [i.position for i in moved.items] != [i.position for i in spec.items]
+        assert (moved.target.colour, moved.target.shape) == (spec.target.colour,
+                                                             spec.target.shape)
+        assert moved.target in moved.items and moved.instruction == spec.instruction
+
+
+def test_swapped_layout_rows_teach_only_what_follows_the_listing():
+    from grounder.policy.tiny import build_tiny_qwen_vl
+    from grounder.policy.vlm import CommandPolicy, PolicyConfig
+
+    specs = episode_specs(("arrow",), 4)
+    idx, _, completions, _ = warm_start.sample_rows(specs, np.random.default_rng(0), 16,
+                                                    0.0, 1.0, swapped_layout_fraction=0.5)
+    swapped = [(i, c) for i, c in zip(idx, completions) if isinstance(c, tuple)]
+    assert 0 < len(swapped) < 16
+    i, (listing, rest) = swapped[0]
+    assert rest.startswith(" target: ") and is_well_formed(listing + rest, thinking=True)
+    assert listing != f"<think>{scene_layout(specs[int(i)], with_target=False)}."
+    model, tok, ip = build_tiny_qwen_vl(hidden=32, layers=1, vision_dim=16, image_side=56)
+    policies = {("guided", True): CommandPolicy(model, tok, ip,
+                                                config=PolicyConfig(thinking=True))}
+    frames = np.zeros((1, 128, 128, 3), np.uint8)
+    batch = warm_start.build_batch(policies, frames, [specs[int(i)].instruction],
+                                   [("guided", True)], [(listing, rest)])
+    taught = batch["labels"][0][batch["labels"][0] != -100].tolist()
+    assert tok.decode(taught[:-1]) == rest  # the listing is input only, then eos
+    whole = tok.decode(batch["input_ids"][0][batch["attention_mask"][0] == 1])
+    assert whole.endswith(listing + rest + tok.eos_token)
 
 
 def test_describe_rows_are_the_image_and_a_short_request():
