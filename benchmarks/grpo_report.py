@@ -22,6 +22,10 @@ Reads what ``python -m grounder.train`` wrote under each ``--run`` (``rollouts.j
   GRPO moves the mix toward it;
 - ``grpo_grounding.csv``: candidate success by colour x position (each right / wrong /
   none): which grounding word the VLA acts on;
+- ``grpo_think.csv`` (thinking runs): candidate share and success by whether the
+  ``<think>`` block's ``target:`` line gives the target's true place (``think_place``:
+  right / wrong / none) x whether the command names a place, per third of the steps:
+  whether GRPO improves the reading or only how often the reading is used;
 - ``grpo_table_*.md``: the evaluator's tables, copied.
 """
 
@@ -95,10 +99,7 @@ def tag_candidates(df: pd.DataFrame) -> pd.DataFrame:
 def position_outcomes(cands: pd.DataFrame) -> pd.DataFrame:
     """Tagged candidates (:func:`tag_candidates`) grouped by the target position their
     command names and by third of the run: count, share of the third, success rate."""
-    # Thirds by step index; robust to runs shorter than three steps.
-    thirds = ["first third", "middle third", "last third"]
-    third = cands.step * 3 // (int(cands.step.max()) + 1)
-    cands = cands.assign(steps=pd.Categorical.from_codes(third.clip(upper=2), thirds))
+    cands = cands.assign(steps=thirds_of(cands))
     out = (cands.groupby(["steps", "position"], observed=True).success.agg(["size", "mean"])
            .rename(columns={"size": "commands", "mean": "success"}).reset_index())
     out["share"] = out.commands / out.groupby("steps", observed=True).commands.transform("sum")
@@ -111,6 +112,45 @@ def grounding_outcomes(cands: pd.DataFrame) -> pd.DataFrame:
     out = (cands.groupby(["colour", "position"]).success.agg(["size", "mean"])
            .rename(columns={"size": "commands", "mean": "success"}).reset_index())
     out["share"] = out.commands / out.commands.sum()
+    return out
+
+
+def thirds_of(cands: pd.DataFrame) -> pd.Categorical:
+    """Each candidate's third of the run by step index (robust to runs under 3 steps)."""
+    thirds = ["first third", "middle third", "last third"]
+    third = cands.step * 3 // (int(cands.step.max()) + 1)
+    return pd.Categorical.from_codes(third.clip(upper=2), thirds)
+
+
+def think_outcomes(cands: pd.DataFrame) -> pd.DataFrame:
+    """Tagged candidates (:func:`tag_candidates`) grouped by third of the run, by whether
+    their ``<think>`` target line names the target's true place (``think_place``), and by
+    whether the command names a place: count, share of the third, success rate. Empty
+    for runs without thinking."""
+    import re
+
+    from grounder.policy.prior_commands import LAYOUT_PLACES
+
+    word = {v: k for k, v in LAYOUT_PLACES.items()}
+    places = "|".join(LAYOUT_PLACES.values())
+
+    def think_place(completion: str, spec: dict) -> str:
+        m = re.search(rf"target: [^<]* ({places})</think>", completion or "")
+        if m is None:
+            return "none"
+        truth = next(i["position"] for i in spec["items"] if i["role"] == "target")
+        return "right" if word[m.group(1)] == truth else "wrong"
+
+    cands = cands.assign(steps=thirds_of(cands),
+                         think_place=[think_place(c, s) for c, s in
+                                      zip(cands.completion, cands.spec)],
+                         command_names_place=cands.position != "none")
+    if (cands.think_place == "none").all():
+        return pd.DataFrame()
+    keys = ["steps", "think_place", "command_names_place"]
+    out = (cands.groupby(keys, observed=True).success.agg(["size", "mean"])
+           .rename(columns={"size": "commands", "mean": "success"}).reset_index())
+    out["share"] = out.commands / out.groupby("steps", observed=True).commands.transform("sum")
     return out
 
 
@@ -202,6 +242,11 @@ def main(argv: list[str] | None = None) -> int:
                            for label, c in tagged.items()], ignore_index=True)
     grounding.to_csv(out / f"{pre}_grounding.csv", index=False)
     print(grounding.to_string(index=False))
+    think = pd.concat([think_outcomes(c).assign(run=label) for label, c in tagged.items()],
+                      ignore_index=True)
+    if not think.empty:
+        think.to_csv(out / f"{pre}_think.csv", index=False)
+        print(think.to_string(index=False))
 
     if a.eval:
         for table in Path(a.eval).glob("table_*.md"):
