@@ -58,9 +58,11 @@ if [ "$STAGE" = "all" ] || [ "$STAGE" = "grpo" ]; then
   done
   RESUME=false
   if compgen -G "$OUT/checkpoint-*" >/dev/null; then RESUME=true; fi
-  # LoRA on a 1 M-parameter model learns at a far higher rate than the paper's 5e-6 on
-  # 9 B parameters; one group of 8 per optimizer step (no accumulation) gives 150 steps
-  # in about half an hour of rollouts.
+  # LoRA on a 1 M-parameter model takes a far higher rate than the paper's 5e-6 on 9 B
+  # parameters. At 2e-4 the policy hardly moves in 150 steps (per-token KL 0.002); at 1e-3
+  # it names a place more often but its think block's place gets worse (success fell,
+  # runs/grpo_embedded_lr1e-3_ws6, stopped at step 56). One group of 8 per optimizer step
+  # (no accumulation) gives 150 steps in about half an hour of rollouts.
   $PY -m grounder.train --tasks vl_think --policy_model embedded \
     --num_generations 8 --per_device_train_batch_size 8 --gradient_accumulation_steps 1 \
     --learning_rate 2e-4 --max_steps 150 --save_steps 25 --logging_steps 1 \
