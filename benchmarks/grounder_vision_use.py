@@ -22,8 +22,9 @@ the VL-Think family (``data/warm_start/first_frames_train.npz``, the warm start'
   the colour and shape words at each place can only come from the image;
 - ``hop_accuracy`` (``hop_chance``): the second hop from layout to command, teacher-forced.
   Given the thinking prompt and a ``<think>`` block that holds the scene's true layout up
-  to ``target: blue arrow``, does the model rank the target's true place word (``middle``) above the other items' places? It reads the place from its own text, so this is
-  the copy a thinking policy must make before its answer can name a position.
+  to ``target: blue arrow``, does the model rank the target's true place word
+  (``middle``) above the other items' places? It reads the place from its own text, so
+  this is the copy a thinking policy must make before its answer can name a position.
 
 ``--split test`` (default) measures on held-out scenes (the evaluator's test split),
 ``--split train`` on the warm start's own scenes.
@@ -73,7 +74,7 @@ def image_features(model, policy, frames: np.ndarray, batch: int = 50):
 
 def hop_accuracy(model, policies, specs, frames: np.ndarray, rows: int = 96,
                  seed: int = 0) -> tuple[float, float]:
-    """(accuracy, chance) of ranking the target's place phrase first after a true-layout
+    """(accuracy, chance) of ranking the target's place word first after a true-layout
     ``<think>`` prefix (see the module docstring); VL-Think scenes with several boards."""
     import torch
 
