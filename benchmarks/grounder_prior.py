@@ -72,21 +72,19 @@ def describe_layouts(policy, specs: list, others: list, frames: np.ndarray, samp
     return pd.DataFrame(rows)
 
 
-def think_block(completion: str) -> str | None:
-    """The text inside a completion's ``<think>…</think>``, or None."""
-    import re
-
-    m = re.search(r"<think>(.*?)</think>", completion, re.S)
-    return m.group(1) if m else None
-
-
 def think_target_checks(completion: str, command: str, spec) -> dict:
     """For a ``<think>`` block: is its closing ``target: colour shape place`` the scene's
     (``think_target_ok``), and does the answer's place word, when it has one, repeat that
     place (``answer_follows_think``)? None where they do not apply."""
     import re
 
-    from grounder.policy.prior_commands import LAYOUT_PLACES, POSITION_VOCAB, scene_layout
+    from grounder.policy.prior_commands import (
+        LAYOUT_PLACES,
+        POSITION_VOCAB,
+        scene_layout,
+        split_layout_entry,
+        think_block,
+    )
 
     think = think_block(completion)
     if think is None or "target: " not in think:
@@ -97,14 +95,8 @@ def think_target_checks(completion: str, command: str, spec) -> dict:
     placed = [w for w in POSITION_VOCAB if re.search(rf"\b{w}\b", command)]
     follows = said.endswith(LAYOUT_PLACES[POSITION_VOCAB[placed[0]]]) if placed else None
 
-    def split_place(entry: str) -> tuple[str, str | None]:
-        for phrase in LAYOUT_PLACES.values():
-            if entry.endswith(" " + phrase):
-                return entry[: -len(phrase) - 1], phrase
-        return entry, None
-
-    name, place = split_place(said)
-    listed = [split_place(e.strip()) for part in listing.rstrip(".").split(". ")
+    name, place = split_layout_entry(said)
+    listed = [split_layout_entry(e.strip()) for part in listing.rstrip(".").split(". ")
               for e in part.split(";")]
     same = [p for n, p in listed if n == name]
     copies = same[0] == place if len(same) == 1 and place is not None else None
@@ -128,7 +120,7 @@ def same_task_neighbours(specs: list) -> list:
 def think_layout_ok(completion: str, spec) -> float | None:
     """Share of the scene's layout entries the ``<think>`` block states (None without
     one): :func:`grounder.policy.prior_commands.layout_accuracy`."""
-    from grounder.policy.prior_commands import layout_accuracy
+    from grounder.policy.prior_commands import layout_accuracy, think_block
 
     think = think_block(completion)
     return layout_accuracy(think, spec) if think is not None else None

@@ -99,19 +99,25 @@ def tag_candidates(df: pd.DataFrame) -> pd.DataFrame:
 def position_outcomes(cands: pd.DataFrame) -> pd.DataFrame:
     """Tagged candidates (:func:`tag_candidates`) grouped by the target position their
     command names and by third of the run: count, share of the third, success rate."""
-    cands = cands.assign(steps=thirds_of(cands))
-    out = (cands.groupby(["steps", "position"], observed=True).success.agg(["size", "mean"])
-           .rename(columns={"size": "commands", "mean": "success"}).reset_index())
-    out["share"] = out.commands / out.groupby("steps", observed=True).commands.transform("sum")
-    return out
+    return outcome_table(cands.assign(steps=thirds_of(cands)), ["steps", "position"],
+                         within="steps")
 
 
 def grounding_outcomes(cands: pd.DataFrame) -> pd.DataFrame:
     """Tagged candidates (:func:`tag_candidates`) grouped by colour x position named:
     count, share, success rate. Shows which grounding word the VLA acts on."""
-    out = (cands.groupby(["colour", "position"]).success.agg(["size", "mean"])
+    return outcome_table(cands, ["colour", "position"])
+
+
+def outcome_table(cands: pd.DataFrame, keys: list[str], within: str | None = None
+                  ) -> pd.DataFrame:
+    """Candidates grouped by ``keys``: count (``commands``), success rate and share of
+    all candidates, or of the candidates with the same ``within`` value."""
+    out = (cands.groupby(keys, observed=True).success.agg(["size", "mean"])
            .rename(columns={"size": "commands", "mean": "success"}).reset_index())
-    out["share"] = out.commands / out.commands.sum()
+    total = (out.groupby(within, observed=True).commands.transform("sum") if within
+             else out.commands.sum())
+    out["share"] = out.commands / total
     return out
 
 
@@ -127,19 +133,17 @@ def think_outcomes(cands: pd.DataFrame) -> pd.DataFrame:
     their ``<think>`` target line names the target's true place (``think_place``), and by
     whether the command names a place: count, share of the third, success rate. Empty
     for runs without thinking."""
-    import re
-
-    from grounder.policy.prior_commands import LAYOUT_PLACES
-
-    word = {v: k for k, v in LAYOUT_PLACES.items()}
-    places = "|".join(LAYOUT_PLACES.values())
+    from grounder.policy.prior_commands import LAYOUT_PLACES, split_layout_entry, think_block
 
     def think_place(completion: str, spec: dict) -> str:
-        m = re.search(rf"target: [^<]* ({places})</think>", completion or "")
-        if m is None:
+        think = think_block(completion or "")
+        if think is None or "target: " not in think:
+            return "none"
+        _, said = split_layout_entry(think.rsplit("target: ", 1)[1].strip())
+        if said is None:
             return "none"
         truth = next(i["position"] for i in spec["items"] if i["role"] == "target")
-        return "right" if word[m.group(1)] == truth else "wrong"
+        return "right" if said == LAYOUT_PLACES[truth] else "wrong"
 
     cands = cands.assign(steps=thirds_of(cands),
                          think_place=[think_place(c, s) for c, s in
@@ -147,11 +151,8 @@ def think_outcomes(cands: pd.DataFrame) -> pd.DataFrame:
                          command_names_place=cands.position != "none")
     if (cands.think_place == "none").all():
         return pd.DataFrame()
-    keys = ["steps", "think_place", "command_names_place"]
-    out = (cands.groupby(keys, observed=True).success.agg(["size", "mean"])
-           .rename(columns={"size": "commands", "mean": "success"}).reset_index())
-    out["share"] = out.commands / out.groupby("steps", observed=True).commands.transform("sum")
-    return out
+    return outcome_table(cands, ["steps", "think_place", "command_names_place"],
+                         within="steps")
 
 
 def training_curve(df: pd.DataFrame, window: int) -> pd.DataFrame:

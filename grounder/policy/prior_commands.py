@@ -274,6 +274,24 @@ def scene_layout(spec: EpisodeSpec, with_target: bool = True) -> str:
     return ". ".join(parts)
 
 
+def think_block(completion: str) -> str | None:
+    """The text inside a completion's ``<think>…</think>`` (:func:`scene_layout`'s
+    reasoning when the policy follows it), or None."""
+    import re
+
+    m = re.search(r"<think>(.*?)</think>", completion, re.S)
+    return m.group(1) if m else None
+
+
+def split_layout_entry(entry: str) -> tuple[str, str | None]:
+    """A :func:`scene_layout` entry as (item, place word), e.g. ``blue arrow middle`` ->
+    ``("blue arrow", "middle")``; ``(entry, None)`` when it ends in no place word."""
+    for word in LAYOUT_PLACES.values():
+        if entry.endswith(" " + word):
+            return entry[: -len(word) - 1], word
+    return entry, None
+
+
 def layout_accuracy(think: str, spec: EpisodeSpec) -> float | None:
     """Fraction of the scene's ``colour shape place-word`` entries (:func:`scene_layout`'s
     listing) that a generated ``think`` text states exactly (None when the scene lists

@@ -23,6 +23,8 @@ from grounder.policy.prior_commands import (
     sample_prior_command,
     scene_layout,
     split_command,
+    split_layout_entry,
+    think_block,
 )
 
 
@@ -133,6 +135,20 @@ def test_layout_accuracy_scores_each_stated_entry_of_the_scene():
     swapped = text.replace(" left", " LEFT").replace(" right", " left").replace(" LEFT", " right")
     if entries[0].rsplit(" ", 1)[0] != entries[-1].rsplit(" ", 1)[0]:
         assert layout_accuracy(swapped, spec) < 1.0
+
+
+def test_layout_readers_take_back_what_scene_layout_writes():
+    spec = sample_spec("shape", 2)
+    text = scene_layout(spec)
+    t = spec.target
+    assert think_block(f"<think>{text}</think>\n\n<answer>x</answer>") == text
+    assert think_block("<answer>x</answer>") is None
+    said = text.rsplit("target: ", 1)[1]
+    assert split_layout_entry(said) == (f"{t.colour} {t.shape}",
+                                        {"left": "left", "center": "middle",
+                                         "right": "right"}[t.position])
+    assert split_layout_entry("blue arrow on the far side") == (
+        "blue arrow on the far side", None)
 
 
 def test_scene_layout_lists_the_boards_left_to_right_and_names_the_target():
