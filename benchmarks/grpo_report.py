@@ -26,7 +26,16 @@ Reads what ``python -m grounder.train`` wrote under each ``--run`` (``rollouts.j
   ``<think>`` block's ``target:`` line gives the target's true place (``think_place``:
   right / wrong / none) x whether the command names a place, per third of the steps:
   whether GRPO improves the reading or only how often the reading is used;
-- ``grpo_table_*.md``: the evaluator's tables, copied.
+- ``grpo_think_errors.csv`` (thinking runs): where the wrong readings went wrong (the
+  target's board, the listing, or the copy of the listing's place), per third, with the
+  share of groups whose candidates disagree on the place;
+- ``grpo_table_*.md``: the evaluator's tables, copied;
+- ``grpo_eval_position.csv`` (with ``--eval``): the evaluated commands' success by the
+  target position they name (right / wrong / none), per policy: how much of the
+  grounder's gain over the prior is naming the place more often, and how often it is
+  the right place;
+- ``grpo_eval_per_seed.csv`` (with ``--eval``): success per policy and evaluation seed,
+  with each policy's difference from the prior on the same seed's episodes.
 """
 
 from __future__ import annotations
@@ -128,31 +137,82 @@ def thirds_of(cands: pd.DataFrame) -> pd.Categorical:
     return pd.Categorical.from_codes(third.clip(upper=2), thirds)
 
 
-def think_outcomes(cands: pd.DataFrame) -> pd.DataFrame:
-    """Tagged candidates (:func:`tag_candidates`) grouped by third of the run, by whether
-    their ``<think>`` target line names the target's true place (``think_place``), and by
-    whether the command names a place: count, share of the third, success rate. Empty
-    for runs without thinking."""
+def tag_think(cands: pd.DataFrame) -> pd.DataFrame:
+    """Tagged candidates (:func:`tag_candidates`) with ``think_place``: whether the
+    ``<think>`` block's ``target:`` line gives the target's true place (right / wrong /
+    none), and ``think_error``: ``right``, ``none``, or where a wrong one went wrong:
+    ``target`` (the line names another board), ``listing`` (the listing puts the target
+    at that wrong place and the line copies it), ``copy`` (the line's place is not the
+    one its own listing gives that board)."""
     from grounder.policy.prior_commands import LAYOUT_PLACES, split_layout_entry, think_block
 
-    def think_place(completion: str, spec: dict) -> str:
+    def reading(completion: str, spec: dict) -> tuple[str, str]:
         think = think_block(completion or "")
         if think is None or "target: " not in think:
-            return "none"
-        _, said = split_layout_entry(think.rsplit("target: ", 1)[1].strip())
-        if said is None:
-            return "none"
-        truth = next(i["position"] for i in spec["items"] if i["role"] == "target")
-        return "right" if said == LAYOUT_PLACES[truth] else "wrong"
+            return "none", "none"
+        listing, said = think.rsplit("target: ", 1)
+        item, place = split_layout_entry(said.strip())
+        if place is None:
+            return "none", "none"
+        target = next(i for i in spec["items"] if i["role"] == "target")
+        if place == LAYOUT_PLACES[target["position"]]:
+            return "right", "right"
+        if item != f"{target['colour']} {target['shape']}":
+            return "wrong", "target"
+        listed = dict(split_layout_entry(e.strip()) for e in listing.strip().rstrip(".")
+                      .split(";"))
+        return "wrong", "listing" if listed.get(item) == place else "copy"
 
-    cands = cands.assign(steps=thirds_of(cands),
-                         think_place=[think_place(c, s) for c, s in
-                                      zip(cands.completion, cands.spec)],
-                         command_names_place=cands.position != "none")
+    place, error = zip(*(reading(c, s) for c, s in zip(cands.completion, cands.spec)))
+    return cands.assign(steps=thirds_of(cands), think_place=place, think_error=error,
+                        command_names_place=cands.position != "none")
+
+
+def think_outcomes(cands: pd.DataFrame) -> pd.DataFrame:
+    """Candidates tagged by :func:`tag_think`, grouped by third of the run, by
+    ``think_place`` and by whether the command names a place: count, share of the third,
+    success rate. Empty for runs without thinking."""
     if (cands.think_place == "none").all():
         return pd.DataFrame()
     return outcome_table(cands, ["steps", "think_place", "command_names_place"],
                          within="steps")
+
+
+def think_errors(cands: pd.DataFrame) -> pd.DataFrame:
+    """Candidates tagged by :func:`tag_think` grouped by third of the run and by where
+    the think block's reading of the place went wrong (``think_error``), with
+    the share of groups whose candidates disagree on the place (``mixed groups``: where
+    GRPO has a signal on the reading itself). Empty for runs without thinking."""
+    if (cands.think_place == "none").all():
+        return pd.DataFrame()
+    out = outcome_table(cands, ["steps", "think_error"], within="steps")
+    mixed = (cands.groupby(["steps", "step", "group"], observed=True).think_place.nunique()
+             .gt(1).groupby("steps", observed=True).mean().rename("mixed groups"))
+    return out.merge(mixed.reset_index(), on="steps")
+
+
+def eval_outcomes(eval_dir: Path) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """From ``grounder.evaluate``'s ``episodes.csv``: (success of the prior's and the
+    grounder's commands by the target position they name, as :func:`outcome_table`
+    within each policy; success per policy x evaluation seed, in %, with ``minus prior``
+    columns)."""
+    from grounder.envs import sample_spec
+    from grounder.policy.prior_commands import grounding_check
+
+    split = json.loads((eval_dir / "eval.json").read_text())["config"]["split"]
+    episodes = pd.read_csv(eval_dir / "episodes.csv")
+    per_seed = episodes.pivot_table(index="eval_seed", columns="policy", values="success",
+                                    aggfunc="mean").mul(100).round(1)
+    if "prior" in per_seed:
+        for policy in [c for c in per_seed.columns if c not in ("prior", "raw", "oracle")]:
+            per_seed[f"{policy} minus prior"] = per_seed[policy] - per_seed["prior"]
+    word = {None: "none", True: "right", False: "wrong"}
+    rewrites = episodes[~episodes.policy.isin(["raw", "oracle"])]
+    position = [word[grounding_check(r.command, sample_spec(r.task, int(r.episode), split,
+                                                            r.start))["position"]]
+                for r in rewrites.itertuples()]
+    return (outcome_table(rewrites.assign(position=position), ["policy", "position"],
+                          within="policy"), per_seed.reset_index())
 
 
 def training_curve(df: pd.DataFrame, window: int) -> pd.DataFrame:
@@ -243,16 +303,26 @@ def main(argv: list[str] | None = None) -> int:
                            for label, c in tagged.items()], ignore_index=True)
     grounding.to_csv(out / f"{pre}_grounding.csv", index=False)
     print(grounding.to_string(index=False))
-    think = pd.concat([think_outcomes(c).assign(run=label) for label, c in tagged.items()],
+    thinking = {label: tag_think(c) for label, c in tagged.items()}
+    think = pd.concat([think_outcomes(c).assign(run=label) for label, c in thinking.items()],
                       ignore_index=True)
     if not think.empty:
         think.to_csv(out / f"{pre}_think.csv", index=False)
         print(think.to_string(index=False))
+        errors = pd.concat([think_errors(c).assign(run=label)
+                            for label, c in thinking.items()], ignore_index=True)
+        errors.to_csv(out / f"{pre}_think_errors.csv", index=False)
+        print(errors.to_string(index=False))
 
     if a.eval:
         for table in Path(a.eval).glob("table_*.md"):
             shutil.copy(table, out / f"{pre}_{table.name}")
             print(table.read_text())
+        eval_position, per_seed = eval_outcomes(Path(a.eval))
+        eval_position.to_csv(out / f"{pre}_eval_position.csv", index=False)
+        per_seed.to_csv(out / f"{pre}_eval_per_seed.csv", index=False)
+        print(eval_position.to_string(index=False))
+        print(per_seed.to_string(index=False))
     print(curve.groupby("run").tail(3).to_string(index=False))
     return 0
 
