@@ -318,11 +318,12 @@ def main(argv: list[str] | None = None) -> int:
         for table in Path(a.eval).glob("table_*.md"):
             shutil.copy(table, out / f"{pre}_{table.name}")
             print(table.read_text())
-        eval_position, per_seed = eval_outcomes(Path(a.eval))
-        eval_position.to_csv(out / f"{pre}_eval_position.csv", index=False)
-        per_seed.to_csv(out / f"{pre}_eval_per_seed.csv", index=False)
-        print(eval_position.to_string(index=False))
-        print(per_seed.to_string(index=False))
+        if (Path(a.eval) / "episodes.csv").is_file():  # older evaluations wrote none
+            eval_position, per_seed = eval_outcomes(Path(a.eval))
+            eval_position.to_csv(out / f"{pre}_eval_position.csv", index=False)
+            per_seed.to_csv(out / f"{pre}_eval_per_seed.csv", index=False)
+            print(eval_position.to_string(index=False))
+            print(per_seed.to_string(index=False))
     print(curve.groupby("run").tail(3).to_string(index=False))
     return 0
 
