@@ -81,23 +81,23 @@ def think_target_checks(completion: str, command: str, spec) -> dict:
     from grounder.policy.prior_commands import (
         LAYOUT_PLACES,
         POSITION_VOCAB,
+        read_think,
         scene_layout,
         split_layout_entry,
         think_block,
     )
 
     think = think_block(completion)
-    if think is None or "target: " not in think:
+    read = read_think(think) if think is not None else None
+    if read is None:
         return {"think_target_ok": None if think is None else False,
                 "answer_follows_think": None, "target_copies_listing": None}
-    listing, said = (part.strip() for part in think.rsplit("target: ", 1))
+    listed, said = read
     ok = said == scene_layout(spec).rsplit("target: ", 1)[1]
     placed = [w for w in POSITION_VOCAB if re.search(rf"\b{w}\b", command)]
     follows = said.endswith(LAYOUT_PLACES[POSITION_VOCAB[placed[0]]]) if placed else None
 
     name, place = split_layout_entry(said)
-    listed = [split_layout_entry(e.strip()) for part in listing.rstrip(".").split(". ")
-              for e in part.split(";")]
     same = [p for n, p in listed if n == name]
     copies = same[0] == place if len(same) == 1 and place is not None else None
     return {"think_target_ok": ok, "answer_follows_think": follows,

@@ -90,6 +90,10 @@ def rollout_accounting(df: pd.DataFrame) -> dict[str, float]:
                 cands[cands.step > cands.step.max() - 25].success.mean()), 4)}
 
 
+# grounding_check's verdict on a grounding word -> the label of the outcome tables
+VERDICT = {None: "none", True: "right", False: "wrong"}
+
+
 def tag_candidates(df: pd.DataFrame) -> pd.DataFrame:
     """The candidate rollouts with ``colour`` and ``position`` columns: whether the
     command names the target's colour / position rightly (``right``), wrongly
@@ -98,11 +102,10 @@ def tag_candidates(df: pd.DataFrame) -> pd.DataFrame:
     from grounder.policy.prior_commands import grounding_check
 
     cands = df[df.role == "candidate"]
-    word = {None: "none", True: "right", False: "wrong"}
     checks = [grounding_check(c, EpisodeSpec.from_dict(spec))
               for c, spec in zip(cands.command, cands.spec)]
-    return cands.assign(colour=[word[c["colour"]] for c in checks],
-                        position=[word[c["position"]] for c in checks])
+    return cands.assign(colour=[VERDICT[c["colour"]] for c in checks],
+                        position=[VERDICT[c["position"]] for c in checks])
 
 
 def position_outcomes(cands: pd.DataFrame) -> pd.DataFrame:
@@ -144,14 +147,20 @@ def tag_think(cands: pd.DataFrame) -> pd.DataFrame:
     ``target`` (the line names another board), ``listing`` (the listing puts the target
     at that wrong place and the line copies it), ``copy`` (the line's place is not the
     one its own listing gives that board)."""
-    from grounder.policy.prior_commands import LAYOUT_PLACES, split_layout_entry, think_block
+    from grounder.policy.prior_commands import (
+        LAYOUT_PLACES,
+        read_think,
+        split_layout_entry,
+        think_block,
+    )
 
     def reading(completion: str, spec: dict) -> tuple[str, str]:
         think = think_block(completion or "")
-        if think is None or "target: " not in think:
+        read = read_think(think) if think is not None else None
+        if read is None:
             return "none", "none"
-        listing, said = think.rsplit("target: ", 1)
-        item, place = split_layout_entry(said.strip())
+        listed, said = read
+        item, place = split_layout_entry(said)
         if place is None:
             return "none", "none"
         target = next(i for i in spec["items"] if i["role"] == "target")
@@ -159,9 +168,7 @@ def tag_think(cands: pd.DataFrame) -> pd.DataFrame:
             return "right", "right"
         if item != f"{target['colour']} {target['shape']}":
             return "wrong", "target"
-        listed = dict(split_layout_entry(e.strip()) for e in listing.strip().rstrip(".")
-                      .split(";"))
-        return "wrong", "listing" if listed.get(item) == place else "copy"
+        return "wrong", "listing" if dict(listed).get(item) == place else "copy"
 
     place, error = zip(*(reading(c, s) for c, s in zip(cands.completion, cands.spec)))
     return cands.assign(steps=thirds_of(cands), think_place=place, think_error=error,
@@ -206,9 +213,8 @@ def eval_outcomes(eval_dir: Path) -> tuple[pd.DataFrame, pd.DataFrame]:
     if "prior" in per_seed:
         for policy in [c for c in per_seed.columns if c not in ("prior", "raw", "oracle")]:
             per_seed[f"{policy} minus prior"] = per_seed[policy] - per_seed["prior"]
-    word = {None: "none", True: "right", False: "wrong"}
     rewrites = episodes[~episodes.policy.isin(["raw", "oracle"])]
-    position = [word[grounding_check(r.command, sample_spec(r.task, int(r.episode), split,
+    position = [VERDICT[grounding_check(r.command, sample_spec(r.task, int(r.episode), split,
                                                             r.start))["position"]]
                 for r in rewrites.itertuples()]
     return (outcome_table(rewrites.assign(position=position), ["policy", "position"],
@@ -246,6 +252,10 @@ def main(argv: list[str] | None = None) -> int:
     out.mkdir(parents=True, exist_ok=True)
     pre = a.prefix
 
+    def write(table: pd.DataFrame, name: str) -> None:
+        table.to_csv(out / f"{pre}_{name}.csv", index=False)
+        print(table.to_string(index=False))
+
     logs = {label: read_log(run / "rollouts.jsonl", a.max_step) for label, run in runs.items()}
     curve = pd.concat([training_curve(df, a.window).assign(run=label)
                        for label, df in logs.items()], ignore_index=True)
@@ -270,7 +280,7 @@ def main(argv: list[str] | None = None) -> int:
         t = pd.concat(times, ignore_index=True)
         summary = (t.groupby("run")[parts].agg(["mean", "median", "sum"]).stack(0)
                    .reset_index(names=["run", "part"]))
-        summary.to_csv(out / f"{pre}_step_time.csv", index=False)
+        write(summary, "step_time")
         fig, ax = plt.subplots(figsize=(6, 3.5))
         sns.barplot(data=t.melt(id_vars="run", value_vars=parts[:3], var_name="part",
                                 value_name="seconds"),
@@ -279,7 +289,6 @@ def main(argv: list[str] | None = None) -> int:
         fig.tight_layout()
         fig.savefig(out / f"{pre}_step_time.png", dpi=120)
         plt.close(fig)
-        print(summary.to_string(index=False))
 
     rows = []
     for label, run in runs.items():
@@ -290,29 +299,20 @@ def main(argv: list[str] | None = None) -> int:
             row.update({"trainer: simulated": acc["simulated"],
                         "engine: cache hits": acc.get("engine", {}).get("hits")})
         rows.append(row)
-    table = pd.DataFrame(rows)
-    table.to_csv(out / f"{pre}_rollouts.csv", index=False)
-    print(table.to_string(index=False))
+    write(pd.DataFrame(rows), "rollouts")
+
+    def per_run(outcomes, tagged_runs: dict[str, pd.DataFrame]) -> pd.DataFrame:
+        return pd.concat([outcomes(c).assign(run=label) for label, c in tagged_runs.items()],
+                         ignore_index=True)
 
     tagged = {label: tag_candidates(df) for label, df in logs.items()}
-    pos = pd.concat([position_outcomes(c).assign(run=label) for label, c in tagged.items()],
-                    ignore_index=True)
-    pos.to_csv(out / f"{pre}_position.csv", index=False)
-    print(pos.to_string(index=False))
-    grounding = pd.concat([grounding_outcomes(c).assign(run=label)
-                           for label, c in tagged.items()], ignore_index=True)
-    grounding.to_csv(out / f"{pre}_grounding.csv", index=False)
-    print(grounding.to_string(index=False))
+    write(per_run(position_outcomes, tagged), "position")
+    write(per_run(grounding_outcomes, tagged), "grounding")
     thinking = {label: tag_think(c) for label, c in tagged.items()}
-    think = pd.concat([think_outcomes(c).assign(run=label) for label, c in thinking.items()],
-                      ignore_index=True)
+    think = per_run(think_outcomes, thinking)
     if not think.empty:
-        think.to_csv(out / f"{pre}_think.csv", index=False)
-        print(think.to_string(index=False))
-        errors = pd.concat([think_errors(c).assign(run=label)
-                            for label, c in thinking.items()], ignore_index=True)
-        errors.to_csv(out / f"{pre}_think_errors.csv", index=False)
-        print(errors.to_string(index=False))
+        write(think, "think")
+        write(per_run(think_errors, thinking), "think_errors")
 
     if a.eval:
         for table in Path(a.eval).glob("table_*.md"):
@@ -320,10 +320,8 @@ def main(argv: list[str] | None = None) -> int:
             print(table.read_text())
         if (Path(a.eval) / "episodes.csv").is_file():  # older evaluations wrote none
             eval_position, per_seed = eval_outcomes(Path(a.eval))
-            eval_position.to_csv(out / f"{pre}_eval_position.csv", index=False)
-            per_seed.to_csv(out / f"{pre}_eval_per_seed.csv", index=False)
-            print(eval_position.to_string(index=False))
-            print(per_seed.to_string(index=False))
+            write(eval_position, "eval_position")
+            write(per_seed, "eval_per_seed")
     print(curve.groupby("run").tail(3).to_string(index=False))
     return 0
 

@@ -292,6 +292,18 @@ def split_layout_entry(entry: str) -> tuple[str, str | None]:
     return entry, None
 
 
+def read_think(think: str) -> tuple[list[tuple[str, str | None]], str] | None:
+    """A ``<think>`` text in :func:`scene_layout`'s form read back: (every listing entry
+    before the ``target:`` line as :func:`split_layout_entry` pairs, the ``target:``
+    entry as written), or None when it has no ``target:`` line."""
+    if "target: " not in think:
+        return None
+    listing, said = (part.strip() for part in think.rsplit("target: ", 1))
+    entries = [split_layout_entry(e.strip()) for part in listing.rstrip(".").split(". ")
+               for e in part.split(";")]
+    return entries, said
+
+
 def layout_accuracy(think: str, spec: EpisodeSpec) -> float | None:
     """Fraction of the scene's ``colour shape place-word`` entries (:func:`scene_layout`'s
     listing) that a generated ``think`` text states exactly (None when the scene lists

@@ -20,6 +20,7 @@ from grounder.policy.prior_commands import (
     grounding_check,
     layout_accuracy,
     prior_commands,
+    read_think,
     sample_prior_command,
     scene_layout,
     split_command,
@@ -149,6 +150,22 @@ def test_layout_readers_take_back_what_scene_layout_writes():
                                          "right": "right"}[t.position])
     assert split_layout_entry("blue arrow on the far side") == (
         "blue arrow on the far side", None)
+    listed, target_entry = read_think(text)
+    assert target_entry == said
+    assert (f"{t.colour} {t.shape}", split_layout_entry(said)[1]) in listed
+    assert read_think(scene_layout(spec, with_target=False)) is None
+
+
+def test_read_think_reads_every_listing_of_a_several_object_layout():
+    spec = next(s for s in (sample_spec("multi_carrot", i) for i in range(40))
+                if "object: " in scene_layout(s))
+    listed, target_entry = read_think(scene_layout(spec))
+    places = {"left": "left", "center": "middle", "right": "right"}
+    assert (f"{spec.source.colour} {spec.source.shape}", places[spec.source.position]) in listed
+    assert ("object: " + f"{spec.source.colour} {spec.source.shape}",
+            places[spec.source.position]) == listed[-1]
+    assert all(place is not None for _, place in listed)
+    assert target_entry.startswith(f"{spec.target.colour} {spec.target.shape}")
 
 
 def test_scene_layout_lists_the_boards_left_to_right_and_names_the_target():
