@@ -60,7 +60,7 @@ class PolicyConfig:
         temperature / top_p / top_k: sampling (paper's evaluation values); 0 = greedy.
         max_new_tokens: generation budget (None: 48, or 160 when thinking).
         seed: base seed of sampling.
-        dtype: torch dtype name for real models.
+        dtype: torch dtype name for real models (a warm-started grounder is always float32).
     """
 
     model: str = DEFAULT_MODEL
@@ -253,18 +253,26 @@ def model_fields(name: str) -> dict[str, Any]:
     return {"model": name, "tiny": tiny, "tiny_kind": kind}
 
 
-def default_thinking(model: str) -> bool:
-    """Whether a policy model thinks by default: the embedded grounder does when its warm
-    start put a ``<think>`` on most rows (``train_config.json``'s ``think_fraction``), as
-    the shipped one is trained; any other model answers directly (the paper's setting)."""
+def warm_start_config(model: str | Path) -> dict[str, Any] | None:
+    """The ``train_config.json`` of a grounder that :mod:`grounder.policy.warm_start`
+    wrote (``embedded`` or a folder), or None for any other model."""
     import json
 
-    if model != EMBEDDED_NAME:
-        return False
-    meta = EMBEDDED_DIR / "train_config.json"
+    folder = EMBEDDED_DIR if str(model) == EMBEDDED_NAME else Path(model)
+    meta = folder / "train_config.json"
     if not meta.is_file():
-        return False
-    return float(json.loads(meta.read_text()).get("think_fraction", 0.0)) >= 0.5
+        return None
+    saved = json.loads(meta.read_text())
+    return saved if "think_fraction" in saved else None
+
+
+def default_thinking(model: str) -> bool:
+    """Whether a policy model thinks by default: a warm-started grounder (the embedded one
+    or a folder of its kind) does when its warm start put a ``<think>`` on most rows
+    (``think_fraction``), as the shipped one is trained; any other model answers directly
+    (the paper's setting)."""
+    saved = warm_start_config(model)
+    return saved is not None and float(saved.get("think_fraction", 0.0)) >= 0.5
 
 
 def adapter_settings(adapter: str | Path) -> dict[str, Any]:
@@ -306,8 +314,11 @@ def load_policy(config: PolicyConfig | None = None, **overrides: Any) -> Command
 
         model, tokenizer, image_processor = build_tiny_qwen_vl(config.tiny_kind, config.seed)
         processor = None
-    elif config.model == EMBEDDED_NAME:
-        model, tokenizer, image_processor = load_embedded(EMBEDDED_DIR)
+    elif warm_start_config(config.model) is not None:
+        # The embedded grounder or another warm-start folder: loaded alike (float32), so a
+        # candidate grounder is measured as it would run once shipped (not in bf16).
+        path = EMBEDDED_DIR if config.model == EMBEDDED_NAME else config.model
+        model, tokenizer, image_processor = load_embedded(path)
         processor = None
     else:
         import torch

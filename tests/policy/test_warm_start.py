@@ -245,6 +245,24 @@ def test_two_steps_change_the_parameters_and_resume(tmp_path, capsys):
     assert (tmp_path / "run" / "step_3").is_dir()
 
 
+def test_a_warm_start_folder_loads_like_the_embedded_grounder(tmp_path):
+    """By path, a warm-started grounder loads as the shipped one does (float32, its own
+    thinking default), not as a hub model (bf16): a candidate is measured as it would
+    run once shipped."""
+    from grounder.policy import PolicyConfig, load_policy
+    from grounder.policy.vlm import default_thinking
+
+    torch.set_num_threads(1)
+    thinker = warm_start.train(_cfg(tmp_path, "--steps", "1", "--think-fraction", "1.0"))
+    policy = load_policy(PolicyConfig(model=str(thinker)))
+    assert next(policy.model.parameters()).dtype == torch.float32
+    assert policy.config.thinking is True and default_thinking(str(thinker))
+    (tmp_path / "b").mkdir()
+    plain = warm_start.train(_cfg(tmp_path / "b", "--steps", "1", "--think-fraction", "0"))
+    assert not default_thinking(str(plain))
+    assert not default_thinking(str(tmp_path / "nothing here"))
+
+
 @pytest.mark.slow
 def test_two_steps_on_rendered_frames(tmp_path):
     """The real path: first frames rendered by a simulator worker, cached, reused."""
