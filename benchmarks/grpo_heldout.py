@@ -1,0 +1,108 @@
+"""Held-out success against GRPO training step, from evaluations of its checkpoints.
+
+    python benchmarks/grpo_heldout.py \
+        --eval "bf16 base:0=benchmarks/results/grpo_ws7b_lr5e-4" \
+        --eval "bf16 base:150=benchmarks/results/grpo_ws7b_lr5e-4" \
+        --eval "bf16 base:300=benchmarks/results/grpo_ws7b_lr5e-4_300/eval_24" \
+        --eval "float32 (shipped):0=benchmarks/results/eval_vl_think" \
+        --eval "float32 (shipped):300=benchmarks/results/eval_vl_think"
+
+Each ``--eval LABEL:STEP=DIR`` is one point: the ``episodes.csv`` that
+``python -m grounder.evaluate`` wrote in ``DIR``, read as policy ``prior`` at step 0
+(the warm start, before GRPO) and ``grounder`` at any other step. A point is the
+success % averaged over tasks, per evaluation seed; ``raw`` and ``oracle`` in the same
+folders are drawn as reference lines. The training curve of ``grpo_report.py`` is
+success on the training episodes as they come (noisy: each step is one episode); this
+is the held-out view of the same run. Writes ``grpo_heldout.csv`` (one row per point
+and seed), ``grpo_heldout_summary.csv`` (mean ± std over seeds) and
+``grpo_heldout.png`` under ``--out``.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import pandas as pd  # noqa: E402
+import seaborn as sns  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def parse_point(spec: str) -> tuple[str, int, Path]:
+    """``LABEL:STEP=DIR`` -> (label, step, dir); ValueError with a one-line reason."""
+    head, sep, path = spec.rpartition("=")
+    label, colon, step = head.rpartition(":")
+    if not sep or not colon or not label or not step.isdigit():
+        raise ValueError(f"--eval {spec!r}: expected LABEL:STEP=DIR")
+    folder = Path(path)
+    if not (folder / "episodes.csv").is_file():
+        raise ValueError(f"--eval {spec!r}: no episodes.csv in {folder}")
+    return label, int(step), folder
+
+
+def seed_success(episodes: pd.DataFrame, policy: str) -> pd.Series:
+    """Success % per evaluation seed, averaged over tasks (as the evaluator's average)."""
+    rows = episodes[episodes.policy == policy]
+    if rows.empty:
+        return pd.Series(dtype=float)
+    per_task = rows.groupby(["eval_seed", "task"]).success.mean().mul(100)
+    return per_task.groupby("eval_seed").mean()
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point."""
+    p = argparse.ArgumentParser(description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--eval", action="append", required=True, metavar="LABEL:STEP=DIR",
+                   help="an evaluation of the run at STEP (0 = the prior); repeatable")
+    p.add_argument("--out", default=str(ROOT / "benchmarks" / "results"))
+    a = p.parse_args(argv)
+    try:
+        points = [parse_point(s) for s in a.eval]
+    except ValueError as err:
+        p.error(str(err))
+    rows, refs = [], []
+    for label, step, folder in points:
+        episodes = pd.read_csv(folder / "episodes.csv")
+        policy = "prior" if step == 0 else "grounder"
+        success = seed_success(episodes, policy)
+        if success.empty:
+            p.error(f"--eval {label}:{step}: no {policy} rows in {folder / 'episodes.csv'}")
+        rows += [{"run": label, "step": step, "policy": policy, "eval_seed": int(seed),
+                  "success": value, "episodes": str(folder)} for seed, value in success.items()]
+        for ref in ("raw", "oracle"):
+            refs += [{"policy": ref, "eval_seed": int(seed), "success": value}
+                     for seed, value in seed_success(episodes, ref).items()]
+    table = pd.DataFrame(rows).sort_values(["run", "step", "eval_seed"])
+    out = Path(a.out)
+    out.mkdir(parents=True, exist_ok=True)
+    table.to_csv(out / "grpo_heldout.csv", index=False)
+    summary = (table.groupby(["run", "step"], sort=False).success.agg(["mean", "std"])
+               .round(1).reset_index())
+    summary.to_csv(out / "grpo_heldout_summary.csv", index=False)
+    print(summary.to_string(index=False))
+
+    fig, ax = plt.subplots(figsize=(6.5, 4))
+    sns.lineplot(data=table, x="step", y="success", hue="run", style="run", markers=True,
+                 dashes=False, errorbar="sd", ax=ax)
+    if refs:
+        ref = pd.DataFrame(refs).drop_duplicates().groupby("policy").success.mean()
+        for name, value in ref.items():
+            ax.axhline(value, color="grey", ls=":", lw=1)
+            ax.text(ax.get_xlim()[0], value + 1, f"{name} {value:.1f}", color="grey",
+                    fontsize=8)
+    ax.set(xlabel="GRPO step (0 = prior)", ylabel="held-out success % (mean over tasks)",
+           ylim=(0, 100), title="GRPO on the embedded world: held-out success by step")
+    fig.tight_layout()
+    fig.savefig(out / "grpo_heldout.png", dpi=120)
+    plt.close(fig)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
