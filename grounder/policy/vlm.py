@@ -314,7 +314,7 @@ def load_policy(config: PolicyConfig | None = None, **overrides: Any) -> Command
 
         model, tokenizer, image_processor = build_tiny_qwen_vl(config.tiny_kind, config.seed)
         processor = None
-    elif warm_start_config(config.model) is not None:
+    elif config.model == EMBEDDED_NAME or warm_start_config(config.model) is not None:
         # The embedded grounder or another warm-start folder: loaded alike (float32), so a
         # candidate grounder is measured as it would run once shipped (not in bf16).
         path = EMBEDDED_DIR if config.model == EMBEDDED_NAME else config.model
