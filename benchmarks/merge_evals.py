@@ -1,0 +1,94 @@
+"""One success table from policies evaluated in separate ``grounder.evaluate`` runs.
+
+    python benchmarks/merge_evals.py --take raw,oracle=runs/eval_a \
+        --take prior,grounder=runs/eval_b --out benchmarks/results/eval_vl_think
+
+An evaluation is slow on a CPU (about 20-40 rollouts a minute), and the raw and oracle
+commands do not depend on the command policy: after a new grounder, only ``prior`` and
+``grounder`` need rerunning. Each ``--take POLICIES=DIR`` takes those policies' rows of
+``DIR/episodes.csv``. Every policy must cover the same (task, evaluation seed, episode)
+set, so the columns are measured on the same episodes; the table is then the
+evaluator's own (``summarize`` / ``write_tables``: ``table_{family}.csv`` / ``.md`` /
+``.png``), with ``episodes.csv`` and a ``merged.json`` naming the sources.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import pandas as pd
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from grounder.evaluate import summarize, write_tables  # noqa: E402
+
+EPISODE_KEY = ["family", "task", "eval_seed", "episode"]
+
+
+def take(spec: str) -> tuple[list[str], Path]:
+    """``POLICIES=DIR`` -> (policies, dir); ValueError with a one-line reason."""
+    names, sep, path = spec.partition("=")
+    policies = [n for n in names.split(",") if n]
+    if not sep or not policies or not path:
+        raise ValueError(f"--take {spec!r}: expected POLICY[,POLICY...]=DIR")
+    if not (Path(path) / "episodes.csv").is_file():
+        raise ValueError(f"--take {spec!r}: no episodes.csv in {path}")
+    return policies, Path(path)
+
+
+def merge(takes: list[tuple[list[str], Path]]) -> pd.DataFrame:
+    """The chosen rows of each folder, in the order given; ValueError when a policy is
+    missing, taken twice, or evaluated on other episodes than the first one."""
+    parts, seen = [], set()
+    for policies, folder in takes:
+        episodes = pd.read_csv(folder / "episodes.csv")
+        for policy in policies:
+            if policy in seen:
+                raise ValueError(f"policy {policy!r} is taken twice")
+            rows = episodes[episodes.policy == policy]
+            if rows.empty:
+                raise ValueError(f"no {policy!r} rows in {folder / 'episodes.csv'}")
+            seen.add(policy)
+            parts.append(rows)
+    first = set(map(tuple, parts[0][EPISODE_KEY].values))
+    for rows in parts[1:]:
+        if set(map(tuple, rows[EPISODE_KEY].values)) != first:
+            raise ValueError(f"policy {rows.policy.iloc[0]!r} was evaluated on other "
+                             f"episodes than {parts[0].policy.iloc[0]!r}")
+    return pd.concat(parts, ignore_index=True)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point."""
+    p = argparse.ArgumentParser(description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--take", action="append", required=True, metavar="POLICIES=DIR",
+                   help="policies to take from an evaluator folder; repeatable")
+    p.add_argument("--metric", default="final", choices=("final", "any_step"))
+    p.add_argument("--out", required=True)
+    a = p.parse_args(argv)
+    try:
+        takes = [take(s) for s in a.take]
+        episodes = merge(takes)
+    except ValueError as err:
+        p.error(str(err))
+    out = Path(a.out)
+    out.mkdir(parents=True, exist_ok=True)
+    episodes.to_csv(out / "episodes.csv", index=False)
+    summary = summarize(episodes, a.metric)
+    write_tables(summary, out, a.metric)
+    (out / "merged.json").write_text(json.dumps(
+        {"sources": [{"policies": pol, "dir": str(folder)} for pol, folder in takes],
+         "metric": a.metric}, indent=2) + "\n")
+    for family, s in summary.items():
+        print(family)
+        print(s["table"].to_string())
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,56 @@
+"""benchmarks/merge_evals.py: one table from policies evaluated in separate runs."""
+
+from __future__ import annotations
+
+import json
+
+import pandas as pd
+import pytest
+
+
+def test_columns_come_from_their_folders_in_the_order_taken(benchmark_script, eval_folder,
+                                                            tmp_path):
+    merge_evals = benchmark_script("merge_evals")
+    old = eval_folder("old", {"raw": [[False, True]], "prior": [[False, False]],
+                              "oracle": [[True, True]]})
+    new = eval_folder("new", {"prior": [[True, False]], "grounder": [[True, True]]})
+    out = tmp_path / "out"
+    assert merge_evals.main(["--take", f"raw={old}", "--take", f"prior,grounder={new}",
+                             "--take", f"oracle={old}", "--out", str(out)]) == 0
+    table = pd.read_csv(out / "table_vl_think.csv", index_col="task")
+    assert list(table.columns[:4]) == ["raw", "prior", "grounder", "oracle"]
+    # prior is the new folder's (50 %), not the old one's (0 %)
+    assert table.loc["average", "prior"] == "50.0 ± 0.0"
+    assert table.loc["average", "grounder"] == "100.0 ± 0.0"
+    assert (out / "table_vl_think.png").is_file()
+    sources = json.loads((out / "merged.json").read_text())["sources"]
+    assert [s["policies"] for s in sources] == [["raw"], ["prior", "grounder"], ["oracle"]]
+
+
+def test_policies_on_other_episodes_are_refused(benchmark_script, eval_folder, tmp_path, capsys):
+    merge_evals = benchmark_script("merge_evals")
+    two = eval_folder("two", {"raw": [[True, False]]})
+    three = eval_folder("three", {"prior": [[True, False, True]]})
+    with pytest.raises(SystemExit) as err:
+        merge_evals.main(["--take", f"raw={two}", "--take", f"prior={three}",
+                          "--out", str(tmp_path / "out")])
+    assert err.value.code == 2
+    assert "evaluated on other episodes" in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize("spec, message", [
+    ("/somewhere", "expected POLICY[,POLICY...]=DIR"),
+    ("raw=/no/such/dir", "no episodes.csv"),
+    ("nope={folder}", "no 'nope' rows"),
+    ("raw,raw={folder}", "taken twice"),
+])
+def test_bad_takes_exit_2_with_one_line(benchmark_script, spec, message, eval_folder, tmp_path,
+                                        capsys):
+    merge_evals = benchmark_script("merge_evals")
+    folder = eval_folder("a", {"raw": [[True]]})
+    with pytest.raises(SystemExit) as err:
+        merge_evals.main(["--take", spec.format(folder=folder), "--out",
+                          str(tmp_path / "out")])
+    assert err.value.code == 2
+    assert message in capsys.readouterr().err.strip().splitlines()[-1]
