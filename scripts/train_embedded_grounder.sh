@@ -1,8 +1,9 @@
 #!/usr/bin/env bash
 # Retrain the shipped embedded grounder: the warm start (supervised, on the command-space
-# prior) and then GRPO against the shipped MiniVLA on the VL-Think family, exactly as the
-# files in grounder/policy/embedded and grounder/policy/adapters/embedded_vl_think were
-# made. CPU only; about 85 + 45 minutes on a 2-core machine.
+# prior) and then GRPO against the shipped MiniVLA on the VL-Think family, as the files in
+# grounder/policy/embedded and grounder/policy/adapters/embedded_vl_think were made (the
+# one difference is noted at the GRPO stage). CPU only; about 95 + 55 minutes on a 2-core
+# machine (a slow one took three times as long).
 #
 #   bash scripts/train_embedded_grounder.sh            # both stages
 #   bash scripts/train_embedded_grounder.sh grpo       # GRPO only (the warm start exists)
@@ -47,7 +48,13 @@ if [ "$STAGE" = "all" ] || [ "$STAGE" = "warm_start" ]; then
   # three-word to one-word places; this code writes one-word places from stage 1.)
   "${WS[@]}" --out runs/grounder_ws6_copy --init runs/grounder_ws4_think/final \
     --scenes 400 --steps 2000 --lr 1e-3 --think-fraction 1.0 --describe-fraction 0.2 \
-    --swapped-layout-fraction 0.5 --save-every 500 --export grounder/policy/embedded
+    --swapped-layout-fraction 0.5 --save-every 500
+  # 7. More swapped-layout rows at a lower rate, another seed: the copy from the listing
+  # goes from 0.63 to 0.72 of the 20-scene check (benchmarks/results/grounder_recipe/
+  # grounder_prior_stage7b_summary.csv); a further round (7c) did not help.
+  "${WS[@]}" --out runs/grounder_ws7_copy --init runs/grounder_ws6_copy/final \
+    --scenes 400 --steps 2000 --lr 3e-4 --think-fraction 1.0 --describe-fraction 0.2 \
+    --swapped-layout-fraction 0.5 --seed 1 --save-every 500 --export grounder/policy/embedded
 fi
 
 if [ "$STAGE" = "all" ] || [ "$STAGE" = "grpo" ]; then
@@ -56,19 +63,33 @@ if [ "$STAGE" = "all" ] || [ "$STAGE" = "grpo" ]; then
   for ((i = 0; i < ${#args[@]}; i++)); do
     if [ "${args[$i]}" = "--output_dir" ]; then OUT="${args[$((i + 1))]}"; fi
   done
-  RESUME=false
-  if compgen -G "$OUT/checkpoint-*" >/dev/null; then RESUME=true; fi
   # LoRA on a 1 M-parameter model takes a far higher rate than the paper's 5e-6 on 9 B
-  # parameters. At 2e-4 the policy hardly moves in 150 steps (per-token KL 0.002); at 1e-3
-  # it names a place more often but its think block's place gets worse (success fell,
-  # runs/grpo_embedded_lr1e-3_ws6, stopped at step 56). One group of 8 per optimizer step
-  # (no accumulation) gives 150 steps in about half an hour of rollouts.
-  $PY -m grounder.train --tasks vl_think --policy_model embedded \
-    --num_generations 8 --per_device_train_batch_size 8 --gradient_accumulation_steps 1 \
-    --learning_rate 2e-4 --max_steps 150 --save_steps 25 --logging_steps 1 \
-    --reward relative --rollout_value success --baseline_rollouts 1 \
-    --thinking true --max_completion_length 64 \
-    --workers 2 --seed 0 --output_dir runs/grpo_embedded --resume "$RESUME" "$@"
+  # parameters: at 2e-4 the policy hardly moved in 150 steps (per-token KL 0.002), at 1e-3
+  # its think block's place got worse. One group of 8 per optimizer step (no accumulation).
+  # The shipped adapter ran 150 steps, then was resumed to 300 (its cosine schedule
+  # stretched from step 150 on); at 150 steps it gained +4.4 over the prior, at 300 +11.5
+  # (benchmarks/results/grpo_ws7b_lr5e-4*/). The two calls below repeat that schedule, and
+  # an interrupted run goes on from its last checkpoint. One difference: the shipped run
+  # loaded the stage-7 weights by path, which before 594e1d1 meant bf16; this one runs
+  # them in float32, as the evaluator does, so its samples differ from the shipped run's
+  # (on 6 of the first 27 steps, by one candidate's success).
+  GRPO=($PY -m grounder.train --tasks vl_think --policy_model embedded
+    --num_generations 8 --per_device_train_batch_size 8 --gradient_accumulation_steps 1
+    --learning_rate 5e-4 --save_steps 25 --logging_steps 1
+    --reward relative --rollout_value success --baseline_rollouts 1
+    --thinking true --max_completion_length 64
+    --workers 2 --seed 0 --output_dir runs/grpo_embedded)
+  last_checkpoint() {
+    # (none yet: an empty answer, not an error under pipefail)
+    { ls -d "$OUT"/checkpoint-* 2>/dev/null || true; } | sed 's/.*checkpoint-//' | sort -n | tail -1
+  }
+  LAST=$(last_checkpoint)
+  if [ -z "$LAST" ] || [ "$LAST" -lt 150 ]; then
+    RESUME=false
+    if [ -n "$LAST" ]; then RESUME=true; fi
+    "${GRPO[@]}" --max_steps 150 --resume "$RESUME" "$@"
+  fi
+  "${GRPO[@]}" --max_steps 300 --resume true "$@"
   if [ "$OUT" = runs/grpo_embedded ]; then
     mkdir -p grounder/policy/adapters/embedded_vl_think
     cp runs/grpo_embedded/adapter/{adapter_config.json,adapter_model.safetensors,grounder_policy.json} \
