@@ -50,8 +50,8 @@ if [ "$STAGE" = "all" ] || [ "$STAGE" = "warm_start" ]; then
     --scenes 400 --steps 2000 --lr 1e-3 --think-fraction 1.0 --describe-fraction 0.2 \
     --swapped-layout-fraction 0.5 --save-every 500
   # 7. More swapped-layout rows at a lower rate, another seed: the copy from the listing
-  # goes from 0.63 to 0.72 of the 20-scene check (benchmarks/results/grounder_recipe/
-  # grounder_prior_stage7b_summary.csv); a further round (7c) did not help.
+  # goes from 0.63 to 0.71 of the 20-scene check (benchmarks/results/grounder_recipe/
+  # grounder_prior_stage7_summary.csv); a further round (7c) did not help.
   "${WS[@]}" --out runs/grounder_ws7_copy --init runs/grounder_ws6_copy/final \
     --scenes 400 --steps 2000 --lr 3e-4 --think-fraction 1.0 --describe-fraction 0.2 \
     --swapped-layout-fraction 0.5 --seed 1 --save-every 500 --export grounder/policy/embedded
@@ -68,7 +68,8 @@ if [ "$STAGE" = "all" ] || [ "$STAGE" = "grpo" ]; then
   # its think block's place got worse. One group of 8 per optimizer step (no accumulation).
   # The shipped adapter ran 150 steps, then was resumed to 300 (its cosine schedule
   # stretched from step 150 on); at 150 steps it gained +4.4 over the prior, at 300 +11.5
-  # (benchmarks/results/grpo_ws7b_lr5e-4*/). The two calls below repeat that schedule, and
+  # (bf16 base, benchmarks/results/grpo_ws7b_lr5e-4*/), and +7.7 as shipped, in float32
+  # (benchmarks/results/eval_vl_think/). The two calls below repeat that schedule, and
   # an interrupted run goes on from its last checkpoint. One difference: the shipped run
   # loaded the stage-7 weights by path, which before 594e1d1 meant bf16; this one runs
   # them in float32, as the evaluator does, so its samples differ from the shipped run's
