@@ -21,6 +21,7 @@ and seed), ``grpo_heldout_summary.csv`` (mean ± std over seeds) and
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 import matplotlib
@@ -31,6 +32,9 @@ import pandas as pd  # noqa: E402
 import seaborn as sns  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from grounder.evaluate import summarize  # noqa: E402
 
 
 def parse_point(spec: str) -> tuple[str, int, Path]:
@@ -43,15 +47,6 @@ def parse_point(spec: str) -> tuple[str, int, Path]:
     if not (folder / "episodes.csv").is_file():
         raise ValueError(f"--eval {spec!r}: no episodes.csv in {folder}")
     return label, int(step), folder
-
-
-def seed_success(episodes: pd.DataFrame, policy: str) -> pd.Series:
-    """Success % per evaluation seed, averaged over tasks (as the evaluator's average)."""
-    rows = episodes[episodes.policy == policy]
-    if rows.empty:
-        return pd.Series(dtype=float)
-    per_task = rows.groupby(["eval_seed", "task"]).success.mean().mul(100)
-    return per_task.groupby("eval_seed").mean()
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -68,16 +63,20 @@ def main(argv: list[str] | None = None) -> int:
         p.error(str(err))
     rows, refs = [], []
     for label, step, folder in points:
-        episodes = pd.read_csv(folder / "episodes.csv")
         policy = "prior" if step == 0 else "grounder"
-        success = seed_success(episodes, policy)
-        if success.empty:
+        families = summarize(pd.read_csv(folder / "episodes.csv"))
+        found = 0
+        for family, s in families.items():
+            seeds = s["seed_average"]  # the evaluator's per-seed means over tasks
+            run = label if len(families) == 1 else f"{label}, {family}"
+            mine = seeds[seeds.policy == policy]
+            found += len(mine)
+            rows += [{"run": run, "step": step, "policy": policy, "eval_seed": int(r.eval_seed),
+                      "success": r.success, "episodes": str(folder)}
+                     for r in mine.itertuples()]
+            refs.append(seeds[seeds.policy.isin(["raw", "oracle"])])
+        if not found:
             p.error(f"--eval {label}:{step}: no {policy} rows in {folder / 'episodes.csv'}")
-        rows += [{"run": label, "step": step, "policy": policy, "eval_seed": int(seed),
-                  "success": value, "episodes": str(folder)} for seed, value in success.items()]
-        for ref in ("raw", "oracle"):
-            refs += [{"policy": ref, "eval_seed": int(seed), "success": value}
-                     for seed, value in seed_success(episodes, ref).items()]
     table = pd.DataFrame(rows).sort_values(["run", "step", "eval_seed"])
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -90,8 +89,9 @@ def main(argv: list[str] | None = None) -> int:
     fig, ax = plt.subplots(figsize=(6.5, 4))
     sns.lineplot(data=table, x="step", y="success", hue="run", style="run", markers=True,
                  dashes=False, errorbar="sd", ax=ax)
-    if refs:
-        ref = pd.DataFrame(refs).drop_duplicates().groupby("policy").success.mean()
+    ref = pd.concat(refs).drop_duplicates()
+    if not ref.empty:
+        ref = ref.groupby("policy").success.mean()
         for name, value in ref.items():
             ax.axhline(value, color="grey", ls=":", lw=1)
             ax.text(ax.get_xlim()[0], value + 1, f"{name} {value:.1f}", color="grey",

@@ -56,6 +56,7 @@ import seaborn as sns  # noqa: E402
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from grounder.evaluate import summarize  # noqa: E402
 from grounder.rollout import RolloutLog  # noqa: E402
 
 
@@ -208,8 +209,9 @@ def eval_outcomes(eval_dir: Path) -> tuple[pd.DataFrame, pd.DataFrame]:
 
     split = json.loads((eval_dir / "eval.json").read_text())["config"]["split"]
     episodes = pd.read_csv(eval_dir / "episodes.csv")
-    per_seed = episodes.pivot_table(index="eval_seed", columns="policy", values="success",
-                                    aggfunc="mean").mul(100).round(1)
+    averages = pd.concat(s["seed_average"] for s in summarize(episodes).values())
+    per_seed = averages.pivot_table(index="eval_seed", columns="policy", values="success",
+                                    aggfunc="mean").round(1)
     if "prior" in per_seed:
         for policy in [c for c in per_seed.columns if c not in ("prior", "raw", "oracle")]:
             per_seed[f"{policy} minus prior"] = per_seed[policy] - per_seed["prior"]

@@ -350,7 +350,9 @@ def parse_args(argv: list[str] | None = None) -> tuple[EvalConfig, dict[str, Any
 # ---- tables ------------------------------------------------------------------------------
 def summarize(df: Any, metric: str = "final") -> dict[str, Any]:
     """Per family: a table (rows tasks + ``average``, columns policies, cells
-    ``mean ± std`` of success % over seeds, plus ``notes``) and the numeric frame.
+    ``mean ± std`` of success % over seeds, plus ``notes``), the numeric frame,
+    ``per_seed`` (success % per task x policy x seed) and ``seed_average`` (per policy x
+    seed, the mean over tasks: what the ``average`` row's spread is over).
 
     ``df`` has one row per rollout: family, task, policy, eval_seed, success,
     success_any, fallback.
@@ -378,7 +380,8 @@ def summarize(df: Any, metric: str = "final") -> dict[str, Any]:
             row["notes"] = _notes(sub)
             rows.append(row)
         out[family] = {"table": pd.DataFrame(rows).set_index("task"),
-                       "numeric": pd.DataFrame(numeric), "per_seed": per_seed.reset_index()}
+                       "numeric": pd.DataFrame(numeric), "per_seed": per_seed.reset_index(),
+                       "seed_average": avg.reset_index()}
     return out
 
 

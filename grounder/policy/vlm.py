@@ -253,13 +253,17 @@ def model_fields(name: str) -> dict[str, Any]:
     return {"model": name, "tiny": tiny, "tiny_kind": kind}
 
 
+def _model_folder(model: str | Path) -> Path:
+    """The folder a policy-model name points at (``embedded`` is the shipped one)."""
+    return EMBEDDED_DIR if str(model) == EMBEDDED_NAME else Path(model)
+
+
 def warm_start_config(model: str | Path) -> dict[str, Any] | None:
     """The ``train_config.json`` of a grounder that :mod:`grounder.policy.warm_start`
     wrote (``embedded`` or a folder), or None for any other model."""
     import json
 
-    folder = EMBEDDED_DIR if str(model) == EMBEDDED_NAME else Path(model)
-    meta = folder / "train_config.json"
+    meta = _model_folder(model) / "train_config.json"
     if not meta.is_file():
         return None
     saved = json.loads(meta.read_text())
@@ -317,8 +321,7 @@ def load_policy(config: PolicyConfig | None = None, **overrides: Any) -> Command
     elif config.model == EMBEDDED_NAME or warm_start_config(config.model) is not None:
         # The embedded grounder or another warm-start folder: loaded alike (float32), so a
         # candidate grounder is measured as it would run once shipped (not in bf16).
-        path = EMBEDDED_DIR if config.model == EMBEDDED_NAME else config.model
-        model, tokenizer, image_processor = load_embedded(path)
+        model, tokenizer, image_processor = load_embedded(_model_folder(config.model))
         processor = None
     else:
         import torch

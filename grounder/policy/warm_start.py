@@ -40,7 +40,7 @@ import numpy as np
 from grounder.envs.tasks import TASK_INFO, UnknownTaskError, resolve_tasks
 from grounder.policy.prior_commands import PLACE_PHRASES
 from grounder.policy.tiny import TINY_KINDS
-from grounder.policy.vlm import CommandPolicy
+from grounder.policy.vlm import CommandPolicy, warm_start_config
 
 # Episode starts of the evaluator (and of GRPO): VL-Think grasped, RL4VLA pick.
 FAMILY_START = {"vl_think": "grasped", "rl4vla": "pick"}
@@ -149,8 +149,14 @@ class WarmStartConfig:
     @classmethod
     def from_saved(cls, path: str | Path) -> WarmStartConfig:
         """The config a saved model was trained with (its ``train_config.json``; keys that
-        are not fields, such as ``step``, are dropped)."""
-        saved = json.loads(Path(path, "train_config.json").read_text())
+        are not fields, such as ``step``, are dropped).
+
+        Raises:
+            FileNotFoundError: ``path`` holds no warm-start ``train_config.json``.
+        """
+        saved = warm_start_config(path)
+        if saved is None:
+            raise FileNotFoundError(f"no warm-start train_config.json in {path}")
         return cls(**{k: v for k, v in saved.items() if k in cls.__dataclass_fields__})
 
 
