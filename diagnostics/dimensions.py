@@ -27,8 +27,8 @@ words, so ``x-shaped`` is ``x shaped``):
    the bowl`` names the fruit, it does not use colour. The exception is a board whose name
    *is* a colour or shape word (the Color and Shape tasks: ``put carrot on red``): there
    the name is the visual cue and counts for both. An object named by a colour word
-   (``orange``) is its name only when no content word follows (``the orange ball`` is a
-   colour);
+   (``orange``) is its name only when no content word follows (``the orange ball`` and
+   ``the orange object`` are colours);
 2. Arrow-task boards are named by direction words, so their names only match next to
    ``arrow`` (``arrow left``, ``left arrow``); ``pointing left`` is a visual description of
    the arrow, not a position;
@@ -117,6 +117,9 @@ STOP = frozenset("""
     container dish tool panel plain dark light half two three four five six seven eight
     side sides robot table carefully gently
     """.split())
+# Nouns that stand for any item: after a colour word they make it a colour ('the orange
+# object' is orange, not the fruit), though they are no cue themselves (they are in STOP).
+GENERIC_NOUNS = frozenset("object objects thing things item items one ones board sign".split())
 DIRECTION_WORDS = frozenset({"left", "right", "up", "down", "upward", "upwards", "downward",
                              "downwards", "sideways"})
 _POINTING = ("pointing", "points", "point", "facing", "faces", "aimed", "aiming",
@@ -413,7 +416,8 @@ class DimensionTagger:
                     # An object named by a colour word ('orange'): followed by a content
                     # word it is the colour ('the orange ball'), not the name.
                     hits = [(i, n) for i, n in hits
-                            if i + 1 >= len(tokens) or tokens[i + 1] in STOP]
+                            if i + 1 >= len(tokens) or (tokens[i + 1] in STOP
+                                                         and tokens[i + 1] not in GENERIC_NOUNS)]
             if not hits:
                 continue
             dim = {"source": "object_name_kept", "target": "target_name_kept"}.get(

@@ -14,12 +14,18 @@ grows with later issues — ``grounder``, ``textgrad``, ``gepa``):
 - ``oracle``: a command built from the ground truth (the ceiling of language-space
   optimisation);
 - ``grounder``: the GRPO-trained command policy (``--policy-adapter`` or the shipped
-  adapter; its base model and prompt come from the adapter's ``grounder_policy.json``).
+  adapter; its base model and prompt come from the adapter's ``grounder_policy.json``);
+- ``truth:<dims>``: the language-following profile of the VLA. Commands built from the
+  ground truth that name the target (and in RL4VLA the source object) by ``<dims>`` only:
+  ``colour``, ``shape``, ``place``, ``colour+shape``, ``colour+place``, ``description``,
+  ``name`` or ``concept`` (:func:`grounder.envs.language.truth_command`). An episode whose
+  scene those dimensions cannot single the target out of is not run: the table's notes
+  count it (``truth:shape n/a 12/30``) and its cell averages the episodes that ran.
 
 Writes under ``--out``, per family (``vl_think``, ``rl4vla``): ``table_{family}.csv`` /
 ``.md`` (rows = tasks + average, columns = policies, cells = success % mean ± std over
 seeds, plus a ``notes`` column with each policy's ``<answer>`` fallback counts) and
-``table_{family}.png``; and ``episodes.csv`` (one row per rollout), ``rollouts.jsonl``
+``table_{family}.png`` (bars) and ``heatmap_{family}.png`` (policy x task); and ``episodes.csv`` (one row per rollout), ``rollouts.jsonl``
 (the engine's log), ``eval.json`` (config, engine stats, timings). Final-step success by
 default; ``--metric any_step`` counts success at any step. VL-Think tasks start from
 ``grasped`` and RL4VLA from ``pick`` by default (as the shipped MiniVLA is trained);
@@ -139,6 +145,27 @@ class OraclePolicy(CommandSource):
         return [oracle_command(s) for s in specs]
 
 
+class TruthPolicy(CommandSource):
+    """Ground-truth commands that use only some grounding dimensions (the profile)."""
+
+    def __init__(self, dims: str) -> None:
+        from grounder.envs.language import parse_dimensions
+
+        self.dims = parse_dimensions(dims)
+        self.name = f"truth:{dims}"
+
+    def commands(self, specs: Sequence[Any], frames: Any, seed: int) -> list[str | None]:
+        from grounder.envs.language import truth_command
+
+        return [truth_command(s, self.dims) for s in specs]
+
+    def describe(self) -> dict[str, Any]:
+        return {"name": self.name, "dimensions": list(self.dims)}
+
+
+TRUTH_PREFIX = "truth:"
+
+
 class VLMPolicy(CommandSource):
     """The command policy (``grounder.policy``) with one prompt set."""
 
@@ -205,15 +232,29 @@ def register_policy(name: str, factory: str | Callable[[EvalConfig], CommandSour
 
 
 def available_policies() -> tuple[str, ...]:
-    """Names ``--policies`` accepts."""
+    """Names ``--policies`` accepts (plus ``truth:<dims>``)."""
     return tuple(_POLICIES)
+
+
+def check_policy_name(name: str) -> None:
+    """Raise :class:`EvalInputError` (one line) unless ``name`` is a known policy."""
+    if name.startswith(TRUTH_PREFIX):
+        from grounder.envs.language import UnknownDimensionError, parse_dimensions
+
+        try:
+            parse_dimensions(name[len(TRUTH_PREFIX):])
+        except UnknownDimensionError as err:
+            raise EvalInputError(str(err)) from None
+    elif name not in _POLICIES:
+        raise EvalInputError(f"unknown policy {name!r}; choose from "
+                             f"{', '.join(available_policies())}, truth:<dims>")
 
 
 def make_policy(name: str, cfg: EvalConfig) -> CommandSource:
     """Build a registered policy (raises :class:`EvalInputError` on an unknown name)."""
-    if name not in _POLICIES:
-        raise EvalInputError(f"unknown policy {name!r}; choose from "
-                             f"{', '.join(available_policies())}")
+    check_policy_name(name)
+    if name.startswith(TRUTH_PREFIX):
+        return TruthPolicy(name[len(TRUTH_PREFIX):])
     factory = _POLICIES[name]
     if isinstance(factory, str):
         import importlib
@@ -261,9 +302,7 @@ def check_config(cfg: EvalConfig) -> dict[str, Any]:
     if not policies:
         raise EvalInputError("no policy given")
     for p in policies:
-        if p not in _POLICIES:
-            raise EvalInputError(f"unknown policy {p!r}; choose from "
-                                 f"{', '.join(available_policies())}")
+        check_policy_name(p)
     try:
         seeds = [int(s) for s in cfg.seeds.split(",") if s.strip()]
     except ValueError:
@@ -364,7 +403,8 @@ def summarize(df: Any, metric: str = "final") -> dict[str, Any]:
     for family, fam in df.groupby("family", sort=False):
         policies = list(dict.fromkeys(fam.policy))
         tasks = list(dict.fromkeys(fam.task))
-        per_seed = fam.groupby(["task", "policy", "eval_seed"])[col].mean().mul(100)
+        ran = fam[fam.command.notna()] if "command" in fam else fam
+        per_seed = ran.groupby(["task", "policy", "eval_seed"])[col].mean().mul(100)
         avg = per_seed.groupby(["policy", "eval_seed"]).mean()
         stats = per_seed.groupby(["task", "policy"]).agg(["mean", "std"])
         avg_stats = avg.groupby("policy").agg(["mean", "std"])
@@ -372,9 +412,11 @@ def summarize(df: Any, metric: str = "final") -> dict[str, Any]:
         for task in [*tasks, "average"]:
             row: dict[str, Any] = {"task": task}
             for pol in policies:
-                m, s = (avg_stats.loc[pol] if task == "average" else stats.loc[(task, pol)])
-                s = 0.0 if pd.isna(s) else s
-                row[pol] = f"{m:.1f} ± {s:.1f}"
+                key = pol if task == "average" else (task, pol)
+                src = avg_stats if task == "average" else stats
+                m, s = src.loc[key] if key in src.index else (float("nan"), float("nan"))
+                n_seeds = int(fam[fam.policy == pol].eval_seed.nunique())
+                row[pol] = _cell(m, s, n_seeds)
                 numeric.append({"task": task, "policy": pol, "mean": m, "std": s})
             sub = fam if task == "average" else fam[fam.task == task]
             row["notes"] = _notes(sub)
@@ -385,9 +427,26 @@ def summarize(df: Any, metric: str = "final") -> dict[str, Any]:
     return out
 
 
+def _cell(mean: float, std: float, n_seeds: int) -> str:
+    """``mean ± std`` over seeds; the mean alone for one seed; ``n/a`` when nothing ran."""
+    import math
+
+    if math.isnan(mean):
+        return "n/a"
+    if n_seeds < 2 or math.isnan(std):
+        return f"{mean:.1f}"
+    return f"{mean:.1f} ± {std:.1f}"
+
+
 def _notes(sub: Any) -> str:
-    """Fallback counts of the policies that have an ``<answer>`` contract."""
+    """Fallback counts of the policies that have an ``<answer>`` contract, and the
+    episodes a ``truth:`` policy could not name the target in."""
     parts = []
+    if "command" in sub:
+        for pol, g in sub.groupby("policy", sort=False):
+            n_missing = int(g.command.isna().sum())
+            if n_missing:
+                parts.append(f"{pol} n/a {n_missing}/{len(g)}")
     for pol, g in sub.groupby("policy", sort=False):
         contract = g[g.contract.astype(bool)] if "contract" in g else g.iloc[:0]
         if contract.empty:
@@ -416,11 +475,22 @@ def write_tables(summary: dict[str, Any], out: Path, metric: str) -> None:
         per_seed = s["per_seed"]
         col = per_seed.columns[-1]
         fig, ax = plt.subplots(figsize=(1.2 + 1.1 * per_seed.task.nunique(), 4))
-        sns.barplot(data=per_seed, x="task", y=col, hue="policy", errorbar="sd", ax=ax)
+        sns.barplot(data=per_seed, x="task", y=col, hue="policy", errorbar="sd", ax=ax,
+                    hue_order=list(dict.fromkeys(s["numeric"].policy)))
         ax.set(ylabel=f"success % ({metric})", ylim=(0, 100), title=family)
         ax.tick_params(axis="x", rotation=30)
         fig.tight_layout()
         fig.savefig(out / f"table_{family}.png", dpi=120)
+        plt.close(fig)
+        grid = (s["numeric"][s["numeric"].task != "average"]
+                .pivot(index="policy", columns="task", values="mean")
+                .reindex(index=list(dict.fromkeys(s["numeric"].policy))))
+        fig, ax = plt.subplots(figsize=(1.6 + 0.9 * grid.shape[1], 1.2 + 0.45 * grid.shape[0]))
+        sns.heatmap(grid, annot=True, fmt=".0f", vmin=0, vmax=100, cmap="viridis",
+                    cbar_kws={"label": f"success % ({metric})"}, ax=ax)
+        ax.set(title=f"{family}: success by command policy", xlabel="", ylabel="")
+        fig.tight_layout()
+        fig.savefig(out / f"heatmap_{family}.png", dpi=120)
         plt.close(fig)
 
 
@@ -447,6 +517,7 @@ def evaluate(cfg: EvalConfig, resolved: dict[str, Any] | None = None) -> dict[st
                                progress=sys.stderr.isatty())
     rows: list[dict[str, Any]] = []
     jobs: list[tuple[dict[str, Any], Any, str]] = []
+    skipped: list[dict[str, Any]] = []
     with RolloutEngine(vla, engine_cfg) as engine:
         needs_frames = any(s.needs_frames for s in sources.values())
         for task in resolved["tasks"]:
@@ -464,7 +535,10 @@ def evaluate(cfg: EvalConfig, resolved: dict[str, Any] | None = None) -> dict[st
                                "eval_seed": seed, "episode": spec.seed, "policy": name,
                                "command": command, "contract": kinds is not None,
                                "fallback": None if kinds is None else kinds[i]}
-                        jobs.append((row, spec, command))
+                        if command is None:  # the policy cannot name the target here
+                            skipped.append(row)
+                        else:
+                            jobs.append((row, spec, command))
         # One engine call over everything: the VLA batches across tasks and policies,
         # and identical (episode, command) pairs (e.g. raw == simple) run once.
         results = engine.run([j[1] for j in jobs], [j[2] for j in jobs])
@@ -473,6 +547,7 @@ def evaluate(cfg: EvalConfig, resolved: dict[str, Any] | None = None) -> dict[st
         rows.append({**row, "success": r.success, "success_any": r.success_any,
                      "grasped_any": r.grasped_any, "wrong_target": r.on_wrong_target_any,
                      "wrong_object": r.grasped_wrong_object, "steps": r.steps})
+    rows += [{**row, "command": None} for row in skipped]  # success etc. stay NaN
     df = pd.DataFrame(rows)
     df.to_csv(out / "episodes.csv", index=False)
     summary = summarize(df, cfg.metric)

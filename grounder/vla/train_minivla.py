@@ -14,7 +14,6 @@ model follows grounded words and not abstract symbol names.
 from __future__ import annotations
 
 import json
-import math
 import sys
 import time
 from dataclasses import asdict, dataclass
@@ -68,11 +67,6 @@ class TrainMiniVLAConfig:
     0 keeps every frame. The later retreat frames show the hand hovering over the target
     with the gripper open, which at 96 px looks like the pre-release hover with the
     object still held, and teaches the policy to let go early."""
-    position_free_fraction: float = 0.0
-    """Fraction of each episode's instruction variants that describe the target without
-    a position word where the scene allows it (colour, colour + shape). Position words
-    alone identify the target, so at the natural mix (about 3 in 8 phrases position-free)
-    the policy learns to ignore colour; raising it makes it find the target by colour."""
     early_steps: int = 0
     """With ``early_repeat`` > 1: frames at episode steps below this are oversampled."""
     early_repeat: int = 1
@@ -150,6 +144,7 @@ def main(argv: list[str] | None = None) -> int:
     cfg = parse_args(argv)
     import torch
     from tqdm import tqdm
+    from transformers import get_cosine_schedule_with_warmup
 
     from grounder.envs.language import training_instruction
     from grounder.envs.objects import objects_for_split
@@ -204,20 +199,14 @@ def main(argv: list[str] | None = None) -> int:
         for i in range(0, len(frames), 2048)
     ])
     del frames
-    n_free = round(cfg.position_free_fraction * cfg.variants)
     prompt_pool = [
-        [tokenizer(openvla_prompt(training_instruction(s, rng, known, position_free=v < n_free))
-                   )["input_ids"] for v in range(cfg.variants)] for s in specs
+        [tokenizer(openvla_prompt(training_instruction(s, rng, known)))["input_ids"]
+         for _ in range(cfg.variants)] for s in specs
     ]
     mean = torch.tensor(model_cfg.image_mean).view(1, 3, 1, 1)
     std = torch.tensor(model_cfg.image_std).view(1, 3, 1, 1)
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
-
-    def lr_at(step: int) -> float:
-        if step < cfg.warmup:
-            return cfg.lr * (step + 1) / cfg.warmup
-        t = (step - cfg.warmup) / max(cfg.steps - cfg.warmup, 1)
-        return cfg.lr * 0.5 * (1 + math.cos(math.pi * t))
+    sched = get_cosine_schedule_with_warmup(opt, cfg.warmup, cfg.steps)
 
     def save(tag: str) -> Path:
         path = out / tag
@@ -259,14 +248,14 @@ def main(argv: list[str] | None = None) -> int:
             ids[j, : len(r)] = torch.tensor(r)
             lab[j, : len(lb)] = torch.tensor(lb)
             mask[j, : len(r)] = 1
-        for g in opt.param_groups:
-            g["lr"] = lr_at(step)
         with torch.autocast("cpu", dtype=torch.bfloat16, enabled=cfg.bf16):
             outp = model(input_ids=ids, attention_mask=mask, pixel_values=pixel_values,
                          labels=lab)
         outp.loss.backward()
         torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
         opt.step()
+        lr = sched.get_last_lr()[0]
+        sched.step()
         opt.zero_grad(set_to_none=True)
         if step % 20 == 0:
             with torch.no_grad():
@@ -276,7 +265,7 @@ def main(argv: list[str] | None = None) -> int:
                 sel = tgt != -100
                 acc = float((pred[sel] == tgt[sel]).float().mean())
             rec = {"step": step, "loss": float(outp.loss), "token_acc": acc,
-                   "lr": lr_at(step), "minutes": (time.time() - t0) / 60}
+                   "lr": lr, "minutes": (time.time() - t0) / 60}
             log.write(json.dumps(rec) + "\n")
             log.flush()
             bar.set_postfix(loss=f"{rec['loss']:.3f}", acc=f"{acc:.2f}")
@@ -306,8 +295,6 @@ def parse_args(argv: list[str] | None = None) -> TrainMiniVLAConfig:
             p.error(f"--demos folder {folder!r} does not exist; run python -m grounder.vla.demos")
     if a.keep_after_release < 0:
         p.error("--keep-after-release must be >= 0")
-    if not 0.0 <= a.position_free_fraction <= 1.0:
-        p.error("--position-free-fraction must be in [0, 1]")
     if a.early_steps < 0 or a.early_repeat < 1:
         p.error("--early-steps must be >= 0 and --early-repeat >= 1")
     if a.stop_at < 0:

@@ -20,8 +20,8 @@ def test_columns_come_from_their_folders_in_the_order_taken(benchmark_script, ev
     table = pd.read_csv(out / "table_vl_think.csv", index_col="task")
     assert list(table.columns[:4]) == ["raw", "prior", "grounder", "oracle"]
     # prior is the new folder's (50 %), not the old one's (0 %)
-    assert table.loc["average", "prior"] == "50.0 ± 0.0"
-    assert table.loc["average", "grounder"] == "100.0 ± 0.0"
+    assert str(table.loc["average", "prior"]) == "50.0"  # one seed: no spread to show
+    assert str(table.loc["average", "grounder"]) == "100.0"
     assert (out / "table_vl_think.png").is_file()
     sources = json.loads((out / "merged.json").read_text())["sources"]
     assert [s["policies"] for s in sources] == [["raw"], ["prior", "grounder"], ["oracle"]]

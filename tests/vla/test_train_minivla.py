@@ -72,7 +72,6 @@ def test_load_demos_concatenates_folders_with_global_episode_ids(tmp_path) -> No
     ["--stop-at", "-1"],
     ["--demos", "/nonexistent/demos"],
     ["--steps", "0"],
-    ["--position-free-fraction", "1.5"],
     ["--early-repeat", "0"],
 ])
 def test_cli_bad_input_exits_2(argv: list[str], tmp_path, capsys) -> None:
