@@ -42,61 +42,46 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
+from grounder.args import ArgsError, EpisodeArgs, VLAArgs, WorkerArgs, arg, check_out_dir
+
 PROG = "python -m grounder.evaluate"
-DEFAULT_START = {"vl_think": "grasped", "rl4vla": "pick"}
 METRICS = {"final": "success", "any_step": "success_any"}
 
 
 @dataclass
-class EvalConfig:
-    """Arguments of ``grounder.evaluate``."""
+class EvalConfig(VLAArgs, EpisodeArgs, WorkerArgs):
+    """Arguments of ``grounder.evaluate``: the VLA, the episodes and the workers (shared
+    groups, :mod:`grounder.args`) plus the policies and their models."""
 
-    tasks: str = "vl_think"
-    """Comma-separated task names and/or groups (vl_think, rl4vla)."""
-    policies: str = "raw,prior,simple,oracle"
-    """Comma-separated command policies (see ``available_policies()``)."""
-    seeds: str = "0,1,2"
-    """Evaluation seeds; seed s uses episode seeds 10000*s + i."""
-    episodes: int = 64
-    """Episodes per task per seed."""
-    split: str = "test"
-    """Episode split."""
-    start: str = "auto"
-    """auto (grasped for VL-Think, pick for RL4VLA), pick, grasped, or family=start pairs."""
-    metric: str = "final"
-    """final (final-step success) or any_step."""
-    vla: str = "minivla"
-    """Frozen VLA backend."""
-    checkpoint: str | None = None
-    """VLA checkpoint (default: the shipped MiniVLA; ``tiny`` = random-init tiny MiniVLA)."""
-    policy_model: str = "embedded"
-    """Command-policy VLM: ``embedded`` (the shipped tiny grounder, warm-started on the
-    command-space prior), ``tiny`` (random-init tiny Qwen2-VL), ``tiny-qwen2_5_vl``, or a
-    model name / path (Qwen/Qwen3.5-9B for real use)."""
-    policy_adapter: str | None = None
-    """LoRA adapter of the ``grounder`` policy (folder written by grounder.train;
-    default: the shipped adapter). ``prior`` and ``simple`` never use it."""
-    prior_rules: str = "derived"
-    """Prior rules in the guided prompt: derived, reference, none, or a rules file."""
-    thinking: bool | None = None
-    """Let the command policy reason in <think> before answering (default: the policy
-    model's own, on for the shipped embedded grounder, which is trained to think)."""
-    policy_temperature: float = 0.6
-    """Command-policy sampling temperature (paper: 0.6, top_p 0.95, top_k 20)."""
-    policy_batch: int = 8
-    """Instructions per command-policy generate call."""
-    workers: str = "2"
-    """Simulator workers: N processes, ray, ray:N, or inline."""
-    max_steps: int | None = None
-    """Cap on control steps per episode (default: the task's limit)."""
-    baselines_dir: str | None = None
-    """Folder of the optimised commands of the textgrad / gepa policies (written by
-    ``python -m grounder.baselines.optimize --out DIR``)."""
-    out: str = "runs/eval"
-    """Output folder."""
+    policies: str = arg("raw,prior,simple,oracle", "comma-separated command policies: raw, "
+                        "prior, simple, oracle, grounder, textgrad, gepa, truth:<dims> "
+                        "(dims: colour, shape, place, colour+shape, colour+place, "
+                        "description, name, concept)")
+    metric: str = arg("final", "final (final-step success) or any_step")
+    policy_model: str = arg("embedded", "command-policy VLM: embedded (the shipped tiny "
+                            "grounder), tiny (random-init tiny Qwen2-VL), tiny-qwen2_5_vl, "
+                            "or a model name / path (Qwen/Qwen3.5-9B for real use)")
+    policy_adapter: str | None = arg(None, "LoRA adapter of the grounder policy (a folder "
+                                     "written by grounder.train; default: the shipped "
+                                     "adapter); prior and simple never use it")
+    prior_rules: str = arg("derived", "prior rules in the guided prompt: derived, "
+                           "reference, none, or a rules file")
+    thinking: bool | None = arg(None, "let the command policy reason in <think> before "
+                                "answering (default: the policy model's own; on for the "
+                                "shipped embedded grounder)")
+    policy_temperature: float = arg(0.6, "command-policy sampling temperature (paper: 0.6, "
+                                    "top_p 0.95, top_k 20)")
+    policy_batch: int = arg(8, "instructions per command-policy generate call")
+    baselines_dir: str | None = arg(None, "folder of the optimised commands of the textgrad "
+                                    "/ gepa policies (python -m grounder.baselines.optimize "
+                                    "--out DIR)")
+    out: str = arg("runs/eval", "output folder")
 
 
-class EvalInputError(ValueError):
+Config = EvalConfig
+
+
+class EvalInputError(ArgsError):
     """Bad evaluator input (one line, exit 2)."""
 
 
@@ -266,22 +251,11 @@ def make_policy(name: str, cfg: EvalConfig) -> CommandSource:
 
 # ---- input checks ------------------------------------------------------------------------
 def resolve_starts(text: str) -> dict[str, str]:
-    """``--start`` -> {family: start}."""
-    from grounder.envs.tasks import STARTS
-
-    out = dict(DEFAULT_START)
-    text = (text or "auto").strip()
-    if text == "auto":
-        return out
-    if text in STARTS:
-        return dict.fromkeys(out, text)
-    for part in text.split(","):
-        fam, _, start = part.partition("=")
-        if fam not in out or start not in STARTS:
-            raise EvalInputError(f"bad --start {text!r}; use auto, pick, grasped or "
-                                 "vl_think=START,rl4vla=START")
-        out[fam] = start
-    return out
+    """``--start`` -> {family: start} (raises :class:`EvalInputError`)."""
+    try:
+        return EpisodeArgs(start=text).starts()
+    except ArgsError as err:
+        raise EvalInputError(str(err)) from None
 
 
 def check_config(cfg: EvalConfig) -> dict[str, Any]:
@@ -290,44 +264,21 @@ def check_config(cfg: EvalConfig) -> dict[str, Any]:
     Raises:
         EvalInputError: one line.
     """
-    from grounder.envs.tasks import SPLITS, UnknownTaskError, resolve_tasks
-    from grounder.rollout import parse_workers
-    from grounder.vla.base import available_backends
-
     try:
-        tasks = resolve_tasks(cfg.tasks)
-    except UnknownTaskError as err:
+        cfg.check_episodes()
+        cfg.check_vla()
+        backend, workers = cfg.worker_backend()
+        check_out_dir(cfg.out)
+    except ArgsError as err:
         raise EvalInputError(str(err)) from None
+    tasks, seeds = cfg.task_names(), cfg.seed_list()
     policies = [p.strip() for p in cfg.policies.split(",") if p.strip()]
     if not policies:
         raise EvalInputError("no policy given")
     for p in policies:
         check_policy_name(p)
-    try:
-        seeds = [int(s) for s in cfg.seeds.split(",") if s.strip()]
-    except ValueError:
-        raise EvalInputError(f"--seeds must be comma-separated integers, got {cfg.seeds!r}"
-                             ) from None
-    if not seeds or min(seeds) < 0:
-        raise EvalInputError("--seeds must be non-negative integers")
-    if cfg.episodes < 1:
-        raise EvalInputError("--episodes must be >= 1")
-    if cfg.split not in SPLITS:
-        raise EvalInputError(f"unknown split {cfg.split!r}")
     if cfg.metric not in METRICS:
         raise EvalInputError(f"unknown metric {cfg.metric!r}; choose final or any_step")
-    if cfg.vla not in available_backends():
-        raise EvalInputError(f"unknown VLA backend {cfg.vla!r}; choose one of "
-                             f"{', '.join(available_backends())}")
-    if cfg.vla != "remote" and cfg.checkpoint not in (None, "tiny") and not Path(
-            cfg.checkpoint).exists():
-        raise EvalInputError(f"no VLA checkpoint at {cfg.checkpoint}")
-    if cfg.vla == "minivla" and cfg.checkpoint is None:
-        from grounder.vla.minivla import WEIGHTS_DIR
-
-        if not (WEIGHTS_DIR / "config.json").is_file():
-            raise EvalInputError(f"no shipped MiniVLA weights at {WEIGHTS_DIR}; pass "
-                                 "--checkpoint DIR (or tiny)")
     needs_vlm = any(p in ("prior", "simple") for p in policies)
     if needs_vlm and cfg.policy_model == "embedded":
         from grounder.policy.vlm import EMBEDDED_DIR
@@ -364,26 +315,19 @@ def check_config(cfg: EvalConfig) -> dict[str, Any]:
                 check_baseline_commands(cfg.baselines_dir, p, specs)
         except BaselineFileError as err:
             raise EvalInputError(str(err)) from None
-    try:
-        backend, workers = parse_workers(cfg.workers)
-    except ValueError as err:
-        raise EvalInputError(str(err)) from None
     return {"tasks": tasks, "policies": policies, "seeds": seeds,
             "starts": resolve_starts(cfg.start), "backend": backend, "workers": workers}
 
 
 def parse_args(argv: list[str] | None = None) -> tuple[EvalConfig, dict[str, Any]]:
     """Parse and check arguments (exit 2 with one line on bad input)."""
-    from grounder.cli import dataclass_parser
+    from grounder.args import exit_with_error, parse_config
 
-    p = dataclass_parser(EvalConfig, PROG, __doc__)
-    a = p.parse_args(argv)
-    cfg = EvalConfig(**vars(a))
+    cfg = parse_config(EvalConfig, argv, PROG, __doc__)
     try:
-        resolved = check_config(cfg)
+        return cfg, check_config(cfg)
     except EvalInputError as err:
-        p.error(str(err))
-    return cfg, resolved
+        exit_with_error(PROG, str(err))
 
 
 # ---- tables ------------------------------------------------------------------------------
@@ -503,12 +447,10 @@ def evaluate(cfg: EvalConfig, resolved: dict[str, Any] | None = None) -> dict[st
 
     from grounder.envs import sample_spec, task_info
     from grounder.rollout import RolloutConfig, RolloutEngine
-    from grounder.vla.base import load_vla
-
     torch.set_num_threads(1)
     resolved = resolved or check_config(cfg)
     t0 = time.perf_counter()
-    vla = load_vla(cfg.vla, cfg.checkpoint)
+    vla = cfg.build_vla()
     sources = {p: make_policy(p, cfg) for p in resolved["policies"]}
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -559,6 +501,11 @@ def evaluate(cfg: EvalConfig, resolved: dict[str, Any] | None = None) -> dict[st
             "seconds": time.perf_counter() - t0}
     (out / "eval.json").write_text(json.dumps(meta, indent=2, default=str))
     return {"episodes": df, "summary": summary, "stats": stats}
+
+
+def run(cfg: EvalConfig) -> dict[str, Any]:
+    """Check ``cfg`` and evaluate (see :func:`evaluate`)."""
+    return evaluate(cfg)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -14,6 +14,7 @@ GROUPS: dict[str, tuple[str, ...]] = {"vl_think": VL_THINK, "rl4vla": RL4VLA}
 TASKS: tuple[str, ...] = VL_THINK + RL4VLA
 
 POSITIONS = ("left", "center", "right")
+FAMILY_DEFAULT_START: dict[str, str] = {"vl_think": "grasped", "rl4vla": "pick"}
 SPLITS = ("train", "test")
 STARTS = ("pick", "grasped")
 
@@ -36,6 +37,13 @@ class TaskInfo:
     env_id: str
     benchmark_id: str
     template: str
+
+    @property
+    def default_start(self) -> str:
+        """The start episodes of this task use unless told otherwise: ``grasped`` for
+        VL-Think (the carrot in the gripper: the task is choosing the board), ``pick`` for
+        RL4VLA (the full pick-and-place)."""
+        return FAMILY_DEFAULT_START[self.family]
 
 
 TASK_INFO: dict[str, TaskInfo] = {

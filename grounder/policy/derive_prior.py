@@ -220,7 +220,6 @@ def derive(cfg: DeriveConfig) -> dict[str, Any]:
 
     from grounder.envs import resolve_tasks, sample_spec, task_info
     from grounder.envs.language import oracle_command
-    from grounder.evaluate import DEFAULT_START
     from grounder.rollout import RolloutConfig, RolloutEngine, parse_workers
     from grounder.vla.minivla import load_minivla
 
@@ -229,7 +228,7 @@ def derive(cfg: DeriveConfig) -> dict[str, Any]:
                        tiny=cfg.checkpoint == "tiny")
     specs = []
     for task in resolve_tasks(cfg.tasks):
-        start = DEFAULT_START[task_info(task).family] if cfg.start == "auto" else cfg.start
+        start = task_info(task).default_start if cfg.start == "auto" else cfg.start
         specs += [sample_spec(task, cfg.seed + i, cfg.split, start)
                   for i in range(cfg.episodes)]
     backend, workers = parse_workers(cfg.workers)

@@ -1,8 +1,9 @@
 """The embedded default VLA: MiniVLA, trained here by behaviour cloning and shipped.
 
 ``load_minivla()`` loads the shipped weights (``grounder/vla/minivla/weights``); pass
-``checkpoint=`` for a retrained one (``python -m grounder.vla.train_minivla``) or
-``tiny=True`` for a random-init model of the same classes (tests).
+``checkpoint=`` for a retrained one (``python -m grounder.vla.train_minivla``), a shipped
+version by name (:data:`NAMED_CHECKPOINTS`: ``minivla-v1`` reproduces the tables measured
+on the first weights) or ``tiny=True`` for a random-init model of the same classes (tests).
 """
 
 from __future__ import annotations
@@ -12,6 +13,29 @@ from pathlib import Path
 from grounder.vla.base import VLAError
 
 WEIGHTS_DIR = Path(__file__).parent / "weights"
+# Shipped versions by name; the default (no checkpoint) is ``weights``.
+NAMED_CHECKPOINTS: dict[str, Path] = {"minivla": WEIGHTS_DIR}
+# What an OpenVLA-format checkpoint folder must hold.
+REQUIRED_FILES = ("config.json", "model.safetensors", "tokenizer.json")
+
+
+def resolve_checkpoint(checkpoint: str | Path | None) -> Path:
+    """A checkpoint name (:data:`NAMED_CHECKPOINTS`) or folder -> its folder.
+
+    Raises:
+        VLAError: one line naming what the folder lacks.
+    """
+    path = NAMED_CHECKPOINTS.get(str(checkpoint), None) if checkpoint is not None else None
+    path = path or (Path(checkpoint) if checkpoint is not None else WEIGHTS_DIR)
+    if not path.is_dir():
+        raise VLAError(f"no VLA checkpoint at {checkpoint} (not a folder, nor a shipped "
+                       f"MiniVLA: {', '.join(NAMED_CHECKPOINTS)}); train one with "
+                       "python -m grounder.vla.train_minivla")
+    missing = [f for f in REQUIRED_FILES if not (path / f).is_file()]
+    if missing:
+        raise VLAError(f"{path} is not an OpenVLA-format checkpoint: {', '.join(missing)} "
+                       "missing")
+    return path
 
 
 def build_tiny_minivla(seed: int = 0, image_size: int = 96):
@@ -58,11 +82,11 @@ def load_minivla(checkpoint: str | Path | None = None, *, tiny: bool = False,
         checkpoint = "tiny-random"
         fingerprint = None
     else:
-        path = Path(checkpoint) if checkpoint is not None else WEIGHTS_DIR
-        if not (path / "config.json").is_file():
-            raise VLAError(f"no MiniVLA checkpoint at {path} (config.json missing); train one "
-                           "with python -m grounder.vla.train_minivla")
+        path = resolve_checkpoint(checkpoint)
         model = MiniVLAForActionPrediction.from_pretrained(path)
+        if not getattr(model.config, "norm_stats", None):
+            raise VLAError(f"{path} is not an OpenVLA-format checkpoint: config.json has no "
+                           "norm_stats (the action un-normalisation statistics)")
         tokenizer = PreTrainedTokenizerFast.from_pretrained(path)
         checkpoint = str(path)
         fingerprint = weights_sha256(path)

@@ -1,0 +1,262 @@
+"""Shared run arguments: the argument groups every entry point composes, and its parser.
+
+Each group is a dataclass whose fields carry ``metadata={"help": ...}``; an entry point's
+``Config`` inherits the groups it needs and adds its own fields, and :func:`parse_config`
+turns ``argv`` into that ``Config`` with :class:`transformers.HfArgumentParser` (every
+``--help`` lists every flag with its default; ``--flag_name`` and ``--flag-name`` both
+work). Input errors print ``prog: error: <one line>`` and exit 2, before any work.
+
+- :class:`VLAArgs` — which frozen VLA: ``check_vla()`` validates, ``build_vla()`` loads it
+  through the one registry loader (:func:`grounder.vla.base.load_vla`);
+- :class:`EpisodeArgs` — which episodes: ``episode_specs()`` decodes them;
+- :class:`WorkerArgs` — how rollouts run.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import sys
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, NoReturn, TypeVar
+
+C = TypeVar("C")
+
+
+class ArgsError(ValueError):
+    """Bad run arguments (one line; the CLI exits 2)."""
+
+
+def arg(default: Any, help: str, **metadata: Any) -> Any:
+    """A dataclass field with a default and its ``--help`` text."""
+    if isinstance(default, (list, dict, set)):
+        return field(default_factory=lambda: type(default)(default),
+                     metadata={"help": help, **metadata})
+    return field(default=default, metadata={"help": help, **metadata})
+
+
+# ---- the groups --------------------------------------------------------------------------
+@dataclass
+class VLAArgs:
+    """Which frozen VLA runs."""
+
+    vla: str = arg("minivla", "frozen VLA backend: minivla (embedded default), openvla, "
+                   "pi0, pi05 or remote (a grounder.vla.serve server)")
+    checkpoint: str | None = arg(
+        None, "weights: a folder or hub name; minivla: a shipped version by name "
+        "(minivla, minivla-v1) or a folder; 'tiny' = a random-init tiny model of the "
+        "backend's class (asked for by name only); remote: ws://host:port or host:port; "
+        "default: the backend's own (minivla: the shipped weights)")
+    device: str = arg("cpu", "torch device of the VLA (cpu, cuda, cuda:1)")
+
+    def check_vla(self) -> None:
+        """Validate the choice without loading anything heavy.
+
+        Raises:
+            ArgsError: one line.
+        """
+        from grounder.vla.base import VLAError, available_backends
+
+        if self.vla not in available_backends():
+            raise ArgsError(f"unknown VLA backend {self.vla!r}; choose one of "
+                            f"{', '.join(available_backends())}")
+        ckpt = self.checkpoint
+        if self.vla == "remote" or ckpt == "tiny":
+            return
+        if self.vla == "minivla":
+            from grounder.vla.minivla import resolve_checkpoint
+
+            try:
+                resolve_checkpoint(ckpt)
+            except VLAError as err:
+                raise ArgsError(str(err)) from None
+        elif ckpt is not None and ckpt.startswith((".", "/", "~")) and not Path(
+                ckpt).expanduser().exists():
+            raise ArgsError(f"no VLA checkpoint at {ckpt}")
+
+    def build_vla(self, **kwargs: Any) -> Any:
+        """The VLA (raises :class:`grounder.vla.base.VLAError` with one line)."""
+        from grounder.vla.base import load_vla
+
+        if self.device != "cpu":
+            kwargs.setdefault("device", self.device)
+        return load_vla(self.vla, self.checkpoint, **kwargs)
+
+
+@dataclass
+class EpisodeArgs:
+    """Which episodes run."""
+
+    tasks: str = arg("vl_think", "comma-separated tasks and/or groups (vl_think, rl4vla)")
+    split: str = arg("test", "episode split: train or test (held out)")
+    start: str = arg("auto", "auto (each task's default: grasped for VL-Think, pick for "
+                     "RL4VLA), pick, grasped, or family=start pairs "
+                     "(vl_think=pick,rl4vla=pick)")
+    seeds: str = arg("0,1,2", "evaluation seeds; seed s uses episode seeds 10000*s + i")
+    episodes: int = arg(64, "episodes per task per seed")
+
+    def task_names(self) -> tuple[str, ...]:
+        """The tasks, groups expanded (raises :class:`ArgsError`)."""
+        from grounder.envs.tasks import UnknownTaskError, resolve_tasks
+
+        try:
+            return resolve_tasks(self.tasks)
+        except UnknownTaskError as err:
+            raise ArgsError(str(err)) from None
+
+    def seed_list(self) -> list[int]:
+        """The evaluation seeds (raises :class:`ArgsError`)."""
+        try:
+            seeds = [int(s) for s in str(self.seeds).split(",") if s.strip()]
+        except ValueError:
+            raise ArgsError(f"--seeds must be comma-separated integers, got {self.seeds!r}"
+                            ) from None
+        if not seeds or min(seeds) < 0:
+            raise ArgsError("--seeds must be non-negative integers")
+        return seeds
+
+    def starts(self) -> dict[str, str]:
+        """``{family: start}`` (raises :class:`ArgsError`)."""
+        from grounder.envs.tasks import FAMILY_DEFAULT_START, STARTS
+
+        out = dict(FAMILY_DEFAULT_START)
+        text = (self.start or "auto").strip()
+        if text == "auto":
+            return out
+        if text in STARTS:
+            return dict.fromkeys(out, text)
+        for part in text.split(","):
+            fam, _, start = part.partition("=")
+            if fam not in out or start not in STARTS:
+                raise ArgsError(f"bad --start {text!r}; use auto, pick, grasped or "
+                                "vl_think=START,rl4vla=START")
+            out[fam] = start
+        return out
+
+    def check_episodes(self) -> None:
+        """Validate every episode field (raises :class:`ArgsError`)."""
+        from grounder.envs.tasks import SPLITS
+
+        self.task_names()
+        self.seed_list()
+        self.starts()
+        if self.episodes < 1:
+            raise ArgsError("--episodes must be >= 1")
+        if self.split not in SPLITS:
+            raise ArgsError(f"unknown split {self.split!r}; choose {', '.join(SPLITS)}")
+
+    def episode_specs(self, task: str, seed: int) -> list[Any]:
+        """The episodes of one task and evaluation seed (seeds ``10000*seed + i``)."""
+        from grounder.envs import sample_spec, task_info
+
+        start = self.starts()[task_info(task).family]
+        return [sample_spec(task, 10_000 * seed + i, self.split, start)
+                for i in range(self.episodes)]
+
+
+@dataclass
+class WorkerArgs:
+    """How rollouts run."""
+
+    workers: str = arg("2", "simulator workers: N processes, ray, ray:N, or inline")
+    max_steps: int | None = arg(None, "cap on control steps per episode (default: the "
+                                "task's limit)")
+
+    def worker_backend(self) -> tuple[str, int]:
+        """``(backend, n)`` of the rollout engine (raises :class:`ArgsError`)."""
+        from grounder.rollout import parse_workers
+
+        try:
+            backend, n = parse_workers(self.workers)
+        except ValueError as err:
+            raise ArgsError(str(err)) from None
+        if n < 1:
+            raise ArgsError(f"--workers must be >= 1, got {self.workers!r}")
+        if self.max_steps is not None and self.max_steps < 1:
+            raise ArgsError("--max_steps must be >= 1")
+        return backend, n
+
+
+# ---- output folders ----------------------------------------------------------------------
+def check_out_dir(path: str | Path, flag: str = "--out") -> Path:
+    """A folder the run can write into, checked before any work: it may exist (as a
+    folder) or be creatable; a file in its place or an unwritable parent is an error.
+
+    Raises:
+        ArgsError: one line.
+    """
+    import os
+
+    out = Path(path)
+    if out.exists() and not out.is_dir():
+        raise ArgsError(f"{flag} {path} is a file, not a folder")
+    parent = out
+    while not parent.exists():
+        parent = parent.parent
+    if not parent.is_dir() or not os.access(parent, os.W_OK | os.X_OK):
+        raise ArgsError(f"{flag} {path} cannot be written ({parent} is not a writable folder)")
+    return out
+
+
+# ---- the parser --------------------------------------------------------------------------
+def exit_with_error(prog: str, message: str) -> NoReturn:
+    """Print ``prog: error: <first line of message>`` alone and exit 2 (argparse's code)."""
+    sys.stderr.write(f"{prog}: error: {str(message).splitlines()[0] if message else ''}\n")
+    sys.exit(2)
+
+
+def _parser_class() -> type:
+    from transformers import HfArgumentParser
+
+    class OneLineErrorParser(HfArgumentParser):
+        """``prog: error: <message>`` alone (no usage block), exit 2."""
+
+        def error(self, message: str) -> NoReturn:
+            exit_with_error(self.prog, message)
+
+    return OneLineErrorParser
+
+
+def build_parser(config_cls: type, prog: str, description: str | None = None) -> Any:
+    """The ``HfArgumentParser`` of ``config_cls`` (one dataclass: its groups are bases)."""
+    import argparse
+
+    parser = _parser_class()(config_cls, prog=prog, description=description,
+                             formatter_class=argparse.RawDescriptionHelpFormatter)
+    # HfArgumentParser sets ArgumentDefaultsHelpFormatter per action's help only when the
+    # formatter is its own; add the defaults to each help text ourselves.
+    for action in parser._actions:
+        if action.help and action.help != argparse.SUPPRESS and action.dest != "help" \
+                and "(default" not in action.help:
+            action.help = f"{action.help} (default: {action.default})"
+    return parser
+
+
+def parse_config(config_cls: type[C], argv: Sequence[str] | None, prog: str,
+                 description: str | None = None) -> C:
+    """``argv`` -> a checked ``config_cls`` instance; bad input exits 2 with one line.
+
+    The config's ``check()`` (when it has one) runs here, before any work, and may raise
+    :class:`ArgsError`.
+    """
+    parser = build_parser(config_cls, prog, description)
+    try:
+        cfg, remaining = parser.parse_args_into_dataclasses(
+            args=list(sys.argv[1:] if argv is None else argv), return_remaining_strings=True)
+    except ValueError as err:  # HfArgumentParser's own checks
+        parser.error(str(err).splitlines()[0])
+    if remaining:
+        parser.error(f"unrecognized arguments: {' '.join(remaining)}")
+    check = getattr(cfg, "check", None)
+    if check is not None:
+        try:
+            check()
+        except ArgsError as err:
+            parser.error(str(err))
+    return cfg
+
+
+def config_dict(cfg: Any) -> dict[str, Any]:
+    """A config as a JSON-ready dict (for run records)."""
+    return dataclasses.asdict(cfg)
