@@ -13,8 +13,10 @@ from pathlib import Path
 from grounder.vla.base import VLAError
 
 WEIGHTS_DIR = Path(__file__).parent / "weights"
-# Shipped versions by name; the default (no checkpoint) is ``weights``.
-NAMED_CHECKPOINTS: dict[str, Path] = {"minivla": WEIGHTS_DIR}
+WEIGHTS_V1_DIR = Path(__file__).parent / "weights_v1"
+# Shipped versions by name; the default (no checkpoint) is ``weights``. v1 acts on the
+# place word only and cannot pick; it stays loadable so its tables can be reproduced.
+NAMED_CHECKPOINTS: dict[str, Path] = {"minivla": WEIGHTS_DIR, "minivla-v1": WEIGHTS_V1_DIR}
 # What an OpenVLA-format checkpoint folder must hold.
 REQUIRED_FILES = ("config.json", "model.safetensors", "tokenizer.json")
 
