@@ -10,9 +10,14 @@ vocabulary ids, ``norm_stats`` — is served by :class:`OpenVLAFormatVLA`:
 - stable layer names for hooks: ``vision``, ``projector``, ``llm.layer.{i}`` (PEFT-wrapped
   models, whose names gain ``base_model.model.``, resolve too).
 
-Decoding restricts the argmax / sampling to the action tokens (OpenVLA's ``generate``
-takes the argmax over the whole vocabulary and would clip a stray text token to an
-extreme bin; on a well-trained model the two agree).
+Decoding chooses among the action **tokens** as OpenVLA's ``predict_action`` does
+(``generate``'s greedy step is ``torch.argmax`` over token logits, ties going to the lowest
+id), restricted to the action tokens: the whole-vocabulary argmax could pick a stray text
+token, which ``predict_action`` clips to an extreme bin; on a well-trained model the two
+agree. The lowest action id and its neighbour decode to the same bin centre, so the
+exact distributions (:meth:`OpenVLAFormatVLA.action_distributions`) merge their mass, but
+an argmax over the merged centres would differ from ``predict_action`` (near-flat logits
+would always pick that doubled edge bin).
 """
 
 from __future__ import annotations
@@ -64,6 +69,37 @@ def _unwrap(model: Any) -> Any:
     return inner
 
 
+def patch_count(vision_backbone: Any) -> int | None:
+    """Visual tokens per image that ``vision_backbone`` emits, read from its modules.
+
+    - a ``num_patches`` attribute (MiniVLA's backbone);
+    - OpenVLA's ``PrismaticVisionBackbone``: timm ViT featurisers (``featurizer`` and, when
+      fused, ``fused_featurizer``, concatenated on the feature axis so both give the same
+      count) whose forward is ``get_intermediate_layers``, which drops the prefix (class /
+      register) tokens: the count is ``patch_embed.num_patches``, the patch grid of the
+      ``img_size`` the tower was built for.
+
+    Returns None when the backbone says neither (the caller then counts once).
+    """
+    n = getattr(vision_backbone, "num_patches", None)
+    if isinstance(n, int):
+        return n
+    counts = []
+    for attr in ("featurizer", "fused_featurizer"):
+        tower = getattr(vision_backbone, attr, None)
+        if tower is None:
+            continue
+        embed = getattr(tower, "patch_embed", None)
+        n = getattr(embed, "num_patches", None)
+        # A tower built with dynamic_img_size has no fixed grid: count it instead.
+        if not isinstance(n, int) or getattr(embed, "dynamic_img_size", False):
+            return None
+        counts.append(n)
+    if not counts or len(set(counts)) != 1:
+        return None
+    return counts[0]
+
+
 class OpenVLAFormatVLA(TokenActionVLA, WhiteBoxVLA):
     """A token-action, white-box VLA over an OpenVLA-format model.
 
@@ -108,8 +144,10 @@ class OpenVLAFormatVLA(TokenActionVLA, WhiteBoxVLA):
         self.max_batch = max_batch
         self._core = _unwrap(model)
         self._centre_ids = torch.as_tensor(self.actions.centre_token_ids(), device=device)
-        probe = self._core.vision_backbone
-        self.num_patches = getattr(probe, "num_patches", None)
+        # Patches per image, without running the vision towers where the backbone says
+        # (see patch_count); otherwise counted once per pixel shape and cached.
+        self.num_patches = patch_count(self._core.vision_backbone)
+        self._patch_counts: dict[tuple[int, ...], int] = {}
         # transformers 5 renamed the cache keyword (``cache``); 4.40 has ``past_key_values``.
         params = inspect.signature(self._core.language_model.forward).parameters
         self._cache_kwarg = "cache" if "cache" in params else "past_key_values"
@@ -224,9 +262,22 @@ class OpenVLAFormatVLA(TokenActionVLA, WhiteBoxVLA):
 
     def _sample(self, logits: torch.Tensor, temperature: float,
                 gen: torch.Generator | None) -> np.ndarray:
-        probs = self._centre_probs(logits, temperature if temperature > 0 else 1.0)
-        k = torch.multinomial(probs, 1, generator=gen)[:, 0] if temperature > 0 else probs.argmax(-1)
-        return self.actions.bin_to_token(k.cpu().numpy())
+        """Next action token id of each row, chosen among the action tokens' logits.
+
+        Greedy (``temperature <= 0``) is ``torch.argmax`` over the token logits, as
+        ``generate``'s greedy search in ``predict_action`` (ties: the lowest id); sampling
+        draws a token from their softmax. Neither merges tokens into bin centres: the fed-
+        back token must be the one ``predict_action`` would feed back.
+        """
+        first = self.actions.first_id
+        # float32 as generate's scores (exact for bf16/fp16 logits, so the argmax is unchanged)
+        act_logits = logits[..., first: self.actions.vocab_size].float()
+        if temperature > 0:
+            probs = torch.softmax(act_logits / temperature, dim=-1)
+            k = torch.multinomial(probs, 1, generator=gen)[:, 0]
+        else:
+            k = act_logits.argmax(-1)
+        return k.cpu().numpy().astype(np.int64) + first
 
     def _decode_chunked(self, images: np.ndarray, commands: list[str], temperature: float,
                         gen: torch.Generator | None) -> np.ndarray:
@@ -305,16 +356,29 @@ class OpenVLAFormatVLA(TokenActionVLA, WhiteBoxVLA):
         mods.update({f"llm.layer.{i}": layer for i, layer in enumerate(layers)})
         return mods
 
+    def patches_per_image(self, pixel_values: torch.Tensor) -> int:
+        """Visual tokens the model inserts per image, for ``pixel_values`` of this shape.
+
+        Read from the backbone where it says (:func:`patch_count`: no forward at all);
+        otherwise one image is run through vision + projector once per pixel shape and the
+        count cached, so a capture batch runs the vision towers once, not twice.
+        """
+        if self.num_patches is not None:
+            return self.num_patches
+        key = tuple(pixel_values.shape[1:])
+        if key not in self._patch_counts:
+            with torch.no_grad():
+                patches = self._core.vision_backbone(pixel_values[:1])
+                self._patch_counts[key] = int(self._core.projector(patches).shape[1])
+        return self._patch_counts[key]
+
     def prepare_inputs(self, images: np.ndarray, commands: Sequence[str]) -> dict[str, Any]:
         images = check_images(images, self.expected_image_hw)
         commands = check_batch(images, commands)
         rows, spans = self.prompt_ids(commands)
         ids, mask = self._pad(rows)
         pixel_values = self.image_transform(images).to(self.device)
-        n_patches = self.num_patches
-        if n_patches is None:
-            with torch.no_grad():
-                n_patches = self._core.projector(self._core.vision_backbone(pixel_values)).shape[1]
+        n_patches = self.patches_per_image(pixel_values)
         total = ids.shape[1] + n_patches
         b = len(rows)
         instruction = torch.zeros((b, total), dtype=torch.bool)

@@ -90,7 +90,12 @@ def test_capabilities(vla):
         forced = vla.action_distributions(images, commands, prefix)
         np.testing.assert_allclose(forced, probs, atol=1e-6)
         if isinstance(vla, TokenActionVLA) and hasattr(vla, "tokens_to_bins"):
-            np.testing.assert_array_equal(vla.tokens_to_bins(prefix), forced.argmax(-1))
+            # OpenVLA-format backends choose the argmax *token* (as predict_action); every
+            # bin but the last holds one token (the last holds two), so the chosen bin
+            # beats every one-token bin, while the doubled last bin may still be larger.
+            bins = vla.tokens_to_bins(prefix)
+            chosen = np.take_along_axis(forced, bins[..., None], -1)[..., 0]
+            assert (chosen >= forced[..., :-1].max(-1) - 1e-7).all()
     if isinstance(vla, ContinuousVLA):
         noise = np.random.default_rng(0).standard_normal(vla.noise_shape(3)).astype(np.float32)
         a = vla.sample_actions(images, commands, noise)
@@ -122,8 +127,10 @@ def test_teacher_forced_distributions_equal_step_by_step_generation():
                 out = vla.model(input_ids=torch.tensor([seq]), pixel_values=pixel_values[b:b + 1])
             step = vla._centre_probs(out.logits[:, -1]).double().numpy()[0]
             np.testing.assert_allclose(tf[b, d], step, atol=1e-5)
-    # and greedy decoding is the argmax of those distributions
-    assert (tf.argmax(-1) == vla.tokens_to_bins(greedy)).all()
+            # and greedy decoding is the argmax token of those logits (as predict_action)
+            first = vla.actions.first_id
+            token_argmax = out.logits[0, -1, first: vla.actions.vocab_size].argmax()
+            assert greedy[b, d] == first + int(token_argmax)
 
 
 def test_different_commands_change_token_distributions():

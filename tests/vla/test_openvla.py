@@ -35,11 +35,16 @@ torch.set_num_threads(1)
 SIZE = 96  # build_tiny_minivla's image size
 COMMANDS = ["put the carrot on the red board", "put the carrot on the blue board on the left"]
 
-# OpenVLA's remote-code quirks under transformers 5 (FACTS §4), on MiniVLA's modules.
+# OpenVLA's remote-code quirks under transformers 5, on MiniVLA's modules, and its batch-1
+# generation: prepare_inputs_for_generation feeds only the last token once the cache holds
+# the prompt, and predict_action is generate() + de-tokenisation + un-normalisation.
 REMOTE_SUBCLASS = '''
 
+import numpy as np
+
+
 class OpenVLAStyleMiniVLA(MiniVLAForActionPrediction):
-    """MiniVLA with the signatures of OpenVLA's 4.40-era remote class."""
+    """MiniVLA with the signatures and the predict_action of OpenVLA's 4.40-era class."""
 
     @property
     def _supports_sdpa(self):
@@ -50,21 +55,41 @@ class OpenVLAStyleMiniVLA(MiniVLAForActionPrediction):
 
     def prepare_inputs_for_generation(self, input_ids=None, past_key_values=None,
                                       pixel_values=None, attention_mask=None, **kwargs):
+        cached = past_key_values is not None and past_key_values.get_seq_length() > 0
+        if cached:  # the image and prompt are in the cache: the language model alone
+            return {"input_ids": input_ids[:, -1:], "past_key_values": past_key_values,
+                    "use_cache": True}
         return {"input_ids": input_ids, "attention_mask": attention_mask,
-                "pixel_values": pixel_values, "past_key_values": past_key_values}
+                "pixel_values": pixel_values, "use_cache": kwargs.get("use_cache")}
+
+    def predict_action(self, input_ids, unnorm_key=None, **kwargs):
+        """OpenVLA's predict_action for a tokenizer without Llama-2's trailing space."""
+        n_dims = len(self.norm_stats[unnorm_key]["action"]["q01"])
+        generated = self.generate(input_ids, max_new_tokens=n_dims, **kwargs)
+        tokens = generated[0, -n_dims:].cpu().numpy()
+        bins = np.linspace(-1, 1, self.config.n_action_bins)
+        centres = (bins[:-1] + bins[1:]) / 2.0
+        index = np.clip(self.vocab_size - tokens - 1, 0, centres.shape[0] - 1)
+        normalized = centres[index]
+        stats = self.norm_stats[unnorm_key]["action"]
+        mask = np.asarray(stats.get("mask", np.ones_like(stats["q01"], dtype=bool)))
+        high, low = np.array(stats["q99"]), np.array(stats["q01"])
+        actions = np.where(mask, 0.5 * (normalized + 1) * (high - low) + low, normalized)
+        self.last_generated = generated[0, -n_dims:].tolist()
+        return actions
 '''
 
 
-def _tiny_model() -> tuple:
-    """build_tiny_minivla with peaky action logits.
+def _tiny_model(scale: float = 100.0) -> tuple:
+    """build_tiny_minivla with its ``lm_head`` scaled by ``scale``.
 
-    A random init gives near-uniform action distributions whose argmax is always the last
-    bin centre (it merges two tokens' mass), so greedy actions would ignore the weights;
-    scaling ``lm_head`` makes greedy decoding sensitive to them (e.g. to an adapter).
+    A random init (``scale=1``) gives near-flat action logits; scaling ``lm_head`` by 100
+    makes them peaky, so greedy actions depend on the weights (e.g. on an adapter);
+    ``scale=0`` makes every logit equal, so greedy decoding is decided by tie-breaking.
     """
     model, tokenizer = build_tiny_minivla(seed=0)
     with torch.no_grad():
-        model.language_model.lm_head.weight.mul_(100.0)
+        model.language_model.lm_head.weight.mul_(scale)
     return model, tokenizer
 
 
@@ -72,12 +97,9 @@ def _images(n: int, seed: int = 0, size: int = SIZE) -> np.ndarray:
     return np.random.default_rng(seed).integers(0, 256, (n, size, size, 3), dtype=np.uint8)
 
 
-@pytest.fixture(scope="module")
-def tiny(tmp_path_factory: pytest.TempPathFactory) -> dict:
-    """The in-memory tiny MiniVLA, its tokenizer, and its remote-code checkpoint folder."""
-    model, tokenizer = _tiny_model()
-    folder = tmp_path_factory.mktemp("ckpt") / "tiny-openvla"
-    folder.mkdir()
+def _write_checkpoint(folder: Path, model: torch.nn.Module, tokenizer: object) -> Path:
+    """Save ``model`` as an OpenVLA-format remote-code checkpoint folder."""
+    folder.mkdir(parents=True)
     source = Path(minivla_modeling.__file__).read_text()
     (folder / "modeling_tiny_openvla.py").write_text(source + REMOTE_SUBCLASS)
     model.config.auto_map = {
@@ -93,6 +115,15 @@ def tiny(tmp_path_factory: pytest.TempPathFactory) -> dict:
         "image_resize_strategy": "resize-naive", "input_sizes": [[3, SIZE, SIZE]],
         "interpolations": ["bicubic"], "means": [[0.5, 0.5, 0.5]], "stds": [[0.5, 0.5, 0.5]],
     }))
+    return folder
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory: pytest.TempPathFactory) -> dict:
+    """The in-memory tiny MiniVLA, its tokenizer, and its remote-code checkpoint folder."""
+    model, tokenizer = _tiny_model()
+    folder = _write_checkpoint(tmp_path_factory.mktemp("ckpt") / "tiny-openvla", model,
+                               tokenizer)
     cfg = model.config
     reference = OpenVLAFormatVLA(
         model, tokenizer, resize_normalize(SIZE, cfg.image_mean, cfg.image_std),
@@ -121,6 +152,96 @@ def test_remote_code_checkpoint_matches_in_process_backend(tiny: dict,
                                   ref.action_distributions(images, COMMANDS))
     names = list(loaded.layer_modules())
     assert names[:2] == ["vision", "projector"] and "llm.layer.1" in names
+
+
+@pytest.mark.parametrize("scale", [100.0, 1.0, 0.0], ids=["peaky", "random-init", "tied"])
+def test_greedy_decoding_is_predict_action_token_for_token(scale: float,
+                                                            tmp_path: Path) -> None:
+    """Batched greedy decoding = the remote class's own predict_action, row by row.
+
+    predict_action is generate(): a batch-1 greedy search whose step is torch.argmax over
+    token logits. The backend chooses among the action tokens only, so the reference gets
+    the text tokens suppressed (generate's suppress_tokens, passed through predict_action's
+    kwargs); on these models nothing else separates the two.
+    """
+    model, tokenizer = _tiny_model(scale)
+    vla = load_openvla(str(_write_checkpoint(tmp_path / "ckpt", model, tokenizer)))
+    commands = COMMANDS + ["put the carrot on the green board"]
+    images = _images(len(commands), seed=5)
+    batched = vla.greedy_prefix(images, commands)  # rows of different lengths, padded
+    actions = vla.act(images, commands)
+    first = vla.actions.first_id
+    rows, _ = vla.prompt_ids(commands)
+    for i, row in enumerate(rows):
+        ids = torch.tensor([row])
+        expected = vla.model.predict_action(
+            ids, unnorm_key="vlg_suite", pixel_values=vla.image_transform(images[i: i + 1]),
+            attention_mask=torch.ones_like(ids), do_sample=False,
+            suppress_tokens=list(range(first)))
+        assert batched[i].tolist() == vla.model.last_generated, i
+        np.testing.assert_array_equal(actions[i], expected.astype(np.float32))
+    # What makes the cases differ: flat logits give every action token almost the same
+    # probability, and the lowest id shares its bin centre with the next one, so an argmax
+    # over merged centres would always pick that edge bin (token first + 1).
+    logits = vla._teacher_forced_logits(images, commands, batched)
+    merged_choice = vla._centre_probs(logits).argmax(-1)
+    if scale == 0.0:
+        assert (batched == first).all()  # ties go to the lowest id, as torch.argmax
+        assert (merged_choice == vla.actions.n_values - 1).all()
+    elif scale == 1.0:
+        assert (merged_choice == vla.actions.n_values - 1).all()
+        assert len(np.unique(batched)) > 3  # the token argmax follows the weights
+
+
+class _CallCounter:
+    """Counts forward calls of a module (a forward hook that only counts)."""
+
+    def __init__(self, module: torch.nn.Module) -> None:
+        self.calls = 0
+        self.handle = module.register_forward_hook(self._hook)
+
+    def _hook(self, *_: object) -> None:
+        self.calls += 1
+
+
+@pytest.mark.parametrize("backbone", ["num_patches", "timm_patch_embed", "unknown"])
+def test_capture_runs_the_vision_towers_once_per_batch(backbone: str) -> None:
+    """prepare_inputs + the capture forward run the vision backbone once per batch.
+
+    ``timm_patch_embed`` is the layout of OpenVLA's PrismaticVisionBackbone (no
+    ``num_patches``; timm featurisers whose ``patch_embed`` knows the patch grid);
+    ``unknown`` says nothing, and is counted once on the first batch, then cached.
+    """
+    from probing.hooks import LayerCapture
+
+    model, tokenizer = _tiny_model()
+    tower = model.vision_backbone
+    n_patches = tower.num_patches
+    if backbone != "num_patches":
+        del tower.num_patches
+    if backbone == "timm_patch_embed":
+        tower.featurizer.patch_embed = torch.nn.Module()
+        tower.featurizer.patch_embed.num_patches = n_patches
+    cfg = model.config
+    vla = OpenVLAFormatVLA(model, tokenizer, resize_normalize(SIZE, cfg.image_mean,
+                                                              cfg.image_std),
+                           norm_stats=cfg.norm_stats, vocab_size=cfg.text_config.vocab_size)
+    counter = _CallCounter(tower)
+    images = _images(3)
+    commands = COMMANDS + ["put the carrot on the green board"]
+    with LayerCapture(vla, ["projector", "llm.layer.1"]) as cap:
+        per_batch = []
+        for _ in range(2):
+            before = counter.calls
+            feats = cap.capture(images, commands)
+            per_batch.append(counter.calls - before)
+    assert feats[("llm.layer.1", "last_prompt")].shape == (3, cfg.text_config.hidden_size)
+    # the count used for positions is the model's own: the forward's sequence length
+    inputs = vla.prepare_inputs(images, commands)
+    out = vla.forward_inputs(inputs)
+    assert out.logits.shape[1] == inputs["input_ids"].shape[1] + n_patches
+    assert inputs["positions"]["patches"].sum(1).tolist() == [n_patches] * 3
+    assert per_batch == ([2, 1] if backbone == "unknown" else [1, 1])
 
 
 def test_errors_are_one_line_vla_errors(tiny: dict, tmp_path: Path) -> None:
