@@ -477,6 +477,7 @@ def evaluate(cfg: EvalConfig, resolved: dict[str, Any] | None = None) -> dict[st
                                "eval_seed": seed, "episode": spec.seed, "policy": name,
                                "command": command, "contract": kinds is not None,
                                "fallback": None if kinds is None else kinds[i]}
+                        row["order"] = len(jobs) + len(skipped)  # keeps policy order
                         if command is None:  # the policy cannot name the target here
                             skipped.append(row)
                         else:
@@ -490,7 +491,8 @@ def evaluate(cfg: EvalConfig, resolved: dict[str, Any] | None = None) -> dict[st
                      "grasped_any": r.grasped_any, "wrong_target": r.on_wrong_target_any,
                      "wrong_object": r.grasped_wrong_object, "steps": r.steps})
     rows += [{**row, "command": None} for row in skipped]  # success etc. stay NaN
-    df = pd.DataFrame(rows)
+    df = pd.DataFrame(rows).sort_values("order", kind="stable").drop(columns="order")
+    df = df.reset_index(drop=True)
     df.to_csv(out / "episodes.csv", index=False)
     summary = summarize(df, cfg.metric)
     write_tables(summary, out, cfg.metric)

@@ -91,6 +91,9 @@ BAD = [
     (["--policy-model", "/no/model"], "no policy model at /no/model"),
     (["--workers", "gpu"], "--workers must be N, ray"),
     (["--vla", "nope"], "unknown VLA backend 'nope'"),
+    (["--policies", "raw,truth:smell"], "unknown truth dimension 'smell'"),
+    (["--workers", "0"], "--workers must be >= 1"),
+    (["--bogus", "1"], "unrecognized arguments: --bogus 1"),
 ]
 
 
@@ -104,6 +107,31 @@ def test_bad_input_exits_2_with_one_line(args, needle, tmp_path):
     errors = [ln for ln in proc.stderr.splitlines() if "error:" in ln]
     assert len(errors) == 1 and needle in errors[0], proc.stderr
     assert "Traceback" not in proc.stderr and not out.exists()
+
+
+def test_truth_policies_write_only_from_the_asked_dimensions_and_skip_the_rest():
+    from grounder.envs import sample_spec
+    from grounder.envs.language import truth_command
+
+    specs = [sample_spec("laundry", i, "test", "grasped") for i in range(6)]
+    colour = make_policy("truth:colour", EvalConfig()).commands(specs, None, 0)
+    assert colour == [None] * 6  # every laundry icon is black: never another command
+    place = make_policy("truth:place", EvalConfig()).commands(specs, None, 0)
+    assert place == [truth_command(s, "place") for s in specs] and None not in place
+
+
+def test_summary_counts_skipped_truth_episodes_in_the_notes():
+    df = _episodes()
+    df["command"] = "go"
+    shape_rows = df[df.policy == "oracle"].assign(policy="truth:shape")
+    shape_rows["success"] = shape_rows.success.astype(float)
+    shape_rows.loc[shape_rows.task == "color", ["command", "success"]] = [None, np.nan]
+    summary = summarize(pd.concat([df, shape_rows]))["vl_think"]
+    t = summary["table"]
+    assert t.loc["color", "truth:shape"] == "n/a"
+    assert "truth:shape n/a 12/12" in t.loc["color", "notes"]
+    # the average is over the tasks where the dimension ran: here the shape task alone
+    assert t.loc["average", "truth:shape"] == t.loc["shape", "oracle"]
 
 
 @pytest.mark.slow

@@ -1,0 +1,99 @@
+"""The language-following profile of a VLA and the MiniVLA v2 figures it must reach.
+
+    python benchmarks/minivla_profile.py --seeds 0,1,2 --episodes 30 --workers 2
+    python benchmarks/minivla_profile.py --checkpoint minivla-v1 --out benchmarks/results/minivla_profile_v1
+    python benchmarks/minivla_profile.py --from-eval benchmarks/results/minivla_profile  # no rerun
+
+Runs the evaluator (``grounder.evaluate.run``) on the held-out test split with the profile
+policies ``raw, truth:colour, truth:shape, truth:place, oracle`` (VL-Think from
+``grasped``, RL4VLA from ``pick``, greedy VLA actions), then checks the figures:
+
+- VL-Think average: truth:colour >= 65, truth:shape >= 55 (over the tasks where shape
+  singles out the target), truth:place >= 65, oracle >= 80, raw <= 30;
+- RL4VLA average: oracle >= 50 and raw at least 20 points below oracle (the test split's
+  objects are the held-out ones).
+
+Writes the evaluator's outputs (tables, ``heatmap_{family}.png``) under ``--out`` plus
+``figures.csv`` / ``figures.md`` (value, target, pass per figure).
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import pandas as pd
+
+PROFILE = "raw,truth:colour,truth:shape,truth:place,oracle"
+# (family, policy, comparison, threshold); "raw_gap" is oracle - raw.
+FIGURES: tuple[tuple[str, str, str, float], ...] = (
+    ("vl_think", "truth:colour", ">=", 65.0),
+    ("vl_think", "truth:shape", ">=", 55.0),
+    ("vl_think", "truth:place", ">=", 65.0),
+    ("vl_think", "oracle", ">=", 80.0),
+    ("vl_think", "raw", "<=", 30.0),
+    ("rl4vla", "oracle", ">=", 50.0),
+    ("rl4vla", "raw_gap", ">=", 20.0),
+)
+
+
+def figures(summary: dict) -> pd.DataFrame:
+    """One row per figure: the measured average (mean ± std over seeds), its target and
+    whether it is reached; figures of a family or policy that did not run are left out."""
+    rows = []
+    for family, policy, op, target in FIGURES:
+        if family not in summary:
+            continue
+        num = summary[family]["numeric"].query("task == 'average'").set_index("policy")
+        if policy == "raw_gap":
+            if not {"raw", "oracle"} <= set(num.index):
+                continue
+            value, std = num.loc["oracle", "mean"] - num.loc["raw", "mean"], float("nan")
+        elif policy in num.index:
+            value, std = num.loc[policy, "mean"], num.loc[policy, "std"]
+        else:
+            continue
+        ok = value >= target if op == ">=" else value <= target
+        rows.append({"family": family, "figure": policy, "value": round(float(value), 1),
+                     "std": round(float(std), 1), "target": f"{op} {target:g}",
+                     "reached": bool(ok)})
+    return pd.DataFrame(rows)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--checkpoint", default=None, help="MiniVLA weights (default: shipped)")
+    p.add_argument("--vla", default="minivla")
+    p.add_argument("--tasks", default="vl_think,rl4vla")
+    p.add_argument("--policies", default=PROFILE)
+    p.add_argument("--seeds", default="0,1,2")
+    p.add_argument("--episodes", type=int, default=30)
+    p.add_argument("--workers", default="2")
+    p.add_argument("--out", default="benchmarks/results/minivla_profile")
+    p.add_argument("--from-eval", default=None,
+                   help="recompute the figures from this folder's episodes.csv (no rollouts)")
+    a = p.parse_args(argv)
+    from grounder.evaluate import EvalConfig, check_config, run, summarize
+
+    if a.from_eval:
+        out = Path(a.from_eval)
+        summary = summarize(pd.read_csv(out / "episodes.csv"))
+    else:
+        cfg = EvalConfig(vla=a.vla, checkpoint=a.checkpoint, tasks=a.tasks,
+                         policies=a.policies, seeds=a.seeds, episodes=a.episodes,
+                         workers=a.workers, out=a.out)
+        check_config(cfg)
+        summary = run(cfg)["summary"]
+        out = Path(a.out)
+    table = figures(summary)
+    table.to_csv(out / "figures.csv", index=False)
+    (out / "figures.md").write_text(table.to_markdown(index=False) + "\n")
+    for family, s in summary.items():
+        print(f"\n== {family} ==\n{s['table'].to_string()}")
+    print("\n" + table.to_string(index=False))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
