@@ -111,3 +111,62 @@ def test_with_image_size_resizes_the_position_grid_and_keeps_the_rest() -> None:
     assert out.logits.shape[1] == 1 + 64 + 2
     with pytest.raises(ValueError, match="multiple of the patch size"):
         with_image_size(model, 100)
+
+
+def _recipe_train_args() -> list[str]:
+    """The ``train_minivla`` flags of the shipped recipe (scripts/train_minivla.sh)."""
+    import re
+    import shlex
+    from pathlib import Path
+
+    script = (Path(__file__).resolve().parents[2] / "scripts" / "train_minivla.sh").read_text()
+    call = re.search(r"-m grounder\.vla\.train_minivla(.*?)\n(?!\s)", script, re.S).group(1)
+    return shlex.split(call.replace("\\\n", " "))
+
+
+@pytest.mark.slow
+def test_a_tiny_run_of_the_recipe_changes_the_weights(tmp_path) -> None:
+    """The recipe's own flags on a two-episode subset (real specs, synthetic frames), from
+    a tiny random-init MiniVLA: the run writes a loadable OpenVLA-format checkpoint whose
+    weights moved."""
+    import json
+
+    import torch
+
+    from grounder.envs import sample_spec
+    from grounder.vla.minivla import build_tiny_minivla, load_minivla
+
+    demos = tmp_path / "demos"
+    demos.mkdir()
+    rng = np.random.default_rng(0)
+    for task, start in (("color", "grasped"), ("pepper", "pick")):
+        n = 6
+        np.savez(demos / f"{task}_{start}.npz",
+                 frames=rng.integers(0, 255, (n, 128, 128, 3), dtype=np.uint8),
+                 actions=rng.uniform(-1, 1, (n, 7)).astype(np.float32),
+                 episode=np.array([0, 0, 0, 1, 1, 1]), step=np.array([0, 1, 2, 0, 1, 2]))
+        specs = [sample_spec(task, s, "train", start) for s in (0, 1)]
+        (demos / f"{task}_{start}.jsonl").write_text(
+            "".join(json.dumps(s.to_dict()) + "\n" for s in specs))
+    init = tmp_path / "init"
+    model, tokenizer = build_tiny_minivla(seed=0, image_size=96)
+    model.save_pretrained(init)
+    tokenizer.save_pretrained(init)
+    args = _recipe_train_args()
+    overrides = {"--demos": str(demos), "--out": str(tmp_path / "out"), "--init-from": str(init),
+                 "--steps": "3", "--save-every": "2", "--threads": "1"}
+    for i, flag in enumerate(args):
+        if flag in overrides:
+            args[i + 1] = overrides[flag]
+    assert "--image-size" in args and args[args.index("--image-size") + 1] == "128"
+    assert main([*args, "--batch-size", "4", "--warmup", "1"]) == 0
+    trained = load_minivla(tmp_path / "out" / "final")
+    assert trained.model.config.vision_config.image_size == 128
+    before = dict(model.named_parameters())
+    after = dict(trained.model.named_parameters())
+    # OpenVLA-style towers read the second-to-last vision block, so the tiny model's one
+    # vision block gets no gradient; everything on the path to the action tokens must move.
+    on_path = [n for n in before if n.startswith(("projector.", "language_model."))]
+    on_path.append("vision_backbone.featurizer.embeddings.patch_embedding.weight")
+    still = [n for n in on_path if torch.equal(after[n], before[n])]
+    assert len(on_path) > 20 and not still, still
