@@ -10,20 +10,32 @@ exact action-token distributions, hookable layers)::
                        dtype="bfloat16")
     actions = vla.act(images, ["put the carrot on the plate"])      # (B, 7) float32
 
-Two environments run it (see FACTS §4 for why):
+Two environments run it:
 
 - **transformers 5** (this project's ``.venv``): :func:`apply_transformers5_compat` patches
-  the breakages of OpenVLA's 4.40-era remote code. The real OpenVLA vision towers still
-  need ``timm`` 0.9.x, which imports torchvision — unavailable beside the CPU torch wheel,
-  so on CPU machines this route serves OpenVLA-format models whose remote code does not
-  need timm (the tests' MiniVLA folder), and real OpenVLA where torchvision imports (GPU).
+  the breakages of OpenVLA's 4.40-era remote code. The real OpenVLA vision towers need
+  ``timm`` 0.9.x (the class accepts 0.9.10-0.9.12 and 0.9.16); install it without
+  replacing the installed torch::
+
+      pip install -e ".[openvla]" "torch==$(python -c 'import torch; print(torch.__version__)')"
+
+  (plain ``pip install timm==0.9.16`` lets pip swap a CPU torch for the CUDA build).
 - **the pinned environment** ``.venv-openvla`` (``scripts/openvla_env.sh``: torch 2.13.0,
-  transformers 4.40.1, tokenizers 0.19.1, timm 0.9.10): the versions OpenVLA was released
-  with. Serve the model from there and drive it from the grounder over the websocket::
+  transformers 4.40.1, tokenizers 0.19.1, timm 0.9.10, peft 0.10.0): the versions OpenVLA
+  was released with. Serve the model from there and drive it from the grounder over the
+  websocket::
 
       .venv-openvla/bin/python -m grounder.vla.serve --vla openvla \\
           --arg checkpoint=openvla/openvla-7b --arg unnorm_key=bridge_orig --port 8000
       # grounder side (project .venv): --vla remote --arg host=localhost --arg port=8000
+
+timm imports torchvision, and PyPI's torchvision (built against CUDA torch) cannot load
+its compiled ops beside the CPU torch wheel: its import then dies on
+``operator torchvision::nms does not exist`` while registering shape functions for ops
+that OpenVLA never calls. :func:`ensure_torchvision_importable` defines those op schemas
+(without kernels) when, and only when, ``torchvision._C`` cannot load, so both routes run
+on CPU machines; every other failure of these routes is a one-line :class:`VLAError`
+naming the fix (:func:`check_timm`, :func:`import_peft`).
 
 The image transform reproduces OpenVLA's ``PrismaticImageProcessor`` (timm's
 Resize -> CenterCrop -> ToTensor -> Normalize per vision backbone, channel-stacked for
@@ -60,6 +72,19 @@ _TIMM_NORMS = {
 }
 _TOKENIZATION_NAMES = ("PaddingStrategy", "PreTokenizedInput", "TextInput", "TruncationStrategy")
 _COMPAT_DONE: list[str] = []  # names of the process-wide patches applied so far
+# timm releases OpenVLA's PrismaticForConditionalGeneration accepts (it raises on others).
+OPENVLA_TIMM_VERSIONS = ("0.9.10", "0.9.11", "0.9.12", "0.9.16")
+# The torchvision ops whose shape functions torchvision registers without first checking
+# that its compiled library loaded (torchvision/_meta_registrations.py): their schemas must
+# exist for `import torchvision` to finish. OpenVLA never calls either.
+TORCHVISION_STUB_SCHEMAS = (
+    "nms(Tensor dets, Tensor scores, float iou_threshold) -> Tensor",
+    "qnms(Tensor dets, Tensor scores, float iou_threshold) -> Tensor",
+)
+# peft for the pinned transformers 4.40.1: later releases import names 4.40 lacks
+# (EncoderDecoderCache, ...).
+PEFT_FOR_TRANSFORMERS4 = "0.10.0"
+_TORCHVISION_STUB: list[Any] = []  # the torch.library.Library holding the stub schemas
 
 
 # ---- hooks -------------------------------------------------------------------------------
@@ -67,7 +92,7 @@ def layer_output_tensor(output: Any) -> torch.Tensor:
     """The hidden-state tensor of a decoder layer's forward-hook output.
 
     Decoder layers return a tuple ``(hidden_states, ...)`` under transformers 4.40 and a
-    bare tensor under 5.x (FACTS §4); hooks that read activations call this so that they
+    bare tensor under 5.x; hooks that read activations call this so that they
     work in both environments. ``ModelOutput``-like objects give ``last_hidden_state``.
     """
     if isinstance(output, torch.Tensor):
@@ -104,7 +129,7 @@ def apply_transformers5_compat() -> list[str]:
 
     import transformers.tokenization_utils_base as base
 
-    # FACTS §4 breakage 1: processing_prismatic.py does
+    # Breakage 1: processing_prismatic.py does
     # ``from transformers.tokenization_utils import PaddingStrategy, PreTokenizedInput,
     # TextInput, TruncationStrategy``; in 5.x ``tokenization_utils`` is a legacy alias module
     # without them (they live in ``tokenization_utils_base``). Re-export them there.
@@ -137,13 +162,13 @@ def patch_remote_class(cls: type) -> type:
     """
     if transformers_major() < 5:
         return cls
-    # FACTS §4 breakage 2: PreTrainedModel no longer inherits GenerationMixin, so the class
+    # Breakage 2: PreTrainedModel no longer inherits GenerationMixin, so the class
     # has no generate() (predict_action needs it). Add the mixin exactly as transformers'
     # own Auto classes do for remote code they load (add_generation_mixin_to_remote_model).
     from transformers.models.auto.auto_factory import add_generation_mixin_to_remote_model
 
     cls = add_generation_mixin_to_remote_model(cls)
-    # FACTS §4 breakage 4: post_init() / from_pretrained() call
+    # Breakage 4 (3 is _supports_sdpa, see load_openvla): post_init() / from_pretrained() call
     # tie_weights(missing_keys=..., recompute_mapping=...), but OpenVLA's override takes no
     # arguments. Wrap it to drop the keywords it does not accept.
     original = cls.tie_weights
@@ -158,6 +183,158 @@ def patch_remote_class(cls: type) -> type:
         tie_weights._grounder_compat = True  # type: ignore[attr-defined]
         cls.tie_weights = tie_weights
     return cls
+
+
+# ---- optional dependencies: one-line errors naming the fix -------------------------------
+def _installed_version(dist: str) -> str | None:
+    """The installed version of distribution ``dist`` without importing it (None: absent)."""
+    from importlib import metadata
+
+    try:
+        return metadata.version(dist)
+    except metadata.PackageNotFoundError:
+        return None
+
+
+def _timm_fix() -> str:
+    """The command that installs a timm OpenVLA accepts in the running environment."""
+    if transformers_major() >= 5:
+        # Pinning the installed torch keeps pip from replacing a CPU wheel with the CUDA
+        # build (several GB) to satisfy the newest torchvision.
+        return (f"pip install -e \".[openvla]\" \"torch=={torch.__version__}\" "
+                "(timm 0.9.16 and the torchvision of this torch)")
+    return "bash scripts/openvla_env.sh (the pinned environment, timm 0.9.10)"
+
+
+def _op_exists(qualified: str) -> bool:
+    namespace, name = qualified.split("::")
+    try:
+        getattr(getattr(torch.ops, namespace), name)
+    except (AttributeError, RuntimeError):
+        return False
+    return True
+
+
+def ensure_torchvision_importable() -> str:
+    """Let ``import torchvision`` succeed beside a torch whose build it does not match.
+
+    PyPI's torchvision is compiled against PyPI's (CUDA) torch; beside the CPU torch wheel
+    its ``_C`` library fails to load, and ``import torchvision`` then dies registering
+    shape functions for :data:`TORCHVISION_STUB_SCHEMAS`. Only in that case, define those
+    schemas without kernels (calling them raises torch's "could not run" error); nothing
+    else of torchvision's compiled ops is touched, and timm's ViTs use none of them.
+
+    Returns:
+        ``absent`` (no torchvision), ``imported`` (already imported), ``native`` (its
+        ``_C`` loads) or ``stubbed``.
+    """
+    import importlib.util
+
+    if "torchvision" in sys.modules:
+        return "imported"
+    spec = importlib.util.find_spec("torchvision")
+    if spec is None or not spec.submodule_search_locations:
+        return "absent"
+    if _TORCHVISION_STUB:
+        return "stubbed"
+    folder = Path(next(iter(spec.submodule_search_locations)))
+    libs = sorted(folder.glob("_C*.so")) + sorted(folder.glob("_C*.pyd"))
+    if libs:
+        try:
+            torch.ops.load_library(str(libs[0]))  # what torchvision's own import does
+            return "native"
+        except (OSError, RuntimeError, ImportError):
+            pass  # a build for another torch: fall through to the stub
+    lib = torch.library.Library("torchvision", "FRAGMENT")
+    for schema in TORCHVISION_STUB_SCHEMAS:
+        if not _op_exists("torchvision::" + schema.split("(")[0]):
+            lib.define(schema)
+    _TORCHVISION_STUB.append(lib)
+    return "stubbed"
+
+
+def check_timm() -> str:
+    """Import timm as OpenVLA's remote code will, and check its version.
+
+    Returns:
+        The timm version.
+
+    Raises:
+        VLAError: one line naming the install command, when timm is absent, does not
+            import (torchvision that cannot load beside this torch) or is a release that
+            OpenVLA's class rejects.
+    """
+    state = ensure_torchvision_importable()
+    try:
+        import timm
+    except ModuleNotFoundError as err:
+        if err.name != "timm":  # timm is there, one of its imports is not
+            raise VLAError(f"timm does not import ({_one_line(err)}): {_timm_fix()}") from err
+        raise VLAError(f"OpenVLA's vision towers need timm {OPENVLA_TIMM_VERSIONS[-1]}, "
+                       f"which is not installed: {_timm_fix()}") from err
+    except Exception as err:  # noqa: BLE001 — reported in one line with the fix
+        tv = _installed_version("torchvision")
+        if tv is not None and ("torchvision" in str(err) or state == "stubbed"):
+            raise VLAError(f"timm cannot import torchvision {tv} beside torch "
+                           f"{torch.__version__} ({_one_line(err)}): pip uninstall -y "
+                           f"torchvision timm, then {_timm_fix()}") from err
+        raise VLAError(f"timm does not import ({_one_line(err)}): {_timm_fix()}") from err
+    version = str(getattr(timm, "__version__", "unknown"))
+    if version not in OPENVLA_TIMM_VERSIONS:
+        raise VLAError(f"timm {version} is installed, but OpenVLA's class accepts only timm "
+                       f"{', '.join(OPENVLA_TIMM_VERSIONS)}: {_timm_fix()}")
+    return version
+
+
+def import_peft() -> Any:
+    """``peft.PeftModel``, or a one-line :class:`VLAError` naming the peft to install.
+
+    Run before loading the model, so that an adapter that cannot be applied fails in
+    seconds rather than after minutes of loading a 7B checkpoint.
+    """
+    import transformers
+
+    version = _installed_version("peft")
+    fix = (f"pip install peft=={PEFT_FOR_TRANSFORMERS4} (the release for transformers 4.40; "
+           "scripts/openvla_env.sh pins it)" if transformers_major() < 5
+           else "pip install -U peft")
+    if version is None:
+        raise VLAError(f"adapters need peft, which is not installed: {fix}")
+    try:
+        from peft import PeftModel
+    except Exception as err:  # noqa: BLE001
+        raise VLAError(f"peft {version} does not import under transformers "
+                       f"{transformers.__version__} ({_one_line(err)}): {fix}") from err
+    return PeftModel
+
+
+def _remote_code_needs_timm(checkpoint: str) -> bool:
+    """Whether the checkpoint's remote code imports timm (OpenVLA's Prismatic towers).
+
+    Read from the raw ``config.json`` (its ``timm_model_ids``) and the modules its
+    ``auto_map`` names, before anything imports them: the config class may live in the
+    same file as the model.
+    """
+    found = _checkpoint_file(checkpoint, "config.json")
+    if found is None:
+        return False
+    try:
+        raw = json.loads(found.read_text())
+    except (OSError, ValueError):
+        return False
+    if raw.get("timm_model_ids"):
+        return True
+    for ref in (raw.get("auto_map") or {}).values():
+        ref = ref[0] if isinstance(ref, (list, tuple)) else ref
+        if not isinstance(ref, str) or "." not in ref:
+            continue
+        module = ref.split("--")[-1].rsplit(".", 1)[0]
+        source = _checkpoint_file(checkpoint, module.replace(".", "/") + ".py")
+        if source is not None and any(
+                line.strip().startswith(("import timm", "from timm"))
+                for line in source.read_text(errors="replace").splitlines()):
+            return True
+    return False
 
 
 # ---- image transform ---------------------------------------------------------------------
@@ -370,7 +547,7 @@ def load_openvla(checkpoint: str, *, unnorm_key: str | None = None, device: str 
             (layer names then gain ``base_model.model.``; the backend unwraps them).
         attn_implementation: ``eager`` by default: under transformers 5 anything else makes
             the constructor read OpenVLA's ``_supports_sdpa`` property before
-            ``language_model`` exists (FACTS §4 breakage 3).
+            ``language_model`` exists.
         trust_remote_code: must be true: the checkpoint's own class is the model.
         image_size: overrides the processor's input size.
 
@@ -378,8 +555,10 @@ def load_openvla(checkpoint: str, *, unnorm_key: str | None = None, device: str 
         An :class:`~grounder.vla.token_backend.OpenVLAFormatVLA` named ``openvla``.
 
     Raises:
-        VLAError: one line, for a missing checkpoint / adapter, an unknown ``unnorm_key``
-            or a checkpoint that is not OpenVLA-format.
+        VLAError: one line naming the fix, for a missing checkpoint / adapter, a checkpoint
+            without ``norm_stats``, an unknown ``unnorm_key`` (the available ones listed), a
+            checkpoint that is not OpenVLA-format, a missing or rejected timm, a
+            torchvision that cannot import beside this torch, or a peft that cannot import.
     """
     checkpoint = str(checkpoint)
     if _looks_local(checkpoint) and not (Path(checkpoint).expanduser() / "config.json").is_file():
@@ -389,6 +568,12 @@ def load_openvla(checkpoint: str, *, unnorm_key: str | None = None, device: str 
     torch_dtype = _resolve_dtype(dtype)
     if _looks_local(checkpoint):
         checkpoint = str(Path(checkpoint).expanduser().resolve())
+    # Before anything imports torchvision (timm, or transformers' own lazy imports): a
+    # torchvision built for another torch would otherwise end the process's import of it.
+    ensure_torchvision_importable()
+    peft_model = import_peft() if adapter is not None else None  # fail before the weights
+    if _remote_code_needs_timm(checkpoint):
+        check_timm()
     apply_transformers5_compat()
 
     from transformers import AutoConfig, AutoTokenizer
@@ -401,7 +586,8 @@ def load_openvla(checkpoint: str, *, unnorm_key: str | None = None, device: str 
         raise VLAError(f"cannot load the config of {checkpoint}: {_one_line(err)}") from err
     norm_stats = _norm_stats(config, checkpoint)
     if not norm_stats:
-        raise VLAError(f"{checkpoint}: no norm_stats in config.json or dataset_statistics.json")
+        raise VLAError(f"{checkpoint}: no norm_stats in config.json or dataset_statistics.json; "
+                       "put the fine-tuning run's dataset_statistics.json beside config.json")
     if unnorm_key is None and len(norm_stats) > 1:
         raise VLAError(f"{checkpoint} has several datasets in norm_stats; pass unnorm_key, one "
                        f"of {', '.join(sorted(norm_stats))}")
@@ -409,7 +595,13 @@ def load_openvla(checkpoint: str, *, unnorm_key: str | None = None, device: str 
         raise VLAError(f"unnorm_key {unnorm_key!r} not in norm_stats of {checkpoint}; choose "
                        f"one of {', '.join(sorted(norm_stats))}")
 
-    cls = patch_remote_class(_model_class(config, checkpoint, trust_remote_code))
+    try:
+        cls = patch_remote_class(_model_class(config, checkpoint, trust_remote_code))
+    except VLAError:
+        raise
+    except Exception as err:  # noqa: BLE001 — the remote code's own imports, in one line
+        raise VLAError(f"cannot import the model class of {checkpoint}: "
+                       f"{_one_line(err)}") from err
     kwargs: dict[str, Any] = {"config": config, "attn_implementation": attn_implementation}
     if torch_dtype is not None:
         # transformers 5 renamed torch_dtype to dtype
@@ -421,11 +613,9 @@ def load_openvla(checkpoint: str, *, unnorm_key: str | None = None, device: str 
         tokenizer = AutoTokenizer.from_pretrained(checkpoint, trust_remote_code=trust_remote_code)
     except Exception as err:  # noqa: BLE001
         raise VLAError(f"cannot load {checkpoint}: {_one_line(err)}") from err
-    if adapter is not None:
-        from peft import PeftModel
-
+    if peft_model is not None:
         try:
-            model = PeftModel.from_pretrained(model, str(Path(adapter).expanduser()))
+            model = peft_model.from_pretrained(model, str(Path(adapter).expanduser()))
         except Exception as err:  # noqa: BLE001
             raise VLAError(f"cannot apply adapter {adapter}: {_one_line(err)}") from err
 

@@ -12,13 +12,18 @@ trust_remote_code path and the compatibility layer.
 from __future__ import annotations
 
 import json
+import os
 import shutil
+import subprocess
+import sys
+import types
 from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
 
+from grounder.vla import openvla
 from grounder.vla.base import VLAError
 from grounder.vla.minivla import build_tiny_minivla
 from grounder.vla.minivla import modeling as minivla_modeling
@@ -349,3 +354,191 @@ def test_missing_auto_map_is_reported(tiny: dict, tmp_path: Path) -> None:
     (folder / "config.json").write_text(json.dumps(cfg))
     with pytest.raises(VLAError):
         load_openvla(str(folder))
+
+
+# ---- dependency failures, simulated: each is one line naming the fix ---------------------
+def _variant(tiny: dict, folder: Path, config_edit=None, modeling_prefix: str = "") -> Path:
+    """A copy of the tiny checkpoint with its config.json / modeling file edited."""
+    shutil.copytree(tiny["folder"], folder)
+    cfg = json.loads((folder / "config.json").read_text())
+    if config_edit is not None:
+        config_edit(cfg)
+    (folder / "config.json").write_text(json.dumps(cfg))
+    modeling = folder / "modeling_tiny_openvla.py"
+    modeling.write_text(modeling_prefix + modeling.read_text())
+    return folder
+
+
+def _one_line_error(call, *args, **kwargs) -> str:
+    with pytest.raises(VLAError) as info:
+        call(*args, **kwargs)
+    message = str(info.value)
+    assert "\n" not in message, message
+    return message
+
+
+def _needs_towers(cfg: dict) -> None:
+    # what OpenVLA's config names (its remote code builds timm towers from these)
+    cfg["timm_model_ids"] = ["vit_so400m_patch14_siglip_224"]
+
+
+def test_missing_timm_names_the_openvla_extra(tiny: dict, tmp_path: Path,
+                                              monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setitem(sys.modules, "timm", None)  # import timm -> ModuleNotFoundError
+    for name, kwargs in (("by-config", {"config_edit": _needs_towers}),
+                         ("by-import", {"modeling_prefix": "import timm  # towers\n"})):
+        folder = _variant(tiny, tmp_path / name, **kwargs)
+        message = _one_line_error(load_openvla, str(folder))
+        assert "need timm 0.9.16, which is not installed" in message
+        assert f'pip install -e ".[openvla]" "torch=={torch.__version__}"' in message
+    # in the pinned environment (transformers 4) the fix is its setup script
+    monkeypatch.setattr(openvla, "transformers_major", lambda: 4)
+    assert "bash scripts/openvla_env.sh" in _one_line_error(openvla.check_timm)
+
+
+def test_rejected_timm_version_is_named_and_accepted_ones_load(
+        tiny: dict, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    fake = types.ModuleType("timm")
+    fake.__version__ = "1.0.31"
+    monkeypatch.setitem(sys.modules, "timm", fake)
+    folder = _variant(tiny, tmp_path / "towers", config_edit=_needs_towers)
+    message = _one_line_error(load_openvla, str(folder))
+    assert "timm 1.0.31 is installed" in message
+    assert "0.9.10, 0.9.11, 0.9.12, 0.9.16" in message and ".[openvla]" in message
+    fake.__version__ = "0.9.16"
+    assert openvla.check_timm() == "0.9.16"
+    assert load_openvla(str(folder)).unnorm_key == "vlg_suite"
+
+
+def test_incompatible_peft_fails_before_loading(tiny: dict, tmp_path: Path,
+                                                monkeypatch: pytest.MonkeyPatch) -> None:
+    # a peft newer than the pinned transformers 4.40.1: its import names what 4.40 lacks
+    fake = tmp_path / "site" / "peft"
+    fake.mkdir(parents=True)
+    (fake / "__init__.py").write_text(
+        "raise ImportError(\"cannot import name 'EncoderDecoderCache' from 'transformers'\")\n")
+    for name in [m for m in sys.modules if m == "peft" or m.startswith("peft.")]:
+        monkeypatch.delitem(sys.modules, name)
+    monkeypatch.syspath_prepend(str(tmp_path / "site"))
+    adapter = tmp_path / "adapter"
+    adapter.mkdir()
+    (adapter / "adapter_config.json").write_text("{}")
+    loads = []
+    monkeypatch.setattr(openvla, "_model_class", lambda *a: loads.append(a))
+    message = _one_line_error(load_openvla, str(tiny["folder"]), adapter=str(adapter))
+    assert "does not import under transformers" in message and "EncoderDecoderCache" in message
+    assert "pip install -U peft" in message
+    assert loads == []  # failed before the model class was even resolved
+    monkeypatch.setattr(openvla, "transformers_major", lambda: 4)
+    assert "pip install peft==0.10.0" in _one_line_error(openvla.import_peft)
+
+
+def test_checkpoint_without_norm_stats_names_the_fix(tiny: dict, tmp_path: Path) -> None:
+    folder = _variant(tiny, tmp_path / "no-stats", config_edit=lambda c: c.pop("norm_stats"))
+    message = _one_line_error(load_openvla, str(folder))
+    assert "no norm_stats" in message and "dataset_statistics.json beside config.json" in message
+    # statistics shipped beside the config are found, and a wrong key lists them
+    (folder / "dataset_statistics.json").write_text(json.dumps(
+        {k: tiny["model"].config.norm_stats["vlg_suite"] for k in ("bridge_orig", "fractal")}))
+    message = _one_line_error(load_openvla, str(folder), unnorm_key="vlg_suite")
+    assert "choose one of bridge_orig, fractal" in message
+    message = _one_line_error(load_openvla, str(folder))
+    assert "several datasets" in message and "bridge_orig, fractal" in message
+
+
+def test_serve_cli_prints_the_fix_on_one_line_and_exits_2(
+        tiny: dict, tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+        capsys: pytest.CaptureFixture) -> None:
+    from grounder.vla import serve
+
+    monkeypatch.setitem(sys.modules, "timm", None)
+    folder = _variant(tiny, tmp_path / "towers", config_edit=_needs_towers)
+    with pytest.raises(SystemExit) as info:
+        serve.main(["--vla", "openvla", "--arg", f"checkpoint={folder}", "--port", "0"])
+    assert info.value.code == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and ".[openvla]" in err, err
+
+
+# A torchvision built for another torch, as on a CPU-torch machine with PyPI's torchvision:
+# its compiled library does not load, and its import registers shape functions for ops
+# that only that library defines (what torchvision/_meta_registrations.py does).
+FAKE_TORCHVISION_INIT = '''
+import torch
+
+__version__ = "0.28.0"
+
+@torch.library.register_fake("torchvision::nms")
+def _nms(dets, scores, iou_threshold):
+    return dets.new_empty(0, dtype=torch.long)
+
+@torch.library.register_fake("torchvision::qnms")
+def _qnms(dets, scores, iou_threshold):
+    return dets.new_empty(0, dtype=torch.long)
+'''
+STUB_SCRIPT = '''
+import torch
+torch.set_num_threads(1)
+from grounder.vla import openvla
+try:
+    import torchvision
+    print("imported without the stub")
+except RuntimeError as err:
+    print("without the stub:", err)
+print("state:", openvla.ensure_torchvision_importable())
+try:
+    import torchvision
+    print("imported", torchvision.__version__)
+    torch.ops.torchvision.nms(torch.zeros(1, 4), torch.zeros(1), 0.5)
+except Exception as err:
+    print("then:", type(err).__name__)
+try:
+    openvla.check_timm()
+except openvla.VLAError as err:
+    print("check_timm:", err)
+'''
+
+
+def _fake_torchvision(root: Path, init_source: str) -> Path:
+    pkg = root / "torchvision"
+    pkg.mkdir(parents=True)
+    (pkg / "__init__.py").write_text(init_source)
+    (pkg / "_C.so").write_bytes(b"built for another torch")  # cannot load
+    meta = root / "torchvision-0.28.0.dist-info"
+    meta.mkdir()
+    (meta / "METADATA").write_text("Metadata-Version: 2.1\nName: torchvision\nVersion: 0.28.0\n")
+    return root
+
+
+def _run(script: str, pythonpath: Path) -> str:
+    # a fresh interpreter: the stub's op schemas are process-wide
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(
+        [str(pythonpath), str(Path(__file__).resolve().parents[2])]), "OMP_NUM_THREADS": "1"}
+    done = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True,
+                          text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    return done.stdout
+
+
+def test_torchvision_for_another_torch_is_stubbed_only_where_it_cannot_load(
+        tmp_path: Path) -> None:
+    root = _fake_torchvision(tmp_path / "site", FAKE_TORCHVISION_INIT)
+    # timm that imports torchvision as the real one does (its data transforms)
+    (root / "timm").mkdir()
+    (root / "timm" / "__init__.py").write_text('import torchvision\n__version__ = "0.9.16"\n')
+    out = _run(STUB_SCRIPT, root)
+    assert "without the stub: operator torchvision::nms does not exist" in out
+    assert "state: stubbed" in out and "imported 0.28.0" in out
+    assert "then: NotImplementedError" in out  # a stubbed op: a schema with no kernel
+    assert "check_timm:" not in out  # timm imports through the stubbed torchvision
+
+
+def test_torchvision_that_still_cannot_import_is_one_line(tmp_path: Path) -> None:
+    root = _fake_torchvision(tmp_path / "site", 'raise RuntimeError("operator '
+                             'torchvision::roi_align does not exist")\n')
+    (root / "timm").mkdir()
+    (root / "timm" / "__init__.py").write_text('import torchvision\n__version__ = "0.9.16"\n')
+    out = _run(STUB_SCRIPT, root)
+    line = next(x for x in out.splitlines() if x.startswith("check_timm:"))
+    assert "cannot import torchvision 0.28.0 beside torch" in line
+    assert "pip uninstall -y torchvision timm" in line and ".[openvla]" in line
