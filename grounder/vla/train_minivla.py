@@ -191,7 +191,7 @@ def main(argv: list[str] | None = None) -> int:
     n_params = sum(p.numel() for p in model.parameters())
 
     # Pre-resize every frame once (model resolution), kept as uint8.
-    frames = torch.from_numpy(data["frames"]).permute(0, 3, 1, 2)
+    frames = torch.from_numpy(data.pop("frames")).permute(0, 3, 1, 2)  # one copy in memory
     resized = torch.cat([
         torch.nn.functional.interpolate(frames[i:i + 2048].float(), size=cfg.image_size,
                                         mode="bilinear", antialias=True,
