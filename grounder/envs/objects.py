@@ -37,12 +37,16 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from functools import cache
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
-import sapien
-import trimesh
-from sapien.physx import PhysxMaterial
-from trimesh import transformations as tf
+
+# trimesh and sapien load on the first mesh or actor built, not on import: the catalogue
+# above the meshes is what the spec sampler (``import grounder.envs``) needs, in well
+# under a second; trimesh alone takes about one.
+if TYPE_CHECKING:
+    import trimesh
+    from sapien.physx import PhysxMaterial
 
 __all__ = [
     "OBJECTS",
@@ -248,6 +252,7 @@ def _v(part_rgb: RGB | None, mesh: trimesh.Trimesh, collide: bool = False, **kw)
 
 def _hull(meshes: Sequence[trimesh.Trimesh]) -> _Part:
     """Collision-only convex hull of several meshes."""
+    import trimesh
     pts = np.concatenate([m.vertices for m in meshes])
     return _Part(trimesh.convex.convex_hull(pts), None, visual=False, collide=True)
 
@@ -263,25 +268,32 @@ def _moved(
 
 
 def _rot(axis: Sequence[float], angle: float) -> np.ndarray:
+    from trimesh import transformations as tf
     return tf.rotation_matrix(angle, axis)
 
 
-_Z_TO_X = tf.rotation_matrix(np.pi / 2, [0, 1, 0])  # maps +z onto +x
+@cache
+def _z_to_x() -> np.ndarray:
+    """The rotation that maps +z onto +x."""
+    return _rot([0, 1, 0], np.pi / 2)
 
 
 def _ellipsoid(r: Sequence[float], t=(0.0, 0.0, 0.0), subdiv: int = 2, rot=None) -> trimesh.Trimesh:
+    import trimesh
     m = trimesh.creation.icosphere(subdivisions=subdiv)
     m.apply_scale(r)
     return _moved(m, t, rot)
 
 
 def _box(half: Sequence[float], t=(0.0, 0.0, 0.0), rot=None) -> trimesh.Trimesh:
+    import trimesh
     return _moved(trimesh.creation.box(extents=2 * np.asarray(half)), t, rot)
 
 
 def _cyl_z(
     radius: float, height: float, t=(0.0, 0.0, 0.0), sections: int = 16, rot=None
 ) -> trimesh.Trimesh:
+    import trimesh
     return _moved(
         trimesh.creation.cylinder(radius=radius, height=height, sections=sections), t, rot
     )
@@ -291,8 +303,9 @@ def _capsule_x(
     length: float, radius: float, t=(0.0, 0.0, 0.0), scale=(1.0, 1.0, 1.0)
 ) -> trimesh.Trimesh:
     """Capsule along x with total length ``length``; ``scale`` squashes its cross-section."""
+    import trimesh
     m = trimesh.creation.capsule(height=length - 2 * radius, radius=radius, count=[10, 6])
-    m.apply_transform(_Z_TO_X)
+    m.apply_transform(_z_to_x())
     m.apply_scale(scale)
     return _moved(m, t)
 
@@ -301,11 +314,12 @@ def _revolve(
     profile: Sequence[Sequence[float]], sections: int = 24, axis_x: bool = False
 ) -> trimesh.Trimesh:
     """Solid of revolution of a closed (r, z) profile about z (or about x if ``axis_x``)."""
+    import trimesh
     m = trimesh.creation.revolve(np.asarray(profile, dtype=float), sections=sections)
     if m.volume < 0:
         m.invert()
     if axis_x:
-        m.apply_transform(_Z_TO_X)
+        m.apply_transform(_z_to_x())
     return m
 
 
@@ -316,6 +330,7 @@ def _tube(
 
     ``squash`` scales the vertical (z) radius; the ends are capped with a single vertex.
     """
+    import trimesh
     n = len(centres)
     tang = np.gradient(centres, axis=0)
     tang /= np.linalg.norm(tang, axis=1, keepdims=True)
@@ -429,7 +444,7 @@ def _eggplant(h):
         _ellipsoid((0.5 * hx, 0.7 * hy, 0.7 * hz), (-0.3 * hx, 0, -0.25 * hz)),
     ]
     cap = _ellipsoid((0.14 * hx, 0.62 * hy, 0.62 * hz), (-0.72 * hx, 0, -0.2 * hz), 1)
-    stem = _cyl_z(0.005, 0.2 * hx, (-0.9 * hx, 0, -0.2 * hz), 6, _Z_TO_X)
+    stem = _cyl_z(0.005, 0.2 * hx, (-0.9 * hx, 0, -0.2 * hz), 6, _z_to_x())
     return [_v(PURPLE, m, roughness=0.3) for m in body] + [
         _v(LEAF, cap),
         _v(LEAF, stem),
@@ -590,12 +605,13 @@ def _grapes(h):
     top = [(-hx + r + 0.015 + 0.8 * r, y, -hz + 2.3 * r) for y in (-0.9 * r, 0.9 * r)]
     top.append((-hx + r + 0.015 + 2.3 * r, 0.0, -hz + 2.3 * r))
     berries = [_ellipsoid((r, r, r), p, 1) for p in pts + top]
-    stalk = _cyl_z(0.003, 0.02, (-hx + 0.009, 0, -hz + 1.6 * r), 6, _Z_TO_X)
+    stalk = _cyl_z(0.003, 0.02, (-hx + 0.009, 0, -hz + 1.6 * r), 6, _z_to_x())
     col: RGB = (0.35, 0.08, 0.42)
     return [_v(col, b, roughness=0.3) for b in berries] + [_v(BROWN, stalk), _hull(berries)]
 
 
 def _donut(h):
+    import trimesh
     hx, hy, hz = h
     minor = hz
     major = hx - minor
@@ -614,9 +630,9 @@ def _donut(h):
 
 def _marker(h):
     hx, hy, hz = h
-    body = _cyl_z(hy, 1.5 * hx, (-0.2 * hx, 0, 0), 10, _Z_TO_X)
-    cap = _cyl_z(1.05 * hy, 0.5 * hx, (0.72 * hx, 0, 0), 10, _Z_TO_X)
-    label = _cyl_z(1.02 * hy, 0.5 * hx, (-0.3 * hx, 0, 0), 10, _Z_TO_X)
+    body = _cyl_z(hy, 1.5 * hx, (-0.2 * hx, 0, 0), 10, _z_to_x())
+    cap = _cyl_z(1.05 * hy, 0.5 * hx, (0.72 * hx, 0, 0), 10, _z_to_x())
+    label = _cyl_z(1.02 * hy, 0.5 * hx, (-0.3 * hx, 0, 0), 10, _z_to_x())
     return [_v((0.06, 0.06, 0.06), body), _v(RED, cap), _v(WHITE, label), _hull([body, cap])]
 
 
@@ -640,6 +656,7 @@ def _pepper(h):
 
 
 def _potato(h):
+    import trimesh
     hx, hy, hz = h
     m = trimesh.creation.icosphere(subdivisions=2)
     # Deterministic low-frequency bumps make it read as lumpy rather than as an egg.
@@ -727,6 +744,7 @@ def _watermelon_slice(h):
     apex = np.array([hx, 0.0])
 
     def wedge(radius: float, z0: float, z1: float) -> trimesh.Trimesh:
+        import trimesh
         arc = np.stack([apex[0] - radius * np.cos(ang), radius * np.sin(ang)], 1)
         pts2 = np.vstack([apex, arc])
         pts = np.vstack([np.c_[pts2, np.full(len(pts2), z0)], np.c_[pts2, np.full(len(pts2), z1)]])
@@ -821,6 +839,7 @@ def _rubber_duck(h):
 
 
 def _mug(h):
+    import trimesh
     hx, hy, hz = h
     r = hy
     H = 2 * hz
@@ -907,6 +926,7 @@ def _shade(rgb: RGB, f: float) -> RGB:
 
 
 def _round_receptacle(spec: PlateSpec, rgb: RGB) -> list[_Part]:
+    import trimesh
     hx, _, hz = spec.half_size
     H = 2 * hz
     R = hx
@@ -1043,6 +1063,7 @@ def _cache_dir() -> Path:
 
 def _write_mesh(mesh: trimesh.Trimesh, smooth: bool) -> str:
     """Write ``mesh`` as OBJ into the cache (content-addressed, atomic) and return its path."""
+    import trimesh
     if smooth:
         # Split vertices at sharp creases so boxes stay faceted while spheres shade smoothly.
         mesh = mesh.smooth_shaded
@@ -1106,10 +1127,12 @@ def plate_geometry(spec: PlateSpec) -> _Geometry:
 
 
 def _physx_material() -> PhysxMaterial:
+    from sapien.physx import PhysxMaterial
     return PhysxMaterial(static_friction=1.0, dynamic_friction=1.0, restitution=0.0)
 
 
 def _add_geometry(builder, geom: _Geometry, density: float) -> None:
+    import sapien
     mat = _physx_material()
     for path in geom.collisions:
         builder.add_convex_collision_from_file(path, material=mat, density=density)
@@ -1132,6 +1155,7 @@ def build_object(scene, spec: ObjectSpec, name: str, initial_pose=None, kinemati
         initial_pose: ``sapien.Pose``/``Pose``; defaults to resting on ``z = 0``.
         kinematic: build a kinematic (not simulated) actor instead of a dynamic one.
     """
+    import sapien
     geom = object_geometry(spec)
     builder = scene.create_actor_builder()
     # Density from hull volume so the built mass equals spec.mass.
@@ -1150,6 +1174,7 @@ def build_plate(scene, spec: PlateSpec, name: str, initial_pose=None, kinematic:
     ``table_z + spec.surface_height``.  Kinematic by default (movable with ``set_pose``,
     not pushed by the robot); pass ``kinematic=False`` for a light (~150 g) dynamic plate.
     """
+    import sapien
     geom = plate_geometry(spec)
     builder = scene.create_actor_builder()
     _add_geometry(builder, geom, density=0.15 / geom.collision_volume)
