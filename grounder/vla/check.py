@@ -507,11 +507,10 @@ def _checkpoint_missing(cfg: Config) -> str | None:
     ckpt = cfg.checkpoint
     if ckpt is None or ckpt == "tiny" or cfg.vla == "remote":
         return None
-    path = Path(ckpt).expanduser()
-    looks_local = ckpt.startswith((".", "/", "~")) or ckpt.count("/") != 1
-    if cfg.vla == "minivla":
-        looks_local = True  # MiniVLA checkpoints are folders only
-    if looks_local and not path.exists():
+    # a hub id is "org/name"; a bare name may be a backend's own (minivla-v1): its loader
+    # says what is wrong with those
+    looks_local = ckpt.startswith((".", "/", "~")) or ckpt.count("/") > 1
+    if looks_local and not Path(ckpt).expanduser().exists():
         return f"checkpoint not found: {ckpt}"
     return None
 
