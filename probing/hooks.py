@@ -13,18 +13,28 @@ so memory per example is O(layers x d), never O(layers x sequence x d)::
     with LayerCapture(vla, ["projector", "llm.layer.3"]) as cap:
         feats = cap.capture(images, commands)      # {(layer, position): (B, d) float32}
 
-``vision`` and ``projector`` see only the image (their outputs are patch sequences), so
-they are reduced to the patch mean whatever position is asked for; they are the
-image-feature baseline. :class:`FeatureWriter` streams features to ``.npz`` shards plus a
-metadata CSV; :func:`load_features` reads them back. :func:`random_init_like` builds the
-same architecture with random weights (the random-init-model baseline).
+Layers are addressed as nnsight / baukit address them: by the stable short names above, or
+by any path of the model's own ``named_modules()`` (``language_model.model.layers.3.mlp``,
+``vision_backbone.featurizer.blocks.5``), so a user with a real OpenVLA or pi0 can hook any
+submodule. ``vision`` and ``projector`` (and every submodule of theirs) see only the image
+(their outputs are patch sequences), so they are reduced to the patch mean whatever
+position is asked for; they are the image-feature baseline.
+
+:func:`edit_outputs` replaces layer outputs for the duration of a ``with`` block (the
+removable edit hook that activation patching uses); on exit the model computes exactly what
+it computed before. :class:`FeatureWriter` streams features to ``.npz`` shards plus a
+metadata CSV; :func:`load_features` reads them back as a pandas DataFrame (the metadata)
+and arrays, as :func:`features_frame` gives them for features in memory.
+:func:`random_init_like` builds the same architecture with random weights (the
+random-init-model baseline).
 """
 
 from __future__ import annotations
 
 import copy
 import re
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -68,9 +78,77 @@ def default_layers(vla: WhiteBoxVLA) -> list[str]:
     return sorted(names, key=layer_sort_key)
 
 
+def model_roots(vla: WhiteBoxVLA) -> list[Any]:
+    """The torch modules whose ``named_modules()`` paths name layers: the backend's
+    ``model`` (as loaded, e.g. PEFT-wrapped) and, if different, the unwrapped core."""
+    roots: list[Any] = []
+    for attr in ("model", "_core"):
+        mod = getattr(vla, attr, None)
+        if isinstance(mod, torch.nn.Module) and all(mod is not r for r in roots):
+            roots.append(mod)
+    return roots
+
+
+def module_path(vla: WhiteBoxVLA, name: str) -> Any | None:
+    """The module at ``named_modules()`` path ``name`` of the model, or None."""
+    for root in model_roots(vla):
+        try:
+            return root.get_submodule(name)
+        except AttributeError:
+            continue
+    return None
+
+
+def _example_path(vla: WhiteBoxVLA) -> str:
+    """One real ``named_modules()`` path of the model, for error messages: the first LLM
+    layer's MLP (or the layer itself) where there is one."""
+    first = vla.layer_modules().get("llm.layer.0")
+    for root in model_roots(vla):
+        for path, module in root.named_modules():
+            if module is first:
+                return f"{path}.mlp" if hasattr(module, "mlp") else path
+        names = [p for p, _ in root.named_modules() if p]
+        if names:
+            return names[len(names) // 2]
+    return "language_model.model.layers.0"
+
+
+def unknown_layer(vla: WhiteBoxVLA, name: str) -> LayerError:
+    """The one-line error for a layer name that is neither short nor a module path."""
+    return LayerError(f"unknown layer {name!r}; available: {_summarise(vla.layer_modules())}, "
+                      f"or any named_modules() path of the model (e.g. "
+                      f"{_example_path(vla)!r})")
+
+
+def resolve_module(vla: WhiteBoxVLA, name: str) -> Any:
+    """The torch module of a short name (``llm.layer.3``) or a ``named_modules()`` path.
+
+    Raises:
+        LayerError: one line listing the short names (and that any path works).
+    """
+    mods = vla.layer_modules()
+    if name in mods:
+        return mods[name]
+    mod = module_path(vla, name) if name else None
+    if mod is None:
+        raise unknown_layer(vla, name)
+    return mod
+
+
+def is_image_only(vla: WhiteBoxVLA, name: str) -> bool:
+    """Whether the module ``name`` sees only the image (``vision``, ``projector`` or a
+    submodule of theirs): its output is a patch sequence, not the prompt's."""
+    if name in IMAGE_ONLY_LAYERS:
+        return True
+    mods = vla.layer_modules()
+    target = resolve_module(vla, name)
+    return any(target is m for n in IMAGE_ONLY_LAYERS if n in mods
+               for m in mods[n].modules())
+
+
 def resolve_layers(vla: WhiteBoxVLA, spec: str | Sequence[str] | None) -> list[str]:
-    """Parse ``--layers``: ``all`` (default), or comma-separated stable names; ``llm``
-    expands to every ``llm.layer.{i}``.
+    """Parse ``--layers``: ``all`` (default), or comma-separated stable names or
+    ``named_modules()`` paths; ``llm`` expands to every ``llm.layer.{i}``.
 
     Raises:
         LayerError: one line naming the unknown layer and the available ones.
@@ -88,7 +166,7 @@ def resolve_layers(vla: WhiteBoxVLA, spec: str | Sequence[str] | None) -> list[s
             else [name]
         for n in names:
             if n not in available:
-                raise LayerError(f"unknown layer {n!r}; available: {_summarise(available)}")
+                resolve_module(vla, n)  # a module path, or the one-line error
             if n not in out:
                 out.append(n)
     if not out:
@@ -143,7 +221,8 @@ def _reduce(h: torch.Tensor, positions: dict[str, torch.Tensor], wanted: Sequenc
             mask = positions[p].to(dev)
             if mask.shape[1] != h.shape[1]:
                 raise VLAError(f"{p} mask covers {mask.shape[1]} positions but the layer "
-                               f"output has {h.shape[1]}")
+                               f"output has {h.shape[1]} (a module outside the prompt's "
+                               "sequence: hook its parent layer instead)")
             m = mask.to(h.dtype)[..., None]
             # an empty span (e.g. an empty command) gives zeros, not NaN
             out[p] = ((h * m).sum(1) / m.sum(1).clamp_min(1)).float().cpu()
@@ -192,7 +271,7 @@ class LayerCapture:
         self._captured: dict[str, dict[str, torch.Tensor]] = {}
 
     def _hook(self, name: str):
-        image_only = name in IMAGE_ONLY_LAYERS
+        image_only = is_image_only(self.vla, name)
 
         def hook(module: Any, args: Any, output: Any) -> None:
             if self._positions_now is None:  # a forward outside capture(): ignore it
@@ -207,9 +286,9 @@ class LayerCapture:
         return hook
 
     def __enter__(self) -> LayerCapture:
-        mods = self.vla.layer_modules()
         for name in self.layers:
-            self._handles.append(mods[name].register_forward_hook(self._hook(name)))
+            module = resolve_module(self.vla, name)
+            self._handles.append(module.register_forward_hook(self._hook(name)))
         return self
 
     def __exit__(self, *exc: Any) -> None:
@@ -243,9 +322,62 @@ class LayerCapture:
                 for p in self.positions}
 
 
+def _with_hidden(output: Any, hidden: torch.Tensor) -> Any:
+    """A layer's forward output with its hidden-state tensor replaced (the same structure
+    :func:`layer_output_tensor` reads: a tensor, a tuple led by one, or a ModelOutput)."""
+    if isinstance(output, torch.Tensor):
+        return hidden
+    if isinstance(output, (tuple, list)) and output and isinstance(output[0], torch.Tensor):
+        return type(output)((hidden, *output[1:]))
+    if isinstance(getattr(output, "last_hidden_state", None), torch.Tensor):
+        output["last_hidden_state"] = hidden  # the module's fresh return value: ours to edit
+        return output
+    raise TypeError(f"no hidden-state tensor in a layer output of type {type(output).__name__}")
+
+
+Edit = Callable[[torch.Tensor], torch.Tensor]
+"""``edit(hidden) -> new hidden``: one layer's output (B, T, d) in, its replacement out."""
+
+
+@contextmanager
+def edit_outputs(vla: WhiteBoxVLA, edits: dict[str, Edit]) -> Iterator[None]:
+    """Replace layer outputs inside a ``with`` block (activation patching, steering).
+
+    ``edits`` maps a short name or ``named_modules()`` path to a function of the layer's
+    hidden states (B, T, d) returning the tensor the rest of the forward should see; it
+    must return a new tensor, not edit its input in place (the input may be the tensor
+    the layer's residual stream keeps). Every forward inside the block is edited. On exit,
+    also after an exception, the hooks are removed and nothing else was touched (no
+    parameter, no buffer), so the model computes bit for bit what it did before.
+
+    Raises:
+        LayerError: an unknown name (before any hook is registered).
+    """
+    modules = [(resolve_module(vla, name), fn) for name, fn in edits.items()]
+    handles = []
+
+    def make_hook(fn: Edit) -> Callable[..., Any]:
+        def hook(module: Any, args: Any, output: Any) -> Any:
+            return _with_hidden(output, fn(layer_output_tensor(output)))
+
+        return hook
+
+    try:
+        for module, fn in modules:
+            handles.append(module.register_forward_hook(make_hook(fn)))
+        yield
+    finally:
+        for h in handles:
+            h.remove()
+
+
 def feature_key(layer: str, position: str) -> str:
     """The ``.npz`` array name of one (layer, position)."""
     return f"{layer}|{position}"
+
+
+class FeaturesFolderError(ValueError):
+    """A features folder whose ``meta.csv`` and shards do not describe one run."""
 
 
 class FeatureWriter:
@@ -254,6 +386,11 @@ class FeatureWriter:
     Features are buffered for at most ``shard_size`` examples, then written as
     ``shard_{k:05d}.npz`` (one array per ``layer|position``); ``meta.csv`` gets one row
     per example with its shard and row. Use as a context manager (flushes on exit).
+
+    A run into a folder that holds an earlier run's features **replaces** them: the
+    earlier ``meta.csv`` and ``shard_*.npz`` are deleted before the first shard is written
+    (other files are left alone). Appending to ``meta.csv`` while numbering shards from 0
+    again would pair the new shards with the old rows.
     """
 
     def __init__(self, folder: str | Path, shard_size: int = 256) -> None:
@@ -263,13 +400,23 @@ class FeatureWriter:
         self._meta: list[dict[str, Any]] = []
         self._n_buffered = 0
         self._shard = 0
-        self._meta_written = False
+        self._started = False
 
     def __enter__(self) -> FeatureWriter:
         return self
 
-    def __exit__(self, *exc: Any) -> None:
+    def __exit__(self, exc_type: Any, *exc: Any) -> None:
         self.flush()
+        if not self._started and exc_type is None:
+            self._start()  # a run that wrote nothing still replaces the earlier one
+
+    def _start(self) -> None:
+        """Delete an earlier run's ``meta.csv`` and shards (see the class docstring)."""
+        self.folder.mkdir(parents=True, exist_ok=True)
+        (self.folder / "meta.csv").unlink(missing_ok=True)
+        for shard in self.folder.glob("shard_*.npz"):
+            shard.unlink()
+        self._started = True
 
     def add(self, feats: dict[Key, np.ndarray], meta: Sequence[dict[str, Any]]) -> None:
         """Append one batch: ``feats`` from :meth:`LayerCapture.capture`, one meta row each."""
@@ -290,29 +437,70 @@ class FeatureWriter:
             return
         import pandas as pd
 
-        self.folder.mkdir(parents=True, exist_ok=True)
+        first = not self._started
+        if first:
+            self._start()
         np.savez(self.folder / f"shard_{self._shard:05d}.npz",
                  **{k: np.concatenate(v) for k, v in self._feats.items()})
-        pd.DataFrame(self._meta).to_csv(self.folder / "meta.csv", mode="a", index=False,
-                                        header=not self._meta_written)
-        self._meta_written = True
+        pd.DataFrame(self._meta).to_csv(self.folder / "meta.csv", mode="w" if first else "a",
+                                        index=False, header=first)
         self._feats, self._meta, self._n_buffered = {}, [], 0
         self._shard += 1
 
 
 def load_features(folder: str | Path) -> tuple[Any, dict[str, np.ndarray]]:
     """Read a :class:`FeatureWriter` folder: ``(meta DataFrame, {"layer|position": (N, d)})``
-    with rows in the order they were written."""
+    with rows in the order they were written.
+
+    Raises:
+        FeaturesFolderError: ``meta.csv`` and the shards disagree (a folder written by
+            two runs of an older writer, or a shard missing): one line.
+    """
     import pandas as pd
 
     folder = Path(folder)
+    if not (folder / "meta.csv").is_file():
+        raise FeaturesFolderError(f"no meta.csv in {folder}")
     meta = pd.read_csv(folder / "meta.csv")
+    if "shard" not in meta or "row" not in meta:
+        raise FeaturesFolderError(f"{folder}/meta.csv has no shard/row columns")
     parts: dict[str, list[np.ndarray]] = {}
-    for shard in sorted(meta["shard"].unique()):
-        with np.load(folder / f"shard_{int(shard):05d}.npz") as z:
+    shards = pd.to_numeric(meta["shard"], errors="coerce")
+    if shards.isna().any():  # a second header row appended mid-file
+        raise FeaturesFolderError(f"{folder}/meta.csv mixes runs (a header row inside it); "
+                                  "rerun into an empty folder")
+    for shard in sorted(shards.unique()):
+        path = folder / f"shard_{int(shard):05d}.npz"
+        if not path.is_file():
+            raise FeaturesFolderError(f"{path.name} is listed in meta.csv but missing")
+        rows = pd.to_numeric(meta.loc[shards == shard, "row"]).to_numpy()
+        with np.load(path) as z:
             for k in z.files:
+                if len(z[k]) != len(rows) or not np.array_equal(rows, np.arange(len(rows))):
+                    raise FeaturesFolderError(
+                        f"{path.name} holds {len(z[k])} rows but meta.csv lists {len(rows)} "
+                        "for it: the folder mixes runs; rerun into an empty folder")
                 parts.setdefault(k, []).append(z[k])
     return meta, {k: np.concatenate(v) for k, v in parts.items()}
+
+
+def features_frame(feats: dict[Key, np.ndarray], meta: Sequence[dict[str, Any]] | None = None
+                   ) -> tuple[Any, dict[str, np.ndarray]]:
+    """Features in memory (from :func:`extract_features` or :meth:`LayerCapture.capture`) in
+    the form :func:`load_features` returns: ``(meta DataFrame, {"layer|position": (N, d)})``.
+
+    ``meta`` has one row per example (default: its ``index``).
+    """
+    import pandas as pd
+
+    n = {len(v) for v in feats.values()}
+    if len(n) > 1:
+        raise ValueError(f"feature arrays have different row counts: {sorted(n)}")
+    rows = n.pop() if n else 0
+    meta = list(meta) if meta is not None else [{"index": i} for i in range(rows)]
+    if len(meta) != rows:
+        raise ValueError(f"{len(meta)} metadata rows for {rows} feature rows")
+    return pd.DataFrame(meta), {feature_key(*k): np.asarray(v) for k, v in feats.items()}
 
 
 def _glibc_trim() -> Any:

@@ -8,10 +8,13 @@ import torch
 
 from grounder.vla.minivla import load_minivla
 from probing.hooks import (
+    FeaturesFolderError,
     FeatureWriter,
     LayerCapture,
     LayerError,
+    edit_outputs,
     extract_features,
+    features_frame,
     load_features,
     random_init_like,
     resolve_layers,
@@ -86,6 +89,122 @@ def test_unknown_layer_is_one_line(vla):
                                          r"projector, llm.layer.0..1"):
         resolve_layers(vla, "llm.layer.9")
     assert resolve_layers(vla, "llm") == ["llm.layer.0", "llm.layer.1"]
+
+
+def test_named_modules_paths_address_the_same_modules(vla, images):
+    path = "language_model.model.layers.1"
+    mlp = f"{path}.mlp"
+    vision_block = "vision_backbone.featurizer.encoder.layers.0"
+    seen = {}
+    handle = vla._core.get_submodule(mlp).register_forward_hook(
+        lambda m, a, out: seen.setdefault("mlp", out.detach()))
+    try:
+        with LayerCapture(vla, ["llm.layer.1", path, mlp, vision_block],
+                          positions=["last_prompt", "patches"]) as cap:
+            feats = cap.capture(images, COMMANDS)
+    finally:
+        handle.remove()
+    for pos in ("last_prompt", "patches"):  # the short name and its path: one module
+        np.testing.assert_array_equal(feats[(path, pos)], feats[("llm.layer.1", pos)])
+    last = vla.prepare_inputs(images, COMMANDS)["positions"]["last_prompt"]
+    np.testing.assert_allclose(feats[(mlp, "last_prompt")],
+                               seen["mlp"][torch.arange(3), last].numpy(), atol=1e-6)
+    # a vision submodule sees only the image: its patch mean whatever the position
+    np.testing.assert_array_equal(feats[(vision_block, "last_prompt")],
+                                  feats[(vision_block, "patches")])
+    assert resolve_layers(vla, f"{mlp},llm.layer.0") == ["llm.layer.0", mlp]
+
+
+def test_unknown_layer_or_path_is_one_line_listing_short_names(vla):
+    for bad in ("llm.layer.9", "language_model.model.layers.7"):
+        with pytest.raises(LayerError) as err:
+            with LayerCapture(vla, [bad]):
+                pass
+        msg = str(err.value)
+        assert "\n" not in msg and f"unknown layer {bad!r}" in msg
+        assert "vision, projector, llm.layer.0..1, or any named_modules() path" in msg
+        assert "'language_model.model.layers.0.mlp'" in msg  # a real path, as an example
+
+
+def test_edit_hook_is_removable_and_restores_the_model_bit_for_bit(vla, images):
+    prefix = vla.greedy_prefix(images, COMMANDS)
+    before = vla.action_distributions(images, COMMANDS, prefix)
+    params = {k: v.clone() for k, v in vla.model.state_dict().items()}
+
+    def hooks(vla):  # transformers installs output-capturing hooks of its own: compare
+        return {n: list(m._forward_hooks) for n, m in vla.model.named_modules()}
+
+    own_hooks = hooks(vla)
+    with edit_outputs(vla, {"llm.layer.0": lambda h: h}):  # identity: nothing changes
+        np.testing.assert_array_equal(vla.action_distributions(images, COMMANDS, prefix),
+                                      before)
+    with edit_outputs(vla, {"language_model.model.layers.0": torch.zeros_like,
+                            "llm.layer.1": lambda h: h * 2}):
+        edited = vla.action_distributions(images, COMMANDS, prefix)
+    assert np.abs(edited - before).max() > 1e-3
+    with pytest.raises(RuntimeError, match="boom"), \
+            edit_outputs(vla, {"llm.layer.0": torch.zeros_like}):
+        raise RuntimeError("boom")
+    np.testing.assert_array_equal(vla.action_distributions(images, COMMANDS, prefix), before)
+    assert hooks(vla) == own_hooks
+    after = vla.model.state_dict()
+    assert all(torch.equal(after[k], v) for k, v in params.items())
+    with pytest.raises(LayerError, match="unknown layer 'nope'"):
+        with edit_outputs(vla, {"llm.layer.0": torch.zeros_like, "nope": torch.zeros_like}):
+            pass
+    assert hooks(vla) == own_hooks  # none left behind
+
+
+def test_writer_rerun_replaces_never_mixes(vla, images, tmp_path):
+    folder = tmp_path / "f"
+    with FeatureWriter(folder, shard_size=2) as w:  # 3 rows: shards 0 and 1
+        extract_features(vla, images, COMMANDS, batch_size=1, writer=w,
+                         meta=[{"run": 1, "seed": i} for i in range(3)])
+    (folder / "notes.txt").write_text("kept")
+    with FeatureWriter(folder, shard_size=8) as w:  # a second run into the same folder
+        feats = extract_features(vla, images[:2], COMMANDS[:2], batch_size=2, writer=w,
+                                 meta=[{"run": 2, "seed": i} for i in range(2)])
+    df, arrays = load_features(folder)
+    assert df.run.tolist() == [2, 2] and df.seed.tolist() == [0, 1]
+    assert sorted(p.name for p in folder.glob("shard_*.npz")) == ["shard_00000.npz"]
+    np.testing.assert_array_equal(arrays["llm.layer.1|last_prompt"],
+                                  feats[("llm.layer.1", "last_prompt")])
+    assert (folder / "notes.txt").read_text() == "kept"  # only the writer's own files go
+    with FeatureWriter(folder):  # a run that writes nothing still replaces
+        pass
+    assert not (folder / "meta.csv").exists() and not list(folder.glob("shard_*.npz"))
+
+
+def test_load_features_refuses_a_folder_that_mixes_runs(vla, images, tmp_path):
+    import pandas as pd
+
+    folder = tmp_path / "f"
+    with FeatureWriter(folder, shard_size=8) as w:
+        extract_features(vla, images, COMMANDS, writer=w)
+    # what the old writer left after a second, smaller run: rows appended to meta.csv
+    # (with a second header), shard 0 overwritten with 2 rows
+    meta = pd.read_csv(folder / "meta.csv")
+    meta.iloc[:2].to_csv(folder / "meta.csv", mode="a", index=False, header=True)
+    with pytest.raises(FeaturesFolderError, match="mixes runs"):
+        load_features(folder)
+    meta.to_csv(folder / "meta.csv", index=False)
+    with np.load(folder / "shard_00000.npz") as z:
+        np.savez(folder / "shard_00000.npz", **{k: z[k][:2] for k in z.files})
+    with pytest.raises(FeaturesFolderError, match="holds 2 rows but meta.csv lists 3"):
+        load_features(folder)
+
+
+def test_features_frame_matches_what_load_features_reads(vla, images, tmp_path):
+    meta = [{"seed": i, "command": c} for i, c in enumerate(COMMANDS)]
+    with FeatureWriter(tmp_path / "f") as w:
+        feats = extract_features(vla, images, COMMANDS, writer=w, meta=meta)
+    df, arrays = features_frame(feats, meta)
+    df2, arrays2 = load_features(tmp_path / "f")
+    assert df.equals(df2[list(df.columns)]) and arrays.keys() == arrays2.keys()
+    for k in arrays:
+        np.testing.assert_array_equal(arrays[k], arrays2[k])
+    with pytest.raises(ValueError, match="2 metadata rows for 3 feature rows"):
+        features_frame(feats, meta[:2])
 
 
 def test_writer_round_trip(vla, images, tmp_path):
