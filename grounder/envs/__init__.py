@@ -2,12 +2,14 @@
 
 Public face::
 
-    from grounder.envs import make_env, sample_spec, resolve_tasks, ScriptedExpert
+    from grounder.envs import make_env, sample_spec, resolve_tasks, expert_steps
     env = make_env("public_info")                  # gymnasium env, 128x128 RGB camera
     spec = sample_spec("public_info", seed=3)      # ground truth without simulating
     obs, info = env.reset(options={"spec": spec})
+    frames = [s.frame() for s in expert_steps(env, spec)]  # the scripted expert's video
 
-Importing this package is cheap; the simulator is imported on the first ``make_env``.
+Importing this package (names, specs, :func:`sample_spec`, :func:`task_info`) is cheap
+(no simulator, no torch: ~0.3 s); the simulator is imported on the first ``make_env``.
 """
 
 from __future__ import annotations
@@ -16,7 +18,8 @@ import os
 from pathlib import Path
 from typing import Any
 
-from grounder.envs.spec import EpisodeSpec, SceneItem, sample_spec
+from grounder.envs.camera import CAMERA_NAME, camera_frame
+from grounder.envs.spec import MAX_STEPS, EpisodeSpec, SceneItem, sample_spec
 from grounder.envs.tasks import (
     GROUPS,
     POSITIONS,
@@ -33,10 +36,11 @@ from grounder.envs.tasks import (
 )
 
 __all__ = [
-    "GROUPS", "POSITIONS", "RL4VLA", "SPLITS", "STARTS", "TASKS", "TASK_INFO", "VL_THINK",
-    "EpisodeSpec", "RenderBackendError", "SceneItem", "ScriptedExpert", "TaskInfo",
-    "UnknownTaskError", "make_env", "make_benchmark_env", "resolve_tasks", "run_expert",
-    "sample_spec", "task_info", "SETUP_COMMAND",
+    "CAMERA_NAME", "GROUPS", "MAX_STEPS", "POSITIONS", "RL4VLA", "SPLITS", "STARTS", "TASKS",
+    "TASK_INFO", "VL_THINK", "EpisodeSpec", "ExpertStep", "RenderBackendError", "SceneItem",
+    "ScriptedExpert", "TaskInfo", "UnknownTaskError", "camera_frame", "expert_steps",
+    "make_env", "make_benchmark_env", "resolve_tasks", "run_expert", "sample_spec",
+    "task_info", "SETUP_COMMAND",
 ]
 
 SETUP_COMMAND = "bash scripts/setup.sh"
@@ -93,8 +97,8 @@ def make_env(
         raise ValueError(f"unknown split {split!r}; choose one of {', '.join(SPLITS)}")
     if start not in STARTS:
         raise ValueError(f"unknown start {start!r}; choose one of {', '.join(STARTS)}")
-    scene = _import_scene()
-    steps = max_episode_steps or scene.MAX_STEPS[start]
+    _import_scene()  # registers the suite's agents and tasks with gymnasium
+    steps = max_episode_steps or MAX_STEPS[start]
     try:
         return gym.make(
             info.env_id, split=split, start=start, camera_size=camera_size,
@@ -144,7 +148,7 @@ def make_benchmark_env(env_id: str, **kwargs: Any):
 
 def __getattr__(name: str):
     # The expert imports torch; keep ``import grounder.envs`` light for CLIs' arg parsing.
-    if name in ("ScriptedExpert", "run_expert"):
+    if name in ("ExpertStep", "ScriptedExpert", "expert_steps", "run_expert"):
         from grounder.envs import expert
 
         return getattr(expert, name)

@@ -8,14 +8,15 @@ from and the upper bound of every table.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 import torch
 
-if TYPE_CHECKING:
-    from grounder.envs.scene import TabletopTaskEnv
+from grounder.envs.camera import camera_frame
+from grounder.envs.spec import episode_limit
 
 POS_SCALE = 0.1  # pd_ee_delta_pose maps a normalised action of 1 to 0.1 m ...
 ROT_SCALE = 0.1  # ... and to 0.1 rad
@@ -54,13 +55,14 @@ def _wrap_half_pi(a: float) -> float:
 
 
 class ScriptedExpert:
-    """Privileged pick-and-place controller for one :class:`TabletopTaskEnv`.
+    """Privileged pick-and-place controller for one suite env
+    (:class:`grounder.envs.scene.TabletopTaskEnv`, or a gym wrapper of one).
 
     Call :meth:`reset` after each ``env.reset`` and :meth:`act` once per step; the action
     is a normalised 7-vector (delta xyz, delta axis-angle, gripper) for ``pd_ee_delta_pose``.
     """
 
-    def __init__(self, env: TabletopTaskEnv) -> None:
+    def __init__(self, env: Any) -> None:
         self.env = env.unwrapped if hasattr(env, "unwrapped") else env
         self.reset()
 
@@ -185,37 +187,79 @@ class ScriptedExpert:
             env._step_action(torch.tensor(a).unsqueeze(0))
 
 
+@dataclass
+class ExpertStep:
+    """One observation of an expert episode.
+
+    Attributes:
+        step: 0 after the reset, then the number of control steps taken.
+        obs / info: what the env returned (``env.reset`` at step 0, else ``env.step``).
+        action: the expert's action that led here (None at step 0); the executed one may
+            differ (``perturb`` of :func:`expert_steps`).
+        expert: the controller (its ``phase_name``, ``done``).
+    """
+
+    step: int
+    obs: Any
+    info: dict
+    expert: ScriptedExpert
+    action: np.ndarray | None = field(default=None, repr=False)
+
+    def frame(self) -> np.ndarray:
+        """The VLA camera's frame of this observation (uint8 H x W x 3)."""
+        return camera_frame(self.obs)
+
+
+def expert_steps(env: Any, spec: Any = None, *, seed: int | None = None,
+                 max_steps: int | None = None, until_done: bool = True,
+                 perturb: Callable[[np.ndarray, ScriptedExpert], np.ndarray] | None = None,
+                 ) -> Iterator[ExpertStep]:
+    """Reset ``env`` (to ``spec``) and follow the scripted expert: yields the reset and
+    every step after it.
+
+    The one loop behind every use of the expert's trajectory (demonstrations, reference
+    frames, videos, :func:`run_expert`). It stops after ``max_steps`` (default: the
+    episode's limit, :func:`grounder.envs.spec.episode_limit`), when the env truncates,
+    and (``until_done``) once the expert has released and retreated.
+
+    Args:
+        env: a gym env made by :func:`grounder.envs.make_env`.
+        spec: the episode (default: the env's own reset with ``seed``).
+        perturb: maps the expert's action to the executed one (demonstration noise).
+    """
+    obs, info = env.reset(seed=seed, options={"spec": spec} if spec is not None else None)
+    expert = ScriptedExpert(env)
+    yield ExpertStep(0, obs, info, expert)
+    start = spec.start if spec is not None else env.unwrapped.start
+    for t in range(1, (max_steps or episode_limit(env, start)) + 1):
+        action = expert.act(obs)
+        executed = action if perturb is None else perturb(action, expert)
+        obs, _, _, truncated, info = env.step(executed)
+        yield ExpertStep(t, obs, info, expert, action)
+        if (truncated.any() if hasattr(truncated, "any") else truncated) or (
+                until_done and expert.done):
+            return
+
+
 def run_expert(env, spec=None, seed: int | None = None, max_steps: int | None = None,
                record: bool = False) -> dict:
-    """Roll the expert out for one episode; returns success flags, steps and optionally frames.
+    """Roll the expert out for one episode; returns success flags, steps and optionally
+    the observations (``frames``: the reset's and every step's).
 
     ``env`` is a gym env made by :func:`grounder.envs.make_env`.
     """
-    options = {"spec": spec} if spec is not None else None
-    obs, info = env.reset(seed=seed, options=options)
-    expert = ScriptedExpert(env)
-    frames = [obs] if record else []
-    actions = []
-    from grounder.envs.scene import episode_limit
-
-    start = spec.start if spec is not None else env.unwrapped.start
-    limit = max_steps or episode_limit(env, start)
-    steps = 0
-    for steps in range(1, limit + 1):  # noqa: B007
-        action = expert.act(obs)
-        obs, _, terminated, truncated, info = env.step(action)
-        actions.append(action)
+    frames, actions = [], []
+    for last in expert_steps(env, spec, seed=seed, max_steps=max_steps):
         if record:
-            frames.append(obs)
-        if truncated.any() if hasattr(truncated, "any") else truncated:
-            break
-        if expert.done:
-            break
+            frames.append(last.obs)
+        if last.action is not None:
+            actions.append(last.action)
+    info = last.info
     return {
         "success": bool(info["success"][0]),
         "success_any": bool(info["success_any"][0]),
         "grasped_any": bool(info["grasped_any"][0]),
-        "steps": steps,
+        "steps": last.step,
         "actions": np.stack(actions) if actions else np.zeros((0, 7), np.float32),
         "frames": frames,
     }

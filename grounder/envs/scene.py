@@ -29,17 +29,24 @@ from mani_skill.utils.structs.types import SimConfig
 from sapien.physx import PhysxMaterial
 
 from grounder.envs import icons, objects
+from grounder.envs.camera import CAMERA_NAME
+from grounder.envs.expert import ScriptedExpert
 from grounder.envs.robot import DECIMATED_PANDA_UID
-from grounder.envs.spec import BOARD_HALF, TABLES, EpisodeSpec, sample_spec
+from grounder.envs.spec import (
+    BOARD_HALF,
+    MAX_STEPS,
+    TABLES,
+    EpisodeSpec,
+    episode_limit,  # noqa: F401  (re-exported: its old home)
+    sample_spec,
+)
 from grounder.envs.tasks import STARTS, TASK_INFO
 
-CAMERA_NAME = "3rd_view_camera"  # RL4VLA's observation key: sensor_data/3rd_view_camera/rgb
 CAMERA_EYE = (0.36, 0.0, 0.52)
 CAMERA_TARGET = (-0.06, 0.0, 0.0)
 CAMERA_FOV = 0.85
 CONTROL_FREQ = 10
 SIM_FREQ = 100
-MAX_STEPS = {"pick": 60, "grasped": 35}
 TABLE_HALF = (0.55, 0.6, 0.02)
 TABLE_CENTER = (-0.15, 0.0)
 PARK_Z = -2.0  # parked items rest on a floor far below the table, out of view
@@ -222,8 +229,6 @@ class TabletopTaskEnv(BaseEnv):
 
     def _start_grasped(self):
         """Put the source between the closed fingers, lifted above its start spot."""
-        from grounder.envs.expert import ScriptedExpert  # local: expert imports this module
-
         ScriptedExpert(self).settle_grasped()
         return self.get_obs(), self.get_info()
 
@@ -287,12 +292,6 @@ class TabletopTaskEnv(BaseEnv):
 
     def _get_obs_extra(self, info: dict) -> dict:
         return {"tcp_pose": self.agent.tcp.pose.raw_pose, "is_grasped": info["is_grasped"]}
-
-
-def episode_limit(env: Any, start: str) -> int:
-    """Control steps an episode of ``env`` may run (its TimeLimit, else the suite's)."""
-    limit = getattr(env, "_max_episode_steps", None)
-    return int(limit) if limit else MAX_STEPS[start]
 
 
 def _plate_success_half(plate: objects.PlateSpec) -> tuple[float, float, float]:

@@ -11,6 +11,7 @@ from __future__ import annotations
 import hashlib
 import json
 from dataclasses import asdict, dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -29,6 +30,9 @@ RL4VLA_OBJECT_Y = {"left": -0.10, "right": 0.10}
 RL4VLA_PLATE_Y = {"left": -0.13, "right": 0.13}
 JITTER = 0.015
 YAW_JITTER = 0.25  # rad; the expert re-aligns its grasp to the object's yaw
+# Control steps an episode may run from each start (the env's TimeLimit; the grasped start
+# skips the approach, descent and grasp).
+MAX_STEPS: dict[str, int] = {"pick": 60, "grasped": 35}
 
 TABLES: tuple[tuple[str, tuple[float, float, float]], ...] = (
     ("light wood", (0.72, 0.58, 0.42)),
@@ -126,6 +130,12 @@ class EpisodeSpec:
         """A content hash; two specs with equal fingerprints build identical scenes."""
         blob = json.dumps(self.to_dict(), sort_keys=True).encode()
         return hashlib.sha1(blob).hexdigest()[:16]
+
+
+def episode_limit(env: Any, start: str) -> int:
+    """Control steps an episode of ``env`` may run (its TimeLimit, else the suite's)."""
+    limit = getattr(env, "_max_episode_steps", None)
+    return int(limit) if limit else MAX_STEPS[start]
 
 
 def _rng(task: str, split: str, seed: int) -> np.random.Generator:
