@@ -9,7 +9,11 @@ work). Input errors print ``prog: error: <one line>`` and exit 2, before any wor
 - :class:`VLAArgs` — which frozen VLA: ``check_vla()`` validates, ``build_vla()`` loads it
   through the one registry loader (:func:`grounder.vla.base.load_vla`);
 - :class:`EpisodeArgs` — which episodes: ``episode_specs()`` decodes them;
-- :class:`WorkerArgs` — how rollouts run.
+- :class:`WorkerArgs` — how rollouts run;
+- :class:`SceneArgs` — one task's episodes (``scene_spec()``), for the entry points that
+  look at one scene at a time; :func:`with_default` gives a group's field another default.
+
+Outputs are checked before any work: :func:`check_out_dir`, :func:`check_out_file`.
 """
 
 from __future__ import annotations
@@ -20,6 +24,9 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, NoReturn, TypeVar
+
+# The task registry is plain data (no simulator); its split and start names are choices.
+from grounder.envs.tasks import SPLITS, STARTS
 
 C = TypeVar("C")
 
@@ -178,6 +185,59 @@ class WorkerArgs:
         return backend, n
 
 
+def with_default(group: type, name: str, default: Any) -> Any:
+    """Field ``name`` of ``group`` (its help and choices) with another default, for an entry
+    point whose config inherits the group but starts elsewhere::
+
+        split: str = with_default(SceneArgs, "split", "train")
+    """
+    f = group.__dataclass_fields__[name]
+    return arg(default, **dict(f.metadata))
+
+
+@dataclass
+class SceneArgs:
+    """Which episodes of one task: seed ``seed`` (and the ones after it, for entry points
+    that take several)."""
+
+    task: str = arg("public_info", "suite task (a group name takes its first task)")
+    seed: int = arg(0, "episode seed (the first one where several episodes run)")
+    split: str = arg("test", "episode split: train or test (held out)", choices=SPLITS)
+    start: str = arg("auto", "auto (the task's default: grasped for VL-Think, pick for "
+                     "RL4VLA), pick or grasped", choices=("auto", *STARTS))
+
+    def task_name(self) -> str:
+        """The task (raises :class:`ArgsError` naming the known ones)."""
+        from grounder.envs.tasks import UnknownTaskError, resolve_tasks
+
+        try:
+            return resolve_tasks(self.task)[0]
+        except (UnknownTaskError, IndexError) as err:
+            raise ArgsError(str(err) or f"no task in {self.task!r}") from None
+
+    def start_name(self) -> str:
+        """The episode start, ``auto`` resolved to the task's default."""
+        from grounder.envs.tasks import task_info
+
+        return task_info(self.task_name()).default_start if self.start == "auto" else self.start
+
+    def check_scene(self) -> None:
+        """Validate every scene field (raises :class:`ArgsError`)."""
+        self.task_name()
+        if self.seed < 0:
+            raise ArgsError(f"--seed must be >= 0, got {self.seed}")
+        if self.split not in SPLITS:
+            raise ArgsError(f"unknown split {self.split!r}; choose {', '.join(SPLITS)}")
+        if self.start not in ("auto", *STARTS):
+            raise ArgsError(f"unknown start {self.start!r}; choose auto, {', '.join(STARTS)}")
+
+    def scene_spec(self, offset: int = 0) -> Any:
+        """The :class:`~grounder.envs.spec.EpisodeSpec` of episode seed ``seed + offset``."""
+        from grounder.envs import sample_spec
+
+        return sample_spec(self.task_name(), self.seed + offset, self.split, self.start_name())
+
+
 # ---- output folders ----------------------------------------------------------------------
 def check_out_dir(path: str | Path, flag: str = "--out") -> Path:
     """A folder the run can write into, checked before any work: it may exist (as a
@@ -196,6 +256,20 @@ def check_out_dir(path: str | Path, flag: str = "--out") -> Path:
         parent = parent.parent
     if not parent.is_dir() or not os.access(parent, os.W_OK | os.X_OK):
         raise ArgsError(f"{flag} {path} cannot be written ({parent} is not a writable folder)")
+    return out
+
+
+def check_out_file(path: str | Path, flag: str = "--out") -> Path:
+    """A file the run can write, checked before any work: not a folder, and its folder
+    may exist or be creatable (:func:`check_out_dir`).
+
+    Raises:
+        ArgsError: one line.
+    """
+    out = Path(path)
+    if out.is_dir():
+        raise ArgsError(f"{flag} {path} is a folder, not a file")
+    check_out_dir(out.parent, flag)
     return out
 
 

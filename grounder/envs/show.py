@@ -8,61 +8,41 @@ with the instruction and ground truth (``first_frame_annotated.png``), the spec
 
 from __future__ import annotations
 
-import argparse
 import json
 import sys
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
-from grounder.envs.tasks import SPLITS, STARTS, TASKS, UnknownTaskError, resolve_tasks
+from grounder.args import ArgsError, SceneArgs, arg, check_out_dir, with_default
+
+PROG = "python -m grounder.envs.show"
 
 
 @dataclass
-class ShowConfig:
-    """Arguments of ``grounder.envs.show``."""
+class ShowConfig(SceneArgs):
+    """Arguments of ``grounder.envs.show``: one episode (:class:`grounder.args.SceneArgs`)
+    and how to show it."""
 
-    task: str = "public_info"
-    """Suite task name."""
-    seed: int = 0
-    """Episode seed (decodes the scene)."""
-    split: str = "train"
-    """``train`` or ``test``."""
-    start: str = "pick"
-    """``pick`` or ``grasped``."""
-    out: str = "outputs/show"
-    """Output folder (created)."""
-    video: str = "mp4"
-    """``mp4`` or ``gif``."""
-    camera_size: int = 128
-    """VLA camera side in pixels."""
+    split: str = with_default(SceneArgs, "split", "train")
+    start: str = with_default(SceneArgs, "start", "pick")
+    out: str = arg("outputs/show", "output folder (created)")
+    video: str = arg("mp4", "format of the expert's video", choices=("mp4", "gif"))
+    camera_size: int = arg(128, "VLA camera side in pixels (16 to 2048)")
 
-
-def parse_args(argv: list[str] | None = None) -> ShowConfig:
-    """Parse CLI arguments into a :class:`ShowConfig` (exit 2 on bad input)."""
-    p = argparse.ArgumentParser(prog="python -m grounder.envs.show", description=__doc__,
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
-    d = ShowConfig()
-    p.add_argument("--task", default=d.task, help=f"one of: {', '.join(TASKS)}")
-    p.add_argument("--seed", type=int, default=d.seed)
-    p.add_argument("--split", default=d.split, choices=SPLITS)
-    p.add_argument("--start", default=d.start, choices=STARTS)
-    p.add_argument("--out", default=d.out)
-    p.add_argument("--video", default=d.video, choices=("mp4", "gif"))
-    p.add_argument("--camera-size", type=int, default=d.camera_size)
-    a = p.parse_args(argv)
-    try:
-        (task,) = resolve_tasks(a.task)[:1]
-    except UnknownTaskError as err:
-        p.error(str(err))
-    if a.seed < 0:
-        p.error(f"--seed must be >= 0, got {a.seed}")
-    if not 16 <= a.camera_size <= 2048:
-        p.error(f"--camera-size must be in [16, 2048], got {a.camera_size}")
-    return ShowConfig(task=task, seed=a.seed, split=a.split, start=a.start, out=a.out,
-                      video=a.video, camera_size=a.camera_size)
+    def check(self) -> None:
+        """Validate before any work (raises :class:`ArgsError`, one line)."""
+        self.check_scene()
+        if not 16 <= self.camera_size <= 2048:
+            raise ArgsError(f"--camera-size must be in [16, 2048], got {self.camera_size}")
+        check_out_dir(self.out)
 
 
-def annotate(image, lines: list[str]):
+Config = ShowConfig
+
+
+def annotate(image: Any, lines: list[str]) -> Any:
     """Return ``image`` (PIL) with a caption band holding ``lines``."""
     from PIL import Image, ImageDraw
 
@@ -75,54 +55,68 @@ def annotate(image, lines: list[str]):
     return canvas
 
 
-def main(argv: list[str] | None = None) -> int:
-    """Entry point."""
-    cfg = parse_args(argv)
+def run(cfg: ShowConfig) -> dict[str, Any]:
+    """Render the episode and the expert's video into ``cfg.out``.
+
+    Returns:
+        ``{"spec", "success", "steps", "out"}``.
+
+    Raises:
+        ArgsError: bad config (one line).
+        grounder.envs.RenderBackendError: no usable CPU renderer (nothing written).
+    """
     import imageio.v2 as imageio
-    import numpy as np
     from PIL import Image
 
-    from grounder.envs import RenderBackendError, make_env, sample_spec
-    from grounder.envs.expert import ScriptedExpert
+    from grounder.envs import expert_steps, make_env
 
-    spec = sample_spec(cfg.task, cfg.seed, cfg.split, cfg.start)
-    try:
-        env = make_env(cfg.task, split=cfg.split, start=cfg.start,
-                       camera_size=cfg.camera_size, render_mode="rgb_array")
-    except RenderBackendError as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
+    cfg.check()
+    spec = cfg.scene_spec()
+    env = make_env(spec.task, split=spec.split, start=spec.start,
+                   camera_size=cfg.camera_size, render_mode="rgb_array")
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
-    obs, info = env.reset(options={"spec": spec})
-    rgb = obs["sensor_data"]["3rd_view_camera"]["rgb"][0].cpu().numpy()
-    Image.fromarray(rgb).save(out / "first_frame.png")
-    big = Image.fromarray(env.render()[0].cpu().numpy())
+    (out / "spec.json").write_text(json.dumps(spec.to_dict(), indent=2))
     t = spec.target
     lines = [
         f"instruction: {spec.instruction}",
         f"target: {t.name} ({t.description}) at {t.position}",
         f"source: {spec.source.name} ({spec.source.description}); table: {spec.table}",
     ] + [f"{d.role}: {d.name} ({d.description}) at {d.position}" for d in spec.distractors]
-    annotate(big, lines).save(out / "first_frame_annotated.png")
-    (out / "spec.json").write_text(json.dumps(spec.to_dict(), indent=2))
-
-    expert = ScriptedExpert(env)
-    frames = [np.asarray(big)]
-    while True:
-        obs, _, terminated, truncated, info = env.step(expert.act(obs))
-        frames.append(env.render()[0].cpu().numpy())
-        if bool(truncated[0]) or expert.done:
-            break
+    frames = []
+    try:
+        for step in expert_steps(env, spec):
+            big = env.render()[0].cpu().numpy()
+            if step.step == 0:
+                Image.fromarray(step.frame()).save(out / "first_frame.png")
+                annotate(Image.fromarray(big), lines).save(out / "first_frame_annotated.png")
+            frames.append(big)
+    finally:
+        env.close()
     video = out / f"expert.{cfg.video}"
     if cfg.video == "gif":
         imageio.mimsave(video, [f[::2, ::2] for f in frames], duration=1000 / 10, loop=0)
     else:
         imageio.mimsave(video, frames, fps=10, macro_block_size=1)
-    ok = bool(info["success"][0])
-    print(f"{spec.instruction!r}: expert {'succeeded' if ok else 'FAILED'} in "
-          f"{len(frames) - 1} steps -> {out}/")
-    env.close()
+    return {"spec": spec, "success": bool(step.info["success"][0]), "steps": step.step,
+            "out": out}
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point (bad input: one line, exit 2, nothing written)."""
+    from grounder.args import parse_config
+
+    cfg = parse_config(ShowConfig, argv, PROG, __doc__)
+    from grounder.envs import RenderBackendError
+
+    try:
+        result = run(cfg)
+    except RenderBackendError as err:
+        print(f"{PROG}: error: {err}", file=sys.stderr)
+        return 2
+    ok = "succeeded" if result["success"] else "FAILED"
+    print(f"{result['spec'].instruction!r}: expert {ok} in {result['steps']} steps "
+          f"-> {result['out']}/")
     return 0
 
 
