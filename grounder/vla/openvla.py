@@ -630,3 +630,10 @@ def load_openvla(checkpoint: str, *, unnorm_key: str | None = None, device: str 
         append_token_id=LLAMA2_SPACE_ID if is_llama2_tokenizer(tokenizer) else None,
         device=device, name="openvla", checkpoint=checkpoint,
     )
+
+
+# At import, not only in load_openvla: transformers 5 imports torchvision (when installed)
+# on its first model-class import, e.g. LlamaConfig for a MiniVLA or a tiny test model,
+# and a torchvision built for another torch turns that into "Could not import module
+# 'LlamaConfig'". Cheap (a find_spec, and the dlopen that importing torchvision does).
+ensure_torchvision_importable()

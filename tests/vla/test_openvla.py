@@ -479,12 +479,12 @@ def _qnms(dets, scores, iou_threshold):
 STUB_SCRIPT = '''
 import torch
 torch.set_num_threads(1)
-from grounder.vla import openvla
 try:
     import torchvision
     print("imported without the stub")
 except RuntimeError as err:
     print("without the stub:", err)
+from grounder.vla import openvla  # applies the stub at import
 print("state:", openvla.ensure_torchvision_importable())
 try:
     import torchvision
@@ -542,3 +542,98 @@ def test_torchvision_that_still_cannot_import_is_one_line(tmp_path: Path) -> Non
     line = next(x for x in out.splitlines() if x.startswith("check_timm:"))
     assert "cannot import torchvision 0.28.0 beside torch" in line
     assert "pip uninstall -y torchvision timm" in line and ".[openvla]" in line
+
+
+# ---- timm towers in OpenVLA's layout (run where timm 0.9.x imports) ----------------------
+TIMM_SUBCLASS = '''
+
+from functools import partial
+
+import timm
+
+
+class PrismaticLayoutTowers(nn.Module):
+    """Fused timm ViTs as OpenVLA's PrismaticVisionBackbone: each featuriser's forward is
+    get_intermediate_layers of its second-to-last block (patch tokens only, the class and
+    register tokens dropped), features concatenated; no num_patches attribute."""
+
+    def __init__(self, size, dims):
+        super().__init__()
+        self.use_fused_vision_backbone = True
+        towers = []
+        for dim, reg in zip(dims, (4, 0)):
+            tower = timm.create_model("vit_small_patch16_224", pretrained=False, num_classes=0,
+                                      img_size=size, embed_dim=dim, depth=2, num_heads=2,
+                                      reg_tokens=reg)
+            layers = partial(tower.get_intermediate_layers, n={len(tower.blocks) - 2})
+            tower.forward = lambda x, layers=layers: layers(x)[0]
+            towers.append(tower)
+        self.featurizer, self.fused_featurizer = towers
+        self.embed_dim = sum(dims)
+
+    def forward(self, pixel_values):
+        img, fused = torch.split(pixel_values, [3, 3], dim=1)
+        return torch.cat([self.featurizer(img), self.fused_featurizer(fused)], dim=2)
+
+
+class TimmTowerVLA(OpenVLAStyleMiniVLA):
+    def __init__(self, config):
+        super().__init__(config)
+        half = config.vision_config.hidden_size // 2
+        self.vision_backbone = PrismaticLayoutTowers(config.vision_config.image_size,
+                                                     (half, half))
+'''
+
+
+@pytest.fixture(scope="module")
+def timm_vla(tmp_path_factory: pytest.TempPathFactory) -> OpenVLAFormatVLA:
+    """A random-init checkpoint whose remote code builds timm towers, loaded."""
+    if openvla.ensure_torchvision_importable() == "absent":
+        pytest.skip("timm towers need torchvision (pip install -e '.[openvla]')")
+    try:
+        openvla.check_timm()
+    except VLAError as err:
+        pytest.skip(f"timm towers need a timm OpenVLA accepts: {err}")
+    from transformers.dynamic_module_utils import get_class_from_dynamic_module
+
+    model, tokenizer = _tiny_model(scale=1.0)
+    folder = _write_checkpoint(tmp_path_factory.mktemp("timm") / "ckpt", model, tokenizer)
+    modeling = folder / "modeling_tiny_openvla.py"
+    modeling.write_text(modeling.read_text() + TIMM_SUBCLASS)
+    model.config.auto_map["AutoModelForVision2Seq"] = "modeling_tiny_openvla.TimmTowerVLA"
+    proc = json.loads((folder / "preprocessor_config.json").read_text())
+    proc.update(use_fused_vision_backbone=True, input_sizes=[[3, SIZE, SIZE]] * 2,
+                interpolations=["bicubic"] * 2, means=[[0.485, 0.456, 0.406], [0.5] * 3],
+                stds=[[0.229, 0.224, 0.225], [0.5] * 3])
+    (folder / "preprocessor_config.json").write_text(json.dumps(proc))
+    cls = openvla.patch_remote_class(get_class_from_dynamic_module(
+        "modeling_tiny_openvla.TimmTowerVLA", str(folder)))
+    torch.manual_seed(0)
+    cls._from_config(model.config, attn_implementation="eager").save_pretrained(folder)
+    return load_openvla(str(folder))
+
+
+def test_timm_towers_patch_count_greedy_and_hooks(timm_vla: OpenVLAFormatVLA) -> None:
+    from probing.hooks import LayerCapture
+
+    vla = timm_vla
+    assert vla.num_patches == (SIZE // 16) ** 2  # from patch_embed, with no forward
+    images, commands = _images(3, seed=2), COMMANDS + ["put the carrot on the green board"]
+    counter = _CallCounter(vla._core.vision_backbone)
+    with LayerCapture(vla, ["projector", "llm.layer.0"]) as cap:
+        feats = cap.capture(images, commands)
+    assert counter.calls == 1
+    inputs = vla.prepare_inputs(images, commands)
+    out = vla.forward_inputs(inputs)
+    assert out.logits.shape[1] == inputs["input_ids"].shape[1] + vla.num_patches
+    ref = out.hidden_states[1][torch.arange(3), inputs["positions"]["last_prompt"]]
+    np.testing.assert_array_equal(feats[("llm.layer.0", "last_prompt")], ref.float().numpy())
+    greedy = vla.greedy_prefix(images, commands)
+    first = vla.actions.first_id
+    for i, row in enumerate(vla.prompt_ids(commands)[0]):
+        ids = torch.tensor([row])
+        vla.model.predict_action(ids, unnorm_key="vlg_suite", do_sample=False,
+                                 pixel_values=vla.image_transform(images[i: i + 1]),
+                                 attention_mask=torch.ones_like(ids),
+                                 suppress_tokens=list(range(first)))
+        assert greedy[i].tolist() == vla.model.last_generated
