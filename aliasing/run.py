@@ -12,170 +12,138 @@ rates, rolls every command out once (``--rollouts``) and writes under ``--out``:
   ``summary.json`` and ``observations.npz`` (reusable with ``--observations``);
 - ``heatmap.png``, ``floor.png``, ``rates.png``, ``success.png`` (seaborn).
 
-Bad input (fewer than two commands, observations from another task, a continuous VLA asked
-for exact token divergences, out-of-range numbers) is one line on stderr and exit code 2.
+The VLA is ``--vla`` / ``--checkpoint`` (default: the shipped MiniVLA; ``--checkpoint
+tiny`` is a random-init model, only when asked for by name). Bad input (an unknown flag,
+task or choice, fewer than two commands, observations from another task or unreadable, a
+continuous VLA asked for exact token divergences, out-of-range numbers, an ``--out`` that
+is a file) is one line on stderr and exit code 2, before any work and with nothing written.
 """
 
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 import time
-from dataclasses import MISSING, asdict, dataclass, field, fields
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
-from grounder.envs.tasks import SPLITS, STARTS, TASKS, UnknownTaskError, resolve_tasks, task_info
+from grounder.args import ArgsError, SceneArgs, VLAArgs, arg, check_out_dir, with_default
 
+PROG = "python -m aliasing.run"
 # Backends whose kind is known without loading them (so the check runs before heavy work).
 CONTINUOUS_BACKENDS = frozenset({"pi0"})
 TOKEN_BACKENDS = frozenset({"minivla", "openvla"})
+# The command families --families accepts (``grounder`` is what --command strings are).
+CLI_FAMILIES = ("base", "shallow", "grounding")
 
 
 @dataclass
-class AliasingRunConfig:
-    """Arguments of ``aliasing.run`` (each field is one ``--flag``)."""
+class AliasingRunConfig(SceneArgs, VLAArgs):
+    """Arguments of ``aliasing.run``: the episode (:class:`grounder.args.SceneArgs`), the
+    VLA (:class:`grounder.args.VLAArgs`) and the measurement."""
 
-    task: str = field(default="shape", metadata={"help": f"one of: {', '.join(TASKS)}"})
-    seed: int = field(default=0, metadata={"help": "episode seed"})
-    split: str = field(default="test", metadata={"help": "episode split",
-                                                 "choices": SPLITS})
-    start: str = field(default="auto", metadata={
-        "help": "pick / grasped; auto: grasped for VL-Think (as MiniVLA was trained), "
-                "pick for RL4VLA", "choices": ("auto", *STARTS)})
-    vla: str = field(default="minivla", metadata={"help": "backend: minivla, openvla, pi0"})
-    checkpoint: str = field(default="auto", metadata={
-        "help": "weights; auto: the shipped MiniVLA, else the newest runs/minivla/step_*, "
-                "else the tiny random model (said in the output); 'tiny' forces it"})
-    frames: int = field(default=4, metadata={"help": "K frames along the expert's "
-                                                      "trajectory besides the first"})
-    samples: int = field(default=0, metadata={
-        "help": "N: samples per command the floor assumes (exact, default 256) or draws "
-                "(samples, default 32); 0: the default"})
-    metric: str = field(default="", metadata={
-        "help": "decision metric; default js (exact) / mmd2 (samples)"})
-    alpha: float = field(default=0.05, metadata={"help": "floor quantile is 1 - alpha"})
-    mode: str = field(default="auto", metadata={"help": "exact, samples or auto",
-                                                "choices": ("auto", "exact", "samples")})
-    families: str = field(default="base,shallow,grounding", metadata={
-        "help": "comma-separated command families (base, shallow, grounding); '' for none"})
-    command: list[str] = field(default_factory=list, metadata={
-        "help": "an extra command (a grounder sample); repeatable", "action": "append"})
-    observations: str = field(default="", metadata={
-        "help": "observations.npz of an earlier run to reuse (same task and episode)"})
-    rollouts: int = field(default=1, metadata={
-        "help": "greedy episodes per command for the outcome relation (0: skip)"})
-    out: str = field(default="outputs/aliasing", metadata={"help": "output folder"})
+    task: str = with_default(SceneArgs, "task", "shape")
+    frames: int = arg(4, "K frames along the expert's trajectory besides the first")
+    samples: int = arg(0, "N: samples per command the floor assumes (exact, default 256) "
+                       "or draws (samples, default 32); 0: the default")
+    metric: str = arg("", "decision metric; default js (exact) / mmd2 (samples)")
+    alpha: float = arg(0.05, "floor quantile is 1 - alpha")
+    mode: str = arg("auto", "exact (token VLAs), samples (continuous VLAs) or auto",
+                    choices=("auto", "exact", "samples"))
+    families: str = arg("base,shallow,grounding", "comma-separated command families "
+                        "(base, shallow, grounding); '' for none")
+    command: list[str] = arg([], "an extra command (a grounder sample); repeatable, or "
+                             "several after one --command", action="extend")
+    observations: str = arg("", "observations.npz of an earlier run to reuse (same task "
+                            "and episode)")
+    rollouts: int = arg(1, "greedy episodes per command for the outcome relation (0: skip)")
+    out: str = arg("outputs/aliasing", "output folder")
 
+    def check(self) -> None:
+        """Everything checkable before heavy work (raises :class:`ArgsError`, one line)."""
+        self.check_scene()
+        self.check_vla()
+        if self.frames < 0:
+            raise ArgsError(f"--frames must be >= 0, got {self.frames}")
+        if self.samples < 2 and self.samples != 0:
+            raise ArgsError(f"--samples must be >= 2 (or 0 for the default), got "
+                            f"{self.samples}")
+        if not 0 < self.alpha < 1:
+            raise ArgsError(f"--alpha must be in (0, 1), got {self.alpha}")
+        if self.rollouts < 0:
+            raise ArgsError(f"--rollouts must be >= 0, got {self.rollouts}")
+        if self.mode == "exact" and self.vla in CONTINUOUS_BACKENDS:
+            raise ArgsError(f"--vla {self.vla} is a continuous VLA: exact token divergences "
+                            "need a token-action VLA (use --mode samples or auto)")
+        if self.mode == "samples" and self.vla in TOKEN_BACKENDS:
+            raise ArgsError(f"--vla {self.vla} is a token-action VLA: use --mode exact or auto")
+        bad = [f for f in self.family_list() if f not in CLI_FAMILIES]
+        if bad:
+            raise ArgsError(f"unknown command family {bad[0]!r}; choose from "
+                            f"{', '.join(CLI_FAMILIES)}")
+        n = len(self.commands())
+        if n < 2:
+            raise ArgsError(f"aliasing needs at least two commands, got {n} (add --command "
+                            "or --families)")
+        if self.observations:
+            self.load_observations()
+        check_out_dir(self.out)
 
-def build_parser() -> argparse.ArgumentParser:
-    """An argparse parser generated from :class:`AliasingRunConfig`'s fields."""
-    p = argparse.ArgumentParser(prog="python -m aliasing.run", description=__doc__,
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
-    for f in fields(AliasingRunConfig):
-        meta = dict(f.metadata)
-        default = f.default if f.default is not MISSING else f.default_factory()  # type: ignore[misc]
-        kwargs: dict[str, Any] = {"help": meta.pop("help", None), "default": default}
-        if meta.get("action") == "append":
-            kwargs.update(action="append", default=None)
-        else:
-            kwargs["type"] = type(default) if not isinstance(default, bool) else None
-            if "choices" in meta:
-                kwargs["choices"] = meta["choices"]
-        p.add_argument("--" + f.name.replace("_", "-"), dest=f.name, **kwargs)
-    return p
+    def family_list(self) -> list[str]:
+        """``--families`` as a list."""
+        return [f for f in self.families.split(",") if f]
 
+    def commands(self) -> list[Any]:
+        """The command set of the episode (:func:`aliasing.commands.build_command_set`)."""
+        from aliasing.commands import build_command_set
 
-def parse_args(argv: list[str] | None = None) -> AliasingRunConfig:
-    """Parse and validate (exit 2 with one line on bad input, before any heavy work)."""
-    p = build_parser()
-    a = p.parse_args(argv)
-    cfg = AliasingRunConfig(**{**vars(a), "command": a.command or []})
-    try:
-        cfg.task = resolve_tasks(cfg.task)[0]
-    except UnknownTaskError as err:
-        p.error(str(err))
-    if cfg.seed < 0:
-        p.error(f"--seed must be >= 0, got {cfg.seed}")
-    if cfg.frames < 0:
-        p.error(f"--frames must be >= 0, got {cfg.frames}")
-    if cfg.samples < 2 and cfg.samples != 0:
-        p.error(f"--samples must be >= 2 (or 0 for the default), got {cfg.samples}")
-    if not 0 < cfg.alpha < 1:
-        p.error(f"--alpha must be in (0, 1), got {cfg.alpha}")
-    if cfg.rollouts < 0:
-        p.error(f"--rollouts must be >= 0, got {cfg.rollouts}")
-    if cfg.start == "auto":
-        cfg.start = "grasped" if task_info(cfg.task).family == "vl_think" else "pick"
-    if cfg.mode == "exact" and cfg.vla in CONTINUOUS_BACKENDS:
-        p.error(f"--vla {cfg.vla} is a continuous VLA: exact token divergences need a "
-                "token-action VLA (use --mode samples or auto)")
-    if cfg.mode == "samples" and cfg.vla in TOKEN_BACKENDS:
-        p.error(f"--vla {cfg.vla} is a token-action VLA: use --mode exact or auto")
-    families = [f for f in cfg.families.split(",") if f]
-    bad = [f for f in families if f not in ("base", "shallow", "grounding")]
-    if bad:
-        p.error(f"unknown command family {bad[0]!r}; choose from base, shallow, grounding")
-    commands = _commands(cfg)
-    if len(commands) < 2:
-        p.error(f"aliasing needs at least two commands, got {len(commands)} "
-                "(add --command or --families)")
-    if cfg.observations:
+        families = self.family_list()
+        if not families and not self.command:
+            return []
+        return build_command_set(self.scene_spec(), families or ("grounder",),
+                                 samples=self.command)
+
+    def load_observations(self) -> Any:
+        """``--observations``, checked against the episode (raises :class:`ArgsError`)."""
+        import zipfile
+
         from aliasing.measure import AliasingInputError, Observations, check_observations
-        from grounder.envs import sample_spec
 
         try:
-            obs = Observations.load(cfg.observations)
-        except (OSError, KeyError, ValueError) as err:
-            p.error(f"cannot read --observations {cfg.observations}: {err}")
+            obs = Observations.load(self.observations)
+        except (OSError, KeyError, ValueError, EOFError, zipfile.BadZipFile) as err:
+            raise ArgsError(f"cannot read --observations {self.observations}: "
+                            f"{str(err).splitlines()[0] if str(err) else type(err).__name__}"
+                            ) from None
         try:
-            check_observations(obs, sample_spec(cfg.task, cfg.seed, cfg.split, cfg.start))
+            check_observations(obs, self.scene_spec())
         except AliasingInputError as err:
-            p.error(f"--observations: {err}")
-    return cfg
+            raise ArgsError(f"--observations: {err}") from None
+        return obs
 
 
-def _commands(cfg: AliasingRunConfig) -> list:
-    from aliasing.commands import build_command_set
-    from grounder.envs import sample_spec
-
-    spec = sample_spec(cfg.task, cfg.seed, cfg.split, cfg.start)
-    families = [f for f in cfg.families.split(",") if f]
-    if not families and not cfg.command:
-        return []
-    cmds = build_command_set(spec, families or ("grounder",), samples=cfg.command)
-    return cmds
+Config = AliasingRunConfig
 
 
-def resolve_checkpoint(checkpoint: str) -> str | None:
-    """``auto`` -> the shipped MiniVLA weights, else the newest ``runs/minivla/step_*``,
-    else ``tiny``; other values pass through."""
-    if checkpoint != "auto":
-        return checkpoint
-    from grounder.vla.minivla import WEIGHTS_DIR
-
-    if (WEIGHTS_DIR / "config.json").is_file():
-        return str(WEIGHTS_DIR)
-    runs = Path(__file__).resolve().parents[1] / "runs" / "minivla"
-    steps = sorted(runs.glob("step_*/config.json"),
-                   key=lambda p: int(p.parent.name.split("_")[-1]))
-    return str(steps[-1].parent) if steps else "tiny"
+def _say(message: str) -> None:
+    """A progress line on stderr (a log file gets it too: the run takes minutes)."""
+    print(f"[aliasing] {message}", file=sys.stderr, flush=True)
 
 
-def load_backend(name: str, checkpoint: str) -> Any:
-    """The VLA for ``--vla``/``--checkpoint`` (``tiny`` builds a random-init model)."""
-    from grounder.vla.base import load_vla
+def run(cfg: AliasingRunConfig) -> dict[str, Any]:
+    """Measure aliasing on ``cfg``'s episode and write the outputs under ``cfg.out``.
 
-    if checkpoint == "auto":
-        checkpoint = resolve_checkpoint(checkpoint) if name == "minivla" else (
-            "tiny" if name == "pi0" else None)
-    return load_vla(name, checkpoint)
+    Returns:
+        ``{"pairs", "rates", "classes", "agreement", "summary"}`` (DataFrames, the class
+        list, the outcome agreement or None, the ``summary.json`` dict).
 
-
-def main(argv: list[str] | None = None) -> int:
-    """Entry point."""
-    cfg = parse_args(argv)
+    Raises:
+        ArgsError: bad config (one line), before any work.
+        grounder.vla.base.VLAError / grounder.envs.RenderBackendError: the VLA or the
+            renderer cannot load (nothing written).
+    """
     import matplotlib
 
     matplotlib.use("Agg")
@@ -184,71 +152,104 @@ def main(argv: list[str] | None = None) -> int:
 
     from aliasing import measure as M
     from aliasing import report
-    from grounder.envs import RenderBackendError, make_env, sample_spec
+    from grounder.envs import make_env
     from grounder.vla.base import TokenActionVLA, VLAError
 
+    cfg.check()
     torch.set_num_threads(1)  # tiny models are faster on one thread; the box is shared
     t0 = time.perf_counter()
-    spec = sample_spec(cfg.task, cfg.seed, cfg.split, cfg.start)
-    commands = _commands(cfg)
+    spec = cfg.scene_spec()
+    commands = cfg.commands()
+    _say(f"loading --vla {cfg.vla} (--checkpoint {cfg.checkpoint or 'default'})")
+    vla = cfg.build_vla()
+    if cfg.mode == "exact" and not isinstance(vla, TokenActionVLA):
+        raise VLAError(f"{vla.name} is a continuous VLA: exact token divergences need a "
+                       "token-action VLA (use --mode samples or auto)")
+    env = make_env(spec.task, split=spec.split, start=spec.start)
     try:
-        vla = load_backend(cfg.vla, cfg.checkpoint)
-    except VLAError as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
-    mode = cfg.mode
-    if mode == "exact" and not isinstance(vla, TokenActionVLA):
-        print(f"error: {vla.name} is a continuous VLA: exact token divergences need a "
-              "token-action VLA (use --mode samples or auto)", file=sys.stderr)
-        return 2
-    try:
-        env = make_env(cfg.task, split=cfg.split, start=cfg.start)
-    except RenderBackendError as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
-    obs = (M.Observations.load(cfg.observations) if cfg.observations
-           else M.reference_observations(spec, cfg.frames, env=env))
-    out = Path(cfg.out)
-    out.mkdir(parents=True, exist_ok=True)
-    obs.save(out / "observations.npz")
-    table = M.divergence_table(vla, obs, commands, n=cfg.samples or None, metric=cfg.metric or None,
-                               alpha=cfg.alpha, mode=mode, spec=spec)
-    pairs = M.pair_summary(table)
-    classes = M.aliasing_classes(pairs, len(commands))
-    rates = M.aliasing_rates(pairs, commands)
-    table.to_csv(out / "divergences.csv", index=False)
-    pairs.to_csv(out / "pairs.csv", index=False)
-    rates.to_csv(out / "rates.csv", index=False)
-    pd.DataFrame([{"class": k, "i": i, "cmd": commands[i].text, "family": commands[i].family}
-                  for k, members in enumerate(classes) for i in members]).to_csv(
-        out / "classes.csv", index=False)
-    figs = {"heatmap": report.heatmaps(pairs), "floor": report.divergence_vs_floor(pairs),
-            "rates": report.rates_figure(rates)}
-    agreement = None
-    if cfg.rollouts:
-        outcomes = M.rollout_outcomes(env, vla, spec, commands, rollouts=cfg.rollouts)
-        vs = M.divergence_vs_outcome(pairs, outcomes)
-        agreement = M.outcome_agreement(vs)
-        outcomes.to_csv(out / "outcomes.csv", index=False)
-        vs.to_csv(out / "vs_outcome.csv", index=False)
-        agreement.to_csv(out / "agreement.csv", index=False)
-        figs["success"] = report.success_figure(vs)
-    env.close()
+        if cfg.observations:
+            obs = cfg.load_observations()
+        else:
+            _say(f"recording the reference trajectory of {spec.episode_id} "
+                 f"({cfg.frames} frames besides the first)")
+            obs = M.reference_observations(spec, cfg.frames, env=env)
+        out = Path(cfg.out)
+        out.mkdir(parents=True, exist_ok=True)
+        obs.save(out / "observations.npz")
+        _say(f"divergences of {len(commands)} commands on {len(obs.frames)} frames")
+        table = M.divergence_table(vla, obs, commands, n=cfg.samples or None,
+                                   metric=cfg.metric or None, alpha=cfg.alpha, mode=cfg.mode,
+                                   spec=spec)
+        pairs = M.pair_summary(table)
+        classes = M.aliasing_classes(pairs, len(commands))
+        rates = M.aliasing_rates(pairs, commands)
+        table.to_csv(out / "divergences.csv", index=False)
+        pairs.to_csv(out / "pairs.csv", index=False)
+        rates.to_csv(out / "rates.csv", index=False)
+        pd.DataFrame([{"class": k, "i": i, "cmd": commands[i].text,
+                       "family": commands[i].family}
+                      for k, members in enumerate(classes) for i in members]).to_csv(
+            out / "classes.csv", index=False)
+        figs = {"heatmap": report.heatmaps(pairs), "floor": report.divergence_vs_floor(pairs),
+                "rates": report.rates_figure(rates)}
+        agreement = None
+        if cfg.rollouts:
+            _say(f"rolling out {len(commands)} commands x {cfg.rollouts}")
+            outcomes = M.rollout_outcomes(env, vla, spec, commands, rollouts=cfg.rollouts)
+            vs = M.divergence_vs_outcome(pairs, outcomes)
+            agreement = M.outcome_agreement(vs)
+            outcomes.to_csv(out / "outcomes.csv", index=False)
+            vs.to_csv(out / "vs_outcome.csv", index=False)
+            agreement.to_csv(out / "agreement.csv", index=False)
+            figs["success"] = report.success_figure(vs)
+    finally:
+        env.close()
     for name, fig in figs.items():
         fig.savefig(out / f"{name}.png", dpi=110)
     fam = rates[rates["level"] == "family"].set_index("family")["rate_vs_base"].to_dict()
     summary = {"config": asdict(cfg), "vla": vla.describe(), "episode": spec.episode_id,
-               "commands": len(commands), "frames": len(obs.frames), "classes": len(classes),
-               "rate_vs_base": fam, "seconds": round(time.perf_counter() - t0, 1)}
+               "start": spec.start, "commands": len(commands), "frames": len(obs.frames),
+               "classes": len(classes), "rate_vs_base": fam,
+               "seconds": round(time.perf_counter() - t0, 1)}
     summary["vla"].pop("layers", None)
     (out / "summary.json").write_text(json.dumps(summary, indent=2, default=str))
+    return {"pairs": pairs, "rates": rates, "classes": classes, "agreement": agreement,
+            "summary": summary}
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point (bad input: one line, exit 2, nothing written)."""
+    from grounder.args import parse_config
+
+    cfg = parse_config(AliasingRunConfig, argv, PROG, __doc__)
+    from grounder.envs import RenderBackendError
+    from grounder.vla.base import VLAError
+
+    try:
+        result = run(cfg)
+    except (VLAError, RenderBackendError) as err:
+        print(f"{PROG}: error: {str(err).splitlines()[0]}", file=sys.stderr)
+        return 2
+    rates, agreement, summary = result["rates"], result["agreement"], result["summary"]
     print(rates[rates["level"] == "family"].to_string(index=False,
                                                       float_format=lambda v: f"{v:.2f}"))
     if agreement is not None:
         print(agreement.to_string(index=False, float_format=lambda v: f"{v:.2f}"))
-    print(f"{len(commands)} commands, {len(classes)} aliasing classes, "
-          f"vla={summary['vla'].get('checkpoint')}; outputs in {out}/")
+    print(f"{summary['commands']} commands, {summary['classes']} aliasing classes, "
+          f"vla={summary['vla'].get('checkpoint')}; outputs in {cfg.out}/")
     return 0
+
+
+# ---- kept for notebooks/aliasing_report.ipynb and benchmarks/aliasing_*.py ---------------
+def resolve_checkpoint(checkpoint: str | None) -> str | None:
+    """``auto`` (their old default) -> None, the backend's default (MiniVLA: the shipped
+    weights, an error if they are missing, never random weights); others pass through."""
+    return None if checkpoint in (None, "auto") else checkpoint
+
+
+def load_backend(name: str, checkpoint: str | None) -> Any:
+    """The VLA ``--vla name --checkpoint checkpoint`` names (:meth:`VLAArgs.build_vla`)."""
+    return VLAArgs(vla=name, checkpoint=resolve_checkpoint(checkpoint)).build_vla()
 
 
 if __name__ == "__main__":
