@@ -25,13 +25,15 @@ reported; ``--strict`` makes them an error instead.
 
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 import time
-from dataclasses import MISSING, asdict, dataclass, field, fields
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
+
+from grounder.args import ArgsError, arg, check_out_dir
 
 PROG = "python -m diagnostics.run"
 TABLES = ("dimensions", "clusters", "evolution", "evolution_tasks", "trends", "taxonomy",
@@ -44,60 +46,46 @@ FIGURES = ("dimensions", "clusters", "cluster_dimensions", "evolution_length",
 class DiagnosticsConfig:
     """Arguments of ``diagnostics.run`` (each field is one ``--flag``)."""
 
-    log: str = field(default="", metadata={
+    log: str = field(metadata={
         "help": "rollout log: the trainer's rollouts.jsonl (or an engine JSONL / evaluator "
-                "episodes.csv)"})
-    out: str = field(default="outputs/diagnostics", metadata={"help": "output folder"})
-    embedder: str = field(default="minilm", metadata={
-        "help": "sentence embeddings: minilm (offline all-MiniLM-L6-v2 wheel; falls back to "
-                "tfidf if it cannot load) or tfidf", "choices": ("minilm", "tfidf")})
-    clusters: str = field(default="auto", metadata={
-        "help": "number of clusters K, or auto (best silhouette for K in 2..8)"})
-    seed: int = field(default=0, metadata={"help": "seed of k-means, SVD and bootstrap CIs"})
-    max_points: int = field(default=25, metadata={
-        "help": "most step bins in the evolution tables and figures"})
-    policy: str = field(default="", metadata={
-        "help": "evaluator logs: analyse only this policy's commands (default: all)"})
-    strict: bool = field(default=False, metadata={
-        "help": "a malformed line is an error (default: skip, count and report it)"})
+                "episodes.csv); required"})
+    out: str = arg("outputs/diagnostics", "output folder")
+    embedder: str = arg("minilm", "sentence embeddings: minilm (offline all-MiniLM-L6-v2 "
+                        "wheel; falls back to tfidf if it cannot load) or tfidf",
+                        choices=("minilm", "tfidf"))
+    clusters: str = arg("auto", "number of clusters K, or auto (best silhouette for K in "
+                        "2..8)")
+    seed: int = arg(0, "seed of k-means, SVD and bootstrap CIs")
+    max_points: int = arg(25, "most step bins in the evolution tables and figures")
+    policy: str = arg("", "evaluator logs: analyse only this policy's commands (default: "
+                      "all)")
+    strict: bool = arg(False, "a malformed line is an error (default: skip, count and "
+                       "report it)")
 
+    def check(self) -> None:
+        """Check the options before any work (raises :class:`ArgsError`, one line)."""
+        self.cluster_count()
+        if self.seed < 0:
+            raise ArgsError(f"--seed must be >= 0, got {self.seed}")
+        if self.max_points < 2:
+            raise ArgsError(f"--max-points must be >= 2, got {self.max_points}")
+        check_out_dir(self.out)
 
-def build_parser() -> argparse.ArgumentParser:
-    """An argparse parser generated from :class:`DiagnosticsConfig`'s fields."""
-    p = argparse.ArgumentParser(prog=PROG, description=__doc__,
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
-    for f in fields(DiagnosticsConfig):
-        meta = dict(f.metadata)
-        default = f.default if f.default is not MISSING else f.default_factory()  # type: ignore[misc]
-        kwargs: dict[str, Any] = {"help": meta.pop("help", None), "default": default}
-        if isinstance(default, bool):
-            kwargs["action"] = "store_true"
-        else:
-            kwargs["type"] = type(default)
-            if "choices" in meta:
-                kwargs["choices"] = meta["choices"]
-        if f.name == "log":
-            kwargs["required"] = True
-        p.add_argument("--" + f.name.replace("_", "-"), dest=f.name, **kwargs)
-    return p
-
-
-def parse_args(argv: list[str] | None = None) -> DiagnosticsConfig:
-    """Parse and check the options (exit 2 with one line on bad input)."""
-    p = build_parser()
-    cfg = DiagnosticsConfig(**vars(p.parse_args(argv)))
-    if cfg.clusters != "auto":
+    def cluster_count(self) -> int | str:
+        """``--clusters`` as ``auto`` or K >= 1 (raises :class:`ArgsError`)."""
+        if self.clusters == "auto":
+            return "auto"
         try:
-            k = int(cfg.clusters)
+            k = int(self.clusters)
         except ValueError:
-            p.error(f"--clusters must be a positive integer or auto, got {cfg.clusters!r}")
+            raise ArgsError(f"--clusters must be a positive integer or auto, got "
+                            f"{self.clusters!r}") from None
         if k < 1:
-            p.error(f"--clusters must be >= 1, got {k}")
-    if cfg.seed < 0:
-        p.error(f"--seed must be >= 0, got {cfg.seed}")
-    if cfg.max_points < 2:
-        p.error(f"--max-points must be >= 2, got {cfg.max_points}")
-    return cfg
+            raise ArgsError(f"--clusters must be >= 1, got {k}")
+        return k
+
+
+Config = DiagnosticsConfig
 
 
 class InputError(ValueError):
@@ -277,21 +265,20 @@ def write_outputs(diag: Diagnostics, out: str | Path, cfg: DiagnosticsConfig | N
     return written
 
 
-def _fail(message: str) -> int:
-    print(f"{PROG}: error: {message}", file=sys.stderr)
-    return 2
+def run(cfg: DiagnosticsConfig, progress: bool = False) -> Diagnostics:
+    """Load ``cfg.log``, analyse it and write every output under ``cfg.out``.
 
-
-def main(argv: list[str] | None = None) -> int:
-    """Entry point."""
-    cfg = parse_args(argv)
+    Raises:
+        ArgsError: bad options (one line), before any work.
+        InputError: a log that cannot be read or analysed (one line); nothing written.
+    """
     from diagnostics.logs import LogError, load_log
 
-    progress = sys.stderr.isatty()
+    cfg.check()
     try:
         loaded = load_log(cfg.log, strict=cfg.strict, progress=progress)
     except LogError as err:
-        return _fail(str(err))
+        raise InputError(str(err)) from None
     if loaded.skipped:
         print(f"warning: {loaded.skipped_line()}", file=sys.stderr)
     import matplotlib
@@ -301,18 +288,28 @@ def main(argv: list[str] | None = None) -> int:
         import torch
 
         torch.set_num_threads(1)  # the machine is shared; MiniLM is quick on one thread
-    try:
-        diag = analyse(loaded, embedder=cfg.embedder, seed=cfg.seed,
-                       clusters=cfg.clusters if cfg.clusters == "auto" else int(cfg.clusters),
-                       max_points=cfg.max_points, policy=cfg.policy, progress=progress)
-    except InputError as err:
-        return _fail(str(err))
+    diag = analyse(loaded, embedder=cfg.embedder, seed=cfg.seed,
+                   clusters=cfg.cluster_count(), max_points=cfg.max_points,
+                   policy=cfg.policy, progress=progress)
     write_outputs(diag, cfg.out, cfg, seed=cfg.seed)
+    return diag
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point (bad input: one line, exit 2, nothing written)."""
+    from grounder.args import parse_config
+
+    cfg = parse_config(DiagnosticsConfig, argv, PROG, __doc__)
+    try:
+        diag = run(cfg, progress=sys.stderr.isatty())
+    except InputError as err:
+        print(f"{PROG}: error: {err}", file=sys.stderr)
+        return 2
     s = diag.summary(cfg)
     cl = diag.tables["clusters"]
     print(f"{s['log']['records']} rollouts, {s['candidates']} candidates "
           f"({s['distinct_rewrites']} distinct rewrites) over {s['steps']} step(s), "
-          f"{s['episodes']} episode(s); skipped {loaded.skipped} malformed line(s)")
+          f"{s['episodes']} episode(s); skipped {diag.loaded.skipped} malformed line(s)")
     sil = "" if s["silhouette"] is None else f", silhouette {s['silhouette']:.2f}"
     print(f"{s['clusters']} clusters ({s['embedder']}{sil}):")
     for r in cl.itertuples():
