@@ -21,151 +21,96 @@ recover from the image when the instruction names an abstract symbol.
 
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 import time
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
+
+from grounder.args import ArgsError, SceneArgs, VLAArgs, arg, check_out_dir
 
 PROG = "python -m probing.run"
 
 
 @dataclass
-class ProbeRunConfig:
-    """Arguments of ``probing.run``."""
+class ProbeRunConfig(SceneArgs, VLAArgs):
+    """Arguments of ``probing.run``: the episodes (:class:`grounder.args.SceneArgs`; seeds
+    ``seed .. seed + episodes - 1``), the VLA (:class:`grounder.args.VLAArgs`, a white-box
+    one: minivla, openvla, pi0) and the probes."""
 
-    task: str = "public_info"
-    """Suite task whose episodes are probed."""
-    vla: str = "minivla"
-    """VLA backend (a white-box one: minivla, openvla, pi0)."""
-    checkpoint: str | None = None
-    """Backend checkpoint (default: the shipped MiniVLA; ``tiny`` = random-init tiny MiniVLA)."""
-    label: str = "position"
-    """Ground-truth label to probe: target, position or colour."""
-    rewrite_source: str = "oracle"
-    """Where the rewritten command comes from: oracle, prior (issue 4) or grounder (issue 5)."""
-    policy: str | None = None
-    """Command-policy VLM for ``prior`` / ``grounder`` (``tiny`` = random-init tiny Qwen-VL)."""
-    adapter: str | None = None
-    """The trained grounder's LoRA folder (``--rewrite-source grounder``; default: the
-    shipped adapter)."""
-    layers: str = "all"
-    """Comma-separated stable layer names, ``llm`` for every LLM layer, or ``all``."""
-    position: str = "last_prompt"
-    """Reduction probed: last_prompt, instruction, patches (comma list) or all."""
-    episodes: int = 120
-    """Number of episodes (seeds ``seed .. seed+episodes-1``)."""
-    seed: int = 0
-    """First episode seed (also seeds folds, control task and bootstrap)."""
-    split: str = "test"
-    """Episode split."""
-    start: str | None = None
-    """Episode start (default: grasped for VL-Think tasks, pick for RL4VLA)."""
-    frames: str = "0"
-    """Frame steps per episode: 0 = first frame; e.g. ``0,10,20`` adds expert frames."""
-    folds: int = 5
-    """Outer cross-validation folds (by episode)."""
-    batch_size: int = 16
-    """Rows per forward."""
-    random_init: bool = True
-    """Also probe the same architecture with random weights."""
-    bootstrap: int = 1000
-    """Bootstrap resamples for the intervals."""
-    device: str = "cpu"
-    """Torch device of the VLA."""
-    threads: int = 1
-    """Torch CPU threads."""
-    out: str = "outputs/probing"
-    """Output folder."""
+    label: str = arg("position", "ground-truth label to probe: target, position or colour")
+    rewrite_source: str = arg("oracle", "where the rewritten command comes from: oracle, "
+                              "prior or grounder")
+    policy: str | None = arg(None, "command-policy VLM for prior / grounder (hub id, folder; "
+                             "tiny = random-init tiny Qwen-VL; default: the policy's own)")
+    adapter: str | None = arg(None, "the trained grounder's LoRA folder (--rewrite-source "
+                              "grounder; default: the shipped adapter)")
+    layers: str = arg("all", "comma-separated stable layer names (projector,llm.layer.3), "
+                      "llm for every LLM layer, or all")
+    position: str = arg("last_prompt", "reduction probed: last_prompt, instruction, patches "
+                        "(comma list) or all")
+    episodes: int = arg(120, "number of episodes (seeds seed .. seed+episodes-1)")
+    frames: str = arg("0", "frame steps per episode: 0 = the first frame; 0,10,20 adds "
+                      "frames along the scripted expert's trajectory")
+    folds: int = arg(5, "outer cross-validation folds (by episode)")
+    batch_size: int = arg(16, "rows per forward")
+    random_init: bool = arg(True, "also probe the same architecture with random weights "
+                            "(--no-random-init skips it)")
+    bootstrap: int = arg(1000, "bootstrap resamples for the intervals")
+    threads: int = arg(1, "torch CPU threads")
+    out: str = arg("outputs/probing", "output folder")
+
+    def check(self) -> None:
+        """Everything checkable before the VLA loads (raises :class:`ArgsError`)."""
+        from probing.data import ProbeDataError, check_label, check_rewrite_source
+        from probing.hooks import LayerError, resolve_positions
+
+        self.check_scene()
+        self.check_vla()
+        for name, value, low in (("--episodes", self.episodes, 1), ("--folds", self.folds, 2),
+                                 ("--batch-size", self.batch_size, 1),
+                                 ("--bootstrap", self.bootstrap, 1),
+                                 ("--threads", self.threads, 1)):
+            if value < low:
+                raise ArgsError(f"{name} must be >= {low}, got {value}")
+        self.frame_steps()
+        try:
+            check_label(self.specs(), self.label, self.folds)
+            check_rewrite_source(self.rewrite_source)
+            resolve_positions(self.position)
+        except (ProbeDataError, LayerError) as err:
+            raise ArgsError(str(err)) from None
+        if self.adapter is not None and not Path(self.adapter).is_dir():
+            raise ArgsError(f"no policy adapter at {self.adapter}")
+        if self.policy is not None and self.policy.startswith((".", "/", "~")) and not Path(
+                self.policy).expanduser().exists():
+            raise ArgsError(f"no policy model at {self.policy}")
+        check_out_dir(self.out)
+
+    def frame_steps(self) -> list[int]:
+        """``--frames`` as sorted distinct steps (raises :class:`ArgsError`)."""
+        try:
+            steps = sorted({int(s) for s in self.frames.split(",") if s.strip()})
+        except ValueError:
+            raise ArgsError(f"--frames must be comma-separated step numbers, got "
+                            f"{self.frames!r}") from None
+        if not steps or steps[0] < 0:
+            raise ArgsError(f"--frames must be steps >= 0, got {self.frames!r}")
+        return steps
+
+    def specs(self) -> list[Any]:
+        """The probed episodes (no simulator)."""
+        return [self.scene_spec(i) for i in range(self.episodes)]
 
 
-class InputError(ValueError):
-    """Bad input found after argument parsing (one line, exit 2)."""
-
-
-def parse_args(argv: list[str] | None = None) -> ProbeRunConfig:
-    """Parse arguments (exit 2 with one line on bad input, before any heavy work)."""
-    from grounder.envs.tasks import SPLITS, STARTS, TASKS, UnknownTaskError, resolve_tasks
-    from grounder.vla.base import available_backends
-    from probing.data import LABELS, ProbeDataError, check_rewrite_source, rewrite_source_names
-    from probing.hooks import LayerError, resolve_positions
-
-    d = ProbeRunConfig()
-    p = argparse.ArgumentParser(prog=PROG, description=__doc__,
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--task", default=d.task, help=f"one of: {', '.join(TASKS)}")
-    p.add_argument("--vla", default=d.vla, help=f"one of: {', '.join(available_backends())}")
-    p.add_argument("--checkpoint", default=d.checkpoint,
-                   help="checkpoint folder or hub id; 'tiny' = random-init tiny MiniVLA")
-    p.add_argument("--label", default=d.label, help=f"one of: {', '.join(LABELS)}")
-    p.add_argument("--rewrite-source", default=d.rewrite_source,
-                   help=f"one of: {', '.join(rewrite_source_names())}")
-    p.add_argument("--policy", default=d.policy,
-                   help="policy VLM for prior/grounder (hub id, folder or 'tiny')")
-    p.add_argument("--adapter", default=d.adapter, help="trained grounder LoRA folder")
-    p.add_argument("--layers", default=d.layers, help="e.g. projector,llm.layer.3 | llm | all")
-    p.add_argument("--position", default=d.position,
-                   help="last_prompt, instruction, patches (comma list) or all")
-    p.add_argument("--episodes", type=int, default=d.episodes)
-    p.add_argument("--seed", type=int, default=d.seed)
-    p.add_argument("--split", default=d.split, choices=SPLITS)
-    p.add_argument("--start", default=d.start, choices=STARTS)
-    p.add_argument("--frames", default=d.frames, help="frame steps, e.g. 0 or 0,10,20")
-    p.add_argument("--folds", type=int, default=d.folds)
-    p.add_argument("--batch-size", type=int, default=d.batch_size)
-    p.add_argument("--no-random-init", dest="random_init", action="store_false",
-                   help="skip the random-init-model baseline")
-    p.add_argument("--bootstrap", type=int, default=d.bootstrap)
-    p.add_argument("--device", default=d.device)
-    p.add_argument("--threads", type=int, default=d.threads)
-    p.add_argument("--out", default=d.out)
-    a = p.parse_args(argv)
-    try:
-        task = resolve_tasks(a.task)[0]
-    except UnknownTaskError as err:
-        p.error(str(err))
-    if a.vla not in available_backends():
-        p.error(f"unknown VLA backend {a.vla!r}; choose one of {', '.join(available_backends())}")
-    if a.label not in LABELS:
-        p.error(f"unknown label {a.label!r}; choose one of {', '.join(LABELS)}")
-    for name, value, low in (("--episodes", a.episodes, 1), ("--seed", a.seed, 0),
-                             ("--folds", a.folds, 2), ("--batch-size", a.batch_size, 1),
-                             ("--bootstrap", a.bootstrap, 1), ("--threads", a.threads, 1)):
-        if value < low:
-            p.error(f"{name} must be >= {low}, got {value}")
-    if a.episodes < a.folds:
-        p.error(f"{a.episodes} episodes is fewer than the {a.folds} cross-validation folds; "
-                "pass more --episodes")
-    try:
-        frames = sorted({int(s) for s in a.frames.split(",") if s.strip()})
-    except ValueError:
-        p.error(f"--frames must be comma-separated step numbers, got {a.frames!r}")
-    if not frames or frames[0] < 0:
-        p.error(f"--frames must be steps >= 0, got {a.frames!r}")
-    try:
-        check_rewrite_source(a.rewrite_source)
-        resolve_positions(a.position)
-    except (ProbeDataError, LayerError) as err:
-        p.error(str(err))
-    if a.checkpoint == "tiny" and a.vla != "minivla":
-        p.error("--checkpoint tiny is only for --vla minivla")
-    return ProbeRunConfig(
-        task=task, vla=a.vla, checkpoint=a.checkpoint, label=a.label,
-        rewrite_source=a.rewrite_source, policy=a.policy, adapter=a.adapter, layers=a.layers, position=a.position,
-        episodes=a.episodes, seed=a.seed, split=a.split, start=a.start,
-        frames=",".join(map(str, frames)), folds=a.folds, batch_size=a.batch_size,
-        random_init=a.random_init, bootstrap=a.bootstrap, device=a.device,
-        threads=a.threads, out=a.out)
+Config = ProbeRunConfig
 
 
 def load_vla(cfg: ProbeRunConfig) -> Any:
-    """The backend named by ``--vla`` / ``--checkpoint``."""
-    from grounder.vla.base import load_vla as load_named_vla
-
-    device = {"device": cfg.device} if cfg.vla in ("minivla", "openvla", "pi0") else {}
-    return load_named_vla(cfg.vla, cfg.checkpoint, **device)
+    """The VLA of ``cfg`` (kept for benchmarks/probing_memory.py: :meth:`VLAArgs.build_vla`)."""
+    return cfg.build_vla()
 
 
 def _peak_rss_mb() -> float:
@@ -287,28 +232,36 @@ def plot_layers(layers_df: Any, path: Path, title: str) -> None:
     plt.close(fig)
 
 
-def _fail(msg: str) -> int:
-    print(f"{PROG}: error: {msg}", file=sys.stderr)
-    return 2
+class ProbeRunError(ValueError):
+    """What only shows once the models load (a layer the VLA lacks, a backend without
+    hookable layers, a policy that does not load, no renderer): one line, exit 2."""
 
 
-def main(argv: list[str] | None = None) -> int:
-    """Entry point."""
-    cfg = parse_args(argv)
-    t_start = time.perf_counter()
+def _bar(total: int, desc: str, unit: str) -> Any:
+    """A tqdm bar that a log file gets too, every 30 s (every 0.5 s on a terminal)."""
+    from tqdm.auto import tqdm
+
+    return tqdm(total=total, desc=desc, unit=unit,
+                mininterval=0.5 if sys.stderr.isatty() else 30)
+
+
+def run(cfg: ProbeRunConfig) -> dict[str, Any]:
+    """Probe ``cfg``'s episodes and write the outputs under ``cfg.out``.
+
+    Returns:
+        the ``probe_results.json`` document (config, best layer, summary and per-layer
+        rows, the printed ``table``, timings, memory).
+
+    Raises:
+        ArgsError: bad config (one line), before any work.
+        ProbeRunError: one line, before anything is written.
+    """
     import pandas as pd
     import torch
-    from tqdm.auto import tqdm
 
     from grounder.envs import RenderBackendError, task_info
     from grounder.vla.base import VLAError, WhiteBoxVLA
-    from probing.data import (
-        ProbeDataError,
-        check_label,
-        episode_specs,
-        load_probe_data,
-        make_command_source,
-    )
+    from probing.data import ProbeDataError, load_probe_data, make_command_source
     from probing.hooks import (
         FeatureWriter,
         LayerError,
@@ -319,40 +272,33 @@ def main(argv: list[str] | None = None) -> int:
     )
     from probing.probes import probe_features
 
+    cfg.check()
+    t_start = time.perf_counter()
     torch.set_num_threads(cfg.threads)
-    # ---- everything that can fail on bad input, before anything is written ----
-    specs = episode_specs(cfg.task, cfg.episodes, cfg.seed, cfg.split, cfg.start)
-    try:
-        check_label(specs, cfg.label, cfg.folds)
-    except ProbeDataError as err:
-        return _fail(str(err))
-    try:
-        vla = load_vla(cfg)
-        if not isinstance(vla, WhiteBoxVLA):
-            return _fail(f"backend {cfg.vla!r} is not white-box (no hookable layers); probing "
-                         "needs its hidden states: use minivla, openvla or pi0")
-        layers = resolve_layers(vla, cfg.layers)
-    except (VLAError, LayerError, TypeError) as err:
-        return _fail(str(err).splitlines()[0])
-    positions = resolve_positions(cfg.position)
+    task = cfg.task_name()
+    specs = cfg.specs()
+    # ---- everything that can fail once the models load, before anything is written ----
     try:
         source = make_command_source(cfg.rewrite_source, policy=cfg.policy,
                                      adapter=cfg.adapter, vla_name=cfg.vla, seed=cfg.seed)
-    except ProbeDataError as err:
-        return _fail(str(err))
+        vla = cfg.build_vla()
+        if not isinstance(vla, WhiteBoxVLA):
+            raise ProbeRunError(f"backend {cfg.vla!r} is not white-box (no hookable layers); "
+                                "probing needs its hidden states: use minivla, openvla or pi0")
+        layers = resolve_layers(vla, cfg.layers)
+    except (VLAError, LayerError, ProbeDataError, TypeError) as err:
+        raise ProbeRunError(str(err).splitlines()[0]) from None
+    positions = resolve_positions(cfg.position)
     t_model = time.perf_counter()
     rss_model = current_rss_mb()
 
     # ---- frames and prompts ----
-    steps = [int(s) for s in cfg.frames.split(",")]
     try:
-        with tqdm(total=len(specs), desc=f"render {cfg.task}", unit="ep") as bar:
-            data = load_probe_data(cfg.task, cfg.episodes, rewrite_source=source,
-                                   frame_steps=steps, progress=bar, specs=specs)
-    except RenderBackendError as err:
-        return _fail(str(err))
-    except ProbeDataError as err:
-        return _fail(str(err))
+        with _bar(len(specs), f"render {task}", "ep") as bar:
+            data = load_probe_data(task, cfg.episodes, rewrite_source=source,
+                                   frame_steps=cfg.frame_steps(), progress=bar, specs=specs)
+    except (RenderBackendError, ProbeDataError) as err:
+        raise ProbeRunError(str(err).splitlines()[0]) from None
     t_render = time.perf_counter()
     prompts = {"default": "default instruction",
                cfg.rewrite_source: f"rewritten ({cfg.rewrite_source})"}
@@ -368,7 +314,7 @@ def main(argv: list[str] | None = None) -> int:
     total = n_rows * len(prompts) * (2 if cfg.random_init else 1)
     extract_s = 0.0
     with FeatureWriter(out / "features") as writer, \
-            tqdm(total=total, desc="extract features", unit="ex") as bar:
+            _bar(total, "extract features", "ex") as bar:
         for model_name in ("vla", "random-init") if cfg.random_init else ("vla",):
             if model_name == "random-init":
                 try:
@@ -393,7 +339,7 @@ def main(argv: list[str] | None = None) -> int:
     types = data.labels("target")  # the control task's concept types
     rows = []
     n_sets = sum(len(f) for f in feats.values())
-    with tqdm(total=n_sets, desc=f"probe {cfg.label}", unit="probe") as bar:
+    with _bar(n_sets, f"probe {cfg.label}", "probe") as bar:
         for (model_name, prompt), fset in feats.items():
             # image-only layers do not depend on the prompt: probe them once per model
             if prompt != "default":
@@ -419,24 +365,19 @@ def main(argv: list[str] | None = None) -> int:
     t_probe = time.perf_counter()
 
     # ---- outputs ----
-    name = task_info(cfg.task).name
+    name = task_info(task).name
     desc = vla.describe()
     model_label = f"{cfg.vla} ({desc.get('checkpoint')})"
     title = (f"{name} · label {cfg.label} · {model_label} · best layer {layer} @ {position} "
              f"· {cfg.episodes} episodes, {cfg.folds}-fold by episode")
     text = format_summary(summary, title)
-    print(text)
-    pd.set_option("display.width", 200)
-    show = layers_df[["model", "prompt", "layer", "position", "accuracy", "ci_low", "ci_high",
-                      "control_accuracy", "selectivity", "mdl_bits", "compression"]]
-    print("\nper layer:")
-    print(show.to_string(index=False, float_format=lambda v: f"{v:.3f}"))
     summary.to_csv(out / "probe_summary.csv", index=False)
     layers_df.to_csv(out / "probe_layers.csv", index=False)
     plot_layers(layers_df, out / "probe_layers.png", f"{name}: probing '{cfg.label}'")
     wall = time.perf_counter() - t_start
     result = {
-        "config": asdict(cfg), "episode_start": str(data.meta.start.iloc[0]), "vla": desc, "best_layer": layer, "best_position": position,
+        "config": asdict(cfg), "episode_start": str(data.meta.start.iloc[0]), "vla": desc,
+        "best_layer": layer, "best_position": position,
         "labels": sorted(set(y.tolist())), "n_examples": n_rows,
         "summary": summary.to_dict("records"), "layers": layers_df.to_dict("records"),
         "table": text,
@@ -447,8 +388,31 @@ def main(argv: list[str] | None = None) -> int:
         "peak_rss_mb": _peak_rss_mb(), "rss_after_model_mb": rss_model,
     }
     (out / "probe_results.json").write_text(json.dumps(result, indent=2, default=_json))
-    print(f"\nwall {wall:.0f} s · peak RSS {result['peak_rss_mb']:.0f} MB · extraction "
-          f"{result['extraction_examples_per_s'] or 0:.0f} examples/s · outputs in {out}/")
+    return result
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point (bad input: one line, exit 2, nothing written)."""
+    from grounder.args import parse_config
+
+    cfg = parse_config(ProbeRunConfig, argv, PROG, __doc__)
+    try:
+        result = run(cfg)
+    except ProbeRunError as err:
+        print(f"{PROG}: error: {err}", file=sys.stderr)
+        return 2
+    import pandas as pd
+
+    print(result["table"])
+    pd.set_option("display.width", 200)
+    show = pd.DataFrame(result["layers"])[[
+        "model", "prompt", "layer", "position", "accuracy", "ci_low", "ci_high",
+        "control_accuracy", "selectivity", "mdl_bits", "compression"]]
+    print("\nper layer:")
+    print(show.to_string(index=False, float_format=lambda v: f"{v:.3f}"))
+    print(f"\nwall {result['timing_s']['total']:.0f} s · peak RSS "
+          f"{result['peak_rss_mb']:.0f} MB · extraction "
+          f"{result['extraction_examples_per_s'] or 0:.0f} examples/s · outputs in {cfg.out}/")
     return 0
 
 

@@ -23,9 +23,11 @@ def test_cli_bad_input_exits_2_with_one_clear_line(args, needle, tmp_path):
     proc = subprocess.run([sys.executable, *args, "--out", str(out)], capture_output=True,
                           text=True, timeout=120)
     assert proc.returncode == 2
-    lines = [ln for ln in proc.stderr.strip().splitlines() if ln.startswith("python -m") is False]
+    # One line, argparse's ``prog: error: ...`` alone (no usage block before it).
+    lines = proc.stderr.strip().splitlines()
     assert needle in proc.stderr
-    assert lines[-1].count("\n") == 0 and "Traceback" not in proc.stderr
+    assert len(lines) == 1 and lines[0].startswith(f"python {args[0]} {args[1]}: error:")
+    assert "Traceback" not in proc.stderr
     assert not out.exists(), "nothing may be written on bad input"
 
 

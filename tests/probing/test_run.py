@@ -24,7 +24,7 @@ BAD = [
     (["--rewrite-source", "grounder", "--adapter", "/no/adapter"], "no policy adapter at /no/adapter"),
     (["--position", "middle"], "unknown position 'middle'"),
     (["--vla", "nope"], "unknown VLA backend 'nope'"),
-    (["--checkpoint", "/no/such/ckpt", "--episodes", "15"], "no MiniVLA checkpoint at"),
+    (["--checkpoint", "/no/such/ckpt", "--episodes", "15"], "no VLA checkpoint at /no/such/ckpt"),
 ]
 
 
