@@ -43,6 +43,7 @@ from pathlib import Path
 from typing import Any
 
 from grounder.args import ArgsError, EpisodeArgs, VLAArgs, WorkerArgs, arg, check_out_dir
+from grounder.policy.sources import CommandSource  # its home (baselines subclass it too)
 
 PROG = "python -m grounder.evaluate"
 METRICS = {"final": "success", "any_step": "success_any"}
@@ -86,30 +87,6 @@ class EvalInputError(ArgsError):
 
 
 # ---- policies ----------------------------------------------------------------------------
-class CommandSource:
-    """A policy of the evaluator: one command per episode.
-
-    Subclasses set ``needs_frames`` when they read the first camera frame and implement
-    :meth:`commands`; :meth:`fallbacks` returns the contract outcome per command (None
-    for policies without a contract).
-    """
-
-    name: str = "policy"
-    needs_frames: bool = False
-
-    def commands(self, specs: Sequence[Any], frames: Any, seed: int) -> list[str]:
-        """Commands for ``specs`` (``frames``: first frames, or None)."""
-        raise NotImplementedError
-
-    def fallbacks(self) -> list[str | None] | None:
-        """The ``<answer>`` fallback kind of each command of the last call (None = ok)."""
-        return None
-
-    def describe(self) -> dict[str, Any]:
-        """For ``eval.json``."""
-        return {"name": self.name}
-
-
 class RawPolicy(CommandSource):
     """The benchmark's instruction, unchanged."""
 

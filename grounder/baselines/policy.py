@@ -18,7 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from grounder.baselines.common import GRANULARITIES, key_of, render
-from grounder.evaluate import CommandSource
+from grounder.policy.sources import CommandSource
 
 FORMAT = "vla-grounder/baseline-commands/v1"
 METHODS = ("textgrad", "gepa")
