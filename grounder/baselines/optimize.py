@@ -24,13 +24,15 @@ event), ``M_history.png`` (best validation success vs episodes used), ``M_rollou
 
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 import time
-from dataclasses import asdict, dataclass, fields
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
+
+from grounder.args import ArgsError, EpisodeArgs, VLAArgs, WorkerArgs, arg, check_out_dir
 
 PROG = "python -m grounder.baselines.optimize"
 METHODS = {"textgrad": "grounder.baselines.textgrad_adapter:optimize_key",
@@ -38,61 +40,50 @@ METHODS = {"textgrad": "grounder.baselines.textgrad_adapter:optimize_key",
 
 
 @dataclass
-class OptimizeConfig:
-    """Arguments of ``grounder.baselines.optimize``."""
+class OptimizeConfig(VLAArgs, WorkerArgs):
+    """Arguments of ``grounder.baselines.optimize``: the VLA and the workers (shared groups,
+    :mod:`grounder.args`) plus the method, its episodes, budget and reflection LM."""
 
-    method: str = "gepa"
-    """Language-space optimiser: textgrad or gepa."""
-    tasks: str = "vl_think"
-    """Comma-separated task names and/or groups (vl_think, rl4vla)."""
-    budget_episodes: int = 1024
-    """Rollouts the whole run may request (cache hits count, as in GRPO's budget)."""
-    granularity: str = "template"
-    """What one optimised text covers: template (per task), instruction, or episode."""
-    reflection_lm: str = "embedded"
-    """Reflection LM: embedded (shipped tiny grounder; falls back to tiny until it ships),
-    tiny (random-init), a local model folder / cached hub name, or openai:URL:MODEL."""
-    out: str = "runs/baselines"
-    """Output folder."""
-    episodes: int = 8
-    """Training episodes per key (episode granularity: episodes = keys per task)."""
-    val_episodes: int = 4
-    """Validation episodes per key (same split, other seeds; ignored for episode)."""
-    minibatch: int = 3
-    """Episodes per optimisation step (TextGrad's batch, GEPA's reflection minibatch)."""
-    split: str = "train"
-    """Split of the optimisation episodes (test only with --granularity episode)."""
-    first_seed: int = 0
-    """First episode seed of the optimisation episodes."""
-    start: str = "auto"
-    """auto (grasped for VL-Think, pick for RL4VLA), pick, grasped, or family=start pairs."""
-    metric: str = "final"
-    """final (final-step success) or any_step."""
-    rollouts_per_episode: int = 1
-    """Rollouts per (episode, command); > 1 needs --vla-temperature > 0."""
-    vla: str = "minivla"
-    """Frozen VLA backend."""
-    checkpoint: str | None = None
-    """VLA checkpoint (default: the shipped MiniVLA; tiny = random-init tiny MiniVLA)."""
-    vla_temperature: float = 0.0
-    """VLA action sampling temperature (0 = greedy)."""
-    workers: str = "2"
-    """Simulator workers: N processes, ray, ray:N, or inline."""
-    max_steps: int | None = None
-    """Cap on control steps per episode (default: the task's limit)."""
-    max_iterations: int | None = None
-    """Optional cap on optimisation steps per key (the budget is the real limit)."""
-    lm_max_new_tokens: int = 96
-    """Reflection LM: tokens per reply."""
-    lm_temperature: float = 0.7
-    """Reflection LM: sampling temperature (0 = greedy)."""
-    lm_max_prompt_tokens: int = 3072
-    """Reflection LM: prompts are cut to their last N tokens."""
-    seed: int = 0
-    """Seed of the methods (minibatch order, GEPA's RNG) and of the reflection LM."""
+    method: str = arg("gepa", "language-space optimiser: textgrad or gepa",
+                      choices=tuple(METHODS))
+    tasks: str = arg("vl_think", "comma-separated task names and/or groups (vl_think, rl4vla)")
+    budget_episodes: int = arg(1024, "rollouts the whole run may request (cache hits count, "
+                               "as in GRPO's budget)")
+    granularity: str = arg("template", "what one optimised text covers: template (per task), "
+                           "instruction, or episode")
+    reflection_lm: str = arg("embedded", "reflection LM: embedded (the shipped tiny "
+                             "grounder), tiny (random-init), a local model folder / cached hub "
+                             "name, or openai:URL:MODEL")
+    out: str = arg("runs/baselines", "output folder")
+    episodes: int = arg(8, "training episodes per key (episode granularity: episodes = keys "
+                        "per task)")
+    val_episodes: int = arg(4, "validation episodes per key (same split, other seeds; "
+                            "ignored for episode)")
+    minibatch: int = arg(3, "episodes per optimisation step (TextGrad's batch, GEPA's "
+                         "reflection minibatch)")
+    split: str = arg("train", "split of the optimisation episodes (test only with "
+                     "--granularity episode)")
+    first_seed: int = arg(0, "first episode seed of the optimisation episodes")
+    start: str = arg("auto", "auto (grasped for VL-Think, pick for RL4VLA), pick, grasped, "
+                     "or family=start pairs (vl_think=pick,rl4vla=pick)")
+    metric: str = arg("final", "final (final-step success) or any_step")
+    rollouts_per_episode: int = arg(1, "rollouts per (episode, command); > 1 needs "
+                                    "--vla-temperature > 0")
+    vla_temperature: float = arg(0.0, "VLA action sampling temperature (0 = greedy)")
+    max_iterations: int | None = arg(None, "optional cap on optimisation steps per key (the "
+                                     "budget is the real limit)")
+    lm_max_new_tokens: int = arg(96, "reflection LM: tokens per reply")
+    lm_temperature: float = arg(0.7, "reflection LM: sampling temperature (0 = greedy)")
+    lm_max_prompt_tokens: int = arg(3072, "reflection LM: prompts are cut to their last N "
+                                    "tokens")
+    seed: int = arg(0, "seed of the methods (minibatch order, GEPA's RNG) and of the "
+                    "reflection LM")
 
 
-class OptimizeInputError(ValueError):
+Config = OptimizeConfig
+
+
+class OptimizeInputError(ArgsError):
     """Bad optimiser input (one line, exit 2)."""
 
 
@@ -105,16 +96,18 @@ def check_config(cfg: OptimizeConfig) -> dict[str, Any]:
     """
     from grounder.baselines.common import GRANULARITIES, build_keys, val_minimum
     from grounder.baselines.lm import ReflectionLMError, parse_reflection_lm
-    from grounder.envs.tasks import SPLITS, UnknownTaskError, resolve_tasks
-    from grounder.evaluate import METRICS, EvalInputError, resolve_starts
-    from grounder.rollout import parse_workers
-    from grounder.vla.base import available_backends
+    from grounder.envs.tasks import SPLITS
+    from grounder.evaluate import METRICS
 
     if cfg.method not in METHODS:
         raise OptimizeInputError(f"unknown method {cfg.method!r}; choose {', '.join(METHODS)}")
+    episodes = EpisodeArgs(tasks=cfg.tasks, start=cfg.start)
     try:
-        tasks = resolve_tasks(cfg.tasks)
-    except UnknownTaskError as err:
+        tasks = episodes.task_names()
+        starts = episodes.starts()
+        cfg.check_vla()
+        backend, workers = cfg.worker_backend()
+    except ArgsError as err:
         raise OptimizeInputError(str(err)) from None
     if cfg.granularity not in GRANULARITIES:
         raise OptimizeInputError(f"unknown granularity {cfg.granularity!r}; choose "
@@ -127,8 +120,6 @@ def check_config(cfg: OptimizeConfig) -> dict[str, Any]:
         raise OptimizeInputError("--first-seed and --seed must be >= 0")
     if cfg.max_iterations is not None and cfg.max_iterations < 1:
         raise OptimizeInputError("--max-iterations must be >= 1")
-    if cfg.max_steps is not None and cfg.max_steps < 1:
-        raise OptimizeInputError("--max-steps must be >= 1")
     if cfg.split not in SPLITS:
         raise OptimizeInputError(f"unknown split {cfg.split!r}; choose {', '.join(SPLITS)}")
     if cfg.split != "train" and cfg.granularity != "episode":
@@ -141,29 +132,20 @@ def check_config(cfg: OptimizeConfig) -> dict[str, Any]:
     if cfg.rollouts_per_episode > 1 and cfg.vla_temperature == 0:
         raise OptimizeInputError("--rollouts-per-episode > 1 repeats identical greedy "
                                  "rollouts; set --vla-temperature > 0")
-    if cfg.vla not in available_backends():
-        raise OptimizeInputError(f"unknown VLA backend {cfg.vla!r}; choose one of "
-                                 f"{', '.join(available_backends())}")
-    if cfg.vla != "remote" and cfg.checkpoint not in (None, "tiny") and not Path(
-            cfg.checkpoint).exists():
-        raise OptimizeInputError(f"no VLA checkpoint at {cfg.checkpoint}")
-    if cfg.vla == "minivla" and cfg.checkpoint is None:
-        from grounder.vla.minivla import WEIGHTS_DIR
-
-        if not (WEIGHTS_DIR / "config.json").is_file():
-            raise OptimizeInputError(f"no shipped MiniVLA weights at {WEIGHTS_DIR}; pass "
-                                     "--checkpoint DIR (or tiny)")
-    try:
-        starts = resolve_starts(cfg.start)
-    except EvalInputError as err:
-        raise OptimizeInputError(str(err)) from None
-    try:
-        backend, workers = parse_workers(cfg.workers)
-    except ValueError as err:
-        raise OptimizeInputError(str(err)) from None
     try:
         lm_kind = parse_reflection_lm(cfg.reflection_lm)
     except ReflectionLMError as err:
+        raise OptimizeInputError(str(err)) from None
+    if lm_kind[0] == "embedded":
+        from grounder.policy.vlm import EMBEDDED_DIR
+
+        # Without the shipped grounder the LM would be random weights: asked for by name only.
+        if not (EMBEDDED_DIR / "model.safetensors").is_file():
+            raise OptimizeInputError(f"no embedded grounder at {EMBEDDED_DIR}; pass "
+                                     "--reflection-lm tiny (random weights) or a model")
+    try:
+        check_out_dir(cfg.out)
+    except ArgsError as err:
         raise OptimizeInputError(str(err)) from None
     keys = build_keys(tasks, cfg.granularity, starts, split=cfg.split, episodes=cfg.episodes,
                       val_episodes=cfg.val_episodes, first_seed=cfg.first_seed)
@@ -177,57 +159,18 @@ def check_config(cfg: OptimizeConfig) -> dict[str, Any]:
             "workers": workers, "lm_kind": lm_kind}
 
 
-def parse_args(argv: list[str] | None = None) -> tuple[OptimizeConfig, dict[str, Any]]:
+def parse_args(argv: Sequence[str] | None = None) -> tuple[OptimizeConfig, dict[str, Any]]:
     """Parse and check arguments (exit 2 with one line on bad input, nothing written)."""
-    p = argparse.ArgumentParser(prog=PROG, description=__doc__,
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
-    types = {"budget_episodes": int, "episodes": int, "val_episodes": int, "minibatch": int,
-             "first_seed": int, "rollouts_per_episode": int, "max_steps": int,
-             "max_iterations": int, "lm_max_new_tokens": int, "lm_max_prompt_tokens": int,
-             "seed": int, "vla_temperature": float, "lm_temperature": float}
-    docs = _field_docs()
-    for f in fields(OptimizeConfig):
-        kwargs: dict[str, Any] = {"default": f.default, "help": docs.get(f.name, "")}
-        if f.name in types:
-            kwargs["type"] = types[f.name]
-        if f.name == "method":
-            kwargs["choices"] = list(METHODS)
-        p.add_argument("--" + f.name.replace("_", "-"), **kwargs)
-    cfg = OptimizeConfig(**vars(p.parse_args(argv)))
+    from grounder.args import exit_with_error, parse_config
+
+    cfg = parse_config(OptimizeConfig, argv, PROG, __doc__)
     try:
-        resolved = check_config(cfg)
+        return cfg, check_config(cfg)
     except OptimizeInputError as err:
-        p.error(str(err))
-    return cfg, resolved
-
-
-def _field_docs() -> dict[str, str]:
-    """The docstrings under the fields of :class:`OptimizeConfig` (for --help)."""
-    import ast
-    import inspect
-
-    body = ast.parse(inspect.getsource(OptimizeConfig)).body[0].body  # type: ignore[attr-defined]
-    out = {}
-    for node, nxt in zip(body, body[1:]):
-        if isinstance(node, ast.AnnAssign) and isinstance(nxt, ast.Expr) and isinstance(
-                nxt.value, ast.Constant):
-            out[node.target.id] = " ".join(str(nxt.value.value).split()).replace("%", "%%")
-    return out
+        exit_with_error(PROG, str(err))
 
 
 # ---- running -------------------------------------------------------------------------------
-def load_vla(cfg: OptimizeConfig) -> Any:
-    """The frozen VLA of the config (same conventions as the evaluator's ``--checkpoint``)."""
-    from grounder.vla.base import make_vla
-
-    if cfg.vla == "minivla":
-        return make_vla("minivla", checkpoint=None if cfg.checkpoint == "tiny" else
-                        cfg.checkpoint, tiny=cfg.checkpoint == "tiny")
-    if cfg.checkpoint == "tiny":
-        return make_vla(cfg.vla, tiny=True)
-    return make_vla(cfg.vla, **({} if cfg.checkpoint is None else {"checkpoint": cfg.checkpoint}))
-
-
 def _import(path: str) -> Any:
     import importlib
 
@@ -245,7 +188,7 @@ def run_optimization(cfg: OptimizeConfig, resolved: dict[str, Any] | None = None
         lm: a reflection LM callable (default: built from ``cfg.reflection_lm``).
         run: a rollout function ``(specs, commands, sampling_seeds) -> results``
             (default: a :class:`grounder.rollout.RolloutEngine` over ``vla``).
-        vla: the frozen VLA (default: :func:`load_vla`).
+        vla: the frozen VLA (default: ``cfg.build_vla()``).
 
     Returns:
         ``{"results": [KeyResult], "history": [row], "doc": commands-file dict}``.
@@ -270,7 +213,7 @@ def run_optimization(cfg: OptimizeConfig, resolved: dict[str, Any] | None = None
     counter = None
     vla_desc: dict[str, Any] = {}
     if run is None:
-        vla = vla if vla is not None else load_vla(cfg)
+        vla = vla if vla is not None else cfg.build_vla()
         vla_desc = vla.describe()
     # Created only now: a model that does not load leaves nothing behind.
     if write:
@@ -399,8 +342,17 @@ def write_history(history: list[dict[str, Any]], out: Path, method: str, budget:
     plt.close(fig)
 
 
-def main(argv: list[str] | None = None) -> int:
-    """Entry point."""
+def run(cfg: OptimizeConfig) -> dict[str, Any]:
+    """Check ``cfg`` and optimise (see :func:`run_optimization`).
+
+    Raises:
+        OptimizeInputError: bad config (one line), before any work.
+    """
+    return run_optimization(cfg, check_config(cfg))
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point (bad input: one line, exit 2, nothing written)."""
     cfg, resolved = parse_args(argv)
     from grounder.baselines.lm import ReflectionLMError
     from grounder.vla.base import VLAError
