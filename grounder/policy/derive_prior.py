@@ -28,9 +28,13 @@ from __future__ import annotations
 import json
 import sys
 from collections import Counter
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
+
+from grounder.args import ArgsError, EpisodeArgs, VLAArgs, WorkerArgs, arg, check_out_file
+from grounder.envs.tasks import SPLITS
 
 PROG = "python -m grounder.policy.derive_prior"
 FAILURE_MODES = ("wrong_target", "wrong_object", "grasp_failed", "timed_out")
@@ -61,35 +65,55 @@ GENERAL_RULES = (
 )
 
 
-@dataclass
-class DeriveConfig:
-    """Arguments of ``derive_prior``."""
+DEFAULT_OUT = "grounder/policy/priors/derived_embedded.json"
 
-    tasks: str = "vl_think,rl4vla"
-    """Tasks / groups to run."""
-    episodes: int = 16
-    """Episodes per task."""
-    seed: int = 0
-    """First episode seed."""
-    split: str = "train"
-    """Episode split (train: the prior must not see the evaluation split)."""
-    start: str = "auto"
-    """auto (grasped for VL-Think, pick for RL4VLA), pick or grasped."""
-    checkpoint: str | None = None
-    """MiniVLA checkpoint (default: the shipped weights; ``tiny`` = random-init)."""
-    workers: str = "2"
-    """Simulator workers: N, ray, ray:N, inline."""
-    max_steps: int | None = None
-    """Cap on steps per episode."""
-    contrast: bool = True
-    """Also run the ground-truth grounded command on the same episodes (doubles the cost):
-    a feature whose episodes it fixes by ``margin`` becomes a rule."""
-    margin: float = 0.15
-    """A feature becomes a rule when its failure rate exceeds the rest's by this much."""
-    min_episodes: int = 4
-    """Episodes a feature needs before it can become a rule."""
-    out: str = "grounder/policy/priors/derived_embedded.json"
-    """Output JSON (a .txt with the rules alone is written beside it)."""
+
+@dataclass
+class DeriveConfig(VLAArgs, WorkerArgs):
+    """Arguments of ``derive_prior``: the frozen VLA and the workers (shared groups,
+    :mod:`grounder.args`), the episodes and the rule thresholds."""
+
+    tasks: str = arg("vl_think,rl4vla", "tasks / groups to run")
+    episodes: int = arg(16, "episodes per task")
+    seed: int = arg(0, "first episode seed")
+    split: str = arg("train", "episode split (train: the prior must not see the evaluation "
+                     "split)", choices=SPLITS)
+    start: str = arg("auto", "auto (each task's default: grasped for VL-Think, pick for "
+                     "RL4VLA), pick, grasped, or family=start pairs")
+    contrast: bool = arg(True, "also run the ground-truth grounded command on the same "
+                         "episodes (doubles the cost): a feature whose episodes it fixes by "
+                         "margin becomes a rule (--no-contrast skips it)")
+    margin: float = arg(0.15, "a feature becomes a rule when its failure rate exceeds the "
+                        "rest's by this much")
+    min_episodes: int = arg(4, "episodes a feature needs before it can become a rule")
+    out: str = arg(DEFAULT_OUT, "output JSON (a .txt with the rules alone is written "
+                   "beside it); a folder gets derived_embedded.json")
+
+    def episode_args(self) -> EpisodeArgs:
+        """The tasks and starts as the shared episode group reads them."""
+        return EpisodeArgs(tasks=self.tasks, start=self.start, split=self.split)
+
+    def out_path(self) -> Path:
+        """The JSON written (``--out``, or ``derived_embedded.json`` in a folder ``--out``)."""
+        out = Path(self.out)
+        return out / Path(DEFAULT_OUT).name if out.is_dir() or self.out.endswith("/") else out
+
+    def check(self) -> None:
+        """Everything checkable before the VLA loads (raises :class:`ArgsError`)."""
+        self.episode_args().task_names()
+        self.episode_args().starts()
+        if self.episodes < 1:
+            raise ArgsError("--episodes must be >= 1")
+        if self.seed < 0:
+            raise ArgsError(f"--seed must be >= 0, got {self.seed}")
+        if self.min_episodes < 1:
+            raise ArgsError("--min-episodes must be >= 1")
+        self.worker_backend()
+        self.check_vla()
+        check_out_file(self.out_path())
+
+
+Config = DeriveConfig
 
 
 # ---- classification and features ---------------------------------------------------------
@@ -108,7 +132,7 @@ def failure_mode(result: Any) -> str | None:
 
 def instruction_features(spec: Any) -> dict[str, bool]:
     """Features of the instruction in its scene (ground truth only)."""
-    from grounder.envs import objects
+    from grounder.envs import objects  # the catalogue: no simulator until a mesh is built
 
     t, s = spec.target, spec.source
     abstract = t.kind == "board" and not ({t.colour, t.shape} & set(t.name.lower().split()))
@@ -183,62 +207,39 @@ def derive_rules(rows: list[dict[str, Any]], margin: float = 0.15,
     return rules, evidence
 
 
-# ---- CLI ---------------------------------------------------------------------------------
-def parse_args(argv: list[str] | None = None) -> DeriveConfig:
-    """Parse and check (exit 2 with one line on bad input)."""
-    from grounder.cli import dataclass_parser
-    from grounder.envs.tasks import SPLITS, STARTS, UnknownTaskError, resolve_tasks
-    from grounder.rollout import parse_workers
-
-    p = dataclass_parser(DeriveConfig, PROG, __doc__)
-    cfg = DeriveConfig(**vars(p.parse_args(argv)))
-    try:
-        resolve_tasks(cfg.tasks)
-        parse_workers(cfg.workers)
-    except (UnknownTaskError, ValueError) as err:
-        p.error(str(err))
-    if cfg.episodes < 1:
-        p.error("--episodes must be >= 1")
-    if cfg.split not in SPLITS:
-        p.error(f"unknown split {cfg.split!r}")
-    if cfg.start not in ("auto", *STARTS):
-        p.error(f"unknown start {cfg.start!r}")
-    if cfg.checkpoint not in (None, "tiny") and not (Path(cfg.checkpoint) / "config.json"
-                                                     ).is_file():
-        p.error(f"no MiniVLA checkpoint at {cfg.checkpoint}")
-    if cfg.checkpoint is None:
-        from grounder.vla.minivla import WEIGHTS_DIR
-
-        if not (WEIGHTS_DIR / "config.json").is_file():
-            p.error(f"no shipped MiniVLA weights at {WEIGHTS_DIR}; pass --checkpoint DIR")
-    return cfg
-
-
+# ---- run -------------------------------------------------------------------------------
 def derive(cfg: DeriveConfig) -> dict[str, Any]:
-    """Run the episodes and write the rules; returns the JSON document."""
+    """Run the episodes and write the rules; returns the JSON document.
+
+    Raises:
+        ArgsError: bad config (one line), before any work.
+        grounder.vla.base.VLAError: the VLA does not load (nothing written).
+    """
     import torch
 
-    from grounder.envs import resolve_tasks, sample_spec, task_info
+    from grounder.envs import sample_spec, task_info
     from grounder.envs.language import oracle_command
-    from grounder.rollout import RolloutConfig, RolloutEngine, parse_workers
-    from grounder.vla.minivla import load_minivla
+    from grounder.rollout import RolloutConfig, RolloutEngine
 
+    cfg.check()
     torch.set_num_threads(1)
-    vla = load_minivla(None if cfg.checkpoint in (None, "tiny") else cfg.checkpoint,
-                       tiny=cfg.checkpoint == "tiny")
+    vla = cfg.build_vla()
+    episodes = cfg.episode_args()
+    starts = episodes.starts()
     specs = []
-    for task in resolve_tasks(cfg.tasks):
-        start = task_info(task).default_start if cfg.start == "auto" else cfg.start
+    for task in episodes.task_names():
+        start = starts[task_info(task).family]
         specs += [sample_spec(task, cfg.seed + i, cfg.split, start)
                   for i in range(cfg.episodes)]
-    backend, workers = parse_workers(cfg.workers)
+    backend, workers = cfg.worker_backend()
     with RolloutEngine(vla, RolloutConfig(workers=workers, backend=backend,
                                           max_steps=cfg.max_steps)) as engine:
         results = engine.run(specs, [s.instruction for s in specs])
         oracle = engine.run(specs, [oracle_command(s) for s in specs]) if cfg.contrast else [
             None] * len(specs)
     rows = [{"task": r.spec.task, "family": r.spec.family, "seed": r.spec.seed,
-             "oracle_success": None if o is None else bool(o.success), "instruction": r.spec.instruction,
+             "oracle_success": None if o is None else bool(o.success),
+             "instruction": r.spec.instruction,
              "failure": failure_mode(r), **instruction_features(r.spec)}
             for r, o in zip(results, oracle)]
     rules, evidence = derive_rules(rows, cfg.margin, cfg.min_episodes)
@@ -249,24 +250,35 @@ def derive(cfg: DeriveConfig) -> dict[str, Any]:
                                             r["task"] for r in rows)},
            "episodes": len(rows), "rows": rows, "config": asdict(cfg), "vla": vla.describe().get(
                "checkpoint")}
-    out = Path(cfg.out)
+    out = cfg.out_path()
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(doc, indent=2) + "\n")
     out.with_suffix(".txt").write_text("\n".join(f"- {r['rule']}" for r in rules) + "\n")
     return doc
 
 
-def main(argv: list[str] | None = None) -> int:
-    """Entry point."""
-    cfg = parse_args(argv)
-    doc = derive(cfg)
+run = derive
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point (bad input: one line, exit 2, nothing written)."""
+    from grounder.args import parse_config
+
+    cfg = parse_config(DeriveConfig, argv, PROG, __doc__)
+    from grounder.vla.base import VLAError
+
+    try:
+        doc = derive(cfg)
+    except VLAError as err:
+        print(f"{PROG}: error: {str(err).splitlines()[0]}", file=sys.stderr)
+        return 2
     print(f"{doc['episodes']} episodes; outcomes {doc['failure_modes']}")
     for e in doc["evidence"]:
         print(f"  {e['feature']:<16} n={e['episodes']:<4} fail {100 * e['failure_rate']:5.1f}% "
               f"vs {100 * e['failure_rate_without']:5.1f}% without; grounded command "
               f"{100 * e['grounded_gain']:+.1f} pts; modes {e['modes']}")
     print("rules:\n" + "\n".join(f"- {r['rule']}" for r in doc["rules"]))
-    print(f"wrote {cfg.out}")
+    print(f"wrote {cfg.out_path()}")
     return 0
 
 

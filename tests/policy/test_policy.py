@@ -110,7 +110,7 @@ def test_thinking_prompt_reaches_the_chat_template():
 
 @pytest.mark.parametrize(("args", "needle"), [
     (["--tasks", "nope"], "unknown task 'nope'"),
-    (["--checkpoint", "/no/ckpt"], "no MiniVLA checkpoint at /no/ckpt"),
+    (["--checkpoint", "/no/ckpt"], "no VLA checkpoint at /no/ckpt"),
     (["--episodes", "0"], "--episodes must be >= 1"),
 ])
 def test_derive_prior_bad_input(args, needle, tmp_path):
