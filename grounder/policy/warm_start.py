@@ -31,19 +31,20 @@ import math
 import shutil
 import sys
 import time
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from grounder.args import ArgsError, arg, check_out_dir
 from grounder.envs.tasks import TASK_INFO, UnknownTaskError, resolve_tasks
 from grounder.policy.prior_commands import PLACE_PHRASES
 from grounder.policy.tiny import TINY_KINDS
 from grounder.policy.vlm import CommandPolicy, warm_start_config
 
-# Episode starts of the evaluator (and of GRPO): VL-Think grasped, RL4VLA pick.
-FAMILY_START = {"vl_think": "grasped", "rl4vla": "pick"}
+PROG = "python -m grounder.policy.warm_start"
 
 
 @dataclass
@@ -51,100 +52,130 @@ class WarmStartConfig:
     """Arguments of ``python -m grounder.policy.warm_start`` (defaults made the shipped
     ``grounder/policy/embedded`` weights)."""
 
-    out: str = "runs/warm_start"
-    """Run folder: ``step_N/`` checkpoints (with optimizer state), ``final/``, logs."""
-    init: str = ""
-    """Start from this saved model (a warm-start ``final/`` or export; weights only, fresh
-    optimizer and schedule) instead of a random init; empty = random init."""
-    export: str = ""
-    """Also write the final model here (``grounder/policy/embedded`` ships it); empty = no."""
-    tasks: str = "vl_think,rl4vla"
-    """Tasks or groups, comma-separated."""
-    scenes: int = 300
-    """Train-split scenes per task (seeds ``first_seed`` ..)."""
-    first_seed: int = 0
-    """First episode seed."""
-    frames: str = "data/warm_start/first_frames_train.npz"
-    """Cache of rendered first frames; only the scenes it lacks are rendered."""
-    camera_size: int = 128
-    """Camera side in pixels (the evaluator's)."""
-    simple_fraction: float = 0.2
-    """Fraction of rows with the ``simple`` prompt set (the no-reasoning ablation)."""
-    vision_pretrain_steps: int = 0
-    """Stage 0, on a random init only: train the vision tower first, with linear heads on
-    its image features that name the colour and shape of the board at each place
-    (:func:`pretrain_vision_tower`), on the VL-Think scenes among ``tasks``. Its features
-    then carry the layout that a frozen random tower mostly loses."""
-    vision_pretrain_lr: float = 1e-3
-    """Learning rate of stage 0 (AdamW)."""
-    describe_steps: int = 0
-    """Alignment stage first (as LLaVA's): this many steps where every row is the image with
-    a one-line request to describe it and the completion is the scene layout, so that the
-    language model learns to read image tokens before the long guided prompt hides them."""
-    describe_fraction: float = 0.0
-    """After the alignment stage, the fraction of rows that stay alignment rows (image +
-    request -> layout), so the image-reading skill is rehearsed while the prior is learnt."""
-    think_fraction: float = 0.0
-    """Fraction of rows with thinking on: the prompt asks for ``<think>`` and the
-    completion reasons with the scene layout (:func:`prior_commands.scene_layout`) first."""
-    swapped_layout_fraction: float = 0.0
-    """Fraction of thinking rows whose ``<think>`` listing moves the target's peers to other
-    places than the image shows (:func:`swap_places`). The listing is teacher-forced without
-    loss; the target line and the answer follow it. The target's place can then only be
-    copied from the listing, not read from the image: this trains the copy from layout to
-    command that plain rows teach too weakly (the place is one token among ~40)."""
-    prior_rules: str = "derived"
-    """Prior rules of the guided prompt (as :class:`PolicyConfig.prior_rules`)."""
-    steps: int = 3000
-    """Optimiser steps."""
-    batch_size: int = 8
-    """Rows per step (each: one scene, one freshly sampled command)."""
-    lr: float = 1.5e-3
-    """Peak learning rate (AdamW; linear warm-up, cosine to ``lr * min_lr_ratio``)."""
-    min_lr_ratio: float = 0.1
-    """Final learning rate as a fraction of ``lr``."""
-    warmup: int = 100
-    """Warm-up steps."""
-    weight_decay: float = 0.01
-    """AdamW weight decay."""
-    vision_lr_ratio: float = 1.0
-    """Learning rate of the vision tower (and its mergers) as a fraction of ``lr``."""
-    grad_clip: float = 1.0
-    """Gradient-norm clip."""
-    feature_scale: float = 4.0
-    """Bound on the image features' mean norm, as a multiple of the mean norm of the text
-    embeddings; above it a squared penalty applies (:func:`feature_scale_penalty`)."""
-    feature_penalty: float = 0.0
-    """Weight of that penalty (0 = off)."""
-    shift: int = 3
-    """Random-shift augmentation of the frame in pixels (0 = off)."""
-    kind: str = "qwen2_vl"
-    """Model class (``grounder.policy.tiny.TINY_KINDS``); ``qwen3_vl`` adds an absolute
-    position embedding to the vision tower."""
-    hidden: int = 128
-    """Language model width."""
-    layers: int = 4
-    """Language model depth."""
-    vision_depth: int = 2
-    """Vision tower blocks."""
-    vision_dim: int = 64
-    """Vision tower width."""
-    image_side: int = 140
-    """Model image side: 140 px -> 10x10 patches -> 25 image tokens."""
-    vocab_size: int = 2000
-    """BPE vocabulary cap (the corpus saturates below it)."""
-    save_every: int = 500
-    """Checkpoint interval (steps)."""
-    max_minutes: float = 0.0
-    """Stop (and save) after this many minutes of training; 0 = no limit."""
-    resume: bool = True
-    """Continue from the newest ``step_N/`` checkpoint in ``out`` if there is one."""
-    log_every: int = 25
-    """Log interval (steps)."""
-    seed: int = 0
-    """Seed of initialisation, tokenizer corpus, data and augmentation."""
-    threads: int = 1
-    """torch threads (one: the machine is shared)."""
+    out: str = arg("runs/warm_start", "Run folder: step_N/ checkpoints (with optimizer state), "
+                                      "final/, logs.")
+    init: str = arg("", "Start from this saved model (a warm-start final/ or export; weights only, "
+                        "fresh optimizer and schedule) instead of a random init; empty = random "
+                        "init.")
+    export: str = arg("", "Also write the final model here (grounder/policy/embedded ships it); "
+                          "empty = no.")
+    tasks: str = arg("vl_think,rl4vla", "Tasks or groups, comma-separated.")
+    scenes: int = arg(300, "Train-split scenes per task (seeds first_seed ..).")
+    first_seed: int = arg(0, "First episode seed.")
+    frames: str = arg("data/warm_start/first_frames_train.npz", "Cache of rendered first frames; "
+                                                                "only the scenes it lacks are "
+                                                                "rendered.")
+    camera_size: int = arg(128, "Camera side in pixels (the evaluator's).")
+    simple_fraction: float = arg(0.2, "Fraction of rows with the simple prompt set (the "
+                                      "no-reasoning ablation).")
+    vision_pretrain_steps: int = arg(0, "Stage 0, on a random init only: train the vision tower "
+                                        "first, with linear heads on its image features that name "
+                                        "the colour and shape of the board at each place "
+                                        "(pretrain_vision_tower()), on the VL-Think scenes "
+                                        "among tasks. Its features then carry the layout that a "
+                                        "frozen random tower mostly loses.")
+    vision_pretrain_lr: float = arg(1e-3, "Learning rate of stage 0 (AdamW).")
+    describe_steps: int = arg(0, "Alignment stage first (as LLaVA's): this many steps where every "
+                                 "row is the image with a one-line request to describe it and the "
+                                 "completion is the scene layout, so that the language model learns "
+                                 "to read image tokens before the long guided prompt hides them.")
+    describe_fraction: float = arg(0.0, "After the alignment stage, the fraction of rows that stay "
+                                        "alignment rows (image + request -> layout), so the "
+                                        "image-reading skill is rehearsed while the prior is "
+                                        "learnt.")
+    think_fraction: float = arg(0.0, "Fraction of rows with thinking on: the prompt asks for "
+                                     "<think> and the completion reasons with the scene layout "
+                                     "(prior_commands.scene_layout()) first.")
+    swapped_layout_fraction: float = arg(0.0, "Fraction of thinking rows whose <think> listing "
+                                              "moves the target's peers to other places than the "
+                                              "image shows (swap_places()). The listing is "
+                                              "teacher-forced without loss; the target line and the "
+                                              "answer follow it. The target's place can then only "
+                                              "be copied from the listing, not read from the image: "
+                                              "this trains the copy from layout to command that "
+                                              "plain rows teach too weakly (the place is one token "
+                                              "among ~40).")
+    prior_rules: str = arg("derived", "Prior rules of the guided prompt (as "
+                                      "PolicyConfig.prior_rules).")
+    steps: int = arg(3000, "Optimiser steps.")
+    batch_size: int = arg(8, "Rows per step (each: one scene, one freshly sampled command).")
+    lr: float = arg(1.5e-3, "Peak learning rate (AdamW; linear warm-up, cosine to lr * "
+                            "min_lr_ratio).")
+    min_lr_ratio: float = arg(0.1, "Final learning rate as a fraction of lr.")
+    warmup: int = arg(100, "Warm-up steps.")
+    weight_decay: float = arg(0.01, "AdamW weight decay.")
+    vision_lr_ratio: float = arg(1.0, "Learning rate of the vision tower (and its mergers) as a "
+                                      "fraction of lr.")
+    grad_clip: float = arg(1.0, "Gradient-norm clip.")
+    feature_scale: float = arg(4.0, "Bound on the image features' mean norm, as a multiple of the "
+                                    "mean norm of the text embeddings; above it a squared penalty "
+                                    "applies (feature_scale_penalty()).")
+    feature_penalty: float = arg(0.0, "Weight of that penalty (0 = off).")
+    shift: int = arg(3, "Random-shift augmentation of the frame in pixels (0 = off).")
+    kind: str = arg("qwen2_vl", "Model class (grounder.policy.tiny.TINY_KINDS); qwen3_vl adds an "
+                                "absolute position embedding to the vision tower.")
+    hidden: int = arg(128, "Language model width.")
+    layers: int = arg(4, "Language model depth.")
+    vision_depth: int = arg(2, "Vision tower blocks.")
+    vision_dim: int = arg(64, "Vision tower width.")
+    image_side: int = arg(140, "Model image side: 140 px -> 10x10 patches -> 25 image tokens.")
+    vocab_size: int = arg(2000, "BPE vocabulary cap (the corpus saturates below it).")
+    save_every: int = arg(500, "Checkpoint interval (steps).")
+    max_minutes: float = arg(0.0, "Stop (and save) after this many minutes of training; 0 = no "
+                                  "limit.")
+    resume: bool = arg(True, "Continue from the newest step_N/ checkpoint in out if there is one.")
+    log_every: int = arg(25, "Log interval (steps).")
+    seed: int = arg(0, "Seed of initialisation, tokenizer corpus, data and augmentation.")
+    threads: int = arg(1, "torch threads (one: the machine is shared).")
+
+    def check(self) -> None:
+        """Everything checkable before any work (raises :class:`ArgsError`, one line)."""
+        try:
+            tasks = resolve_tasks(self.tasks)
+        except UnknownTaskError as err:
+            raise ArgsError(str(err)) from None
+        if self.steps < 1 or self.batch_size < 1 or self.scenes < 1:
+            raise ArgsError("--steps, --batch-size and --scenes must be >= 1")
+        if self.first_seed < 0:
+            raise ArgsError("--first-seed must be >= 0")
+        for flag, value in (("--simple-fraction", self.simple_fraction),
+                            ("--think-fraction", self.think_fraction),
+                            ("--describe-fraction", self.describe_fraction),
+                            ("--swapped-layout-fraction", self.swapped_layout_fraction)):
+            if not 0.0 <= value <= 1.0:
+                raise ArgsError(f"{flag} must be in [0, 1], got {value}")
+        if self.kind not in TINY_KINDS:
+            raise ArgsError(f"--kind must be one of {', '.join(TINY_KINDS)}, got {self.kind!r}")
+        if self.vision_pretrain_steps < 0 or self.vision_pretrain_lr <= 0:
+            raise ArgsError("--vision-pretrain-steps must be >= 0 and --vision-pretrain-lr > 0")
+        if self.vision_pretrain_steps and self.init:
+            raise ArgsError("--vision-pretrain-steps trains a fresh tower: it cannot go with "
+                            "--init")
+        if self.vision_pretrain_steps and not any(TASK_INFO[t].family == "vl_think"
+                                                  for t in tasks):
+            raise ArgsError("--vision-pretrain-steps needs VL-Think tasks (their boards are "
+                            "the labels)")
+        if self.describe_steps < 0 or self.vision_lr_ratio < 0 or self.feature_penalty < 0:
+            raise ArgsError("--describe-steps, --vision-lr-ratio and --feature-penalty must "
+                            "be >= 0")
+        if self.feature_scale <= 0:
+            raise ArgsError(f"--feature-scale must be > 0, got {self.feature_scale}")
+        if self.init and not (Path(self.init) / "config.json").is_file():
+            raise ArgsError(f"--init: no saved model at {self.init} (config.json missing)")
+        if self.lr <= 0 or self.hidden % 4 or self.hidden < 16 or self.layers < 1:
+            raise ArgsError("--lr must be > 0, --hidden a multiple of 4 (>= 16), --layers >= 1")
+        if self.image_side < 56 or self.image_side % 28:
+            raise ArgsError(f"--image-side must be a multiple of 28 (>= 56), got "
+                            f"{self.image_side}")
+        from grounder.policy.prompts import UnknownPromptError, load_prior_rules
+
+        try:
+            load_prior_rules(self.prior_rules)
+        except UnknownPromptError as err:
+            raise ArgsError(str(err)) from None
+        check_out_dir(self.out)
+        if self.export:
+            check_out_dir(self.export, "--export")
 
     @classmethod
     def from_saved(cls, path: str | Path) -> WarmStartConfig:
@@ -158,6 +189,9 @@ class WarmStartConfig:
         if saved is None:
             raise FileNotFoundError(f"no warm-start train_config.json in {path}")
         return cls(**{k: v for k, v in saved.items() if k in cls.__dataclass_fields__})
+
+
+Config = WarmStartConfig
 
 
 def build_fresh_model(cfg: WarmStartConfig, tokenizer: Any = None) -> tuple[Any, Any, Any]:
@@ -253,7 +287,7 @@ def episode_specs(tasks: tuple[str, ...], scenes: int, first_seed: int = 0,
     measured on), grouped by task (one env per task on the worker)."""
     from grounder.envs import sample_spec
 
-    return [sample_spec(t, s, split, FAMILY_START[TASK_INFO[t].family])
+    return [sample_spec(t, s, split, TASK_INFO[t].default_start)
             for t in tasks for s in range(first_seed, first_seed + scenes)]
 
 
@@ -614,58 +648,22 @@ def train(cfg: WarmStartConfig) -> Path:
     return final
 
 
-def parse_args(argv: list[str] | None = None) -> WarmStartConfig:
+def parse_args(argv: Sequence[str] | None = None) -> WarmStartConfig:
     """CLI built from :class:`WarmStartConfig` (one-line error, exit 2, on bad input)."""
-    from grounder.cli import dataclass_parser
+    from grounder.args import parse_config
 
-    p = dataclass_parser(WarmStartConfig, "python -m grounder.policy.warm_start", __doc__)
-    a = p.parse_args(argv)
-    try:
-        resolve_tasks(a.tasks)
-    except UnknownTaskError as err:
-        p.error(str(err))
-    if a.steps < 1 or a.batch_size < 1 or a.scenes < 1:
-        p.error("--steps, --batch-size and --scenes must be >= 1")
-    if a.first_seed < 0:
-        p.error("--first-seed must be >= 0")
-    for flag, value in (("--simple-fraction", a.simple_fraction),
-                        ("--think-fraction", a.think_fraction),
-                        ("--describe-fraction", a.describe_fraction),
-                        ("--swapped-layout-fraction", a.swapped_layout_fraction)):
-        if not 0.0 <= value <= 1.0:
-            p.error(f"{flag} must be in [0, 1], got {value}")
-    if a.kind not in TINY_KINDS:
-        p.error(f"--kind must be one of {', '.join(TINY_KINDS)}, got {a.kind!r}")
-    if a.vision_pretrain_steps < 0 or a.vision_pretrain_lr <= 0:
-        p.error("--vision-pretrain-steps must be >= 0 and --vision-pretrain-lr > 0")
-    if a.vision_pretrain_steps and a.init:
-        p.error("--vision-pretrain-steps trains a fresh tower: it cannot go with --init")
-    if a.vision_pretrain_steps and not any(TASK_INFO[t].family == "vl_think"
-                                           for t in resolve_tasks(a.tasks)):
-        p.error("--vision-pretrain-steps needs VL-Think tasks (their boards are the labels)")
-    if a.describe_steps < 0 or a.vision_lr_ratio < 0 or a.feature_penalty < 0:
-        p.error("--describe-steps, --vision-lr-ratio and --feature-penalty must be >= 0")
-    if a.feature_scale <= 0:
-        p.error(f"--feature-scale must be > 0, got {a.feature_scale}")
-    if a.init and not (Path(a.init) / "config.json").is_file():
-        p.error(f"--init: no saved model at {a.init} (config.json missing)")
-    if a.lr <= 0 or a.hidden % 4 or a.hidden < 16 or a.layers < 1:
-        p.error("--lr must be > 0, --hidden a multiple of 4 (>= 16), --layers >= 1")
-    if a.image_side < 56 or a.image_side % 28:
-        p.error(f"--image-side must be a multiple of 28 (>= 56), got {a.image_side}")
-    from grounder.policy.prompts import UnknownPromptError, load_prior_rules
-
-    try:
-        load_prior_rules(a.prior_rules)
-    except UnknownPromptError as err:
-        p.error(str(err))
-    return WarmStartConfig(**vars(a))
+    return parse_config(WarmStartConfig, argv, PROG, __doc__)
 
 
-def main(argv: list[str] | None = None) -> int:
-    """Entry point."""
-    cfg = parse_args(argv)
-    train(cfg)
+def run(cfg: WarmStartConfig) -> Path:
+    """Check ``cfg`` and train (see :func:`train`); returns the ``final/`` folder."""
+    cfg.check()
+    return train(cfg)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point (bad input: one line, exit 2, nothing written)."""
+    run(parse_args(argv))
     return 0
 
 

@@ -22,7 +22,7 @@ SMALL = ["--hidden", "32", "--layers", "1", "--vision-depth", "1", "--vision-dim
     (["--steps", "0"], "--steps"),
     (["--simple-fraction", "1.5"], "--simple-fraction"),
     (["--image-side", "100"], "--image-side"),
-    (["--resume", "maybe"], "expected true/false"),
+    (["--resume", "maybe"], "true/false"),
     (["--prior-rules", "nope"], "unknown prior rules"),
     (["--kind", "qwen9_vl"], "--kind must be one of"),
     (["--think-fraction", "2"], "--think-fraction"),
