@@ -26,7 +26,7 @@ def test_fields_become_typed_options():
 
 
 @pytest.mark.parametrize("args, value", [(["--resume"], True), (["--resume", "false"], False),
-                                         (["--no-resume"], False), (["--resume", "on"], True)])
+                                         (["--no-resume"], False), (["--resume", "yes"], True)])
 def test_bool_spellings(args, value):
     assert dataclass_parser(_Config, "prog").parse_args(args).resume is value
 
