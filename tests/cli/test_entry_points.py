@@ -1,0 +1,214 @@
+"""The contract every entry point keeps (``Config`` / ``run`` / ``main`` on grounder.args):
+``--help`` documents every field; bad input (an unknown flag, an unknown choice, a missing
+path, a file as ``--out``) is one ``prog: error: ...`` line, exit 2, within seconds and
+with nothing written. Plus what keeps the CLIs quick: ``import grounder.envs`` and
+``--help`` load no simulator, and the packages import without cycles."""
+
+from __future__ import annotations
+
+import ast
+import dataclasses
+import importlib
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+
+ENTRY_POINTS = [
+    "grounder.evaluate",
+    "grounder.baselines.optimize",
+    "grounder.policy.derive_prior",
+    "grounder.policy.warm_start",
+    "probing.run",
+    "aliasing.run",
+    "diagnostics.run",
+    "grounder.envs.show",
+    pytest.param("grounder.train", marks=pytest.mark.xfail(
+        reason="on TRL's TrlParser (GrounderConfig is a GRPOConfig), no Config/run yet",
+        strict=False)),
+    pytest.param("grounder.vla.train_minivla", marks=pytest.mark.xfail(
+        reason="parsed through grounder.cli.dataclass_parser, no Config/run yet",
+        strict=False)),
+]
+MIGRATED = [e for e in ENTRY_POINTS if isinstance(e, str)]
+
+# Arguments an entry point needs before the bad one can be reached (a required --log).
+REQUIRED = {"diagnostics.run": ["--log", "missing.jsonl"]}
+# One unknown choice and one missing path per entry point (the message it must name).
+BAD_CHOICE = {
+    "grounder.evaluate": (["--policies", "raw,nope"], "unknown policy 'nope'"),
+    "grounder.baselines.optimize": (["--method", "dspy"], "invalid choice"),
+    "grounder.policy.derive_prior": (["--split", "val"], "invalid choice"),
+    "grounder.policy.warm_start": (["--kind", "qwen9_vl"], "--kind must be one of"),
+    "probing.run": (["--vla", "nope"], "unknown VLA backend 'nope'"),
+    "aliasing.run": (["--mode", "bogus"], "invalid choice"),
+    "diagnostics.run": (["--embedder", "bert"], "invalid choice"),
+    "grounder.envs.show": (["--task", "nope"], "unknown task 'nope'"),
+}
+BAD_PATH = {
+    "grounder.evaluate": (["--checkpoint", "/no/such/ckpt"], "/no/such/ckpt"),
+    "grounder.baselines.optimize": (["--tasks", "color", "--checkpoint", "/no/such/ckpt"],
+                                    "/no/such/ckpt"),
+    "grounder.policy.derive_prior": (["--checkpoint", "/no/such/ckpt"], "/no/such/ckpt"),
+    "grounder.policy.warm_start": (["--init", "/no/such/model"], "/no/such/model"),
+    "probing.run": (["--checkpoint", "/no/such/ckpt"], "/no/such/ckpt"),
+    "aliasing.run": (["--observations", "/no/such/obs.npz"], "/no/such/obs.npz"),
+    "diagnostics.run": ([], "missing.jsonl"),
+    "grounder.envs.show": None,  # no input path
+}
+# The output the entry point writes (derive_prior's --out is a file, the others' a folder).
+OUT_IS_FILE = {"grounder.policy.derive_prior"}
+
+
+def _config(name: str) -> type:
+    module = importlib.import_module(name)
+    assert hasattr(module, "Config") and callable(getattr(module, "run", None)), (
+        f"{name} has no Config / run")
+    assert dataclasses.is_dataclass(module.Config)
+    return module.Config
+
+
+def _main_exit(name: str, argv: list[str], capsys) -> tuple[int, str, str, float]:
+    """``main(argv)`` in this process: (exit code, stdout, stderr, seconds)."""
+    main = importlib.import_module(name).main
+    t0 = time.perf_counter()
+    try:
+        code = main(argv)
+    except SystemExit as exc:
+        code = exc.code
+    seconds = time.perf_counter() - t0
+    captured = capsys.readouterr()
+    return code, captured.out, captured.err, seconds
+
+
+def _one_error_line(name: str, err: str) -> str:
+    lines = [ln for ln in err.strip().splitlines() if ln.strip()]
+    assert len(lines) == 1, f"more than one line on stderr:\n{err}"
+    assert lines[0].startswith(f"python -m {name}: error: "), lines[0]
+    return lines[0]
+
+
+@pytest.mark.parametrize("name", ENTRY_POINTS)
+def test_help_lists_every_config_field_with_its_help(name, capsys):
+    config = _config(name)
+    code, out, _, _ = _main_exit(name, ["--help"], capsys)
+    assert code == 0
+    for f in dataclasses.fields(config):
+        assert f"--{f.name}" in out, f"--{f.name} missing from {name} --help"
+        assert f.metadata.get("help"), f"{name}: field {f.name} has no help text"
+
+
+@pytest.mark.parametrize("name", ENTRY_POINTS)
+def test_unknown_flag_is_one_line_exit_2(name, capsys, tmp_path):
+    _config(name)
+    out = tmp_path / "out"
+    code, _, err, _ = _main_exit(name, [*REQUIRED.get(name, []), "--no-such-flag", "1",
+                                        "--out", str(out)], capsys)
+    assert code == 2
+    assert "--no-such-flag" in _one_error_line(name, err)
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("name", MIGRATED)
+@pytest.mark.parametrize("kind", ["choice", "path", "out"])
+def test_bad_input_is_one_line_exit_2_quick_and_writes_nothing(name, kind, capsys, tmp_path,
+                                                                monkeypatch):
+    monkeypatch.chdir(tmp_path)  # relative default outputs would land here
+    importlib.import_module(name)  # the module's own import is not the check's time
+    out = tmp_path / "out"
+    if kind == "out":
+        blocker = tmp_path / "a_file"
+        blocker.write_text("not a folder")
+        target = blocker / "rules.json" if name in OUT_IS_FILE else blocker
+        argv, needle = [*REQUIRED.get(name, []), "--out", str(target)], "a_file"
+        if name == "grounder.baselines.optimize":
+            argv = ["--tasks", "color", *argv]
+    else:
+        case = (BAD_CHOICE if kind == "choice" else BAD_PATH)[name]
+        if case is None:
+            pytest.skip(f"{name} takes no input path")
+        argv, needle = [*REQUIRED.get(name, []), *case[0], "--out", str(out)], case[1]
+    before = set(tmp_path.iterdir())
+    code, _, err, seconds = _main_exit(name, argv, capsys)
+    assert code == 2
+    assert needle in _one_error_line(name, err)
+    assert set(tmp_path.iterdir()) == before, "nothing may be written on bad input"
+    assert seconds < 5, f"{name}: the check took {seconds:.1f} s"
+
+
+def _fresh_python(code: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True,
+                          text=True, timeout=120)
+
+
+SIMULATOR = ("sapien", "trimesh", "mani_skill")
+
+
+def test_import_grounder_envs_loads_no_simulator():
+    proc = _fresh_python(
+        "import sys, grounder.envs as e\n"
+        "e.sample_spec('shape', 0, 'test', e.task_info('shape').default_start)\n"
+        f"print(sorted(m for m in {SIMULATOR + ('torch',)!r} if m in sys.modules))")
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.strip() == "[]"
+
+
+@pytest.mark.parametrize("name", MIGRATED)
+def test_help_loads_no_simulator_and_no_torch(name):
+    proc = _fresh_python(
+        "import sys\n"
+        f"from {name} import main\n"
+        "try:\n    main(['--help'])\nexcept SystemExit:\n    pass\n"
+        f"print(sorted(m for m in {SIMULATOR + ('torch',)!r} if m in sys.modules))")
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.strip().splitlines()[-1] == "[]"
+
+
+def _import_graph() -> dict[str, set[str]]:
+    """Every import between the repository's modules, function-level ones included."""
+    files = {}
+    for pkg in ("grounder", "probing", "aliasing", "diagnostics"):
+        for f in (ROOT / pkg).rglob("*.py"):
+            rel = f.relative_to(ROOT).with_suffix("")
+            files[".".join(rel.parts[:-1] if rel.name == "__init__" else rel.parts)] = f
+
+    def resolve(target: str) -> str | None:
+        while target and target not in files:
+            target = target.rpartition(".")[0]
+        return target or None
+
+    graph: dict[str, set[str]] = {m: set() for m in files}
+    for module, path in files.items():
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.Import):
+                targets = [a.name for a in node.names]
+            elif isinstance(node, ast.ImportFrom) and node.module and not node.level:
+                targets = [f"{node.module}.{a.name}" for a in node.names]
+            else:
+                continue
+            graph[module] |= {r for r in map(resolve, targets) if r and r != module}
+    return graph
+
+
+def test_the_packages_import_without_cycles():
+    graph = _import_graph()
+    seen: dict[str, int] = {}  # 1: on the current path, 2: done
+    cycles = []
+
+    def visit(module: str, path: list[str]) -> None:
+        seen[module] = 1
+        for dep in sorted(graph[module]):
+            if seen.get(dep) == 1:
+                cycles.append(path[path.index(dep):] + [dep])
+            elif dep not in seen:
+                visit(dep, [*path, dep])
+        seen[module] = 2
+
+    for module in sorted(graph):
+        if module not in seen:
+            visit(module, [module])
+    assert not cycles, "import cycles: " + "; ".join(" -> ".join(c) for c in cycles)
