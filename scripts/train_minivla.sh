@@ -14,7 +14,7 @@ cd "$(dirname "$0")/.."
 PY=.venv/bin/python
 COPY=true
 if [ "${1:-}" = "--no-copy" ]; then COPY=false; fi
-STEPS=${STEPS:-5000}
+STEPS=${STEPS:-2800}
 INIT=${INIT:-grounder/vla/minivla/weights_v1}
 
 demos() {  # demos OUT_DIR SHARD_GLOB ARGS...: collect unless the shards exist
