@@ -43,7 +43,7 @@ from grounder.envs.spec import EpisodeSpec
 
 @dataclass
 class RolloutResult:
-    """Outcome of one episode under one command (DESIGN.md's rollout result).
+    """Outcome of one episode under one command (the one result type every analysis reads).
 
     Attributes:
         spec: the episode.

@@ -19,7 +19,7 @@ a *candidate filter* which candidates need no rollout of their own, rolls the co
 out with the rollout engine (and the raw instruction ``baseline_rollouts`` times on the
 same episode), and returns the reward: by default the reference's *relative* reward,
 ``mean value of the command's rollouts − mean value of the baseline rollouts``, with a
-rollout's value ``min(success + 0.1·grasped + 0.2·consecutive_grasp, 1)`` (FACTS.md §1).
+rollout's value ``min(success + 0.1·grasped + 0.2·consecutive_grasp, 1)`` (the paper's reference implementation).
 
 Every rollout is appended to ``<output_dir>/rollouts.jsonl`` (one JSON object per line,
 flushed per record; the schema is :data:`LOG_FIELDS`). On ``--resume`` the run continues
@@ -46,7 +46,7 @@ LOG_FILE = "rollouts.jsonl"
 ENGINE_LOG_FILE = "engine_rollouts.jsonl"  # the rollout engine's cache log
 TIMINGS_FILE = "timings.csv"
 # LoRA targets: the language model's attention and MLP projections, plus Qwen3.5's
-# Gated-DeltaNet projections; never the vision tower, embeddings or lm_head (FACTS.md §7).
+# Gated-DeltaNet projections; never the vision tower, embeddings or lm_head.
 LORA_TARGETS = (r".*language_model.*\.(q_proj|k_proj|v_proj|o_proj|gate_proj|up_proj|"
                 r"down_proj|in_proj_qkv|in_proj_z|in_proj_a|in_proj_b|out_proj)")
 LOG_FIELDS = (
@@ -62,7 +62,7 @@ class GrounderConfig(GRPOConfig):
     """Arguments of ``grounder.train``: TRL's ``GRPOConfig`` (every field is a flag) with
     the paper's values as defaults, plus the grounder's own fields below.
 
-    Paper defaults (FACTS.md §1): lr 5e-6 cosine, warmup 0.05, weight decay 0.01,
+    Paper defaults (the reference implementation's): lr 5e-6 cosine, warmup 0.05, weight decay 0.01,
     gradient accumulation 8 with one prompt per device step, grad clip 1.0, G = 8,
     KL beta 0.01, temperature 1.0, top_p 0.95, 1600 steps, a checkpoint every 400.
     """
@@ -145,7 +145,7 @@ class GrounderConfig(GRPOConfig):
     report_to: None | str | list[str] = field(default="tensorboard", metadata={
         "help": "Metric sinks (tensorboard, none, ...)."})
     gradient_checkpointing: bool = field(default=False, metadata={
-        "help": "Off: 3x slower on small models (FACTS.md §7)."})
+        "help": "Off: gradient checkpointing makes small models about 3x slower."})
     bf16: bool | None = field(default=False, metadata={"help": "bf16 mixed precision."})
 
 

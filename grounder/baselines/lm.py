@@ -222,7 +222,7 @@ def parse_reflection_lm(spec: str) -> tuple[str, tuple[str, ...]]:
 def _grounder_lm(policy: Any, name: str, **kw: Any) -> LocalChatLM:
     from grounder.policy.vlm import PLACEHOLDERS
 
-    # Placeholder tokens break the next forward of a Qwen-VL (FACTS.md §7): suppress them.
+    # Placeholder tokens break the next forward of a Qwen-VL (image features and image tokens no longer match): suppress them.
     return LocalChatLM(policy.model, policy.tokenizer, name=name, suppress_tokens=PLACEHOLDERS,
                        **kw)
 

@@ -1,6 +1,6 @@
 """The ``<answer>`` contract: only the command inside ``<answer>…</answer>`` reaches the VLA.
 
-:func:`parse_completion` never raises. It takes, in order (FACTS.md §1, the reference's
+:func:`parse_completion` never raises. It takes, in order (the paper's reference implementation's
 fallbacks):
 
 1. ``answer`` — the last non-empty ``<answer>…</answer>`` (nested opening tags: the

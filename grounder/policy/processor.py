@@ -1,7 +1,7 @@
 """An image + text processor for Qwen2-VL-class policies, built without torchvision.
 
 ``Qwen2VLProcessor`` insists on a video processor, which needs torchvision (it does not
-import beside the CPU torch, FACTS.md §7). Image-only use needs none, so this subclass
+import beside the CPU torch). Image-only use needs none, so this subclass
 drops that attribute; it tokenises, expands image placeholders, saves and loads like the
 original, and TRL takes it as ``processing_class``.
 """

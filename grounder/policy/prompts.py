@@ -1,6 +1,6 @@
 """Prompt sets of the command policy and the prior rules they include.
 
-- ``guided``: the structured command-space prior (FACTS.md §1, paraphrased): the robot
+- ``guided``: the structured command-space prior (the paper's guided prompt, paraphrased): the robot
   sees only pixels and reads words literally, so ground the target and the object in
   what is visible; plus a block of *prior rules* (derived from the frozen VLA's failures
   by :mod:`grounder.policy.derive_prior`, or the reference's hand-written ones).

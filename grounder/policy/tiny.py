@@ -1,4 +1,4 @@
-"""A tiny random-init Qwen-VL-class command policy, built offline (FACTS.md §7).
+"""A tiny random-init Qwen-VL-class command policy, built offline.
 
 No hub access: the tokenizer is a byte-level BPE trained here on the prompts and on
 commands of the embedded world, wrapped in :class:`PreTrainedTokenizerFast` with a

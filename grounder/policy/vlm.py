@@ -103,7 +103,7 @@ class CommandPolicy:
         tokenizer: its tokenizer (with a chat template).
         image_processor: a Qwen-VL image processor (``Qwen2VLImageProcessorPil``) —
             inputs are built here, as the processors cannot be built without
-            torchvision (FACTS.md §7); or None when ``processor`` is given.
+            torchvision, which does not import beside the CPU torch; or None when ``processor`` is given.
         processor: a full multimodal processor (real models where it loads).
         config: a :class:`PolicyConfig`.
     """
@@ -216,7 +216,7 @@ def load_embedded(path: str | Path = EMBEDDED_DIR) -> tuple[Any, Any, Any]:
     :mod:`grounder.policy.warm_start` (the shipped :data:`EMBEDDED_DIR` by default).
 
     The image processor is rebuilt from the saved ``preprocessor_config.json`` as the PIL
-    class (no AutoProcessor: it needs torchvision, FACTS.md §7). Always float32: the model
+    class (no AutoProcessor: it needs torchvision). Always float32: the model
     is tiny and CPU bf16 is slower.
 
     Raises:
