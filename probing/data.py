@@ -9,8 +9,15 @@ ground truth, and its group (the episode seed: probes split by episode, never by
     data = load_probe_data("public_info", episodes=120, rewrite_source="oracle")
     data.images.shape, data.meta[["seed", "instruction", "rewritten", "position"]]
 
-Labels come from :func:`grounder.envs.sample_spec` alone, so they can be validated
-(:func:`check_label`) before the simulator starts.
+Ground-truth labels (:data:`LABELS`) come from :func:`grounder.envs.sample_spec` alone, so
+they can be validated (:func:`check_label`) before the simulator starts. The action labels
+(:data:`ACTION_LABELS`) are the probed VLA's own greedy action on each (frame, command) row
+(:func:`action_labels`): does the state encode what the model is about to do.
+
+Rewrite sources ``truth:<dims>`` (``truth:colour``, ``truth:shape``, ``truth:colour+shape``,
+any :data:`grounder.envs.language.TRUTH_DIMENSIONS`) name the target by those dimensions
+only (:func:`grounder.envs.language.truth_command`); episodes where they cannot single the
+target out have no such command and are dropped (:func:`named_episodes` says how many).
 """
 
 from __future__ import annotations
@@ -24,12 +31,24 @@ from typing import Any
 import numpy as np
 
 from grounder.envs import VL_THINK, EpisodeSpec, sample_spec, task_info
-from grounder.envs.language import oracle_command
+from grounder.envs.language import (
+    UnknownDimensionError,
+    oracle_command,
+    parse_dimensions,
+    truth_command,
+)
 
-LABELS: tuple[str, ...] = ("target", "position", "colour")
+LABELS: tuple[str, ...] = ("target", "position", "colour", "shape")
 """Ground-truth labels: the target's concept name, its position as the camera sees it
-(left / center / right) and its colour."""
+(left / center / right), its colour and its shape label."""
+ACTION_LABELS: tuple[str, ...] = ("action_lateral", "action_gripper")
+"""The VLA's own upcoming action on the row's (frame, command): ``action_lateral`` the sign
+of its lateral (world y) move, ``left`` / ``right`` (image left is world -y) or ``still``
+(the zero bin); ``action_gripper`` its gripper bin, ``open`` (> 0) or ``close``."""
+ALL_LABELS: tuple[str, ...] = LABELS + ACTION_LABELS
 REWRITE_SOURCES: tuple[str, ...] = ("oracle", "prior", "grounder")
+TRUTH_PREFIX = "truth:"
+"""``truth:<dims>`` rewrite sources: the target named by ``dims`` only."""
 
 
 class ProbeDataError(ValueError):
@@ -57,25 +76,64 @@ def label_of(spec: EpisodeSpec, label: str) -> str:
         return spec.target.position
     if label == "colour":
         return spec.target.colour
-    raise ProbeDataError(f"unknown label {label!r}; choose one of {', '.join(LABELS)}")
+    if label == "shape":
+        return spec.target.shape
+    raise ProbeDataError(f"unknown label {label!r}; choose one of {', '.join(ALL_LABELS)}")
 
 
 def check_label(specs: Sequence[EpisodeSpec], label: str, folds: int) -> None:
     """Fail early (one line) if ``label`` is unknown, has one class, or there are fewer
-    episodes than cross-validation folds."""
-    if label not in LABELS:
-        raise ProbeDataError(f"unknown label {label!r}; choose one of {', '.join(LABELS)}")
+    episodes than cross-validation folds. Action labels need the VLA: only their name and
+    the episode count are checked here (their classes by :func:`check_classes`)."""
+    if label not in ALL_LABELS:
+        raise ProbeDataError(f"unknown label {label!r}; choose one of {', '.join(ALL_LABELS)}")
     if len(specs) < folds:
         raise ProbeDataError(f"{len(specs)} episodes is fewer than the {folds} cross-validation "
                              "folds; pass more --episodes")
-    values = Counter(label_of(s, label) for s in specs)
+    if label in ACTION_LABELS:
+        return
     task = specs[0].task if specs else "?"
-    if len(values) < 2:
-        raise ProbeDataError(f"label {label!r} has one class ({next(iter(values), '')!r}) on "
-                             f"{len(specs)} {task} episodes; nothing to probe")
-    if max(values.values()) < folds:
-        raise ProbeDataError(f"label {label!r}: no class has {folds} of the {len(specs)} {task} "
-                             f"episodes, too few for {folds} folds; pass more --episodes")
+    check_classes([label_of(s, label) for s in specs], label, folds,
+                  f"{len(specs)} {task} episodes")
+
+
+def check_classes(values: Sequence[str], label: str, folds: int, what: str) -> None:
+    """Fail (one line) if ``values`` has one class or no class with ``folds`` members."""
+    counts = Counter(values)
+    if len(counts) < 2:
+        raise ProbeDataError(f"label {label!r} has one class ({next(iter(counts), '')!r}) on "
+                             f"{what}; nothing to probe")
+    if max(counts.values()) < folds:
+        raise ProbeDataError(f"label {label!r}: no class has {folds} of the {what}, too few "
+                             f"for {folds} folds; pass more --episodes")
+
+
+def control_types(specs: Sequence[EpisodeSpec]) -> np.ndarray:
+    """The control task's types, one per episode: the target's (concept, position).
+
+    Why not the concept alone (Hewitt & Liang's word type): the raw instruction names the
+    concept, so a control keyed on it is read off the prompt; an oracle or ``truth:place``
+    command names the position. No prompt names both, so memorising this type -> label
+    map needs the image as well as the words.
+    """
+    return np.array([f"{s.target.name}@{s.target.position}" for s in specs])
+
+
+def action_labels(vla: Any, images: np.ndarray, commands: Sequence[str], label: str,
+                  batch_size: int = 16) -> np.ndarray:
+    """The VLA's own greedy action on each (frame, command) row as an :data:`ACTION_LABELS`
+    class (string array)."""
+    if label not in ACTION_LABELS:
+        raise ProbeDataError(f"unknown action label {label!r}; choose one of "
+                             f"{', '.join(ACTION_LABELS)}")
+    commands = list(commands)
+    acts = np.concatenate([vla.act(images[i:i + batch_size], commands[i:i + batch_size])
+                           for i in range(0, len(commands), batch_size)])
+    if label == "action_gripper":
+        return np.where(acts[:, 6] > 0, "open", "close")
+    # greedy decoding lands on bin centres: the centre bin un-normalises to exactly 0 here
+    dy = acts[:, 1]
+    return np.where(dy > 1e-6, "right", np.where(dy < -1e-6, "left", "still"))
 
 
 # ---- rewritten commands ---------------------------------------------------------------------
@@ -120,9 +178,16 @@ def rewrite_source_names() -> tuple[str, ...]:
 
 def check_rewrite_source(name: str) -> None:
     """Fail early (one line) for an unknown or not-yet-available rewrite source."""
+    if name.startswith(TRUTH_PREFIX):
+        try:
+            parse_dimensions(name[len(TRUTH_PREFIX):])
+        except UnknownDimensionError as err:
+            raise ProbeDataError(f"--rewrite-source {name}: {err}") from None
+        return
     if name not in rewrite_source_names():
         raise ProbeDataError(f"unknown rewrite source {name!r}; choose one of "
-                             f"{', '.join(rewrite_source_names())}")
+                             f"{', '.join(rewrite_source_names())} or truth:<dims> "
+                             "(truth:colour, truth:shape, ...)")
     reason = unavailable_reason(name)
     if reason:
         raise ProbeDataError(f"--rewrite-source {name}: {reason}")
@@ -150,6 +215,14 @@ def make_command_source(name: str, *, policy: str | None = None, adapter: str | 
     check_rewrite_source(name)
     if name == "oracle":
         return _oracle
+    if name.startswith(TRUTH_PREFIX):
+        dims = parse_dimensions(name[len(TRUTH_PREFIX):])
+
+        def truth(specs: Sequence[EpisodeSpec], images: np.ndarray) -> list[str | None]:
+            del images  # built from the ground truth
+            return [truth_command(s, dims) for s in specs]
+
+        return truth  # type: ignore[return-value]
     if name in _PLUGINS:
         return _PLUGINS[name]
     from grounder.policy import PolicyConfig, PolicyLoadError, load_policy
@@ -183,9 +256,27 @@ def make_command_source(name: str, *, policy: str | None = None, adapter: str | 
     return source
 
 
+def named_episodes(specs: Sequence[EpisodeSpec], source: str
+                   ) -> tuple[list[EpisodeSpec], int]:
+    """The episodes rewrite source ``source`` has a command for, and how many it drops.
+
+    ``truth:<dims>`` sources return None where ``dims`` cannot single the target out (two
+    blue boards under ``truth:colour``; a pictorial shape under ``truth:shape``); those
+    episodes are dropped before anything renders. Other sources keep every episode.
+    """
+    specs = list(specs)
+    if not source.startswith(TRUTH_PREFIX):
+        return specs, 0
+    fn = make_command_source(source)
+    kept = [s for s, c in zip(specs, fn(specs, np.zeros((len(specs), 1, 1, 3), np.uint8)))
+            if c is not None]
+    return kept, len(specs) - len(kept)
+
+
 def rewrite_commands(specs: Sequence[EpisodeSpec], images: np.ndarray,
-                     source: str | CommandSource = "oracle") -> list[str]:
-    """One rewritten command per episode from ``source`` (a name or a ready source)."""
+                     source: str | CommandSource = "oracle") -> list[str | None]:
+    """One rewritten command per episode from ``source`` (a name or a ready source); None
+    where a ``truth:`` source cannot name the target."""
     fn = make_command_source(source) if isinstance(source, str) else source
     commands = list(fn(specs, images))
     if len(commands) != len(specs):
@@ -207,6 +298,8 @@ class ProbeData:
 
     images: np.ndarray
     meta: Any
+    dropped: int = 0
+    """Episodes dropped because the rewrite source had no command for them."""
 
     def labels(self, label: str) -> np.ndarray:
         """The label column as a numpy array of strings."""
@@ -266,7 +359,10 @@ def load_probe_data(task: str, episodes: int, *, seed: int = 0, split: str = "te
     """Frames, prompts and labels of ``episodes`` episodes of ``task``.
 
     The rewritten command is computed once per episode, from its first frame, and kept for
-    all of the episode's frames (the grounder writes one command per episode).
+    all of the episode's frames (the grounder writes one command per episode). Episodes the
+    source has no command for (``truth:`` sources, see :func:`named_episodes`) are dropped
+    and counted in :attr:`ProbeData.dropped`; pass ``specs`` already filtered by
+    :func:`named_episodes` to skip rendering them.
     """
     import pandas as pd
 
@@ -278,10 +374,18 @@ def load_probe_data(task: str, episodes: int, *, seed: int = 0, split: str = "te
     first = np.stack([images[k] for k, (_, t) in enumerate(index)
                       if t == min(frame_steps)])
     rewritten = rewrite_commands(specs, first, rewrite_source)
-    rows = []
-    for i, t in index:
+    rows, keep = [], []
+    for k, (i, t) in enumerate(index):
         s = specs[i]
+        if rewritten[i] is None:
+            continue
+        keep.append(k)
         rows.append({"task": s.task, "seed": s.seed, "split": s.split, "start": s.start,
                      "frame": t, "group": s.seed, "instruction": s.instruction,
-                     "rewritten": rewritten[i], **{lab: label_of(s, lab) for lab in LABELS}})
-    return ProbeData(images=images, meta=pd.DataFrame(rows))
+                     "rewritten": rewritten[i], "control_type": control_types([s])[0],
+                     **{lab: label_of(s, lab) for lab in LABELS}})
+    dropped = sum(c is None for c in rewritten)
+    if not rows:
+        raise ProbeDataError(f"the rewrite source named the target in none of the "
+                             f"{len(specs)} episodes")
+    return ProbeData(images=images[keep], meta=pd.DataFrame(rows), dropped=dropped)

@@ -7,13 +7,25 @@
 - :func:`cross_validate_probe`: outer :class:`~sklearn.model_selection.StratifiedGroupKFold`
   by episode (never by frame), out-of-fold predictions for the task and, on the same
   folds and the same per-fold ``C``, for its control task.
-- :func:`control_labels`: Hewitt & Liang's control task: each concept type gets one fixed
-  random label drawn from the task's empirical label distribution; **selectivity** =
-  task accuracy - control accuracy.
+- :func:`control_labels`: Hewitt & Liang's control task: each type gets one fixed random
+  label drawn from the task's empirical label distribution; **selectivity** = task
+  accuracy - control accuracy. ``probing.run`` keys the types on the target's (concept,
+  position) (:func:`probing.data.control_types`), which no prompt spells out whole.
 - :func:`majority_accuracy`: the majority-class baseline on the same folds.
 - :func:`online_codelength`: Voita & Titov's MDL online code (bits) and compression.
 - :func:`bootstrap_ci`: percentile intervals, resampling episodes (groups).
 - :func:`probe_features`: all of the above for every (layer, position) -> a per-layer table.
+
+Controls that tell the scene from the words (``probing.run`` reports them as rows):
+
+- :func:`swap_partners` + :func:`transfer_accuracy`: **prompt-swap**. Each command is paired
+  with the frame of another episode of its test fold whose label differs; the probe trained
+  on matched pairs then predicts the image's label (it reads the scene) or the command's
+  (it reads the words);
+- :func:`permutation_null`: **shuffled labels**, permuted within each training split; the
+  null's mean and 95 % band;
+- :func:`paired_diff_ci`: a paired bootstrap interval of a difference of rates (closed-loop
+  success with and without an edit).
 """
 
 from __future__ import annotations
@@ -271,7 +283,9 @@ def probe_features(features: Mapping[Any, np.ndarray], y: np.ndarray, groups: np
 
     Returns:
         One dict per key: ``key, n, accuracy, ci_low, ci_high, control_accuracy,
-        selectivity, majority, C, mdl_bits, uniform_bits, compression``.
+        selectivity, majority, C, fold_C`` (each outer fold's ``C``, for
+        :func:`transfer_accuracy` and :func:`permutation_null`) ``, mdl_bits,
+        uniform_bits, compression``.
     """
     y, groups = np.asarray(y), np.asarray(groups)
     types = y if types is None else np.asarray(types)
@@ -287,10 +301,115 @@ def probe_features(features: Mapping[Any, np.ndarray], y: np.ndarray, groups: np
         row: dict[str, Any] = {"key": key, "n": len(y), "accuracy": acc, "ci_low": lo,
                                "ci_high": hi, "control_accuracy": cacc,
                                "selectivity": acc - cacc, "majority": majority,
-                               "C": float(np.median(res["C"]))}
+                               "C": float(np.median(res["C"])), "fold_C": list(res["C"])}
         if mdl:
             row.update(online_codelength(X, y, groups, C=row["C"], seed=seed))
         rows.append(row)
         if progress is not None:
             progress.update(1)
     return rows
+
+
+# ---- controls that tell the scene from the words --------------------------------------------
+def swap_partners(y: np.ndarray, groups: np.ndarray,
+                  folds: list[tuple[np.ndarray, np.ndarray]], seed: int = 0,
+                  steps: np.ndarray | None = None) -> np.ndarray:
+    """For every row, the row whose frame its command is paired with in the prompt-swap
+    control: another episode of the same **test fold** (so a probe trained on the other
+    folds has seen neither) whose label differs, at the same frame step where one exists.
+
+    Returns:
+        int array (N,): the partner row, or -1 where the fold has no row with another label.
+    """
+    y, groups = np.asarray(y), np.asarray(groups)
+    steps = np.zeros(len(y), int) if steps is None else np.asarray(steps)
+    rng = np.random.default_rng(seed)
+    partner = np.full(len(y), -1, dtype=np.int64)
+    for _, test in folds:
+        for i in test:
+            ok = test[(y[test] != y[i]) & (groups[test] != groups[i])]
+            same = ok[steps[ok] == steps[i]]
+            pool = same if len(same) else ok
+            if len(pool):
+                partner[i] = int(rng.choice(pool))
+    return partner
+
+
+def transfer_accuracy(X: np.ndarray, y: np.ndarray, groups: np.ndarray,
+                      folds: list[tuple[np.ndarray, np.ndarray]], Cs: Sequence[float],
+                      X_swapped: np.ndarray, partner: np.ndarray, *,
+                      n_boot: int = 1000, seed: int = 0,
+                      probe: LinearProbe | None = None) -> dict[str, Any]:
+    """The prompt-swap control: probes trained on matched (frame, command) rows of the
+    training folds (``C`` fixed to the task probe's per fold, ``Cs``) predict the swapped
+    rows of the test fold (``X_swapped[i]``: row ``i``'s command on row ``partner[i]``'s
+    frame).
+
+    Returns:
+        ``{"image_accuracy", "image_ci", "command_accuracy", "command_ci", "n"}``: how
+        often the prediction is the image's label (``y[partner]``) and the command's
+        (``y``), over the rows with a partner, with bootstrap intervals over episodes.
+    """
+    probe = probe if probe is not None else LinearProbe()
+    y, groups, partner = np.asarray(y), np.asarray(groups), np.asarray(partner)
+    pred = np.empty(len(y), dtype=y.dtype)
+    for (train, test), C in zip(folds, Cs):
+        est = clone(probe).set_params(C=C).fit(X[train], y[train], groups[train])
+        pred[test] = est.predict(X_swapped[test])
+    valid = partner >= 0
+    img = pred[valid] == y[partner[valid]]
+    cmd = pred[valid] == y[valid]
+    g = groups[valid]
+    return {"image_accuracy": float(img.mean()) if len(img) else float("nan"),
+            "image_ci": bootstrap_ci(img, g, n_boot=n_boot, seed=seed) if len(img) else
+            (float("nan"), float("nan")),
+            "command_accuracy": float(cmd.mean()) if len(cmd) else float("nan"),
+            "command_ci": bootstrap_ci(cmd, g, n_boot=n_boot, seed=seed) if len(cmd) else
+            (float("nan"), float("nan")),
+            "n": int(valid.sum())}
+
+
+def permutation_null(X: np.ndarray, y: np.ndarray, groups: np.ndarray,
+                     folds: list[tuple[np.ndarray, np.ndarray]], Cs: Sequence[float], *,
+                     n_perm: int = 100, seed: int = 0,
+                     probe: LinearProbe | None = None) -> np.ndarray:
+    """The shuffled-labels control: accuracies (on the true held-out labels) of probes
+    trained on labels permuted within each training split, ``C`` fixed to the task probe's
+    per fold (``Cs``) so the null has the task probe's capacity.
+
+    Returns:
+        float array (n_perm,): the permutation null; its mean and 2.5 / 97.5 % quantiles
+        are the band a probe reading nothing falls in.
+    """
+    probe = probe if probe is not None else LinearProbe()
+    y = np.asarray(y)
+    rng = np.random.default_rng(seed)
+    accs = np.empty(n_perm)
+    for k in range(n_perm):
+        hits = 0
+        for (train, test), C in zip(folds, Cs):
+            y_perm = y[train][rng.permutation(len(train))]
+            if len(np.unique(y_perm)) < 2:
+                hits += int((y[test] == y_perm[0]).sum())
+                continue
+            est = clone(probe).set_params(C=C).fit(X[train], y_perm)
+            hits += int((est.predict(X[test]) == y[test]).sum())
+        accs[k] = hits / len(y)
+    return accs
+
+
+def paired_diff_ci(a: Sequence[float], b: Sequence[float], n_boot: int = 2000,
+                   level: float = 0.95, seed: int = 0) -> tuple[float, float, float]:
+    """``mean(a) - mean(b)`` with a percentile bootstrap interval that resamples the pairs
+    (episodes run under both conditions), so episode difficulty cancels.
+
+    Returns:
+        ``(difference, low, high)``.
+    """
+    d = np.asarray(a, dtype=np.float64) - np.asarray(b, dtype=np.float64)
+    if not len(d):
+        return float("nan"), float("nan"), float("nan")
+    rng = np.random.default_rng(seed)
+    boots = d[rng.integers(0, len(d), size=(n_boot, len(d)))].mean(1)
+    q = (1 - level) / 2
+    return float(d.mean()), float(np.quantile(boots, q)), float(np.quantile(boots, 1 - q))

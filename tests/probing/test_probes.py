@@ -13,7 +13,11 @@ from probing.probes import (
     majority_accuracy,
     online_codelength,
     outer_folds,
+    paired_diff_ci,
+    permutation_null,
     probe_features,
+    swap_partners,
+    transfer_accuracy,
 )
 
 N, D = 150, 32
@@ -98,3 +102,56 @@ def test_majority_and_bootstrap():
     correct = np.r_[np.ones(30), np.zeros(10)]
     lo, hi = bootstrap_ci(correct, np.arange(40), n_boot=500)
     assert lo < 0.75 < hi and hi - lo < 0.35
+
+
+def test_swap_partners_stay_in_the_test_fold_with_another_label(synthetic):
+    _, y, _, groups = synthetic
+    folds = outer_folds(y, groups, 5, 0)
+    partner = swap_partners(y, groups, folds, seed=0)
+    assert (partner >= 0).all()
+    for _, test in folds:
+        assert set(partner[test]) <= set(test)
+    assert (y[partner] != y).all() and (groups[partner] != groups).all()
+    one = np.array(["a"] * 10 + ["b"])  # a fold with one label has no partner to give
+    part = swap_partners(one, np.arange(11), [(np.arange(5), np.arange(5, 10))])
+    assert (part[5:10] == -1).all()
+
+
+def test_prompt_swap_follows_the_side_the_features_come_from():
+    # matched rows: the image's and the command's label agree. Swapped rows carry the label
+    # of the side the representation reads: the partner's frame (image) or the own command.
+    rng = np.random.default_rng(0)
+    y = LABELS[rng.integers(0, 3, N)]
+    groups = np.arange(N)
+    folds = outer_folds(y, groups, 5, 0)
+    partner = swap_partners(y, groups, folds, seed=1)
+
+    def feats(label):
+        X = rng.normal(size=(N, 8))
+        X[:, :3] += 4.0 * (label[:, None] == LABELS[None])
+        return X
+
+    for side, swapped_label in (("image", y[partner]), ("command", y)):
+        res = transfer_accuracy(feats(y), y, groups, folds, [1.0] * 5, feats(swapped_label),
+                                partner, n_boot=100)
+        other = "command" if side == "image" else "image"
+        assert res["n"] == N
+        assert res[f"{side}_accuracy"] > 0.9 and res[f"{other}_accuracy"] < 0.1, (side, res)
+
+
+def test_permutation_null_sits_at_chance_below_an_encoded_label(synthetic):
+    X, y, _, groups = synthetic
+    folds = outer_folds(y, groups, 5, 0)
+    null = permutation_null(X, y, groups, folds, [1.0] * 5, n_perm=30, seed=0)
+    assert null.shape == (30,)
+    assert abs(null.mean() - 1 / 3) < 0.08
+    assert np.quantile(null, 0.975) < 0.6  # the encoded label's probe is > 0.95
+
+
+def test_paired_difference_interval():
+    a = np.r_[np.ones(18), np.zeros(2)]
+    b = np.r_[np.ones(8), np.zeros(12)]
+    d, lo, hi = paired_diff_ci(a, b, n_boot=500)
+    assert d == pytest.approx(0.5) and lo < 0.5 < hi and lo > 0.2
+    d, lo, hi = paired_diff_ci(a, a)
+    assert d == lo == hi == 0.0
