@@ -21,8 +21,10 @@ submodule. ``vision`` and ``projector`` (and every submodule of theirs) see only
 position is asked for; they are the image-feature baseline.
 
 :func:`edit_outputs` replaces layer outputs for the duration of a ``with`` block (the
-removable edit hook that activation patching uses); on exit the model computes exactly what
-it computed before. :class:`FeatureWriter` streams features to ``.npz`` shards plus a
+removable edit hook that activation patching and concept erasure use); on exit the model
+computes exactly what it computed before. :class:`EditedVLA` keeps such an edit active on
+every call of a VLA, so a rollout (:func:`grounder.rollout.run_episode`) runs closed loop
+with it. :class:`FeatureWriter` streams features to ``.npz`` shards plus a
 metadata CSV; :func:`load_features` reads them back as a pandas DataFrame (the metadata)
 and arrays, as :func:`features_frame` gives them for features in memory.
 :func:`random_init_like` builds the same architecture with random weights (the
@@ -369,6 +371,67 @@ def edit_outputs(vla: WhiteBoxVLA, edits: dict[str, Edit]) -> Iterator[None]:
     finally:
         for h in handles:
             h.remove()
+
+
+def is_decode_step(hidden: torch.Tensor) -> bool:
+    """Whether a layer output belongs to a KV-cached decode step (one new token per row),
+    not to the forward over the whole prompt. Edits placed at prompt positions apply to the
+    prompt's forward only: its edited states reach every later token through the cache, as
+    they would if each step recomputed the whole sequence."""
+    return hidden.ndim == 3 and hidden.shape[1] == 1
+
+
+EditsFor = Callable[[np.ndarray, list[str]], dict[str, Edit]]
+"""``edits_for(images, commands) -> {layer: edit}``: the edits of one VLA call's batch."""
+
+
+class EditedVLA:
+    """A VLA whose calls (``act``, ``action_distributions``, ``greedy_prefix``) all run
+    inside :func:`edit_outputs`, with the edits ``edits_for`` builds for each batch.
+
+    Every other attribute is the wrapped VLA's; ``describe()`` adds ``edit`` (so rollout
+    caches keyed on the description never mix edited and unedited runs). The wrapped model
+    is untouched between calls: outside them it computes what it computed before.
+
+    Args:
+        vla: a :class:`WhiteBoxVLA`.
+        edits_for: builds the edits of one batch (may run forwards of its own, e.g. to
+            capture another command's states to patch in).
+        label: what the edit is, for ``describe()``.
+    """
+
+    def __init__(self, vla: WhiteBoxVLA, edits_for: EditsFor, label: str) -> None:
+        self.vla = vla
+        self.edits_for = edits_for
+        self.label = label
+
+    def _edited(self, method: str, images: np.ndarray, commands: Sequence[str],
+                *args: Any, **kwargs: Any) -> Any:
+        edits = self.edits_for(images, list(commands))
+        with edit_outputs(self.vla, edits):
+            return getattr(self.vla, method)(images, commands, *args, **kwargs)
+
+    def act(self, images: np.ndarray, commands: Sequence[str], **kwargs: Any) -> np.ndarray:
+        """The wrapped VLA's ``act`` with the edits active."""
+        return self._edited("act", images, commands, **kwargs)
+
+    def action_distributions(self, images: np.ndarray, commands: Sequence[str],
+                             prefix_tokens: np.ndarray | None = None) -> np.ndarray:
+        """The wrapped VLA's exact action distributions with the edits active."""
+        return self._edited("action_distributions", images, commands, prefix_tokens)
+
+    def greedy_prefix(self, images: np.ndarray, commands: Sequence[str]) -> np.ndarray:
+        """The wrapped VLA's greedy action tokens with the edits active."""
+        return self._edited("greedy_prefix", images, commands)
+
+    def describe(self) -> dict[str, Any]:
+        """The wrapped VLA's description plus ``edit``."""
+        return {**self.vla.describe(), "edit": self.label}
+
+    def __getattr__(self, name: str) -> Any:
+        if name == "vla":  # not set yet (unpickling): no recursion
+            raise AttributeError(name)
+        return getattr(self.vla, name)
 
 
 def feature_key(layer: str, position: str) -> str:

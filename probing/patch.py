@@ -22,6 +22,10 @@ tokens``):
   A and B must tokenise to the same number of instruction tokens (commands that differ in
   words of one token each: "the red board" vs "the blue board"); otherwise the sweep
   refuses in one line, naming the observation;
+- ``suffix``: the prompt template's tokens after the command (``?``, ``Out:``), through the
+  last prompt position: where the command's content is gathered before the action tokens
+  read it. The template is the same for every command, so these align whatever the
+  command's length;
 - ``last_prompt``: the last prompt position of each (the one that predicts the first action
   token), whatever the lengths;
 - ``patches``: the image patches (the same positions in both runs). Patches precede the
@@ -32,20 +36,51 @@ tokens``):
 
 Cost: one batched forward per layer covers every group (rows = groups x observations),
 plus one forward each for A and B.
+
+**The CLI**, ``python -m probing.patch --task public_info``: on the first frames of
+``--episodes`` episodes, command B names the target board and command A a distractor board,
+both the same way (``--dims``: ``oracle`` = colour + place, or ``truth:`` dimensions), so
+they differ in the words naming the board and align token for token (A is the first
+distractor, left to right, whose command aligns; episodes without one are dropped and
+counted). It writes the layer x position-group heat-map of recovered KL
+(``patch_recovered.csv``, ``patch_heatmap.png``, per observation ``patch_rows.csv``), then
+runs ``--rollouts`` held-out episodes closed loop (:func:`grounder.rollout.run_episode`,
+one simulator): A alone, B alone, and A with the best patch (the layer x group that
+recovers most, ``all`` excluded) applied at every step (:func:`patched_vla`), success with
+95 % bootstrap intervals and paired differences (``patch_closed_loop.csv``,
+``patch_success.csv``; ``patch_results.json`` holds everything). Bad input (unknown layer,
+module path, position group, dims; commands that do not align): one line listing the
+valid ones, exit 2.
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import dataclasses
+import json
+import sys
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
 
+from grounder.args import ArgsError, SceneArgs, VLAArgs, arg, check_out_dir
 from grounder.vla.base import ACTION_DIM, VLAError
-from probing.hooks import edit_outputs, resolve_layers, resolve_module
+from probing.hooks import (
+    EditedVLA,
+    _lean_forward,
+    edit_outputs,
+    is_decode_step,
+    resolve_layers,
+    resolve_module,
+)
 
-GROUPS: tuple[str, ...] = ("instruction", "last_prompt", "patches")
+PROG = "python -m probing.patch"
+
+GROUPS: tuple[str, ...] = ("instruction", "suffix", "last_prompt", "patches")
 ALL_POSITIONS = "all"
 Index = tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]
 """``(dst_rows, dst_pos, src_rows, src_pos)``: ``h[dst_rows, dst_pos] = src[src_rows, src_pos]``."""
@@ -82,6 +117,13 @@ def teacher_forced_lengths(vla: Any, commands: Sequence[str], n_patches: int) ->
     return [len(r) + n_patches + ACTION_DIM - 1 for r in rows]
 
 
+def _suffix(positions: dict[str, torch.Tensor], i: int) -> np.ndarray:
+    """Row ``i``'s positions after its instruction, through its last prompt position."""
+    last = int(positions["last_prompt"][i])
+    ins = np.flatnonzero(positions["instruction"][i].numpy())
+    return np.arange(int(ins.max()) + 1 if len(ins) else last, last + 1)
+
+
 def group_positions(vla: Any, images: np.ndarray, commands_a: Sequence[str],
                     commands_b: Sequence[str], group: str
                     ) -> list[tuple[np.ndarray, np.ndarray]]:
@@ -97,6 +139,12 @@ def group_positions(vla: Any, images: np.ndarray, commands_a: Sequence[str],
     for i, (a, b) in enumerate(zip(commands_a, commands_b)):
         if group == "last_prompt":
             src, dst = np.array([int(pb["last_prompt"][i])]), np.array([int(pa["last_prompt"][i])])
+        elif group == "suffix":
+            dst, src = _suffix(pa, i), _suffix(pb, i)
+            if len(dst) != len(src):
+                raise PatchError(f"observation {i}: {a!r} and {b!r} are followed by {len(dst)} "
+                                 f"and {len(src)} prompt tokens; suffix positions are aligned "
+                                 "one to one")
         elif group == ALL_POSITIONS:
             la, lb = (teacher_forced_lengths(vla, [c], n_patches)[0] for c in (a, b))
             if la != lb:
@@ -246,3 +294,416 @@ def recovered_table(rows: Any) -> Any:
     sums = rows.groupby(["layer", "group"], sort=False)[["kl_ab", "kl_patched"]].sum()
     table = (1.0 - sums["kl_patched"] / sums["kl_ab"]).unstack("group")
     return table.loc[list(dict.fromkeys(rows["layer"])), list(dict.fromkeys(rows["group"]))]
+
+
+# ---- closed loop ----------------------------------------------------------------------------
+def prompt_states(vla: Any, images: np.ndarray, commands: Sequence[str],
+                  layers: Sequence[str]) -> dict[str, torch.Tensor]:
+    """Every ``layers`` output, whole (N, T, d), of one forward over the prompts (no action
+    tokens: in a causal model the prompt's states do not depend on them)."""
+    store: dict[str, torch.Tensor] = {}
+
+    def keep(name: str):
+        def fn(h: torch.Tensor) -> torch.Tensor:
+            store.setdefault(name, h.detach().clone())
+            return h
+
+        return fn
+
+    inputs = vla.prepare_inputs(images, list(commands))
+    with edit_outputs(vla, {name: keep(name) for name in layers}):
+        _lean_forward(vla, inputs)
+    missing = [n for n in layers if n not in store]
+    if missing:
+        raise PatchError(f"layers {', '.join(missing)} did not run in the forward")
+    return store
+
+
+def patched_vla(vla: Any, layer: str, group: str, command_b: str) -> EditedVLA:
+    """``vla`` with B's states patched into every call, for closed-loop rollouts of A.
+
+    Each call runs B (``command_b``) on the call's own frames, then the call's commands
+    (A) with layer ``layer``'s output at ``group`` overwritten by B's there. The patch
+    applies to the forward over the prompt; KV-cached decode steps pass through (the patched
+    states reach them through the cache, see :func:`probing.hooks.is_decode_step`).
+    """
+    _check_backend(vla)
+    if resolve_groups(group) == [ALL_POSITIONS]:
+        raise PatchError(f"closed-loop patching takes a prompt group ({', '.join(GROUPS)}), "
+                         "not all: the action tokens change each step")
+
+    def edits_for(images: np.ndarray, commands: list[str]) -> dict[str, Callable]:
+        commands_b = [command_b] * len(commands)
+        states = prompt_states(vla, images, commands_b, [layer])[layer]
+        dst_rows, dst_pos, src_rows, src_pos = _index(
+            group_positions(vla, images, commands, commands_b, group))
+
+        def fn(h: torch.Tensor) -> torch.Tensor:
+            if is_decode_step(h):
+                return h
+            out = h.clone()
+            out[dst_rows, dst_pos] = states[src_rows, src_pos].to(h.dtype)
+            return out
+
+        return {layer: fn}
+
+    return EditedVLA(vla, edits_for, f"patch {layer} @ {group} from {command_b!r}")
+
+
+Job = tuple[str, Any, Any, str]
+"""``(variant, episode spec, vla, command)``: one closed-loop rollout."""
+
+
+def closed_loop(jobs: Sequence[Job], *, max_steps: int | None = None,
+                progress: Any = None) -> Any:
+    """Run every job with :func:`grounder.rollout.run_episode` in one simulator (an env
+    per task / split / start, reused across jobs).
+
+    Returns:
+        DataFrame, one row per job: ``variant, seed, command, success, success_any,
+        steps``.
+    """
+    import pandas as pd
+
+    from grounder.envs import make_env
+    from grounder.rollout import run_episode
+
+    rows = []
+    envs: dict[tuple, Any] = {}
+    try:
+        for variant, spec, vla, command in jobs:
+            key = (spec.task, spec.split, spec.start)
+            if key not in envs:
+                envs[key] = make_env(spec.task, split=spec.split, start=spec.start)
+            res = run_episode(envs[key], vla, spec, command, max_steps=max_steps)
+            rows.append({"variant": variant, "task": spec.task, "seed": spec.seed,
+                         "command": command, "success": bool(res.success),
+                         "success_any": bool(res.success_any), "steps": res.steps})
+            if progress is not None:
+                progress.update(1)
+    finally:
+        for env in envs.values():
+            env.close()
+    return pd.DataFrame(rows)
+
+
+def success_table(rollouts: Any, pairs: Sequence[tuple[str, str]] = (), *,
+                  n_boot: int = 2000, seed: int = 0) -> Any:
+    """Success rate per variant with a 95 % bootstrap interval over episodes, then the
+    paired differences ``a - b`` for each ``(a, b)`` in ``pairs`` (same episodes)."""
+    import pandas as pd
+
+    from probing.probes import bootstrap_ci, paired_diff_ci
+
+    rows = []
+    for variant, g in rollouts.groupby("variant", sort=False):
+        ok = g.success.to_numpy(dtype=float)
+        lo, hi = bootstrap_ci(ok, g.seed.to_numpy(), n_boot=n_boot, seed=seed)
+        rows.append({"row": variant, "success": ok.mean(), "ci_low": lo, "ci_high": hi,
+                     "episodes": len(g)})
+    for a, b in pairs:
+        ga = rollouts[rollouts.variant == a].set_index("seed").success
+        gb = rollouts[rollouts.variant == b].set_index("seed").success
+        common = ga.index.intersection(gb.index)
+        d, lo, hi = paired_diff_ci(ga[common].to_numpy(float), gb[common].to_numpy(float),
+                                   n_boot=n_boot, seed=seed)
+        rows.append({"row": f"{a} - {b}", "success": d, "ci_low": lo, "ci_high": hi,
+                     "episodes": len(common)})
+    return pd.DataFrame(rows)
+
+
+# ---- command pairs --------------------------------------------------------------------------
+def name_board(spec: Any, item: Any, dims: str) -> str | None:
+    """The command putting the source on ``item`` (the target or another board of its kind)
+    named by ``dims``: ``oracle`` (colour + place, :func:`~grounder.envs.language.oracle_command`)
+    or ``truth:<dims>`` / ``<dims>`` (:func:`~grounder.envs.language.truth_command`); None
+    where those dimensions do not single ``item`` out."""
+    from grounder.envs.language import oracle_command, truth_command
+
+    as_target = dataclasses.replace(spec, target=item)
+    if dims == "oracle":
+        return oracle_command(as_target)
+    return truth_command(as_target, dims.removeprefix("truth:"))
+
+
+def check_dims(dims: str) -> None:
+    """Fail (one line, :class:`PatchError`) for ``--dims`` that are neither ``oracle`` nor
+    truth dimensions."""
+    from grounder.envs.language import UnknownDimensionError, parse_dimensions
+
+    if dims == "oracle":
+        return
+    try:
+        parse_dimensions(dims.removeprefix("truth:"))
+    except UnknownDimensionError as err:
+        raise PatchError(f"--dims: {err}, or oracle") from None
+
+
+def command_pairs(vla: Any, specs: Sequence[Any], dims: str = "oracle"
+                  ) -> tuple[list[Any], list[str], list[str]]:
+    """Per episode, B naming the target and A naming a distractor board of its kind, both
+    by ``dims``, A the first distractor (left to right) whose command aligns with B's on
+    every position group (same instruction token count). Episodes without one are dropped.
+
+    Returns:
+        ``(kept specs, commands A, commands B)``.
+    """
+    order = {"left": 0, "center": 1, "right": 2}
+    kept, cmd_a, cmd_b = [], [], []
+    for spec in specs:
+        b = name_board(spec, spec.target, dims)
+        if b is None:
+            continue
+        others = sorted((i for i in spec.items if i.kind == spec.target.kind
+                         and i is not spec.target and i.role != "target"),
+                        key=lambda i: order.get(i.position, 3))
+        for item in others:
+            a = name_board(spec, item, dims)
+            if a is None or a == b:
+                continue
+            # aligned as group_positions requires: equal prompt and instruction lengths
+            rows, spans = vla.prompt_ids([a, b])
+            (lo_a, hi_a), (lo_b, hi_b) = spans
+            if len(rows[0]) != len(rows[1]) or hi_a - lo_a != hi_b - lo_b:
+                continue
+            kept.append(spec)
+            cmd_a.append(a)
+            cmd_b.append(b)
+            break
+    return kept, cmd_a, cmd_b
+
+
+def best_patch(table: Any) -> tuple[str, str, float]:
+    """``(layer, group, recovered)`` of the heat-map's largest recovered KL over the prompt
+    groups (``all``, the upper bound, excluded); ties go to the earliest layer."""
+    groups = [g for g in table.columns if g != ALL_POSITIONS]
+    if not groups:
+        raise PatchError("no prompt group to choose the best patch from")
+    sub = table[groups]
+    values = sub.to_numpy(dtype=float)
+    if np.isnan(values).all():
+        raise PatchError("no pair of commands acts differently (KL(A || B) = 0 everywhere)")
+    flat = int(np.nanargmax(values))
+    i, j = divmod(flat, values.shape[1])
+    return str(sub.index[i]), str(groups[j]), float(values[i, j])
+
+
+def plot_heatmap(table: Any, path: Path, title: str) -> None:
+    """The layer x position-group heat-map of recovered KL (seaborn)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import seaborn as sns
+
+    fig, ax = plt.subplots(figsize=(1.6 * len(table.columns) + 2.5,
+                                    0.55 * len(table.index) + 1.8))
+    sns.heatmap(table.astype(float), annot=True, fmt=".2f", vmin=0, vmax=1, cmap="viridis",
+                cbar_kws={"label": "recovered = 1 - KL(A patched || B) / KL(A || B)"}, ax=ax)
+    ax.set(xlabel="position group patched with B's states", ylabel="layer", title=title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+# ---- CLI ------------------------------------------------------------------------------------
+class PatchRunError(ValueError):
+    """What only shows once the VLA loads (a layer it lacks, a backend that cannot be
+    patched, commands that do not align): one line, exit 2."""
+
+
+@dataclass
+class PatchConfig(SceneArgs, VLAArgs):
+    """Arguments of ``probing.patch``: the episodes (:class:`grounder.args.SceneArgs`), the
+    VLA (:class:`grounder.args.VLAArgs`, OpenVLA-format: minivla, openvla) and the sweep."""
+
+    episodes: int = arg(24, "episodes whose first frames the sweep patches (seeds seed ..)")
+    dims: str = arg("oracle", "how A and B name their board: oracle (colour + place) or "
+                    "truth dimensions (colour, place, colour+place, ...); B names the target, "
+                    "A a distractor")
+    command_a: str | None = arg(None, "one fixed command A for every frame (with "
+                                "--command-b; replaces --dims and skips the closed loop)")
+    command_b: str | None = arg(None, "one fixed command B for every frame (with --command-a)")
+    layers: str = arg("llm", "layers to patch: llm (every llm.layer.{i}), comma-separated "
+                      "short names or named_modules() paths of sequence modules")
+    groups: str = arg(",".join(GROUPS), "position groups, comma list of instruction, "
+                      "suffix, last_prompt, patches, all (every position: the upper bound)")
+    rollouts: int = arg(12, "held-out closed-loop episodes of A, B and A + best patch "
+                        "(0 skips the closed loop)")
+    max_steps: int | None = arg(None, "cap on control steps per rollout (default: the "
+                                "task's limit)")
+    threads: int = arg(1, "torch CPU threads")
+    out: str = arg("outputs/patching", "output folder")
+
+    def check(self) -> None:
+        """Everything checkable before the VLA loads (raises :class:`ArgsError`)."""
+        self.check_scene()
+        self.check_vla()
+        for name, value, low in (("--episodes", self.episodes, 1),
+                                 ("--rollouts", self.rollouts, 0),
+                                 ("--threads", self.threads, 1)):
+            if value < low:
+                raise ArgsError(f"{name} must be >= {low}, got {value}")
+        if self.max_steps is not None and self.max_steps < 1:
+            raise ArgsError(f"--max-steps must be >= 1, got {self.max_steps}")
+        if (self.command_a is None) != (self.command_b is None):
+            raise ArgsError("--command-a and --command-b go together")
+        try:
+            resolve_groups(self.groups)
+            check_dims(self.dims)
+        except PatchError as err:
+            raise ArgsError(str(err)) from None
+        check_out_dir(self.out)
+
+
+Config = PatchConfig
+
+
+def run(cfg: PatchConfig) -> dict[str, Any]:
+    """The sweep, its heat-map and the closed loop of ``cfg``, written under ``cfg.out``.
+
+    Returns:
+        the ``patch_results.json`` document.
+
+    Raises:
+        ArgsError: bad config (one line), before any work.
+        PatchRunError: one line, before anything is written.
+    """
+    import pandas as pd
+
+    from grounder.envs import RenderBackendError
+    from probing.data import render_frames
+    from probing.hooks import LayerError, is_image_only
+    from probing.run import _bar, _peak_rss_mb, current_rss_mb
+
+    cfg.check()
+    t0 = time.perf_counter()
+    torch.set_num_threads(cfg.threads)
+    groups = resolve_groups(cfg.groups)
+    try:
+        vla = cfg.build_vla()
+        _check_backend(vla)
+        layers = resolve_layers(vla, cfg.layers)
+        flat = [n for n in layers if is_image_only(vla, n)]
+        if flat:
+            raise PatchError(f"layer {flat[0]!r} sees only the image (its output is the patch "
+                             "sequence, not the prompt's); patch llm.layer.{i} or a submodule "
+                             "of one")
+    except (VLAError, LayerError, PatchError) as err:
+        raise PatchRunError(str(err).splitlines()[0]) from None
+    rss_model = current_rss_mb()
+    specs = [cfg.scene_spec(i) for i in range(cfg.episodes)]
+    if cfg.command_a is not None:
+        kept, cmd_a, cmd_b = specs, [cfg.command_a] * len(specs), [cfg.command_b] * len(specs)
+    else:
+        kept, cmd_a, cmd_b = command_pairs(vla, specs, cfg.dims)
+        if not kept:
+            raise PatchRunError(f"--dims {cfg.dims}: no episode of the {len(specs)} has a "
+                                "distractor command that aligns with the target's")
+    try:
+        with _bar(len(kept), "render", "ep") as bar:
+            images, _ = render_frames(kept, (0,), bar)
+        t_render = time.perf_counter()
+        rows = patch_sweep(vla, images, cmd_a, cmd_b, layers=layers, groups=groups)
+    except (PatchError, RenderBackendError) as err:
+        raise PatchRunError(str(err).splitlines()[0]) from None
+    t_sweep = time.perf_counter()
+    table = recovered_table(rows)
+    layer, group, recovered = best_patch(table)
+
+    out = Path(cfg.out)
+    out.mkdir(parents=True, exist_ok=True)
+    rows.to_csv(out / "patch_rows.csv", index=False)
+    table.to_csv(out / "patch_recovered.csv", index_label="layer")
+    desc = vla.describe()
+    name = f"{kept[0].task} · {cfg.vla} ({desc.get('checkpoint')})"
+    plot_heatmap(table, out / "patch_heatmap.png",
+                 f"{name}: KL(A || B) recovered, {len(kept)} frames\n"
+                 f"A names a distractor, B the target ({cfg.dims})")
+    dropped = len(specs) - len(kept)
+
+    # ---- closed loop on held-out episodes ----
+    rollouts = pd.DataFrame()
+    success = pd.DataFrame()
+    note = ""
+    if cfg.rollouts and cfg.command_a is not None:
+        note = "closed loop skipped: a fixed --command-a/--command-b pair names no episode's target"
+    elif cfg.rollouts:
+        held: list[Any] = []
+        a_cmds: list[str] = []
+        b_cmds: list[str] = []
+        offset = cfg.episodes
+        while len(held) < cfg.rollouts and offset < cfg.episodes + 4 * cfg.rollouts + 8:
+            k, a, b = command_pairs(vla, [cfg.scene_spec(offset)], cfg.dims)
+            held += k
+            a_cmds += a
+            b_cmds += b
+            offset += 1
+        jobs: list[Job] = []
+        for spec, a, b in zip(held, a_cmds, b_cmds):
+            jobs += [("A", spec, vla, a), ("B", spec, vla, b),
+                     ("A + best patch", spec, patched_vla(vla, layer, group, b), a)]
+        try:
+            with _bar(len(jobs), "closed loop", "ep") as bar:
+                rollouts = closed_loop(jobs, max_steps=cfg.max_steps, progress=bar)
+        except RenderBackendError as err:
+            raise PatchRunError(str(err).splitlines()[0]) from None
+        success = success_table(rollouts, [("A + best patch", "B"), ("A + best patch", "A")],
+                                seed=cfg.seed)
+        rollouts.to_csv(out / "patch_closed_loop.csv", index=False)
+        success.to_csv(out / "patch_success.csv", index=False)
+    t_loop = time.perf_counter()
+    text = format_report(table, (layer, group, recovered), success, len(kept), dropped, note)
+    result = {
+        "config": dataclasses.asdict(cfg), "vla": desc, "n_frames": len(kept),
+        "dropped_episodes": dropped, "layers": layers, "groups": groups,
+        "recovered": json.loads(table.to_json(orient="index")),
+        "best": {"layer": layer, "group": group, "recovered": recovered},
+        "success": success.to_dict("records"), "note": note, "table": text,
+        "timing_s": {"render": t_render - t0, "sweep": t_sweep - t_render,
+                     "closed_loop": t_loop - t_sweep, "total": t_loop - t0},
+        "peak_rss_mb": _peak_rss_mb(), "rss_after_model_mb": rss_model,
+    }
+    (out / "patch_results.json").write_text(json.dumps(result, indent=2, default=str))
+    return result
+
+
+def format_report(table: Any, best: tuple[str, str, float], success: Any, n: int,
+                  dropped: int, note: str = "") -> str:
+    """The printed report: the heat-map values, the best patch, closed-loop success."""
+    lines = [f"recovered KL (1 - KL(A patched || B) / KL(A || B)), {n} frames"
+             + (f" ({dropped} episodes dropped: no aligned distractor command)" if dropped
+                else ""),
+             table.to_string(float_format=lambda v: f"{v:.3f}"),
+             f"best patch: {best[0]} @ {best[1]} recovers {100 * best[2]:.1f} %"]
+    if len(success):
+        lines.append("closed-loop success (95 % bootstrap CI over episodes):")
+        for r in success.itertuples():
+            lines.append(f"  {r.row:<24} {100 * r.success:+6.1f} % "
+                         f"[{100 * r.ci_low:.1f}, {100 * r.ci_high:.1f}]  ({r.episodes} ep)"
+                         if " - " in r.row else
+                         f"  {r.row:<24} {100 * r.success:6.1f} % "
+                         f"[{100 * r.ci_low:.1f}, {100 * r.ci_high:.1f}]  ({r.episodes} ep)")
+    if note:
+        lines.append(note)
+    return "\n".join(lines)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point (bad input: one line, exit 2, nothing written)."""
+    from grounder.args import parse_config
+
+    cfg = parse_config(PatchConfig, argv, PROG, __doc__)
+    try:
+        result = run(cfg)
+    except PatchRunError as err:
+        print(f"{PROG}: error: {err}", file=sys.stderr)
+        return 2
+    print(result["table"])
+    print(f"wall {result['timing_s']['total']:.0f} s · peak RSS {result['peak_rss_mb']:.0f} "
+          f"MB · outputs in {cfg.out}/")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

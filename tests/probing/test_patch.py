@@ -91,7 +91,7 @@ def test_misaligned_or_bad_input_is_refused_in_one_line(vla, images):
     rows = patch_sweep(vla, images, A, red, groups="last_prompt,patches")  # these align
     assert set(rows.group) == {"last_prompt", "patches"}
     with pytest.raises(PatchError, match="unknown position group 'prompt'; choose from "
-                                         "instruction, last_prompt, patches, all"):
+                                         "instruction, suffix, last_prompt, patches, all"):
         patch_sweep(vla, images, A, B, groups="prompt")
     with pytest.raises(PatchError, match="sequences of 96 and 95 tokens"):
         patch_sweep(vla, images, A, red, groups="all")
@@ -101,3 +101,163 @@ def test_misaligned_or_bad_input_is_refused_in_one_line(vla, images):
 
     with pytest.raises(PatchError, match="needs an OpenVLA-format .* 'plain' is not one"):
         patch_sweep(Plain(), images, A, B)
+
+
+# ---- the suffix group, closed-loop patching, the CLI -----------------------------------------
+def test_suffix_group_aligns_and_own_states_change_nothing(vla, images):
+    p_a, _, patched = _all_layers(vla, images, A, "suffix")
+    np.testing.assert_array_equal(patched, p_a)
+    pos = group_positions(vla, images, A, B, "suffix")
+    last = vla.prepare_inputs(images, A)["positions"]["last_prompt"]
+    for (dst, src), lp in zip(pos, last):
+        np.testing.assert_array_equal(dst, src)
+        assert dst[-1] == int(lp) and len(dst) > 1  # the template's tail, last prompt included
+    rows = patch_sweep(vla, images, A, B, groups="suffix,last_prompt")
+    table = recovered_table(rows)
+    # the suffix holds the last prompt position: it recovers at least as much
+    assert (table["suffix"] >= table["last_prompt"] - 1e-12).all()
+
+
+def test_closed_loop_patch_is_exact_and_leaves_the_model_as_it_was(vla, images):
+    import copy
+
+    from probing.patch import patched_vla
+
+    before = vla.act(images, A)
+    # B = A: patching a run with its own states changes nothing, bit for bit
+    same = patched_vla(vla, "llm.layer.0", "instruction", A[0])
+    np.testing.assert_array_equal(same.act(images, A), before)
+    # the KV-cached decode (patched prompt forward, decode steps through the cache) gives
+    # the tokens a full recompute per token (patched every forward) gives
+    recompute = copy.copy(vla)
+    recompute.use_cache = False
+    for layer, group in (("llm.layer.0", "instruction"), ("llm.layer.1", "suffix")):
+        cached = patched_vla(vla, layer, group, B[0]).greedy_prefix(images, A)
+        full = patched_vla(recompute, layer, group, B[0]).greedy_prefix(images, A)
+        np.testing.assert_array_equal(cached, full)
+    moved = patched_vla(vla, "llm.layer.0", "instruction", B[0])
+    assert not np.array_equal(moved.greedy_prefix(images, A), vla.greedy_prefix(images, A))
+    assert moved.describe()["edit"].startswith("patch llm.layer.0 @ instruction")
+    np.testing.assert_array_equal(vla.act(images, A), before)  # hooks gone after each call
+    with pytest.raises(PatchError, match="closed-loop patching takes a prompt group"):
+        patched_vla(vla, "llm.layer.0", "all", B[0])
+
+
+def test_best_patch_and_success_table():
+    import pandas as pd
+
+    from probing.patch import best_patch, success_table
+
+    table = pd.DataFrame({"instruction": [0.9, 0.0], "suffix": [0.1, 0.9],
+                          "all": [1.0, 1.0]}, index=["llm.layer.0", "llm.layer.1"])
+    assert best_patch(table) == ("llm.layer.0", "instruction", 0.9)  # a tie: earliest layer
+    with pytest.raises(PatchError, match="KL\\(A \\|\\| B\\) = 0 everywhere"):
+        best_patch(table.assign(instruction=np.nan, suffix=np.nan))
+    runs = pd.DataFrame({"variant": ["A"] * 4 + ["B"] * 4, "seed": list(range(4)) * 2,
+                         "success": [0, 0, 1, 0, 1, 1, 1, 0]})
+    s = success_table(runs, [("B", "A")], n_boot=200).set_index("row")
+    assert s.loc["A", "success"] == 0.25 and s.loc["B", "success"] == 0.75
+    assert s.loc["B - A", "success"] == pytest.approx(0.5) and s.loc["B - A", "episodes"] == 4
+    assert s.loc["B - A", "ci_low"] <= 0.5 <= s.loc["B - A", "ci_high"]
+
+
+def test_command_pairs_name_a_distractor_that_aligns(vla):
+    from probing.data import episode_specs
+    from probing.patch import command_pairs
+
+    specs = episode_specs("public_info", 10)
+    kept, cmd_a, cmd_b = command_pairs(vla, specs, "oracle")
+    assert kept
+    for spec, a, b in zip(kept, cmd_a, cmd_b):
+        assert a != b and f"{spec.target.colour} board" in b
+        rows, spans = vla.prompt_ids([a, b])
+        assert len(rows[0]) == len(rows[1])
+        assert spans[0][1] - spans[0][0] == spans[1][1] - spans[1][0]
+
+
+def _cli(args, capsys):
+    from probing import patch
+
+    try:
+        rc = patch.main(args)
+    except SystemExit as err:  # argument errors exit before any work
+        rc = err.code
+    return rc, capsys.readouterr()
+
+
+@pytest.mark.parametrize(("args", "needle"), [
+    (["--groups", "prompt"], "unknown position group 'prompt'; choose from instruction, "
+                             "suffix, last_prompt, patches, all"),
+    (["--layers", "llm.layer.9"], "unknown layer 'llm.layer.9'; available: vision, "
+                                  "projector, llm.layer.0..1, or any named_modules() path"),
+    (["--layers", "language_model.model.nope"], "unknown layer 'language_model.model.nope'"),
+    (["--layers", "projector"], "layer 'projector' sees only the image"),
+    (["--dims", "size"], "--dims: unknown truth dimension 'size'"),
+    (["--command-a", "put the carrot on the red board"], "--command-a and --command-b go "
+                                                        "together"),
+    (["--command-a", "put the carrot on the green board on the left", "--command-b",
+      "put the carrot on the red board on the left", "--groups", "instruction"],
+     "tokenise to 12 and 11 instruction tokens"),
+    (["--vla", "nope"], "unknown VLA backend 'nope'"),
+])
+def test_cli_bad_input_is_one_line_exit_2(args, needle, tmp_path, capsys, monkeypatch):
+    import probing.data
+
+    monkeypatch.setattr(probing.data, "render_frames", _fake_frames)
+    out = tmp_path / "out"
+    rc, cap = _cli(["--checkpoint", "tiny", "--episodes", "3", "--rollouts", "0", *args,
+                    "--out", str(out)], capsys)
+    assert rc == 2
+    errors = [ln for ln in cap.err.splitlines() if "error:" in ln]
+    assert len(errors) == 1 and needle in errors[0], cap.err
+    assert not out.exists()
+
+
+def _fake_frames(specs, frame_steps=(0,), progress=None):
+    rng = np.random.default_rng(0)
+    return (rng.integers(0, 256, (len(specs) * len(frame_steps), 96, 96, 3), dtype=np.uint8),
+            [(i, t) for i in range(len(specs)) for t in frame_steps])
+
+
+def test_cli_writes_the_heat_map(tmp_path, capsys, monkeypatch):
+    import json
+
+    import pandas as pd
+
+    import probing.data
+
+    monkeypatch.setattr(probing.data, "render_frames", _fake_frames)
+    out = tmp_path / "out"
+    rc, cap = _cli(["--checkpoint", "tiny", "--episodes", "6", "--rollouts", "0",
+                    "--groups", "instruction,suffix,last_prompt,patches,all",
+                    "--out", str(out)], capsys)
+    assert rc == 0, cap.err
+    assert "best patch: llm.layer." in cap.out
+    table = pd.read_csv(out / "patch_recovered.csv", index_col="layer")
+    assert list(table.index) == LAYERS
+    assert list(table.columns) == ["instruction", "suffix", "last_prompt", "patches", "all"]
+    np.testing.assert_allclose(table["all"], 1.0, atol=1e-9)
+    np.testing.assert_array_equal(table["patches"], 0.0)
+    assert (out / "patch_heatmap.png").stat().st_size > 5_000
+    res = json.loads((out / "patch_results.json").read_text())
+    assert res["best"]["group"] != "all" and res["n_frames"] + res["dropped_episodes"] == 6
+    assert len(pd.read_csv(out / "patch_rows.csv")) == 2 * 5 * res["n_frames"]
+
+
+@pytest.mark.slow
+def test_cli_closed_loop_in_the_simulator(tmp_path):
+    import subprocess
+    import sys
+
+    import pandas as pd
+
+    out = tmp_path / "out"
+    proc = subprocess.run([sys.executable, "-m", "probing.patch", "--checkpoint", "tiny",
+                           "--episodes", "4", "--rollouts", "2", "--max-steps", "4",
+                           "--out", str(out)], capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    runs = pd.read_csv(out / "patch_closed_loop.csv")
+    assert runs.groupby("variant").size().to_dict() == {"A": 2, "A + best patch": 2, "B": 2}
+    assert (runs.steps == 4).all()
+    success = pd.read_csv(out / "patch_success.csv")
+    assert "A + best patch - B" in set(success.row)
