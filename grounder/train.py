@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import re
 import sys
 import time
 from collections.abc import Callable, Sequence
@@ -144,9 +145,22 @@ class GrounderConfig(GRPOConfig):
     logging_steps: float = field(default=1, metadata={"help": "Log every N steps."})
     report_to: None | str | list[str] = field(default="tensorboard", metadata={
         "help": "Metric sinks (tensorboard, none, ...)."})
-    gradient_checkpointing: bool = field(default=False, metadata={
-        "help": "Off: gradient checkpointing makes small models about 3x slower."})
+    # transformers 5 renamed gradient_checkpointing: setting the new name keeps the old one
+    # from warning on every run; off, as small models run about 3x slower with it.
+    activation_checkpointing: bool | None = field(default=False, metadata={
+        "help": "Activation (gradient) checkpointing; default off: about 3x slower on "
+                "small models."})
+    gradient_checkpointing: bool | None = field(default=None, metadata={
+        "help": "Deprecated alias of --activation_checkpointing (wins when given)."})
     bf16: bool | None = field(default=False, metadata={"help": "bf16 mixed precision."})
+    dataloader_pin_memory: bool = field(default=False, metadata={
+        "help": "Pin data-loader memory (the rows are small prompts and one image; off "
+                "avoids the no-accelerator warning on CPU)."})
+
+    def __post_init__(self) -> None:
+        if self.gradient_checkpointing is not None:  # the old name, given explicitly
+            self.activation_checkpointing = self.gradient_checkpointing
+        super().__post_init__()
 
 
 class TrainInputError(ValueError):
@@ -498,13 +512,10 @@ def check_config(cfg: GrounderConfig) -> str | None:
     Raises:
         TrainInputError: one line.
     """
-    from transformers.trainer_utils import get_last_checkpoint
-
+    from grounder.args import ArgsError, VLAArgs, WorkerArgs, check_out_dir
     from grounder.evaluate import EvalInputError, resolve_starts
     from grounder.policy.prompts import PROMPT_SETS, UnknownPromptError, load_prior_rules
     from grounder.policy.vlm import default_thinking
-    from grounder.rollout import parse_workers
-    from grounder.vla.base import available_backends
 
     if cfg.thinking is None:
         cfg.thinking = default_thinking(cfg.policy_model)
@@ -512,17 +523,15 @@ def check_config(cfg: GrounderConfig) -> str | None:
     _tasks(cfg)
     if cfg.episodes < 1:
         raise TrainInputError("the dataset has no episodes: --episodes must be >= 1")
+    if cfg.max_steps < 1:
+        raise TrainInputError(f"--max_steps must be >= 1, got {cfg.max_steps}")
     try:
         resolve_starts(cfg.start)
-        parse_workers(cfg.workers)
-    except (EvalInputError, ValueError) as err:
+        WorkerArgs(workers=cfg.workers).worker_backend()
+        VLAArgs(vla=cfg.vla, checkpoint=cfg.checkpoint).check_vla()
+        check_out_dir(cfg.output_dir, "--output_dir")
+    except (EvalInputError, ArgsError) as err:
         raise TrainInputError(str(err)) from None
-    if cfg.vla not in available_backends():
-        raise TrainInputError(f"unknown VLA backend {cfg.vla!r}; choose one of "
-                              f"{', '.join(available_backends())}")
-    if cfg.vla != "remote" and cfg.checkpoint not in (None, "tiny") and not Path(
-            cfg.checkpoint).exists():
-        raise TrainInputError(f"no VLA checkpoint at {cfg.checkpoint}")
     if cfg.prompt_set not in PROMPT_SETS:
         raise TrainInputError(f"unknown prompt set {cfg.prompt_set!r}; choose "
                               f"{', '.join(PROMPT_SETS)}")
@@ -545,9 +554,10 @@ def check_config(cfg: GrounderConfig) -> str | None:
     out = Path(cfg.output_dir)
     if not cfg.resume:
         return None
-    last = get_last_checkpoint(str(out)) if out.is_dir() else None
+    last = last_complete_checkpoint(out)
     if last is None:
-        raise TrainInputError(f"--resume: no checkpoint-* folder in {out}")
+        raise TrainInputError(f"--resume: no complete checkpoint-* folder (with "
+                              f"trainer_state.json) in {out}")
     run_file = out / RUN_FILE
     if run_file.is_file():
         saved = json.loads(run_file.read_text()).get("identity", {})
@@ -557,6 +567,58 @@ def check_config(cfg: GrounderConfig) -> str | None:
             raise TrainInputError(f"--resume: {last} was trained with {k}={a!r}, not {b!r} "
                                   "(a checkpoint from another model or setup)")
     return last
+
+
+def last_complete_checkpoint(output_dir: str | Path) -> str | None:
+    """The newest ``checkpoint-N`` folder that holds its ``trainer_state.json`` (a folder
+    without one was torn by an interrupted save and cannot be resumed from), or None."""
+    out = Path(output_dir)
+    if not out.is_dir():
+        return None
+    steps = []
+    for folder in out.glob("checkpoint-*"):
+        tail = folder.name.rsplit("-", 1)[-1]
+        if tail.isdigit() and (folder / "trainer_state.json").is_file():
+            steps.append((int(tail), folder))
+    return str(max(steps)[1]) if steps else None
+
+
+ACCOUNTING_FILE = "rollout_accounting.json"
+ACCOUNTING_KEYS = ("requested", "filtered", "simulated")
+
+
+class AccountingSaver:
+    """Writes the reward's rollout counters into every checkpoint, so that a resumed run's
+    ``rollout_accounting.json`` counts the whole run, not only the part after the resume."""
+
+    def __init__(self, reward: RolloutReward, output_dir: Path,
+                 offset: dict[str, int] | None = None) -> None:
+        self.reward, self.output_dir = reward, output_dir
+        self.offset = {k: int((offset or {}).get(k, 0)) for k in ACCOUNTING_KEYS}
+
+    @staticmethod
+    def read_offset(checkpoint: str | None) -> dict[str, int]:
+        """The counters saved in ``checkpoint`` (zeros when none were saved)."""
+        path = Path(checkpoint) / ACCOUNTING_FILE if checkpoint else None
+        return json.loads(path.read_text()) if path and path.is_file() else {}
+
+    def totals(self) -> dict[str, int]:
+        """Counters of the whole run so far."""
+        return {k: self.offset[k] + int(getattr(self.reward, k)) for k in ACCOUNTING_KEYS}
+
+    def as_callback(self) -> Any:
+        """The ``TrainerCallback`` to pass to the trainer."""
+        from transformers import TrainerCallback
+
+        saver = self
+
+        class _Callback(TrainerCallback):
+            def on_save(self, args, state, control, **kw):
+                folder = saver.output_dir / f"checkpoint-{state.global_step}"
+                if folder.is_dir():
+                    (folder / ACCOUNTING_FILE).write_text(json.dumps(saver.totals()))
+
+        return _Callback()
 
 
 class StepTimer:
@@ -680,12 +742,14 @@ def train(cfg: GrounderConfig, resume_from: str | None = None,
     if resume_step is None and (out / TIMINGS_FILE).exists():
         (out / TIMINGS_FILE).unlink()
     timer = StepTimer(reward, out / TIMINGS_FILE, cfg.seed)
+    accounting = AccountingSaver(reward, out, AccountingSaver.read_offset(resume_from))
 
     # 5. TRL's trainer, unchanged
     trainer = GRPOTrainer(model=policy.model, reward_funcs=reward_funcs, args=cfg,
                           train_dataset=dataset, processing_class=make_processor(policy),
                           peft_config=lora_config(cfg),
-                          callbacks=[timer.as_callback(), *callbacks])
+                          callbacks=[timer.as_callback(), accounting.as_callback(),
+                                     *callbacks])
     try:
         trainer.train(resume_from_checkpoint=resume_from)
         adapter = out / "adapter"
@@ -697,24 +761,73 @@ def train(cfg: GrounderConfig, resume_from: str | None = None,
     finally:
         log.close()
         engine.close()
-    summary = {"requested": reward.requested, "filtered": reward.filtered,
-               "simulated": reward.simulated, "groups": reward.groups,
+    summary = {**accounting.totals(), "groups": reward.groups,
                "fallbacks": reward.counter.as_dict(), "engine": engine.stats.as_dict()}
-    (out / "rollout_accounting.json").write_text(json.dumps(summary, indent=2))
+    (out / ACCOUNTING_FILE).write_text(json.dumps(summary, indent=2))
     return {"trainer": trainer, "reward": reward, "adapter": out / "adapter", **summary}
 
 
+def own_fields() -> list[dataclasses.Field]:
+    """The grounder's own options and the GRPOConfig fields it sets the paper's defaults
+    for (what ``--help`` shows; ``--help-all`` adds the rest of TRL's)."""
+    base = {f.name: f for f in dataclasses.fields(GRPOConfig)}
+    return [f for f in dataclasses.fields(GrounderConfig)
+            if f.name not in base or f.default != base[f.name].default]
+
+
+def _print_short_help() -> None:
+    import argparse
+
+    from grounder.args import build_parser
+
+    fields = own_fields()
+    short = dataclasses.make_dataclass(
+        "GrounderOptions", [(f.name, f.type, f) for f in fields])
+    parser = build_parser(short, PROG, __doc__)
+    parser.formatter_class = argparse.RawDescriptionHelpFormatter
+    n_rest = len(dataclasses.fields(GrounderConfig)) - len(fields)
+    parser.epilog = (f"{n_rest} more options of TRL's GRPOConfig (logging, precision, "
+                     f"generation, ...): {PROG} --help-all")
+    parser.print_help()
+
+
 def parse_args(argv: list[str] | None = None) -> tuple[GrounderConfig, str | None]:
-    """Parse (TRL's parser: every config field is a flag) and check; exit 2 on bad input."""
+    """Parse (TRL's parser: every config field is a flag) and check; exit 2 with one line
+    on bad input. ``--help`` lists the grounder's options, ``--help-all`` every field."""
     from trl import TrlParser
 
-    parser = TrlParser(GrounderConfig, prog=PROG, description=__doc__.split("\n\n")[0])
+    from grounder.args import exit_with_error
+
+    class _Parser(TrlParser):
+        def error(self, message: str):  # one line, no usage block
+            exit_with_error(PROG, message)
+
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if "--help-all" in argv:
+        argv = ["--help"]
+    elif "-h" in argv or "--help" in argv:
+        _print_short_help()
+        sys.exit(0)
+    parser = _Parser(GrounderConfig, prog=PROG, description=__doc__.split("\n\n")[0])
     try:
         (cfg,) = parser.parse_args_and_config(argv)
         return cfg, check_config(cfg)
     except (TrainInputError, ValueError) as err:  # GRPOConfig validates in __post_init__
-        parser.error(str(err).strip().splitlines()[0])
-    raise AssertionError  # parser.error exits
+        message = str(err).strip()
+        unused = re.match(r"Some specified arguments are not used by the HfArgumentParser: "
+                          r"\[(.*)\]", message)
+        if unused:
+            message = "unrecognized arguments: " + " ".join(
+                a.strip().strip("'\"") for a in unused.group(1).split(","))
+        exit_with_error(PROG, message)
+
+
+Config = GrounderConfig
+
+
+def run(cfg: GrounderConfig, callbacks: Sequence[Any] = ()) -> dict[str, Any]:
+    """Check ``cfg`` (raises :class:`TrainInputError`) and train (see :func:`train`)."""
+    return train(cfg, check_config(cfg), callbacks)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -723,6 +836,8 @@ def main(argv: list[str] | None = None) -> int:
     from grounder.policy import PolicyLoadError
     from grounder.vla.base import VLAError
 
+    if resume_from:
+        print(f"resuming from {resume_from}", file=sys.stderr)
     try:
         result = train(cfg, resume_from)
     except (VLAError, PolicyLoadError, TrainInputError, OSError) as err:

@@ -21,6 +21,9 @@ from pathlib import Path
 
 import numpy as np
 
+from grounder.args import arg
+
+PROG = "python -m grounder.vla.train_minivla"
 SHIPPED_DIR = Path(__file__).parent / "minivla" / "weights"
 
 
@@ -28,55 +31,57 @@ SHIPPED_DIR = Path(__file__).parent / "minivla" / "weights"
 class TrainMiniVLAConfig:
     """Arguments of ``grounder.vla.train_minivla`` (defaults made the shipped weights)."""
 
-    demos: str = "data/demos"
-    """Folder of demonstration shards (``grounder.vla.demos``); several comma-separated."""
-    out: str = "runs/minivla"
-    """Output folder: checkpoints ``step_*/`` and ``final/``."""
-    steps: int = 6000
-    """Optimiser steps."""
-    batch_size: int = 64
-    """Samples per step."""
-    lr: float = 3e-4
-    """Peak learning rate (AdamW, linear warm-up then cosine)."""
-    warmup: int = 200
-    """Warm-up steps."""
-    weight_decay: float = 0.01
-    """AdamW weight decay."""
-    image_size: int = 96
-    """Model input side (camera frames are resized). With ``init_from`` at another side
-    the vision tower's position grid is resized to it."""
-    shift: int = 4
-    """Random-shift augmentation in model pixels."""
-    variants: int = 24
-    """Instruction variants drawn per episode."""
-    save_every: int = 1000
-    """Checkpoint interval (steps)."""
-    stop_at: int = 0
-    """Stop (and save) after this many steps, keeping the ``--steps`` schedule; 0 = run
-    all ``--steps``."""
-    max_minutes: float = 0.0
-    """Stop (and save) after this many minutes; 0 = no limit."""
-    seed: int = 0
-    """Seed of initialisation, batching, augmentation and instructions."""
-    threads: int = 2
-    """torch threads."""
-    bf16: bool = True
-    """bf16 autocast on CPU (AMX/AVX512-BF16 machines train ~2x faster)."""
-    keep_after_release: int = 0
-    """Frames kept after the expert's release starts (its last close -> open switch);
-    0 keeps every frame. The later retreat frames show the hand hovering over the target
-    with the gripper open, which at 96 px looks like the pre-release hover with the
-    object still held, and teaches the policy to let go early."""
-    early_steps: int = 0
-    """With ``early_repeat`` > 1: frames at episode steps below this are oversampled."""
-    early_repeat: int = 1
-    """How many times each frame at a step below ``early_steps`` enters the sampling pool.
-    In a ``grasped`` demonstration the expert's whole lateral move, which depends on where
-    the object is in the image, happens in the first two steps; drawn uniformly they are
-    1 in 8 of the samples and the policy learns the mean move per target place instead."""
-    init_from: str = ""
-    """Continue from this checkpoint (its tokenizer and norm_stats are kept) with a fresh
-    warm-up + cosine schedule; empty = train from scratch."""
+    demos: str = arg(
+        "data/demos", "Folder of demonstration shards (``grounder.vla.demos``); several "
+        "comma-separated.")
+    out: str = arg(
+        "runs/minivla", "Output folder: checkpoints ``step_*/`` and ``final/``.")
+    steps: int = arg(
+        6000, "Optimiser steps.")
+    batch_size: int = arg(
+        64, "Samples per step.")
+    lr: float = arg(
+        3e-4, "Peak learning rate (AdamW, linear warm-up then cosine).")
+    warmup: int = arg(
+        200, "Warm-up steps.")
+    weight_decay: float = arg(
+        0.01, "AdamW weight decay.")
+    image_size: int = arg(
+        96, "Model input side (camera frames are resized). With ``init_from`` at another "
+        "side the vision tower's position grid is resized to it.")
+    shift: int = arg(
+        4, "Random-shift augmentation in model pixels.")
+    variants: int = arg(
+        24, "Instruction variants drawn per episode.")
+    save_every: int = arg(
+        1000, "Checkpoint interval (steps).")
+    stop_at: int = arg(
+        0, "Stop (and save) after this many steps, keeping the ``--steps`` schedule; 0 = "
+        "run all ``--steps``.")
+    max_minutes: float = arg(
+        0.0, "Stop (and save) after this many minutes; 0 = no limit.")
+    seed: int = arg(
+        0, "Seed of initialisation, batching, augmentation and instructions.")
+    threads: int = arg(
+        2, "torch threads.")
+    bf16: bool = arg(
+        True, "bf16 autocast on CPU (AMX/AVX512-BF16 machines train ~2x faster).")
+    keep_after_release: int = arg(
+        0, "Frames kept after the expert's release starts (its last close -> open switch); "
+        "0 keeps every frame. The later retreat frames show the hand hovering over the "
+        "target with the gripper open, which at 96 px looks like the pre-release hover "
+        "with the object still held, and teaches the policy to let go early.")
+    early_steps: int = arg(
+        0, "With ``early_repeat`` > 1: frames at episode steps below this are oversampled.")
+    early_repeat: int = arg(
+        1, "How many times each frame at a step below ``early_steps`` enters the sampling "
+        "pool. In a ``grasped`` demonstration the expert's whole lateral move, which "
+        "depends on where the object is in the image, happens in the first two steps; "
+        "drawn uniformly they are 1 in 8 of the samples and the policy learns the mean "
+        "move per target place instead.")
+    init_from: str = arg(
+        "", "Continue from this checkpoint (its tokenizer and norm_stats are kept) with a "
+        "fresh warm-up + cosine schedule; empty = train from scratch.")
 
 
 def load_demos(folder: str | Path, pattern: str = "*.npz"
@@ -139,9 +144,8 @@ def build_corpus(specs, rng: np.random.Generator, known: frozenset[str]) -> list
     return corpus
 
 
-def main(argv: list[str] | None = None) -> int:
-    """Entry point."""
-    cfg = parse_args(argv)
+def run(cfg: TrainMiniVLAConfig) -> Path:
+    """Behaviour cloning as ``cfg`` says; returns the ``final/`` checkpoint folder."""
     import torch
     from tqdm import tqdm
     from transformers import get_cosine_schedule_with_warmup
@@ -279,29 +283,50 @@ def main(argv: list[str] | None = None) -> int:
             break
     final = save("final")
     print(f"saved {final} ({n_params / 1e6:.2f}M parameters)")
+    return final
+
+
+Config = TrainMiniVLAConfig
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point."""
+    run(parse_args(argv))
     return 0
 
 
-def parse_args(argv: list[str] | None = None) -> TrainMiniVLAConfig:
-    """CLI built from :class:`TrainMiniVLAConfig` (exit 2 on bad input)."""
-    from grounder.cli import dataclass_parser
+def check(cfg: TrainMiniVLAConfig) -> None:
+    """Validate before any data is read (raises :class:`grounder.args.ArgsError`)."""
+    from grounder.args import ArgsError, check_out_dir
 
-    p = dataclass_parser(TrainMiniVLAConfig, "python -m grounder.vla.train_minivla", __doc__)
-    a = p.parse_args(argv)
-    if a.init_from and not (Path(a.init_from) / "config.json").is_file():
-        p.error(f"--init-from {a.init_from!r} is not a MiniVLA checkpoint (no config.json)")
-    for folder in a.demos.split(","):
+    check_out_dir(cfg.out)
+    if cfg.init_from and not (Path(cfg.init_from) / "config.json").is_file():
+        raise ArgsError(f"--init-from {cfg.init_from!r} is not a MiniVLA checkpoint "
+                        "(no config.json)")
+    for folder in cfg.demos.split(","):
         if not Path(folder).is_dir():
-            p.error(f"--demos folder {folder!r} does not exist; run python -m grounder.vla.demos")
-    if a.keep_after_release < 0:
-        p.error("--keep-after-release must be >= 0")
-    if a.early_steps < 0 or a.early_repeat < 1:
-        p.error("--early-steps must be >= 0 and --early-repeat >= 1")
-    if a.stop_at < 0:
-        p.error("--stop-at must be >= 0")
-    if a.steps < 1 or a.batch_size < 1:
-        p.error("--steps and --batch-size must be >= 1")
-    return TrainMiniVLAConfig(**vars(a))
+            raise ArgsError(f"--demos folder {folder!r} does not exist; run "
+                            "python -m grounder.vla.demos")
+    if cfg.keep_after_release < 0:
+        raise ArgsError("--keep-after-release must be >= 0")
+    if cfg.early_steps < 0 or cfg.early_repeat < 1:
+        raise ArgsError("--early-steps must be >= 0 and --early-repeat >= 1")
+    if cfg.stop_at < 0:
+        raise ArgsError("--stop-at must be >= 0")
+    if cfg.steps < 1 or cfg.batch_size < 1:
+        raise ArgsError("--steps and --batch-size must be >= 1")
+
+
+def parse_args(argv: list[str] | None = None) -> TrainMiniVLAConfig:
+    """CLI built from :class:`TrainMiniVLAConfig` (one line, exit 2 on bad input)."""
+    from grounder.args import ArgsError, exit_with_error, parse_config
+
+    cfg = parse_config(TrainMiniVLAConfig, argv, PROG, __doc__)
+    try:
+        check(cfg)
+    except ArgsError as err:
+        exit_with_error(PROG, str(err))
+    return cfg
 
 
 if __name__ == "__main__":

@@ -27,17 +27,18 @@ ENTRY_POINTS = [
     "aliasing.run",
     "diagnostics.run",
     "grounder.envs.show",
-    pytest.param("grounder.train", marks=pytest.mark.xfail(
-        reason="on TRL's TrlParser (GrounderConfig is a GRPOConfig), no Config/run yet",
-        strict=False)),
-    pytest.param("grounder.vla.train_minivla", marks=pytest.mark.xfail(
-        reason="parsed through grounder.cli.dataclass_parser, no Config/run yet",
-        strict=False)),
+    "grounder.train",
+    "grounder.vla.train_minivla",
 ]
 MIGRATED = [e for e in ENTRY_POINTS if isinstance(e, str)]
 
 # Arguments an entry point needs before the bad one can be reached (a required --log).
-REQUIRED = {"diagnostics.run": ["--log", "missing.jsonl"]}
+REQUIRED = {"diagnostics.run": ["--log", "missing.jsonl"],
+            "grounder.vla.train_minivla": ["--demos", "."]}
+# grounder.train's --help shows the grounder's own options; --help-all every TRL field too.
+FULL_HELP = {"grounder.train": "--help-all"}
+# TRL's name for the output folder.
+OUT_FLAG = {"grounder.train": "--output_dir"}
 # One unknown choice and one missing path per entry point (the message it must name).
 BAD_CHOICE = {
     "grounder.evaluate": (["--policies", "raw,nope"], "unknown policy 'nope'"),
@@ -48,6 +49,8 @@ BAD_CHOICE = {
     "aliasing.run": (["--mode", "bogus"], "invalid choice"),
     "diagnostics.run": (["--embedder", "bert"], "invalid choice"),
     "grounder.envs.show": (["--task", "nope"], "unknown task 'nope'"),
+    "grounder.train": (["--vla", "nope"], "unknown VLA backend 'nope'"),
+    "grounder.vla.train_minivla": (["--steps", "0"], "--steps and --batch-size must be >= 1"),
 }
 BAD_PATH = {
     "grounder.evaluate": (["--checkpoint", "/no/such/ckpt"], "/no/such/ckpt"),
@@ -59,6 +62,8 @@ BAD_PATH = {
     "aliasing.run": (["--observations", "/no/such/obs.npz"], "/no/such/obs.npz"),
     "diagnostics.run": ([], "missing.jsonl"),
     "grounder.envs.show": None,  # no input path
+    "grounder.train": (["--checkpoint", "/no/such/ckpt"], "/no/such/ckpt"),
+    "grounder.vla.train_minivla": (["--init-from", "/no/such/ckpt"], "/no/such/ckpt"),
 }
 # The output the entry point writes (derive_prior's --out is a file, the others' a folder).
 OUT_IS_FILE = {"grounder.policy.derive_prior"}
@@ -95,7 +100,7 @@ def _one_error_line(name: str, err: str) -> str:
 @pytest.mark.parametrize("name", ENTRY_POINTS)
 def test_help_lists_every_config_field_with_its_help(name, capsys):
     config = _config(name)
-    code, out, _, _ = _main_exit(name, ["--help"], capsys)
+    code, out, _, _ = _main_exit(name, [FULL_HELP.get(name, "--help")], capsys)
     assert code == 0
     for f in dataclasses.fields(config):
         assert f"--{f.name}" in out, f"--{f.name} missing from {name} --help"
@@ -107,7 +112,7 @@ def test_unknown_flag_is_one_line_exit_2(name, capsys, tmp_path):
     _config(name)
     out = tmp_path / "out"
     code, _, err, _ = _main_exit(name, [*REQUIRED.get(name, []), "--no-such-flag", "1",
-                                        "--out", str(out)], capsys)
+                                        OUT_FLAG.get(name, "--out"), str(out)], capsys)
     assert code == 2
     assert "--no-such-flag" in _one_error_line(name, err)
     assert not out.exists()
@@ -124,14 +129,14 @@ def test_bad_input_is_one_line_exit_2_quick_and_writes_nothing(name, kind, capsy
         blocker = tmp_path / "a_file"
         blocker.write_text("not a folder")
         target = blocker / "rules.json" if name in OUT_IS_FILE else blocker
-        argv, needle = [*REQUIRED.get(name, []), "--out", str(target)], "a_file"
+        argv, needle = [*REQUIRED.get(name, []), OUT_FLAG.get(name, "--out"), str(target)], "a_file"
         if name == "grounder.baselines.optimize":
             argv = ["--tasks", "color", *argv]
     else:
         case = (BAD_CHOICE if kind == "choice" else BAD_PATH)[name]
         if case is None:
             pytest.skip(f"{name} takes no input path")
-        argv, needle = [*REQUIRED.get(name, []), *case[0], "--out", str(out)], case[1]
+        argv, needle = [*REQUIRED.get(name, []), *case[0], OUT_FLAG.get(name, "--out"), str(out)], case[1]
     before = set(tmp_path.iterdir())
     code, _, err, seconds = _main_exit(name, argv, capsys)
     assert code == 2
@@ -157,13 +162,18 @@ def test_import_grounder_envs_loads_no_simulator():
     assert proc.stdout.strip() == "[]"
 
 
+# The trainer's config is TRL's GRPOConfig, and importing trl imports torch.
+TORCH_AT_IMPORT = {"grounder.train"}
+
+
 @pytest.mark.parametrize("name", MIGRATED)
 def test_help_loads_no_simulator_and_no_torch(name):
+    banned = SIMULATOR if name in TORCH_AT_IMPORT else SIMULATOR + ("torch",)
     proc = _fresh_python(
         "import sys\n"
         f"from {name} import main\n"
         "try:\n    main(['--help'])\nexcept SystemExit:\n    pass\n"
-        f"print(sorted(m for m in {SIMULATOR + ('torch',)!r} if m in sys.modules))")
+        f"print(sorted(m for m in {banned!r} if m in sys.modules))")
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout.strip().splitlines()[-1] == "[]"
 
