@@ -433,7 +433,7 @@ def evaluate(cfg: EvalConfig, resolved: dict[str, Any] | None = None) -> dict[st
     out.mkdir(parents=True, exist_ok=True)
     engine_cfg = RolloutConfig(workers=resolved["workers"], backend=resolved["backend"],
                                max_steps=cfg.max_steps, log_path=str(out / "rollouts.jsonl"),
-                               progress=sys.stderr.isatty())
+                               progress=True)
     rows: list[dict[str, Any]] = []
     jobs: list[tuple[dict[str, Any], Any, str]] = []
     skipped: list[dict[str, Any]] = []

@@ -787,9 +787,9 @@ class RolloutEngine:
         rnd = 0
         bar = None
         if self.config.progress:
-            from tqdm.auto import tqdm
+            from grounder.progress import progress_bar
 
-            bar = tqdm(total=len(jobs), desc="rollouts", unit="ep")
+            bar = progress_bar(total=len(jobs), desc="rollouts", unit="ep")
 
         def start(w: int) -> None:
             job = self._pick(queue, worker_env.get(w))

@@ -538,9 +538,9 @@ def save_model(path: Path, model: Any, tokenizer: Any, image_processor: Any,
 def train(cfg: WarmStartConfig) -> Path:
     """Run the warm start; returns the ``final/`` folder."""
     import torch
-    from tqdm import tqdm
 
     from grounder.policy.vlm import PolicyConfig, load_embedded
+    from grounder.progress import progress_bar
 
     torch.set_num_threads(cfg.threads)
     torch.manual_seed(cfg.seed)
@@ -597,9 +597,8 @@ def train(cfg: WarmStartConfig) -> Path:
     embeddings = model.get_input_embeddings()
     t0 = time.time()
     done = start_step
-    bar = tqdm(range(start_step, cfg.steps), desc="warm start", unit="step",
-               initial=start_step, total=cfg.steps,
-               mininterval=0.5 if sys.stderr.isatty() else 30)  # a log file: every 30 s
+    bar = progress_bar(range(start_step, cfg.steps), desc="warm start", unit="step",
+                       initial=start_step, total=cfg.steps)
     for step in bar:
         rng = np.random.default_rng([cfg.seed, step])  # same rows whether resumed or not
         describe = step < cfg.describe_steps
