@@ -26,6 +26,13 @@ acts through a removable edit hook (:func:`erased_vla`, on
 
 Outside a call the model is untouched, bit for bit.
 
+Fit on enough states: an eraser fitted on fewer states than the layer has dimensions
+removes more than the label. Measured on the shipped MiniVLA under ``truth:place``
+commands (LEACE at ``llm.layer.0``, 12 held-out first frames): fitted on 16 first frames,
+the action KL to the unerased run is 1.5 nats and 5 of 12 lateral moves flip; fitted on 48
+or 72 frames (16 or 24 episodes x ``--frames 0,10,20``), 0.13-0.15 nats and 0-1 flips,
+with the held-out probe at the majority class either way. Hence the default frames.
+
 The CLI captures layer outputs under ``--source``'s command (``oracle`` by default: a
 command the shipped MiniVLA follows, so a change of success is measurable; ``default`` is
 the raw instruction, ``truth:<dims>`` as in ``probing.run``) on ``--frames`` of
@@ -301,7 +308,7 @@ def plot_effect(probe: Any, success: Any, kl: Any, path: Path, title: str) -> No
     ax.plot(x, probe.majority, "k_", ms=30, label="majority class")
     ax.set_xticks(x, probe.position)
     ax.set(ylim=(0, 1.05), ylabel="held-out probe accuracy (95% CI)", title=title)
-    ax.legend(fontsize=7)
+    ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.1), ncol=3)
     axes[1].hist(kl.kl, bins=20, color="tab:purple")
     axes[1].set(xlabel="joint KL(unerased || erased), nats", ylabel="held-out frames",
                 title=f"action KL: mean {kl.kl.mean():.3f}")
@@ -315,7 +322,7 @@ def plot_effect(probe: Any, success: Any, kl: Any, path: Path, title: str) -> No
                     title=f"erased - unerased: {100 * d.success:+.0f} pts "
                           f"[{100 * d.ci_low:+.0f}, {100 * d.ci_high:+.0f}]")
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    fig.savefig(path, dpi=120, bbox_inches="tight")  # the legend sits under the axes
     plt.close(fig)
 
 

@@ -74,6 +74,7 @@ from probing.hooks import (
     _lean_forward,
     edit_outputs,
     is_decode_step,
+    release_freed_memory,
     resolve_layers,
     resolve_module,
 )
@@ -277,6 +278,7 @@ def patch_sweep(vla: Any, images: np.ndarray, commands_a: Sequence[str],
     for layer in layers:  # one forward per layer: rows = groups x observations
         probs = patched_distributions(vla, tiled_images, tiled_commands, tiled_prefix,
                                       {layer: (states_b[layer], index)})
+        release_freed_memory()  # glibc keeps the forward's freed buffers otherwise
         for k, g in enumerate(groups):
             kl_p = joint_kl(probs[k * n:(k + 1) * n], p_b)
             for i in range(n):
@@ -501,8 +503,9 @@ def plot_heatmap(table: Any, path: Path, title: str) -> None:
     sns.heatmap(table.astype(float), annot=True, fmt=".2f", vmin=0, vmax=1, cmap="viridis",
                 cbar_kws={"label": "recovered = 1 - KL(A patched || B) / KL(A || B)"}, ax=ax)
     ax.set(xlabel="position group patched with B's states", ylabel="layer", title=title)
+    ax.tick_params(axis="y", rotation=0)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    fig.savefig(path, dpi=120, bbox_inches="tight")
     plt.close(fig)
 
 
@@ -604,7 +607,11 @@ def run(cfg: PatchConfig) -> dict[str, Any]:
         with _bar(len(kept), "render", "ep") as bar:
             images, _ = render_frames(kept, (0,), bar)
         t_render = time.perf_counter()
+        # the simulator's renderer dominates this process's memory: the sweep's own cost is
+        # the resident memory it adds
+        rss_sweep = current_rss_mb()
         rows = patch_sweep(vla, images, cmd_a, cmd_b, layers=layers, groups=groups)
+        rss_sweep_after = current_rss_mb()
     except (PatchError, RenderBackendError) as err:
         raise PatchRunError(str(err).splitlines()[0]) from None
     t_sweep = time.perf_counter()
@@ -616,7 +623,7 @@ def run(cfg: PatchConfig) -> dict[str, Any]:
     rows.to_csv(out / "patch_rows.csv", index=False)
     table.to_csv(out / "patch_recovered.csv", index_label="layer")
     desc = vla.describe()
-    name = f"{kept[0].task} · {cfg.vla} ({desc.get('checkpoint')})"
+    name = f"{kept[0].task} · {cfg.vla} ({Path(str(desc.get('checkpoint'))).name})"
     plot_heatmap(table, out / "patch_heatmap.png",
                  f"{name}: KL(A || B) recovered, {len(kept)} frames\n"
                  f"A names a distractor, B the target ({cfg.dims})")
@@ -663,6 +670,7 @@ def run(cfg: PatchConfig) -> dict[str, Any]:
         "timing_s": {"render": t_render - t0, "sweep": t_sweep - t_render,
                      "closed_loop": t_loop - t_sweep, "total": t_loop - t0},
         "peak_rss_mb": _peak_rss_mb(), "rss_after_model_mb": rss_model,
+        "rss_before_sweep_mb": rss_sweep, "rss_after_sweep_mb": rss_sweep_after,
     }
     (out / "patch_results.json").write_text(json.dumps(result, indent=2, default=str))
     return result

@@ -384,7 +384,7 @@ def plot_layers(layers_df: Any, path: Path, title: str) -> None:
     markers = {PROBE: "o", TEXT_ONLY: "s", SWAP_IMAGE: "^", SWAP_COMMAND: "v"}
     has_controls = (df.variant != PROBE).any()
     n = 3 if has_controls else 2
-    fig, axes = plt.subplots(1, n, figsize=(6.4 * n, 4.6))
+    fig, axes = plt.subplots(1, n, figsize=(6.4 * n, 6.0))
     ax_acc, ax_sel = axes[0], axes[-1]
     majority = df.majority.dropna().iloc[0] if df.majority.notna().any() else None
     for (prompt, model, pos), g in df[df.variant == PROBE].groupby(
@@ -407,11 +407,11 @@ def plot_layers(layers_df: Any, path: Path, title: str) -> None:
                          "or words (swap follows command, text-only high)")
         if majority is not None:
             ax_ctl.axhline(majority, color="grey", ls=":")
-        ax_ctl.legend(fontsize=6.5, loc="lower left")
+        ax_ctl.legend(fontsize=6.5, loc="upper center", bbox_to_anchor=(0.5, -0.42), ncol=2)
     if majority is not None:
         ax_acc.axhline(majority, color="grey", ls=":", label="majority class")
     ax_acc.set(ylabel="probe accuracy (95% CI)", ylim=(0, 1.02), title=title)
-    ax_acc.legend(fontsize=7, loc="lower left")
+    ax_acc.legend(fontsize=6.5, loc="upper center", bbox_to_anchor=(0.5, -0.42), ncol=2)
     ax_sel.axhline(0, color="grey", lw=0.8)
     ax_sel.set(ylabel="selectivity (accuracy - control task)",
                title="selectivity vs control task (concept x position)")
@@ -419,7 +419,8 @@ def plot_layers(layers_df: Any, path: Path, title: str) -> None:
         ax.set_xticks(range(len(order)), order, rotation=30, ha="right")
         ax.set_xlabel("layer")
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    # the legends sit under the axes, outside them: keep them in the saved figure
+    fig.savefig(path, dpi=120, bbox_inches="tight")
     plt.close(fig)
 
 

@@ -20,6 +20,9 @@ def test_probing_report_notebook_executes():
     outputs = [o for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", [])]
     assert not [o for o in outputs if o.output_type == "error"]
     images = [o for o in outputs if "image/png" in o.get("data", {})]
-    assert len(images) >= 2, "the per-layer figures must render inline"
+    # two per-layer figures (truth:colour, oracle), the patching heat-map, the erasure effect
+    assert len(images) >= 4, "the figures must render inline"
     text = "".join(o.get("text", "") for o in outputs)
-    assert "default instruction" in text and "rewritten (oracle)" in text
+    assert "default instruction" in text and "rewritten (truth:colour)" in text
+    assert "rewritten (oracle)" in text and "prompt-swap, image's label" in text
+    assert "best patch: llm.layer." in text and "held-out probe accuracy" in text
