@@ -430,11 +430,10 @@ class ProbeRunError(ValueError):
 
 
 def _bar(total: int, desc: str, unit: str) -> Any:
-    """A tqdm bar that a log file gets too, every 30 s (every 0.5 s on a terminal)."""
-    from tqdm.auto import tqdm
+    """A progress bar that a log file gets too (:func:`grounder.progress.progress_bar`)."""
+    from grounder.progress import progress_bar
 
-    return tqdm(total=total, desc=desc, unit=unit,
-                mininterval=0.5 if sys.stderr.isatty() else 30)
+    return progress_bar(total=total, desc=desc, unit=unit)
 
 
 def run(cfg: ProbeRunConfig) -> dict[str, Any]:
