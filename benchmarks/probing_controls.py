@@ -1,0 +1,238 @@
+"""Probing that tells the scene from the words, on the shipped MiniVLA: the controls of
+``probing.run``, the activation-patching heat-map and closed loop of ``probing.patch``, and
+the concept erasure of ``probing.erase``.
+
+    python benchmarks/probing_controls.py --episodes 24 --rollouts 12
+
+Each stage runs its command line in its own process (so each reports its own peak memory),
+one torch thread, one simulator:
+
+1. ``probing.run --task public_info`` on ``--episodes`` episodes, twice: the default
+   (``--label position --rewrite-source truth:colour``: the command names the board's
+   colour, never its place) and ``--rewrite-source oracle`` (colour + place: the position
+   is spelt in the words). Figures: the controls at the best layer — text-only,
+   prompt-swap image vs command label, the shuffled-label null band — and the table's
+   verdict in words;
+2. ``probing.patch``: the layer x position-group map of recovered KL on the first frames of
+   ``--episodes`` episodes (A names a distractor board, B the target), then ``--rollouts``
+   held-out episodes closed loop: A, B, and A with the best patch at every step;
+3. ``probing.erase``: position erased (LEACE) at the layer whose probe reads it best, under
+   the oracle command (colour + place) and under ``truth:place`` (the place word is the
+   only cue): held-out probe accuracy before / after vs the majority class, the action KL
+   to the unerased run, closed-loop success of ``--rollouts`` held-out episodes.
+
+Writes under ``--out``: ``probing_controls.csv`` (both tables) + ``probing_controls.png``,
+``probing_layers.png`` (the default run's per-layer curves), ``probing_patch_recovered.csv``
++ ``probing_patch_heatmap.png``, ``probing_patch_success.csv``, ``probing_erasure.csv`` +
+``probing_erasure.png`` (oracle) / ``probing_erasure_place.png``, and ``probing_bench.csv`` (per stage: wall time, peak RSS).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from probing_memory import reset_peak, rss_mb  # noqa: E402
+
+SOURCES = ("truth:colour", "oracle")
+ERASE_SOURCES = ("oracle", "truth:place")
+"""Erasure under the oracle command (colour + place) and under truth:place (the place word
+is the only cue to the target)."""
+BARS = (("probe", "{rew}"), ("text-only", "text-only (grey frame), {rew}"),
+        ("swap: image's label", "prompt-swap, image's label, {rew}"),
+        ("swap: command's label", "prompt-swap, command's label, {rew}"),
+        ("shuffled labels (null)", "shuffled labels, {rew}"))
+
+
+def stage(name: str, module: str, args: list[str], work: Path) -> tuple[dict, float]:
+    """Run one CLI in its own process; returns its results JSON and wall time."""
+    out = work / name
+    t0 = time.perf_counter()
+    proc = subprocess.run([sys.executable, "-m", module, *args, "--out", str(out)],
+                          capture_output=True, text=True)
+    wall = time.perf_counter() - t0
+    if proc.returncode != 0:
+        raise SystemExit(f"{module} failed:\n{proc.stderr[-3000:]}")
+    print(proc.stdout)
+    result = next(out.glob("*_results.json"))
+    return json.loads(result.read_text()), wall
+
+
+def plot_controls(table: pd.DataFrame, path: Path) -> None:
+    """Per rewrite source, the rewritten row's probe and its controls at the best layer."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(SOURCES), figsize=(6.2 * len(SOURCES), 4.6), sharey=True)
+    for ax, source in zip(axes, SOURCES):
+        t = table[table.rewrite_source == source].set_index("prompt")
+        rew = f"rewritten ({source})"
+        names, vals, lo, hi = [], [], [], []
+        for label, row in BARS:
+            r = t.loc[row.format(rew=rew)]
+            names.append(label)
+            vals.append(r.accuracy)
+            lo.append(r.accuracy - r.ci_low)
+            hi.append(r.ci_high - r.accuracy)
+        colours = ["tab:blue", "tab:grey", "tab:green", "tab:red", "tab:purple"]
+        ax.bar(range(len(vals)), vals, yerr=[lo, hi], capsize=4, color=colours)
+        ax.axhline(t.loc["majority class"].accuracy, color="k", ls=":", label="majority class")
+        ax.set_xticks(range(len(vals)), names, rotation=25, ha="right")
+        verdict = t.loc[rew].reads.split(" (")[0]
+        ax.set(ylim=(0, 1.05), title=f"{rew} @ {t.loc[rew].layer}\nreads {verdict}")
+        ax.legend(fontsize=8, loc="upper right")
+    axes[0].set_ylabel("probe accuracy on 'position' (95% CI; null: 95% band)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def patch_memory(n: int) -> pd.DataFrame:
+    """Peak RSS of one patching sweep vs (RSS before + B's kept layer outputs), twice (a
+    fresh process's first sweep, then the steady state)."""
+    import torch
+
+    from grounder.vla.base import load_vla
+    from probing.data import episode_specs
+    from probing.patch import GROUPS, command_pairs, patch_sweep, teacher_forced_lengths
+
+    torch.set_num_threads(1)
+    vla = load_vla("minivla")
+    size = vla.model.config.vision_config.image_size
+    kept_specs, cmd_a, cmd_b = command_pairs(vla, episode_specs("public_info", n))
+    images = np.random.default_rng(0).integers(0, 256, (len(kept_specs), size, size, 3),
+                                               dtype=np.uint8)
+    layers = [k for k in vla.layer_modules() if k.startswith("llm.")]
+    patch_sweep(vla, images[:2], cmd_a[:2], cmd_b[:2])  # warm-up (lazy allocations)
+    t_len = max(teacher_forced_lengths(vla, cmd_b, vla.num_patches or 0))
+    d = vla.model.config.text_config.hidden_size
+    kept = len(images) * t_len * d * 4 * len(layers) / 2**20  # float32 (N, T, d) per layer
+    rows = []
+    for rep in (1, 2):
+        model_rss = rss_mb()
+        reset_peak()
+        t0 = time.perf_counter()
+        patch_sweep(vla, images, cmd_a, cmd_b)
+        rows.append({"pass": rep, "frames": len(images), "layers": len(layers),
+                     "groups": len(GROUPS), "forwards": len(layers) + 2,
+                     "seconds": time.perf_counter() - t0, "model_rss_mb": model_rss,
+                     "kept_states_mb": kept, "peak_rss_mb": rss_mb("VmHWM"),
+                     "ratio": rss_mb("VmHWM") / (model_rss + kept)})
+    return pd.DataFrame(rows)
+
+
+def controls_stage(a: argparse.Namespace, work: Path, out: Path, timing: list) -> None:
+    """Stage 1: probing.run with its controls, under both rewrite sources."""
+    tables = []
+    for source in SOURCES:
+        name = "run_" + source.replace(":", "_")
+        res, wall = stage(name, "probing.run", [
+            "--task", "public_info", "--episodes", str(a.episodes), "--folds", str(a.folds),
+            "--rewrite-source", source, "--bootstrap", "500",
+            "--permutations", str(a.permutations)], work)
+        timing.append({"stage": f"probing.run ({source})", "wall_s": wall,
+                       "peak_rss_mb": res["peak_rss_mb"], "episodes": res["n_episodes"],
+                       "dropped": res["dropped_episodes"]})
+        tables.append(pd.DataFrame(res["summary"]).assign(
+            rewrite_source=source, best_layer=res["best_layer"],
+            episodes=res["n_episodes"], dropped=res["dropped_episodes"]))
+        if source == SOURCES[0]:
+            shutil.copy(work / name / "probe_layers.png", out / "probing_layers.png")
+    controls = pd.concat(tables, ignore_index=True)
+    cols = ["rewrite_source", "prompt", "kind", "layer", "position", "accuracy", "ci_low",
+            "ci_high", "selectivity", "control_accuracy", "vs_random_init", "reads",
+            "episodes", "dropped"]
+    controls[cols].to_csv(out / "probing_controls.csv", index=False)
+    plot_controls(controls, out / "probing_controls.png")
+
+
+def patch_stage(a: argparse.Namespace, work: Path, out: Path, timing: list) -> None:
+    """Stage 2: probing.patch, heat-map and closed loop."""
+    res, wall = stage("patch", "probing.patch", [
+        "--task", "public_info", "--episodes", str(a.episodes),
+        "--rollouts", str(a.rollouts)], work)
+    timing.append({"stage": "probing.patch", "wall_s": wall, "peak_rss_mb": res["peak_rss_mb"],
+                   "episodes": res["n_frames"], "dropped": res["dropped_episodes"],
+                   "sweep_s": res["timing_s"]["sweep"],
+                   "sweep_rss_growth_mb": res["rss_after_sweep_mb"] - res["rss_before_sweep_mb"]})
+    shutil.copy(work / "patch" / "patch_recovered.csv", out / "probing_patch_recovered.csv")
+    shutil.copy(work / "patch" / "patch_heatmap.png", out / "probing_patch_heatmap.png")
+    success = pd.DataFrame(res["success"]).assign(
+        best_layer=res["best"]["layer"], best_group=res["best"]["group"],
+        best_recovered=res["best"]["recovered"])
+    success.to_csv(out / "probing_patch_success.csv", index=False)
+
+
+def erase_stage(a: argparse.Namespace, work: Path, out: Path, timing: list) -> None:
+    """Stage 3: probing.erase under each of ERASE_SOURCES."""
+    rows = []
+    for source in ERASE_SOURCES:
+        name = "erase_" + source.replace(":", "_")
+        res, wall = stage(name, "probing.erase", [
+            "--task", "public_info", "--episodes", str(a.episodes), "--folds", str(a.folds),
+            "--source", source, "--rollouts", str(a.rollouts)], work)
+        timing.append({"stage": f"probing.erase ({source})", "wall_s": wall,
+                       "peak_rss_mb": res["peak_rss_mb"], "episodes": res["n_fit_episodes"],
+                       "dropped": np.nan})
+        part = [{"measure": f"probe accuracy @ {r['position']}, {when}", "value": r[when],
+                 "ci_low": r[f"{when}_low"], "ci_high": r[f"{when}_high"]}
+                for r in res["probe"] for when in ("before", "after")]
+        part += [{"measure": f"majority class @ {r['position']}", "value": r["majority"]}
+                 for r in res["probe"]]
+        part.append({"measure": "action KL(unerased || erased), nats",
+                     "value": res["kl_mean"], "ci_low": res["kl_ci"][0],
+                     "ci_high": res["kl_ci"][1]})
+        part.append({"measure": "greedy action changed (fraction of held-out frames)",
+                     "value": res["greedy_changed"]})
+        part += [{"measure": f"closed-loop success: {r['row']}", "value": r["success"],
+                  "ci_low": r["ci_low"], "ci_high": r["ci_high"], "episodes": r["episodes"]}
+                 for r in res["success"]]
+        rows += [{"source": source, "layer": res["layer"], **r} for r in part]
+        suffix = "" if source == ERASE_SOURCES[0] else "_" + source.split(":")[-1]
+        shutil.copy(work / name / "erase_effect.png", out / f"probing_erasure{suffix}.png")
+    pd.DataFrame(rows).to_csv(out / "probing_erasure.csv", index=False)
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--episodes", type=int, default=24)
+    p.add_argument("--rollouts", type=int, default=12)
+    p.add_argument("--folds", type=int, default=3)
+    p.add_argument("--permutations", type=int, default=100)
+    p.add_argument("--stages", default="run,patch,erase,memory")
+    p.add_argument("--work", default="outputs/probing_bench", help="each stage's own outputs")
+    p.add_argument("--out", default="benchmarks/results")
+    a = p.parse_args()
+    work, out = Path(a.work), Path(a.out)
+    out.mkdir(parents=True, exist_ok=True)
+    stages = set(a.stages.split(","))
+    timing = []
+    if "memory" in stages:
+        mem = patch_memory(a.episodes)
+        mem.to_csv(out / "probing_patch_memory.csv", index=False)
+        print(mem.to_string(index=False))
+    if stages == {"memory"}:
+        return
+
+    for name, fn in (("run", controls_stage), ("patch", patch_stage),
+                     ("erase", erase_stage)):
+        if name in stages:
+            fn(a, work, out, timing)
+    pd.DataFrame(timing).to_csv(out / "probing_bench.csv", index=False)
+    print(pd.DataFrame(timing).to_string(index=False))
+
+
+if __name__ == "__main__":
+    main()
