@@ -26,7 +26,7 @@ acts through a removable edit hook (:func:`erased_vla`, on
 
 Outside a call the model is untouched, bit for bit.
 
-Fit on enough states: an eraser fitted on fewer states than the layer has dimensions
+Fit on enough states: an eraser fitted on a few states (a covariance far from full rank)
 removes more than the label. Measured on the shipped MiniVLA under ``truth:place``
 commands (LEACE at ``llm.layer.0``, 12 held-out first frames): fitted on 16 first frames,
 the action KL to the unerased run is 1.5 nats and 5 of 12 lateral moves flip; fitted on 48
