@@ -334,3 +334,23 @@ def parse_config(config_cls: type[C], argv: Sequence[str] | None, prog: str,
 def config_dict(cfg: Any) -> dict[str, Any]:
     """A config as a JSON-ready dict (for run records)."""
     return dataclasses.asdict(cfg)
+
+
+def cli_main(config_cls: type[C], run: Any, argv: Sequence[str] | None, prog: str,
+             description: str | None, errors: tuple[type[BaseException], ...] = (),
+             report: Any = None) -> int:
+    """The whole ``main(argv)`` of an entry point: parse and check ``argv`` into
+    ``config_cls`` (bad input exits 2 with one line, before any work), ``run(cfg)``, turn
+    the run's own input errors (``errors``) into one line and exit code 2, then
+    ``report(cfg, result)`` (what the entry point prints). Returns 0."""
+    cfg = parse_config(config_cls, argv, prog, description)
+    try:
+        result = run(cfg)
+    except errors as err:
+        message = str(err).splitlines()[0] if str(err) else type(err).__name__
+        sys.stderr.write(f"{prog}: error: {message}\n")
+        return 2
+    if report is not None:
+        report(cfg, result)
+    return 0
+

@@ -610,20 +610,17 @@ def format_report(cfg: EraseConfig, layer: str, layers_df: Any, probe: Any, kl: 
     return "\n".join(lines)
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point (bad input: one line, exit 2, nothing written)."""
-    from grounder.args import parse_config
-
-    cfg = parse_config(EraseConfig, argv, PROG, __doc__)
-    try:
-        result = run(cfg)
-    except EraseRunError as err:
-        print(f"{PROG}: error: {err}", file=sys.stderr)
-        return 2
+def _report(cfg: EraseConfig, result: dict[str, Any]) -> None:
     print(result["table"])
     print(f"wall {result['timing_s']['total']:.0f} s · peak RSS {result['peak_rss_mb']:.0f} "
           f"MB · outputs in {cfg.out}/")
-    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point (bad input: one line, exit 2, nothing written)."""
+    from grounder.args import cli_main
+
+    return cli_main(EraseConfig, run, argv, PROG, __doc__, (EraseRunError,), _report)
 
 
 if __name__ == "__main__":

@@ -675,16 +675,7 @@ def run(cfg: ProbeRunConfig) -> dict[str, Any]:
     return result
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point (bad input: one line, exit 2, nothing written)."""
-    from grounder.args import parse_config
-
-    cfg = parse_config(ProbeRunConfig, argv, PROG, __doc__)
-    try:
-        result = run(cfg)
-    except ProbeRunError as err:
-        print(f"{PROG}: error: {err}", file=sys.stderr)
-        return 2
+def _report(cfg: ProbeRunConfig, result: dict[str, Any]) -> None:
     import pandas as pd
 
     print(result["table"])
@@ -697,7 +688,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     print(f"\nwall {result['timing_s']['total']:.0f} s · peak RSS "
           f"{result['peak_rss_mb']:.0f} MB · extraction "
           f"{result['extraction_examples_per_s'] or 0:.0f} examples/s · outputs in {cfg.out}/")
-    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point (bad input: one line, exit 2, nothing written)."""
+    from grounder.args import cli_main
+
+    return cli_main(ProbeRunConfig, run, argv, PROG, __doc__, (ProbeRunError,), _report)
 
 
 def _json(v: Any) -> Any:

@@ -102,22 +102,18 @@ def run(cfg: ShowConfig) -> dict[str, Any]:
             "out": out}
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point (bad input: one line, exit 2, nothing written)."""
-    from grounder.args import parse_config
-
-    cfg = parse_config(ShowConfig, argv, PROG, __doc__)
-    from grounder.envs import RenderBackendError
-
-    try:
-        result = run(cfg)
-    except RenderBackendError as err:
-        print(f"{PROG}: error: {err}", file=sys.stderr)
-        return 2
+def _report(cfg: ShowConfig, result: dict[str, Any]) -> None:
     ok = "succeeded" if result["success"] else "FAILED"
     print(f"{result['spec'].instruction!r}: expert {ok} in {result['steps']} steps "
           f"-> {result['out']}/")
-    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point (bad input: one line, exit 2, nothing written)."""
+    from grounder.args import cli_main
+    from grounder.envs import RenderBackendError
+
+    return cli_main(ShowConfig, run, argv, PROG, __doc__, (RenderBackendError,), _report)
 
 
 if __name__ == "__main__":

@@ -260,18 +260,7 @@ def derive(cfg: DeriveConfig) -> dict[str, Any]:
 run = derive
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point (bad input: one line, exit 2, nothing written)."""
-    from grounder.args import parse_config
-
-    cfg = parse_config(DeriveConfig, argv, PROG, __doc__)
-    from grounder.vla.base import VLAError
-
-    try:
-        doc = derive(cfg)
-    except VLAError as err:
-        print(f"{PROG}: error: {str(err).splitlines()[0]}", file=sys.stderr)
-        return 2
+def _report(cfg: DeriveConfig, doc: dict[str, Any]) -> None:
     print(f"{doc['episodes']} episodes; outcomes {doc['failure_modes']}")
     for e in doc["evidence"]:
         print(f"  {e['feature']:<16} n={e['episodes']:<4} fail {100 * e['failure_rate']:5.1f}% "
@@ -279,7 +268,14 @@ def main(argv: Sequence[str] | None = None) -> int:
               f"{100 * e['grounded_gain']:+.1f} pts; modes {e['modes']}")
     print("rules:\n" + "\n".join(f"- {r['rule']}" for r in doc["rules"]))
     print(f"wrote {cfg.out_path()}")
-    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point (bad input: one line, exit 2, nothing written)."""
+    from grounder.args import cli_main
+    from grounder.vla.base import VLAError
+
+    return cli_main(DeriveConfig, derive, argv, PROG, __doc__, (VLAError,), _report)
 
 
 if __name__ == "__main__":
