@@ -21,20 +21,18 @@ and seed), ``grpo_heldout_summary.csv`` (mean ± std over seeds) and
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import pandas as pd  # noqa: E402
-import seaborn as sns  # noqa: E402
+import matplotlib.pyplot as plt
+import pandas as pd
+import seaborn as sns
+
+from grounder.evaluate import summarize
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
-from grounder.evaluate import summarize  # noqa: E402
 
 
 def parse_point(spec: str) -> tuple[str, int, Path]:

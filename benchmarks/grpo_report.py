@@ -49,15 +49,14 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import pandas as pd  # noqa: E402
-import seaborn as sns  # noqa: E402
+import matplotlib.pyplot as plt
+import pandas as pd
+import seaborn as sns
+
+from grounder.evaluate import summarize
+from grounder.rollout import RolloutLog
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
-from grounder.evaluate import summarize  # noqa: E402
-from grounder.rollout import RolloutLog  # noqa: E402
 
 
 def parse_runs(specs: list[str]) -> dict[str, Path]:

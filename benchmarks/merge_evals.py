@@ -16,15 +16,11 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 from pathlib import Path
 
 import pandas as pd
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
-from grounder.evaluate import summarize, write_tables  # noqa: E402
+from grounder.evaluate import summarize, write_tables
 
 EPISODE_KEY = ["family", "task", "eval_seed", "episode"]
 

@@ -40,8 +40,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from probing_memory import reset_peak, rss_mb  # noqa: E402
+from grounder.memory import reset_peak, rss_mb
 
 SOURCES = ("truth:colour", "oracle")
 ERASE_SOURCES = ("oracle", "truth:place")

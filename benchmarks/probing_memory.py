@@ -27,19 +27,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-
-def rss_mb(field: str = "VmRSS") -> float:
-    """A ``/proc/self/status`` memory field in MB (VmRSS now, VmHWM peak)."""
-    for line in Path("/proc/self/status").read_text().splitlines():
-        if line.startswith(field + ":"):
-            return int(line.split()[1]) / 1024.0
-    raise RuntimeError(f"{field} not in /proc/self/status")
-
-
-def reset_peak() -> None:
-    """Reset the kernel's peak-RSS counter (VmHWM) to the current RSS."""
-    gc.collect()
-    Path("/proc/self/clear_refs").write_text("5")
+from grounder.memory import reset_peak, rss_mb
 
 
 def main() -> None:

@@ -434,6 +434,7 @@ def run(cfg: EraseConfig) -> dict[str, Any]:
     import pandas as pd
 
     from grounder.envs import RenderBackendError
+    from grounder.memory import peak_rss_mb
     from grounder.vla.base import VLAError
     from probing.data import label_of, render_frames
     from probing.hooks import LayerError, default_layers, is_image_only, resolve_layers
@@ -446,7 +447,7 @@ def run(cfg: EraseConfig) -> dict[str, Any]:
         success_table,
     )
     from probing.probes import bootstrap_ci, outer_folds, probe_features
-    from probing.run import _bar, _peak_rss_mb
+    from probing.run import _bar
 
     cfg.check()
     t0 = time.perf_counter()
@@ -577,7 +578,7 @@ def run(cfg: EraseConfig) -> dict[str, Any]:
         "layer_choice": layers_df.to_dict("records"), "probe": probe.to_dict("records"),
         "kl_mean": float(kl_v.mean()), "kl_ci": kl_ci,
         "greedy_changed": float(changed.mean()), "success": success.to_dict("records"),
-        "table": text, "timing_s": {"total": t_end - t0}, "peak_rss_mb": _peak_rss_mb(),
+        "table": text, "timing_s": {"total": t_end - t0}, "peak_rss_mb": peak_rss_mb(),
     }
     (out / "erase_results.json").write_text(json.dumps(result, indent=2, default=str))
     return result

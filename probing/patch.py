@@ -575,9 +575,10 @@ def run(cfg: PatchConfig) -> dict[str, Any]:
     import pandas as pd
 
     from grounder.envs import RenderBackendError
+    from grounder.memory import peak_rss_mb, rss_mb
     from probing.data import render_frames
     from probing.hooks import LayerError, is_image_only
-    from probing.run import _bar, _peak_rss_mb, current_rss_mb
+    from probing.run import _bar
 
     cfg.check()
     t0 = time.perf_counter()
@@ -594,7 +595,7 @@ def run(cfg: PatchConfig) -> dict[str, Any]:
                              "of one")
     except (VLAError, LayerError, PatchError) as err:
         raise PatchRunError(str(err).splitlines()[0]) from None
-    rss_model = current_rss_mb()
+    rss_model = rss_mb()
     specs = [cfg.scene_spec(i) for i in range(cfg.episodes)]
     if cfg.command_a is not None:
         kept, cmd_a, cmd_b = specs, [cfg.command_a] * len(specs), [cfg.command_b] * len(specs)
@@ -609,9 +610,9 @@ def run(cfg: PatchConfig) -> dict[str, Any]:
         t_render = time.perf_counter()
         # the simulator's renderer dominates this process's memory: the sweep's own cost is
         # the resident memory it adds
-        rss_sweep = current_rss_mb()
+        rss_sweep = rss_mb()
         rows = patch_sweep(vla, images, cmd_a, cmd_b, layers=layers, groups=groups)
-        rss_sweep_after = current_rss_mb()
+        rss_sweep_after = rss_mb()
     except (PatchError, RenderBackendError) as err:
         raise PatchRunError(str(err).splitlines()[0]) from None
     t_sweep = time.perf_counter()
@@ -669,7 +670,7 @@ def run(cfg: PatchConfig) -> dict[str, Any]:
         "success": success.to_dict("records"), "note": note, "table": text,
         "timing_s": {"render": t_render - t0, "sweep": t_sweep - t_render,
                      "closed_loop": t_loop - t_sweep, "total": t_loop - t0},
-        "peak_rss_mb": _peak_rss_mb(), "rss_after_model_mb": rss_model,
+        "peak_rss_mb": peak_rss_mb(), "rss_after_model_mb": rss_model,
         "rss_before_sweep_mb": rss_sweep, "rss_after_sweep_mb": rss_sweep_after,
     }
     (out / "patch_results.json").write_text(json.dumps(result, indent=2, default=str))

@@ -74,6 +74,7 @@ from typing import Any
 import numpy as np
 
 from grounder.args import ArgsError, SceneArgs, VLAArgs, arg, check_out_dir
+from grounder.memory import peak_rss_mb, rss_mb
 
 PROG = "python -m probing.run"
 GREY = 128
@@ -194,24 +195,6 @@ def parse_frames(text: str) -> list[int]:
 def load_vla(cfg: ProbeRunConfig) -> Any:
     """The VLA of ``cfg`` (kept for benchmarks/probing_memory.py: :meth:`VLAArgs.build_vla`)."""
     return cfg.build_vla()
-
-
-def _peak_rss_mb() -> float:
-    """Peak resident memory of this process so far (MB)."""
-    import resource
-
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # KiB on Linux
-
-
-def current_rss_mb() -> float:
-    """Resident memory of this process now (MB; Linux ``/proc``, else the peak)."""
-    try:
-        for line in Path("/proc/self/status").read_text().splitlines():
-            if line.startswith("VmRSS:"):
-                return int(line.split()[1]) / 1024.0
-    except OSError:
-        pass
-    return _peak_rss_mb()
 
 
 def _probes(layers_df: Any) -> Any:
@@ -496,7 +479,7 @@ def run(cfg: ProbeRunConfig) -> dict[str, Any]:
         raise ProbeRunError(str(err).splitlines()[0]) from None
     positions = resolve_positions(cfg.position)
     t_model = time.perf_counter()
-    rss_model = current_rss_mb()
+    rss_model = rss_mb()
 
     # ---- frames and prompts ----
     try:
@@ -669,7 +652,7 @@ def run(cfg: ProbeRunConfig) -> dict[str, Any]:
                      "extract": t_extract - t_render, "probe": t_probe - t_extract,
                      "total": wall},
         "extraction_examples_per_s": total / extract_s if extract_s > 0 else None,
-        "peak_rss_mb": _peak_rss_mb(), "rss_after_model_mb": rss_model,
+        "peak_rss_mb": peak_rss_mb(), "rss_after_model_mb": rss_model,
     }
     (out / "probe_results.json").write_text(json.dumps(result, indent=2, default=_json))
     return result
