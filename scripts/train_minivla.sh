@@ -1,19 +1,20 @@
 #!/usr/bin/env bash
-# Remake the shipped MiniVLA v2 (grounder/vla/minivla/weights) exactly: the scripted
-# expert's demonstrations, then behaviour cloning from MiniVLA v1 (the first shipped
-# weights, grounder/vla/minivla/weights_v1) at 128 px on the v2 training language
+# The MiniVLA v2 recipe: the scripted expert's demonstrations, then behaviour cloning from
+# MiniVLA v1 (grounder/vla/minivla/weights_v1) at 128 px on the v2 training language
 # (grounder.envs.language.training_instruction: colour, shape, description, name and, in a
 # minority of instructions, place). CPU only, 2 cores: ~25 min of demonstrations and
-# ~90 min of training. Interrupted? Rerun: finished shards are kept, and training goes
-# on from its newest checkpoint with INIT=runs/minivla_v2/step_N (a fresh schedule).
+# ~45 min of training when nothing else runs. Interrupted? Rerun: finished shards are
+# kept; training goes on from a checkpoint with INIT=runs/minivla_v2/step_N (a fresh
+# schedule). v2 does not yet ground colour and shape (benchmarks/results/README.md), so the
+# shipped default stays v1 unless asked:
 #
-#   bash scripts/train_minivla.sh            # everything, then copy into the package
-#   bash scripts/train_minivla.sh --no-copy  # leave the shipped weights alone
+#   bash scripts/train_minivla.sh           # data + training into runs/minivla_v2
+#   bash scripts/train_minivla.sh --ship    # ... then copy final/ into the package
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PY=.venv/bin/python
-COPY=true
-if [ "${1:-}" = "--no-copy" ]; then COPY=false; fi
+COPY=false
+if [ "${1:-}" = "--ship" ]; then COPY=true; fi
 STEPS=${STEPS:-2800}
 INIT=${INIT:-grounder/vla/minivla/weights_v1}
 

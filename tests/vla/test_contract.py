@@ -20,7 +20,9 @@ from grounder.vla.base import (
 # Every registered backend, built offline. ``openvla`` is covered by test_openvla.py, which
 # proves a remote-code OpenVLA-layout checkpoint equals the MiniVLA backend output for
 # output; ``remote`` serves a tiny MiniVLA from a real server subprocess.
-OFFLINE = {"minivla": dict(tiny=True), "pi0": dict(tiny=True), "remote": None}
+# The shipped MiniVLA versions run the same contract as the tiny random-init ones.
+OFFLINE = {"minivla": dict(tiny=True), "pi0": dict(tiny=True), "remote": None,
+           "minivla:shipped": dict(), "minivla:minivla-v1": dict(checkpoint="minivla-v1")}
 
 
 @pytest.fixture(scope="module", params=sorted(OFFLINE))
@@ -31,7 +33,7 @@ def vla(request):
             yield client
             client.close()
         return
-    yield make_vla(request.param, **OFFLINE[request.param])
+    yield make_vla(request.param.split(":")[0], **OFFLINE[request.param])
 
 
 def _batch(n=3, seed=0):

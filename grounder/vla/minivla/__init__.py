@@ -90,7 +90,7 @@ def load_minivla(checkpoint: str | Path | None = None, *, tiny: bool = False,
             raise VLAError(f"{path} is not an OpenVLA-format checkpoint: config.json has no "
                            "norm_stats (the action un-normalisation statistics)")
         tokenizer = PreTrainedTokenizerFast.from_pretrained(path)
-        checkpoint = str(path)
+        checkpoint = checkpoint_label(checkpoint, path)
         fingerprint = weights_sha256(path)
     cfg = model.config
     size = cfg.vision_config.image_size
@@ -100,6 +100,17 @@ def load_minivla(checkpoint: str | Path | None = None, *, tiny: bool = False,
         n_bins=cfg.n_action_bins, device=device, name="minivla", checkpoint=checkpoint,
         weights_fingerprint=fingerprint,
     )
+
+
+def checkpoint_label(checkpoint: str | Path | None, path: Path) -> str:
+    """How logs and result files name a checkpoint: a shipped one by its name (no
+    machine's absolute path), any other folder as the user gave it."""
+    if checkpoint is None:
+        return "minivla"
+    if str(checkpoint) in NAMED_CHECKPOINTS:
+        return str(checkpoint)
+    shipped = {p.resolve(): name for name, p in NAMED_CHECKPOINTS.items()}
+    return shipped.get(path.resolve(), str(checkpoint))
 
 
 def weights_sha256(folder: str | Path) -> str:
