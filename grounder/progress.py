@@ -13,12 +13,28 @@ from typing import Any
 LOG_INTERVAL_S = 30.0
 
 
+class _LineWriter:
+    """A stream that turns tqdm's in-place redraws (``\\r``) into log lines."""
+
+    def __init__(self, stream: Any) -> None:
+        self.stream = stream
+
+    def write(self, text: str) -> None:
+        for line in text.replace("\r", "\n").split("\n"):
+            if line.strip():
+                self.stream.write(line + "\n")
+
+    def flush(self) -> None:
+        self.stream.flush()
+
+
 def progress_bar(iterable: Any = None, **kwargs: Any) -> Any:
-    """``tqdm(iterable, **kwargs)``, redrawn at most every 30 s when stderr is not a
-    terminal (so a log gets a line per half minute)."""
+    """``tqdm(iterable, **kwargs)``; when stderr is not a terminal, one plain line at most
+    every 30 s (so a log file reads as a list of progress lines)."""
     from tqdm.auto import tqdm
 
     if not sys.stderr.isatty():
         kwargs.setdefault("mininterval", LOG_INTERVAL_S)
         kwargs.setdefault("ascii", True)
+        kwargs.setdefault("file", _LineWriter(sys.stderr))
     return tqdm(iterable, **kwargs)
