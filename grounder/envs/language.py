@@ -174,8 +174,11 @@ def describe_item(spec: EpisodeSpec, item: SceneItem, dims: Sequence[str]) -> st
     if dims == ("description",):
         return f"the {item.description}" if _unique(
             peers, item, lambda i: i.description) else None
-    if "shape" in dims and (item.shape not in GEOMETRIC_SHAPES or item.shape == item.name):
-        return None  # a pictorial label, or a shape word that is the item's name ('cube')
+    if "shape" in dims and (item.shape not in GEOMETRIC_SHAPES
+                            or (item.kind != "board" and item.shape == item.name)):
+        # a pictorial label, or an object whose shape word is its name ('cube'); a Shape
+        # task board is named by its shape, which is what it looks like
+        return None
     keys = {"colour": lambda i: i.colour, "shape": lambda i: i.shape,
             "place": lambda i: i.position}
     if not _unique(peers, item, lambda i: tuple(keys[d](i) for d in dims)):
