@@ -2,7 +2,7 @@
 
     python benchmarks/minivla_profile.py --seeds 0,1,2 --episodes 30 --workers 2
     python benchmarks/minivla_profile.py --checkpoint minivla-v1 --out benchmarks/results/minivla_profile_v1
-    python benchmarks/minivla_profile.py --from-eval benchmarks/results/minivla_profile  # no rerun
+    python benchmarks/minivla_profile.py --from-eval benchmarks/results/minivla_profile_v1  # no rerun
 
 Runs the evaluator (``grounder.evaluate.run``) on the held-out test split with the profile
 policies ``raw, truth:colour, truth:shape, truth:place, oracle`` (VL-Think from
@@ -74,11 +74,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--from-eval", default=None,
                    help="recompute the figures from this folder's episodes.csv (no rollouts)")
     a = p.parse_args(argv)
-    from grounder.evaluate import EvalConfig, check_config, run, summarize
+    from grounder.evaluate import EvalConfig, check_config, run, summarize, write_tables
 
-    if a.from_eval:
+    if a.from_eval:  # the evaluator's tables and figures again, from its episodes
         out = Path(a.from_eval)
         summary = summarize(pd.read_csv(out / "episodes.csv"))
+        write_tables(summary, out, "final")
     else:
         cfg = EvalConfig(vla=a.vla, checkpoint=a.checkpoint, tasks=a.tasks,
                          policies=a.policies, seeds=a.seeds, episodes=a.episodes,
