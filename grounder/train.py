@@ -556,8 +556,8 @@ def check_config(cfg: GrounderConfig) -> str | None:
         return None
     last = last_complete_checkpoint(out)
     if last is None:
-        raise TrainInputError(f"--resume: no complete checkpoint-* folder (with "
-                              f"trainer_state.json) in {out}")
+        raise TrainInputError(f"--resume: no checkpoint to resume in {out} (a complete "
+                              "checkpoint-* folder, with trainer_state.json)")
     run_file = out / RUN_FILE
     if run_file.is_file():
         saved = json.loads(run_file.read_text()).get("identity", {})
