@@ -268,7 +268,7 @@ def run(cfg: TrainMiniVLAConfig) -> Path:
                 tgt = lab[:, 1:]
                 sel = tgt != -100
                 acc = float((pred[sel] == tgt[sel]).float().mean())
-            rec = {"step": step, "loss": float(outp.loss), "token_acc": acc,
+            rec = {"step": step, "loss": outp.loss.item(), "token_acc": acc,
                    "lr": lr, "minutes": (time.time() - t0) / 60}
             log.write(json.dumps(rec) + "\n")
             log.flush()
