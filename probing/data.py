@@ -320,7 +320,8 @@ def render_frames(specs: Sequence[EpisodeSpec], frame_steps: Sequence[int] = (0,
         ``(images uint8 (N, H, W, 3), [(episode index, step), ...])``.
     """
     from grounder.envs import make_env
-    from grounder.envs.scene import CAMERA_NAME
+    from grounder.envs.camera import camera_frame
+    from grounder.envs.expert import expert_steps
 
     steps = sorted({int(s) for s in frame_steps})
     if not steps or steps[0] < 0:
@@ -331,19 +332,13 @@ def render_frames(specs: Sequence[EpisodeSpec], frame_steps: Sequence[int] = (0,
     index: list[tuple[int, int]] = []
     try:
         for i, spec in enumerate(specs):
-            obs, _ = env.reset(options={"spec": spec})
-            expert = None
-            for t in range(steps[-1] + 1):
-                if t in steps:
-                    frames.append(obs["sensor_data"][CAMERA_NAME]["rgb"][0].cpu().numpy())
-                    index.append((i, t))
-                if t == steps[-1]:
+            # the expert's trajectory up to the last asked step, even past its release
+            for st in expert_steps(env, spec, max_steps=max(steps[-1], 1), until_done=False):
+                if st.step in steps:
+                    frames.append(camera_frame(st.obs))
+                    index.append((i, st.step))
+                if st.step == steps[-1]:
                     break
-                if expert is None:
-                    from grounder.envs.expert import ScriptedExpert
-
-                    expert = ScriptedExpert(env)
-                obs, *_ = env.step(expert.act(obs))
             if progress is not None:
                 progress.update(1)
     finally:
