@@ -90,22 +90,16 @@ def reference_observations(spec: EpisodeSpec, k: int = 4, *, env: Any = None,
     created and closed here when not given.
     """
     from grounder.envs import make_env
-    from grounder.envs.expert import ScriptedExpert
-    from grounder.envs.scene import CAMERA_NAME, MAX_STEPS
+    from grounder.envs.camera import camera_frame
+    from grounder.envs.expert import expert_steps
+    from grounder.envs.spec import MAX_STEPS
 
     own = env is None
     if own:
         env = make_env(spec.task, split=spec.split, start=spec.start)
     try:
-        obs, _ = env.reset(options={"spec": spec})
-        expert = ScriptedExpert(env)
         limit = max_steps or MAX_STEPS[spec.start]
-        frames = [obs["sensor_data"][CAMERA_NAME]["rgb"][0].cpu().numpy()]
-        for _ in range(limit):
-            obs, _, _, truncated, _ = env.step(expert.act(obs))
-            frames.append(obs["sensor_data"][CAMERA_NAME]["rgb"][0].cpu().numpy())
-            if bool(truncated[0]) or expert.done:
-                break
+        frames = [camera_frame(st.obs) for st in expert_steps(env, spec, max_steps=limit)]
     finally:
         if own:
             env.close()
