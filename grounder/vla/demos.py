@@ -57,29 +57,28 @@ def collect_task(task: str, cfg: DemoConfig) -> Path:
 
     torch.set_num_threads(1)
     from grounder.envs import make_env, sample_spec
-    from grounder.envs.expert import ScriptedExpert
-    from grounder.envs.scene import CAMERA_NAME
+    from grounder.envs.camera import camera_frame
+    from grounder.envs.expert import expert_steps
 
     env = make_env(task, split=cfg.split, start=cfg.start, camera_size=cfg.camera_size)
     rng = np.random.default_rng([cfg.noise_seed, TASKS.index(task)])
+
+    def dart(action: np.ndarray, expert) -> np.ndarray:
+        """DART noise on the executed move while the arm travels; the label stays clean."""
+        executed = action.copy()
+        if cfg.noise > 0 and expert.phase_name in ("approach", "transport", "lift"):
+            executed[:3] = np.clip(executed[:3] + rng.normal(0, cfg.noise, 3), -1, 1)
+        return executed
+
     frames, actions, episode, step, specs = [], [], [], [], []
     kept = 0
     for seed in range(cfg.first_seed, cfg.first_seed + cfg.episodes):
         spec = sample_spec(task, seed, cfg.split, cfg.start)
-        obs, _ = env.reset(options={"spec": spec})
-        expert = ScriptedExpert(env)
-        ep_frames, ep_actions = [], []
-        info = {}
-        while True:
-            label = expert.act(obs)
-            ep_frames.append(obs["sensor_data"][CAMERA_NAME]["rgb"][0].cpu().numpy())
-            ep_actions.append(label)
-            executed = label.copy()
-            if cfg.noise > 0 and expert.phase_name in ("approach", "transport", "lift"):
-                executed[:3] = np.clip(executed[:3] + rng.normal(0, cfg.noise, 3), -1, 1)
-            obs, _, _, truncated, info = env.step(executed)
-            if bool(truncated[0]) or expert.done:
-                break
+        trajectory = list(expert_steps(env, spec, perturb=dart))
+        # each frame with the expert's label at it: the action of the step that follows
+        ep_frames = [camera_frame(st.obs) for st in trajectory[:-1]]
+        ep_actions = [st.action for st in trajectory[1:]]
+        info = trajectory[-1].info
         if not bool(info["success"][0]):
             continue  # clone successes only
         frames += ep_frames
