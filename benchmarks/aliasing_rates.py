@@ -45,7 +45,7 @@ def main() -> None:
     ckpt = str(vla.describe().get("checkpoint"))
     rows = []
     for task in resolve_tasks(a.tasks):
-        start = "grasped" if task_info(task).family == "vl_think" else "pick"
+        start = task_info(task).default_start
         env = make_env(task, split="test", start=start)
         for seed in tqdm(range(a.episodes), desc=task):
             spec = sample_spec(task, seed, "test", start)

@@ -23,9 +23,6 @@ import numpy as np
 
 DEFAULT_TASKS: tuple[str, ...] = ("public_info", "traffic", "color", "multi_carrot",
                                   "multi_plate")
-# Episode start per family, as the shipped MiniVLA is trained (grounder.evaluate's
-# DEFAULT_START; repeated here so the synthetic log does not import the evaluator).
-STARTS = {"vl_think": "grasped", "rl4vla": "pick"}
 
 # Success probability per rewrite style and family; 'raw' is the baseline instruction.
 SUCCESS: dict[str, dict[str, float]] = {
@@ -147,7 +144,7 @@ def make_records(*, steps: int = 10, groups_per_step: int = 5, group_size: int =
             task = tasks[(step * groups_per_step + g) % len(tasks)]
             family = task_info(task).family
             ep_seed = step * groups_per_step + g
-            spec = sample_spec(task, ep_seed, split, STARTS[family])
+            spec = sample_spec(task, ep_seed, split, task_info(task).default_start)
             spec_dict = spec.to_dict()
             fails = FAILURES.get(task, FAILURES.get(family, FAILURES["vl_think"]))
             modes, probs = list(fails), np.array(list(fails.values()))
