@@ -20,19 +20,6 @@ from pathlib import Path
 import pandas as pd
 
 
-def blank_images_inside(vla):
-    """The image-blanking wrapper: the vision tower sees zeros whatever the frame."""
-    import torch
-
-    def pre(module, args, kwargs):
-        if args:
-            return (torch.zeros_like(args[0]), *args[1:]), kwargs
-        return args, {**kwargs, "pixel_values": torch.zeros_like(kwargs["pixel_values"])}
-
-    vla._core.vision_backbone.register_forward_pre_hook(pre, with_kwargs=True)
-    return vla
-
-
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -41,7 +28,7 @@ def main() -> None:
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--out", default="benchmarks/results")
     a = p.parse_args()
-    from grounder.vla.check import Config, format_table, load_backend, run
+    from grounder.vla.check import Config, blank_images_inside, format_table, load_backend, run
 
     out = Path(a.out)
     rows = []

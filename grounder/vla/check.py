@@ -402,6 +402,21 @@ def budget_check(vla: Any, commands: Sequence[str]) -> CheckResult:
         higher_passes=False)
 
 
+def blank_images_inside(vla: Any) -> Any:
+    """``vla`` with its vision tower fed zeros whatever the frame (a forward pre-hook on an
+    OpenVLA-format backend's ``vision_backbone``): the model that ignores its image, which
+    the vision checks must flag. Returns the same backend, edited in place."""
+    import torch
+
+    def pre(module, args, kwargs):
+        if args:
+            return (torch.zeros_like(args[0]), *args[1:]), kwargs
+        return args, {**kwargs, "pixel_values": torch.zeros_like(kwargs["pixel_values"])}
+
+    vla._core.vision_backbone.register_forward_pre_hook(pre, with_kwargs=True)
+    return vla
+
+
 def check_vla(vla: Any, images: np.ndarray, commands: Sequence[str],
               cfg: Config | None = None) -> list[CheckResult]:
     """Every check on a loaded backend and its observations (>= 2 rows)."""

@@ -8,7 +8,14 @@ import pytest
 import torch
 
 from grounder.vla import base
-from grounder.vla.check import Config, check_vla, main, shuffle_words, to_frame
+from grounder.vla.check import (
+    Config,
+    blank_images_inside,
+    check_vla,
+    main,
+    shuffle_words,
+    to_frame,
+)
 from grounder.vla.minivla import load_minivla
 
 COMMANDS = ["put the carrot on the red board on the left",
@@ -27,18 +34,6 @@ def images():
     return np.random.default_rng(0).integers(0, 256, (4, 96, 96, 3), dtype=np.uint8)
 
 
-def blind(vla):
-    """The image-blanking wrapper: the vision tower sees zeros whatever the frame."""
-
-    def pre(module, args, kwargs):
-        if args:
-            return (torch.zeros_like(args[0]), *args[1:]), kwargs
-        return args, {**kwargs, "pixel_values": torch.zeros_like(kwargs["pixel_values"])}
-
-    vla._core.vision_backbone.register_forward_pre_hook(pre, with_kwargs=True)
-    return vla
-
-
 def verdicts(results):
     return {r.check: r.passed for r in results}
 
@@ -52,7 +47,7 @@ def test_tiny_minivla_consumes_image_and_command(images):
 
 
 def test_image_blanking_wrapper_fails_vision(images):
-    results = check_vla(blind(load_minivla(tiny=True)), images, COMMANDS, Config(out=None))
+    results = check_vla(blank_images_inside(load_minivla(tiny=True)), images, COMMANDS, Config(out=None))
     v = verdicts(results)
     assert not v["vision: blank frame"] and not v["vision: shuffled frames"]
     assert v["language: empty command"]  # only the image is lost
@@ -63,7 +58,7 @@ def test_image_blanking_wrapper_fails_vision(images):
 def test_cli_exit_1_on_the_blind_wrapper_and_writes_table(images, tmp_path, monkeypatch,
                                                           capsys):
     monkeypatch.setitem(base._REGISTRY, "blind_minivla",
-                        lambda **kw: blind(load_minivla(tiny=True)))
+                        lambda **kw: blank_images_inside(load_minivla(tiny=True)))
     obs = tmp_path / "obs.npz"
     np.savez(obs, images=images, commands=np.array(COMMANDS))
     rc = main(["--vla", "blind_minivla", "--checkpoint", "tiny", "--observations", str(obs),
