@@ -10,9 +10,7 @@ import json
 import numpy as np
 import pandas as pd
 import pytest
-import torch
 
-from grounder.vla.minivla import load_minivla
 from probing.erase import (
     EraseError,
     PositionalEraser,
@@ -29,12 +27,6 @@ LABELS = np.array(["left", "center", "right"])
 COMMANDS = ["put the carrot on the green board on the left",
             "put the carrot on the yellow board on the right",
             "put the carrot on the blue board on the middle"] * 4
-
-
-@pytest.fixture(scope="module")
-def vla():
-    torch.set_num_threads(1)
-    return load_minivla(tiny=True)
 
 
 @pytest.fixture(scope="module")

@@ -6,7 +6,6 @@ import numpy as np
 import pytest
 import torch
 
-from grounder.vla.minivla import load_minivla
 from probing.hooks import (
     FeaturesFolderError,
     FeatureWriter,
@@ -22,12 +21,6 @@ from probing.hooks import (
 
 COMMANDS = ["put carrot on wifi sign", "put the carrot on the red board on the left",
             "put carrot on stop sign"]
-
-
-@pytest.fixture(scope="module")
-def vla():
-    torch.set_num_threads(1)
-    return load_minivla(tiny=True)
 
 
 @pytest.fixture(scope="module")

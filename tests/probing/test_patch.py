@@ -5,9 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-import torch
 
-from grounder.vla.minivla import load_minivla
 from probing.patch import (
     PatchError,
     _index,
@@ -25,12 +23,6 @@ B = ["put the carrot on the yellow board on the right",
      "put the carrot on the blue board on the middle",
      "put the carrot on the green board on the right"]
 LAYERS = ["llm.layer.0", "llm.layer.1"]
-
-
-@pytest.fixture(scope="module")
-def vla():
-    torch.set_num_threads(1)
-    return load_minivla(tiny=True)
 
 
 @pytest.fixture(scope="module")
