@@ -474,10 +474,10 @@ def build_dataset(cfg: GrounderConfig, engine: Any, policy: Any) -> Any:
     from datasets import Dataset
     from PIL import Image
 
+    from grounder.args import EpisodeArgs
     from grounder.envs import sample_spec, task_info
-    from grounder.evaluate import resolve_starts
 
-    starts = resolve_starts(cfg.start)
+    starts = EpisodeArgs(start=cfg.start).starts()
     specs = [sample_spec(t, i, "train", starts[task_info(t).family])
              for t in _tasks(cfg) for i in range(cfg.episodes)]
     frames = engine.first_frames(specs)
@@ -512,8 +512,7 @@ def check_config(cfg: GrounderConfig) -> str | None:
     Raises:
         TrainInputError: one line.
     """
-    from grounder.args import ArgsError, VLAArgs, WorkerArgs, check_out_dir
-    from grounder.evaluate import EvalInputError, resolve_starts
+    from grounder.args import ArgsError, EpisodeArgs, VLAArgs, WorkerArgs, check_out_dir
     from grounder.policy.prompts import PROMPT_SETS, UnknownPromptError, load_prior_rules
     from grounder.policy.vlm import default_thinking
 
@@ -526,11 +525,11 @@ def check_config(cfg: GrounderConfig) -> str | None:
     if cfg.max_steps < 1:
         raise TrainInputError(f"--max_steps must be >= 1, got {cfg.max_steps}")
     try:
-        resolve_starts(cfg.start)
+        EpisodeArgs(start=cfg.start).starts()
         WorkerArgs(workers=cfg.workers).worker_backend()
         VLAArgs(vla=cfg.vla, checkpoint=cfg.checkpoint).check_vla()
         check_out_dir(cfg.output_dir, "--output_dir")
-    except (EvalInputError, ArgsError) as err:
+    except ArgsError as err:
         raise TrainInputError(str(err)) from None
     if cfg.prompt_set not in PROMPT_SETS:
         raise TrainInputError(f"unknown prompt set {cfg.prompt_set!r}; choose "
