@@ -19,15 +19,17 @@ it from commands sampled by :mod:`grounder.policy.prior_commands` for the suite'
 3. train a fresh tiny ``Qwen2VLForConditionalGeneration`` (own byte-level BPE) on the
    completion ``<answer>{command}</answer><|im_end|>``, loss on completion tokens only.
 
-Rows are drawn from a generator seeded by ``(seed, step)``, so a run resumed from a
-checkpoint (``step_N/`` with ``optimizer.pt``) sees the same data as an unbroken one.
+Training runs on :class:`transformers.Trainer` (:func:`training_arguments` builds its
+arguments from the config: AdamW, linear warm-up then a cosine to ``lr * min_lr_ratio``,
+gradient clipping). Rows are drawn from a generator seeded by ``(seed, step)``, so a run
+resumed from a checkpoint (``step_N/``, the trainer's state included) sees the same data
+as an unbroken one.
 Measure the result with ``python benchmarks/grounder_prior.py``.
 """
 
 from __future__ import annotations
 
 import json
-import math
 import shutil
 import sys
 import time
@@ -518,9 +520,11 @@ def shift_frames(frames: np.ndarray, rng: np.random.Generator, shift: int) -> np
 
 # ---- 3. training -------------------------------------------------------------------------
 def latest_checkpoint(out: Path) -> Path | None:
-    """The newest ``step_N/`` in ``out`` that has its optimizer state."""
+    """The newest complete ``step_N/`` in ``out``: one the trainer finished writing (its
+    ``trainer_state.json`` and ``optimizer.pt`` are there); a torn one is passed over."""
     steps = [(int(p.name.split("_")[1]), p) for p in out.glob("step_*")
-             if p.name.split("_")[1].isdigit() and (p / "optimizer.pt").is_file()]
+             if p.name.split("_")[1].isdigit() and (p / "optimizer.pt").is_file()
+             and (p / "trainer_state.json").is_file()]
     return max(steps)[1] if steps else None
 
 
@@ -535,12 +539,168 @@ def save_model(path: Path, model: Any, tokenizer: Any, image_processor: Any,
     return path
 
 
-def train(cfg: WarmStartConfig) -> Path:
-    """Run the warm start; returns the ``final/`` folder."""
+def training_arguments(cfg: WarmStartConfig) -> Any:
+    """The :class:`transformers.TrainingArguments` of ``cfg``: AdamW with linear warm-up
+    and a cosine to ``lr * min_lr_ratio``, gradient clipping, a checkpoint every
+    ``save_every`` steps, a log line every ``log_every`` steps, CPU, steps in order (each
+    step's rows come from its own generator, see :class:`StepBatches`)."""
+    from transformers import TrainingArguments
+
+    return TrainingArguments(
+        output_dir=cfg.out, max_steps=cfg.steps, per_device_train_batch_size=1,
+        learning_rate=cfg.lr, weight_decay=cfg.weight_decay, adam_beta1=0.9,
+        adam_beta2=0.98, warmup_steps=cfg.warmup, lr_scheduler_type="cosine_warmup_with_min_lr",
+        lr_scheduler_kwargs={"min_lr_rate": cfg.min_lr_ratio}, max_grad_norm=cfg.grad_clip,
+        seed=cfg.seed, save_strategy="steps", save_steps=cfg.save_every,
+        logging_steps=cfg.log_every, logging_first_step=True, report_to="none",
+        disable_tqdm=True, use_cpu=True, train_sampling_strategy="sequential",
+        remove_unused_columns=False, dataloader_pin_memory=False, dataloader_num_workers=0)
+
+
+def build_optimizer(model: Any, cfg: WarmStartConfig) -> Any:
+    """AdamW over every parameter (weight decay on all of them), the vision tower's at
+    ``lr * vision_lr_ratio``."""
     import torch
 
-    from grounder.policy.vlm import PolicyConfig, load_embedded
+    visual = {id(p) for p in model.model.visual.parameters()}
+    groups = [{"params": [p for p in model.parameters() if id(p) not in visual], "lr": cfg.lr},
+              {"params": [p for p in model.parameters() if id(p) in visual],
+               "lr": cfg.lr * cfg.vision_lr_ratio}]
+    return torch.optim.AdamW(groups, lr=cfg.lr, weight_decay=cfg.weight_decay,
+                             betas=(0.9, 0.98))
+
+
+class StepBatches:
+    """The training batches as a map-style dataset, item ``step`` the whole batch of that
+    step: its rows are drawn from ``default_rng([seed, step])``, so a resumed run (which
+    skips the steps done without building them) sees the same data as an unbroken one."""
+
+    def __init__(self, cfg: WarmStartConfig, specs: list[Any], frames: np.ndarray,
+                 policies: dict[Any, Any]) -> None:
+        self.cfg, self.specs, self.frames, self.policies = cfg, specs, frames, policies
+
+    def __len__(self) -> int:
+        return self.cfg.steps
+
+    def __getitem__(self, step: int) -> dict[str, Any]:
+        cfg = self.cfg
+        rng = np.random.default_rng([cfg.seed, step])
+        idx, keys, completions, _ = sample_rows(
+            self.specs, rng, cfg.batch_size, cfg.simple_fraction, cfg.think_fraction,
+            step < cfg.describe_steps, cfg.describe_fraction, cfg.swapped_layout_fraction)
+        requests = [DESCRIBE_REQUEST if key[0] == "describe" else self.specs[int(i)].instruction
+                    for i, key in zip(idx, keys)]
+        return build_batch(self.policies, shift_frames(self.frames[idx], rng, cfg.shift),
+                           requests, keys, completions)
+
+
+def _one_batch(items: list[dict[str, Any]]) -> dict[str, Any]:
+    return items[0]
+
+
+def _trainer_class() -> type:
+    from transformers import Trainer
+
+    class WarmStartTrainer(Trainer):
+        """The completion loss (:func:`completion_loss`) plus the feature-scale penalty;
+        the logs add the mean completion loss, token accuracy and penalty since the last
+        log."""
+
+        def __init__(self, *args: Any, feature_scale: float, feature_penalty: float,
+                     **kwargs: Any) -> None:
+            super().__init__(*args, **kwargs)
+            self.feature_scale, self.feature_penalty = feature_scale, feature_penalty
+            self.mergers = MergerCapture(self.model)
+            self.since_log: list[tuple[float, float, float]] = []
+
+        def compute_loss(self, model: Any, inputs: dict[str, Any], return_outputs: bool = False,
+                         num_items_in_batch: Any = None) -> Any:
+            model = getattr(model, "module", model)
+            loss, acc = completion_loss(model, inputs)
+            penalty = feature_scale_penalty(self.mergers.pop(),
+                                            model.get_input_embeddings().weight,
+                                            self.feature_scale)
+            self.since_log.append((loss.item(), acc, penalty.item()))
+            total = loss + self.feature_penalty * penalty
+            return (total, None) if return_outputs else total
+
+        def log(self, logs: dict[str, float], start_time: float | None = None) -> None:
+            if "loss" in logs and self.since_log:
+                loss, acc, penalty = np.mean(self.since_log, axis=0)
+                logs = {**logs, "completion_loss": float(loss), "token_acc": float(acc),
+                        "feature_scale_penalty": float(penalty)}
+                self.since_log = []
+            super().log(logs, start_time)
+
+    return WarmStartTrainer
+
+
+def _callback(cfg: WarmStartConfig, out: Path, image_processor: Any,
+              meta: Any) -> Any:
+    """Checkpoints as ``step_N/`` folders that load like a final model, the JSON-lines log,
+    the progress bar that reaches a log file, and the time budget."""
+    from transformers import TrainerCallback
+
     from grounder.progress import progress_bar
+
+    class _WarmStartCallback(TrainerCallback):
+        def __init__(self) -> None:
+            self.t0 = time.time()
+            self.bar: Any = None
+            self.log = open(out / "train_log.jsonl", "a")
+
+        def minutes(self) -> float:
+            return (time.time() - self.t0) / 60
+
+        def on_train_begin(self, args, state, control, **kwargs):
+            self.bar = progress_bar(desc="warm start", unit="step", initial=state.global_step,
+                                    total=cfg.steps)
+
+        def on_step_end(self, args, state, control, **kwargs):
+            self.bar.update(1)
+            over = bool(cfg.max_minutes) and self.minutes() > cfg.max_minutes
+            control.should_save = state.global_step % cfg.save_every == 0 or over
+            if over:
+                print(f"time budget reached at step {state.global_step}", flush=True)
+                control.should_training_stop = True
+
+        def on_log(self, args, state, control, logs=None, **kwargs):
+            if not logs or "token_acc" not in logs:
+                return
+            rec = {"step": state.global_step, "loss": logs["completion_loss"],
+                   "token_acc": logs["token_acc"], "lr": logs.get("learning_rate"),
+                   "grad_norm": logs.get("grad_norm"),
+                   "feature_scale_penalty": logs["feature_scale_penalty"],
+                   "minutes": self.minutes()}
+            self.log.write(json.dumps(rec) + "\n")
+            self.log.flush()
+            self.bar.set_postfix(loss=f"{rec['loss']:.3f}", acc=f"{rec['token_acc']:.2f}")
+
+        def on_save(self, args, state, control, **kwargs):
+            step = state.global_step
+            saved, path = out / f"checkpoint-{step}", out / f"step_{step}"
+            if path.exists():
+                shutil.rmtree(path)
+            saved.rename(path)
+            image_processor.save_pretrained(path)
+            (path / "train_config.json").write_text(json.dumps(meta(step), indent=2))
+
+        def on_train_end(self, args, state, control, **kwargs):
+            self.bar.close()
+            self.log.close()
+
+    return _WarmStartCallback()
+
+
+def train(cfg: WarmStartConfig) -> Path:
+    """Run the warm start on :class:`transformers.Trainer`; returns the ``final/`` folder.
+
+    Resumes from the newest complete ``step_N/`` in ``out`` (model, optimizer, schedule and
+    step) when ``cfg.resume``."""
+    import torch
+    from transformers import PrinterCallback
+
+    from grounder.policy.vlm import PolicyConfig, load_embedded
 
     torch.set_num_threads(cfg.threads)
     torch.manual_seed(cfg.seed)
@@ -550,11 +710,10 @@ def train(cfg: WarmStartConfig) -> Path:
     specs = episode_specs(tasks, cfg.scenes, cfg.first_seed)
     frames = first_frames(specs, cfg.frames, cfg.camera_size)
 
-    start_step, ckpt = 0, latest_checkpoint(out) if cfg.resume else None
+    ckpt = latest_checkpoint(out) if cfg.resume else None
     if ckpt is not None:
         model, tokenizer, image_processor = load_embedded(ckpt)
-        start_step = int(ckpt.name.split("_")[1])
-        print(f"resuming from {ckpt} (step {start_step})", flush=True)
+        print(f"resuming from {ckpt} (step {ckpt.name.split('_')[1]})", flush=True)
     elif cfg.init:
         model, tokenizer, image_processor = load_embedded(cfg.init)
         print(f"initialised from {cfg.init}", flush=True)
@@ -571,72 +730,23 @@ def train(cfg: WarmStartConfig) -> Path:
                 for ps in ("guided", "simple") for th in (False, True)}
     policies[("describe", False)] = DescribePolicy(model, tokenizer, image_processor)
     n_params = sum(p.numel() for p in model.parameters())
-    visual = {id(p) for p in model.model.visual.parameters()}
-    groups = [{"params": [p for p in model.parameters() if id(p) not in visual], "ratio": 1.0},
-              {"params": [p for p in model.parameters() if id(p) in visual],
-               "ratio": cfg.vision_lr_ratio}]
-    opt = torch.optim.AdamW(groups, lr=cfg.lr, weight_decay=cfg.weight_decay,
-                            betas=(0.9, 0.98))
-    if ckpt is not None:
-        opt.load_state_dict(torch.load(ckpt / "optimizer.pt", weights_only=True))
-
-    def lr_at(step: int) -> float:
-        if step < cfg.warmup:
-            return cfg.lr * (step + 1) / cfg.warmup
-        t = min((step - cfg.warmup) / max(cfg.steps - cfg.warmup, 1), 1.0)
-        floor = cfg.lr * cfg.min_lr_ratio
-        return floor + (cfg.lr - floor) * 0.5 * (1 + math.cos(math.pi * t))
 
     def meta(step: int) -> dict[str, Any]:
         return {**asdict(cfg), "step": step, "params": int(n_params),
                 "scenes_total": len(specs), "tasks_resolved": list(tasks)}
 
-    log = open(out / "train_log.jsonl", "a")
-    model.train()
-    mergers = MergerCapture(model)
-    embeddings = model.get_input_embeddings()
-    t0 = time.time()
-    done = start_step
-    bar = progress_bar(range(start_step, cfg.steps), desc="warm start", unit="step",
-                       initial=start_step, total=cfg.steps)
-    for step in bar:
-        rng = np.random.default_rng([cfg.seed, step])  # same rows whether resumed or not
-        describe = step < cfg.describe_steps
-        idx, keys, completions, dims = sample_rows(specs, rng, cfg.batch_size,
-                                                   cfg.simple_fraction, cfg.think_fraction,
-                                                   describe, cfg.describe_fraction,
-                                                   cfg.swapped_layout_fraction)
-        requests = [DESCRIBE_REQUEST if key[0] == "describe" else specs[int(i)].instruction
-                    for i, key in zip(idx, keys)]
-        batch = build_batch(policies, shift_frames(frames[idx], rng, cfg.shift), requests,
-                            keys, completions)
-        for g in opt.param_groups:
-            g["lr"] = lr_at(step) * g["ratio"]
-        loss, acc = completion_loss(model, batch)
-        scale_pen = feature_scale_penalty(mergers.pop(), embeddings.weight, cfg.feature_scale)
-        (loss + cfg.feature_penalty * scale_pen).backward()
-        grad_norm = float(torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip))
-        opt.step()
-        opt.zero_grad(set_to_none=True)
-        if step % cfg.log_every == 0:
-            rec = {"step": step, "loss": loss.item(), "token_acc": acc, "lr": lr_at(step),
-                   "grad_norm": grad_norm, "feature_scale_penalty": scale_pen.item(),
-                   "minutes": (time.time() - t0) / 60}
-            log.write(json.dumps(rec) + "\n")
-            log.flush()
-            bar.set_postfix(loss=f"{rec['loss']:.3f}", acc=f"{acc:.2f}")
-        done = step + 1
-        over = cfg.max_minutes and (time.time() - t0) / 60 > cfg.max_minutes
-        if done % cfg.save_every == 0 or over:
-            path = save_model(out / f"step_{done}", model, tokenizer, image_processor,
-                              meta(done))
-            torch.save(opt.state_dict(), path / "optimizer.pt")
-        if over:
-            print(f"time budget reached at step {done}", flush=True)
-            break
-    mergers.remove()
+    trainer = _trainer_class()(
+        model=model, args=training_arguments(cfg),
+        train_dataset=StepBatches(cfg, specs, frames, policies), data_collator=_one_batch,
+        processing_class=tokenizer, optimizers=(build_optimizer(model, cfg), None),
+        callbacks=[_callback(cfg, out, image_processor, meta)],
+        feature_scale=cfg.feature_scale, feature_penalty=cfg.feature_penalty)
+    trainer.remove_callback(PrinterCallback)  # the log is train_log.jsonl and the bar
+    trainer.train(resume_from_checkpoint=str(ckpt) if ckpt is not None else None)
+    trainer.mergers.remove()
     model.eval()
-    final = save_model(out / "final", model, tokenizer, image_processor, meta(done))
+    final = save_model(out / "final", model, tokenizer, image_processor,
+                       meta(trainer.state.global_step))
     if cfg.export:
         export = Path(cfg.export)
         export.mkdir(parents=True, exist_ok=True)
