@@ -23,19 +23,16 @@ at random init) where ``python -m grounder.policy.warm_start --init DIR`` starts
 from __future__ import annotations
 
 import argparse
-import sys
 from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "benchmarks"))
+from grounder.policy.warm_start import BOARD_ATTRIBUTES
 
-from grounder_vision_use import VL_THINK_TASKS, image_features, load  # noqa: E402
-
-from grounder.policy.warm_start import BOARD_ATTRIBUTES  # noqa: E402
+# In the order the recorded results used (the probe's CV folds follow it).
+VL_THINK_TASKS = ("arrow", "color", "shape", "traffic", "weather", "laundry", "public_info")
 
 
 def pooled_pixels(frames: np.ndarray, side: int = 21) -> np.ndarray:
@@ -84,13 +81,14 @@ def main() -> None:
     import seaborn as sns
     import torch
 
-    from grounder.policy.vlm import EMBEDDED_DIR, CommandPolicy, PolicyConfig
+    from grounder.policy.vlm import EMBEDDED_DIR, CommandPolicy, PolicyConfig, load_embedded
     from grounder.policy.warm_start import (
         WarmStartConfig,
         board_labels,
         build_fresh_model,
         episode_specs,
         first_frames,
+        frame_features,
         pretrain_vision_tower,
     )
 
@@ -101,7 +99,7 @@ def main() -> None:
     test_frames = first_frames(test, "data/warm_start/first_frames_test.npz", progress=False)
     y_test = board_labels(test)
 
-    shipped, tok, ip = load("embedded")
+    shipped, tok, ip = load_embedded(EMBEDDED_DIR)
     shipped_policy = CommandPolicy(shipped, tok, ip, config=PolicyConfig(thinking=False))
     # A fresh grounder of the shipped shape (and tokenizer), its tower pretrained.
     shape = replace(WarmStartConfig.from_saved(EMBEDDED_DIR), seed=a.seed)
@@ -112,9 +110,9 @@ def main() -> None:
     with torch.no_grad():
         features = {
             "pixels": pooled_pixels(test_frames),
-            "frozen random (shipped)": image_features(shipped, shipped_policy, test_frames)
+            "frozen random (shipped)": frame_features(shipped, shipped_policy, test_frames)
             .reshape(len(test_frames), -1),
-            "supervised tower": image_features(pretrained, pre_policy, test_frames)
+            "supervised tower": frame_features(pretrained, pre_policy, test_frames)
             .reshape(len(test_frames), -1),
         }
     if a.save:

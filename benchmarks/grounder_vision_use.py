@@ -56,22 +56,6 @@ def load(name: str):
     return load_embedded(EMBEDDED_DIR if name == "embedded" else name)
 
 
-def image_features(model, policy, frames: np.ndarray, batch: int = 50):
-    """(N, tokens, d) image features the language model receives."""
-    import torch
-
-    from grounder.policy.warm_start import image_features as language_side_features
-
-    out = []
-    with torch.no_grad():
-        for lo in range(0, len(frames), batch):
-            enc = policy.encode(frames[lo: lo + batch], ["x"] * len(frames[lo: lo + batch]))
-            feats = language_side_features(model, enc["pixel_values"], enc["image_grid_thw"])
-            n = int(enc["image_grid_thw"][0].prod()) // policy.image_processor.merge_size ** 2
-            out.append(feats.float().reshape(-1, n, feats.shape[-1]).numpy())
-    return np.concatenate(out)
-
-
 def hop_accuracy(model, policies, specs, frames: np.ndarray, rows: int = 96,
                  seed: int = 0) -> tuple[float, float]:
     """(accuracy, chance) of ranking the target's place word first after a true-layout
@@ -125,7 +109,7 @@ def measure(name: str, specs, frames: np.ndarray, batches: int, seed: int) -> di
     policies = {(ps, th): CommandPolicy(model, tok, ip, config=PolicyConfig(prompt_set=ps,
                                                                             thinking=th))
                 for ps in ("guided", "simple") for th in (False, True)}
-    feats = image_features(model, policies[("guided", False)], frames)
+    feats = ws.frame_features(model, policies[("guided", False)], frames)
     norm = np.linalg.norm(feats, axis=-1).mean()
     text = float(model.get_input_embeddings().weight.detach().norm(dim=-1).mean())
     y = [next(i.colour for i in s.items if i.kind == "board" and i.position == "left")

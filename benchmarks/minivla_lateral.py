@@ -23,14 +23,10 @@ features of the first frames) and ``minivla_lateral.png`` under
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
-
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from minivla_release_timing import checkpoints_and_demos  # noqa: E402
 
 
 def lateral_moves(vla, data: dict[str, np.ndarray], specs: list, steps: int) -> pd.DataFrame:
@@ -90,10 +86,16 @@ def main() -> None:
     p.add_argument("--steps", type=int, default=4, help="first frames of each episode")
     p.add_argument("--out", default="benchmarks/results")
     a = p.parse_args()
-    pairs, data, specs = checkpoints_and_demos(p, a.checkpoints, a.demos)
     import torch
 
-    from grounder.vla.minivla import load_minivla
+    from grounder.vla.minivla import load_minivla, named_checkpoints
+    from grounder.vla.train_minivla import load_demos
+
+    try:
+        pairs = named_checkpoints(a.checkpoints)
+        data, specs = load_demos(a.demos, "*_grasped.npz")
+    except (ValueError, FileNotFoundError) as err:
+        p.error(str(err))
 
     torch.set_num_threads(1)
     moves, probe = [], {}

@@ -46,22 +46,6 @@ def open_rates(checkpoint: str | None, data: dict[str, np.ndarray], specs: list,
     return pd.DataFrame(rows)
 
 
-def checkpoints_and_demos(p: argparse.ArgumentParser, checkpoints: str, demos: str
-                          ) -> tuple[list[tuple[str, str | None]], dict[str, np.ndarray], list]:
-    """``--checkpoints NAME=PATH,...`` as (name, path or None for the shipped weights) and
-    the VL-Think demonstrations under ``demos``; bad input is ``p.error`` (exit 2)."""
-    from grounder.vla.train_minivla import load_demos
-
-    pairs = [c.split("=", 1) for c in checkpoints.split(",")]
-    if any(len(c) != 2 for c in pairs):
-        p.error("--checkpoints takes NAME=PATH pairs")
-    try:
-        data, specs = load_demos(demos, "*_grasped.npz")
-    except FileNotFoundError as e:
-        p.error(str(e))
-    return [(n, None if path == "default" else path) for n, path in pairs], data, specs
-
-
 def main() -> None:
     """Entry point."""
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -72,7 +56,14 @@ def main() -> None:
     p.add_argument("--max-step", type=int, default=12)
     p.add_argument("--out", default="benchmarks/results")
     a = p.parse_args()
-    pairs, data, specs = checkpoints_and_demos(p, a.checkpoints, a.demos)
+    from grounder.vla.minivla import named_checkpoints
+    from grounder.vla.train_minivla import load_demos
+
+    try:
+        pairs = named_checkpoints(a.checkpoints)
+        data, specs = load_demos(a.demos, "*_grasped.npz")
+    except (ValueError, FileNotFoundError) as err:
+        p.error(str(err))
     frames = []
     for name, path in pairs:
         df = open_rates(path, data, specs, a.episodes)

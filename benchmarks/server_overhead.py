@@ -36,8 +36,8 @@ def _start_server(vla: str, imports: list[str], pairs: list[str],
     for pair in pairs:
         cmd += ["--arg", pair]
     proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, text=True,
-                            env={**os.environ, "PYTHONPATH": str(ROOT),
-                                 "OMP_NUM_THREADS": str(threads), "MKL_NUM_THREADS": str(threads)})
+                            env={**os.environ, "OMP_NUM_THREADS": str(threads),
+                                 "MKL_NUM_THREADS": str(threads)})
     ready, _, _ = select.select([proc.stdout], [], [], 600)  # real models load slowly
     line = proc.stdout.readline() if ready else ""
     if not line.startswith("serving "):

@@ -235,6 +235,23 @@ def image_features(model: Any, pixel_values: Any, image_grid_thw: Any) -> Any:
     return torch.cat(list(feats)) if isinstance(feats, (list, tuple)) else feats
 
 
+def frame_features(model: Any, policy: CommandPolicy, frames: np.ndarray,
+                   batch: int = 50) -> np.ndarray:
+    """(N, tokens, d) float32: the image features the language model receives for each
+    frame (:func:`image_features` of ``policy``'s encoding), ``batch`` frames at a time."""
+    import torch
+
+    out = []
+    with torch.no_grad():
+        for lo in range(0, len(frames), batch):
+            chunk = frames[lo: lo + batch]
+            enc = policy.encode(chunk, ["x"] * len(chunk))
+            feats = image_features(model, enc["pixel_values"], enc["image_grid_thw"])
+            n = int(enc["image_grid_thw"][0].prod()) // policy.image_processor.merge_size ** 2
+            out.append(feats.float().reshape(-1, n, feats.shape[-1]).numpy())
+    return np.concatenate(out)
+
+
 def pretrain_vision_tower(model: Any, policy: CommandPolicy, frames: np.ndarray,
                           labels: Any, steps: int, seed: int = 0, lr: float = 1e-3,
                           batch_size: int = 32) -> Any:

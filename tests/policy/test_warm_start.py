@@ -314,3 +314,20 @@ def test_vision_pretraining_moves_the_tower_and_a_frozen_tower_stays_there(tmp_p
     assert not all(torch.equal(init[k], runs["1"][k]) for k in vis)
     assert all(torch.equal(runs["1"][k], runs["2"][k]) for k in vis)
     assert not all(torch.equal(runs["1"][k], runs["2"][k]) for k in lm)
+
+
+def test_frame_features_are_the_image_tokens_per_frame_in_any_batch():
+    from grounder.policy.tiny import build_tiny_qwen_vl
+    from grounder.policy.vlm import CommandPolicy, PolicyConfig
+
+    torch.set_num_threads(1)
+    model, tok, ip = build_tiny_qwen_vl(hidden=32, layers=1, vision_dim=16, image_side=56)
+    policy = CommandPolicy(model, tok, ip, config=PolicyConfig())
+    frames = np.random.default_rng(0).integers(0, 256, (3, 128, 128, 3), dtype=np.uint8)
+    feats = warm_start.frame_features(model, policy, frames, batch=2)
+    assert feats.shape == (3, 4, 32) and feats.dtype == np.float32  # 56 px -> 2x2 tokens
+    assert np.allclose(feats, warm_start.frame_features(model, policy, frames), atol=1e-5)
+    enc = policy.encode(frames[1:2], ["x"])
+    with torch.no_grad():
+        one = warm_start.image_features(model, enc["pixel_values"], enc["image_grid_thw"])
+    assert np.allclose(feats[1], one.numpy(), atol=1e-5)
