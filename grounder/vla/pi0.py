@@ -12,12 +12,20 @@ Prompt layout (one camera), as in openpi / lerobot::
     [<image> x n_patches] [BOS] command "\\n" [<pad> ...]      # pi0, 48 text tokens
     [<image> x n_patches] [BOS] "Task: {command}, State: ..;\\nAction: " [<pad> ...]  # pi0.5
 
-The text part (BOS included) is truncated to ``max_prompt_tokens`` and always right-padded
-to exactly that length, so a row's computation never depends on its batch-mates (exact
-common random numbers across batches).
+The text part (BOS included) is always right-padded to exactly ``max_prompt_tokens``, so a
+row's computation never depends on its batch-mates (exact common random numbers across
+batches). A longer prompt is cut to the limit as openpi's ``PaligemmaTokenizer`` does (the
+tail, pi0's "\\n" included, is dropped), with a warning once per command and a count in
+``truncated_commands``; ``long_prompt="error"`` raises a one-line :class:`VLAError` instead.
+(transformers' ``PI0Processor`` applies ``max_length=48`` to the whole string, image tokens
+included, without truncation, so it never enforces the text limit: openpi's rule is the
+one the checkpoints were trained with.)
 
 Tests use ``load_pi0(tiny=True)``: a random-init model a few hundred KB in size and a
-byte-level BPE tokenizer trained locally, so nothing is downloaded.
+byte-level BPE tokenizer trained locally, so nothing is downloaded;
+``load_pi0(tiny=True, published_layout=True)`` keeps the published configs' layout (224 px
+images in 14 px patches, 8-head multi-query Gemma attention shared by VLM and expert,
+50-step chunks of 32-dim actions) at a few hundred thousand parameters.
 """
 
 from __future__ import annotations
@@ -117,11 +125,14 @@ class _Norm:
 
 
 def _split_stats(stats: dict[str, Any] | None) -> tuple[dict | None, dict | None]:
-    """``{"action": {...}, "state": {...}}``, flat action stats, or processor-config keys."""
+    """``{"action": {...}, "state": {...}}`` (openpi's ``"actions"`` too, also inside its
+    ``{"norm_stats": ...}`` file), flat action stats, or processor-config keys."""
     if not stats:
         return None, None
-    if "action" in stats or "state" in stats:
-        return stats.get("action"), stats.get("state")
+    if isinstance(stats.get("norm_stats"), dict):  # openpi's norm_stats.json
+        stats = stats["norm_stats"]
+    if "action" in stats or "actions" in stats or "state" in stats:
+        return stats.get("action", stats.get("actions")), stats.get("state")
     action = {k.removeprefix("actions_"): v for k, v in stats.items() if k.startswith("actions_")}
     state = {k.removeprefix("state_"): v for k, v in stats.items() if k.startswith("state_")}
     if action or state:  # PI0Processor / PI05Processor attribute names
@@ -142,7 +153,11 @@ class PI0VLA(ContinuousVLA, WhiteBoxVLA):
             discretised into the prompt).
         chunk_size: actions per chunk (``config.chunk_size``).
         max_prompt_tokens: text tokens (BOS included) the prompt is cut and padded to.
-        num_inference_steps: Euler steps of the flow (``config.num_inference_steps``).
+        num_inference_steps: Euler steps of the flow (default ``config.num_inference_steps``).
+        long_prompt: ``"truncate"`` (openpi's rule: cut to ``max_prompt_tokens``, warn once
+            per command) or ``"error"`` (a one-line :class:`VLAError` naming the lengths).
+        require_state_stats: states passed without state statistics are an error (a real
+            checkpoint was trained on normalised states; raw ones would be silently wrong).
         truncated_commands: ``Counter`` command -> how many times it was truncated.
     """
 
@@ -157,7 +172,12 @@ class PI0VLA(ContinuousVLA, WhiteBoxVLA):
         max_prompt_tokens: int | None = None,
         unnorm_stats: dict[str, Any] | None = None,
         checkpoint: str | None = None,
+        long_prompt: str = "truncate",
+        require_state_stats: bool = False,
+        num_inference_steps: int | None = None,
     ) -> None:
+        if long_prompt not in ("truncate", "error"):
+            raise VLAError(f"long_prompt must be 'truncate' or 'error', got {long_prompt!r}")
         cfg = model.config
         self.model = model.eval()
         self.tokenizer = tokenizer
@@ -166,7 +186,7 @@ class PI0VLA(ContinuousVLA, WhiteBoxVLA):
         self.chunk_size = int(cfg.chunk_size)
         self.max_action_dim = int(cfg.max_action_dim)
         self.max_state_dim = int(getattr(cfg, "max_state_dim", 0) or 0)  # pi0.5 has none
-        self.num_inference_steps = int(cfg.num_inference_steps)
+        self.num_inference_steps = int(num_inference_steps or cfg.num_inference_steps)
         if not 1 <= action_dim <= self.max_action_dim:
             raise VLAError(f"action_dim must be in 1..{self.max_action_dim}, got {action_dim}")
         self.action_dim = int(action_dim)
@@ -183,6 +203,8 @@ class PI0VLA(ContinuousVLA, WhiteBoxVLA):
             _Norm(action_stats, prefer, self.action_dim, "action") if action_stats else None
         )
         self.state_norm = _Norm(state_stats, prefer, 1, "state") if state_stats else None
+        self.long_prompt = long_prompt
+        self.require_state_stats = bool(require_state_stats)
         self.truncated_commands: Counter[str] = Counter()
         self._warned: set[str] = set()
         p = next(model.parameters())
@@ -225,6 +247,12 @@ class PI0VLA(ContinuousVLA, WhiteBoxVLA):
             if self.bos_token_id is not None:
                 toks, offs = [self.bos_token_id, *toks], [(0, 0), *offs]
             if len(toks) > P:
+                if self.long_prompt == "error":
+                    raise VLAError(
+                        f"{self.variant}: command makes a {len(toks)}-token prompt (BOS and "
+                        f"template included), over the limit of {P}; shorten it or pass "
+                        f"long_prompt='truncate': {command[:60]!r}"
+                    )
                 # openpi / lerobot cut the whole text (BOS ... "\n") to the limit
                 toks, offs = toks[:P], offs[:P]
                 self.truncated_commands[command] += 1
@@ -255,6 +283,12 @@ class PI0VLA(ContinuousVLA, WhiteBoxVLA):
         if self.max_state_dim and states.shape[1] > self.max_state_dim:
             raise VLAError(
                 f"state_dim {states.shape[1]} > model max_state_dim {self.max_state_dim}"
+            )
+        if self.state_norm is None and self.require_state_stats:
+            raise VLAError(
+                f"{self.checkpoint or self.variant}: states given but no state statistics to "
+                "normalise them; pass unnorm_stats with a 'state' entry (e.g. openpi's "
+                "norm_stats.json)"
             )
         return self.state_norm.normalize(states) if self.state_norm else states
 
@@ -351,7 +385,12 @@ class PI0VLA(ContinuousVLA, WhiteBoxVLA):
 
     # -- WhiteBoxVLA -----------------------------------------------------------------------
     def layer_modules(self) -> dict[str, Any]:
-        """``vision``, ``projector``, ``llm.layer.{i}`` (VLM decoder) and ``expert.layer.{i}``."""
+        """``vision``, ``projector``, ``llm.layer.{i}`` (VLM decoder) and ``expert.layer.{i}``.
+
+        A decoder layer's output is the residual stream that ``output_hidden_states`` reports
+        as entry ``i + 1``, except for the last layer: transformers reports the stream after
+        the final norm there (``model.model.vlm.language_model.norm``, hookable by that path).
+        """
         mods: dict[str, Any] = {
             "vision": self._vlm.vision_tower,
             "projector": self._vlm.multi_modal_projector,
@@ -400,6 +439,7 @@ class PI0VLA(ContinuousVLA, WhiteBoxVLA):
             variant=self.variant,
             num_inference_steps=self.num_inference_steps,
             max_prompt_tokens=self.max_prompt_tokens,
+            long_prompt=self.long_prompt,
             unnorm=self.action_norm.mode if self.action_norm else None,
         )
         return d
@@ -449,14 +489,73 @@ def tiny_tokenizer(vocab_size: int = 320) -> Any:
     )
 
 
+def _published_layout(vocab_size: int) -> dict[str, Any]:
+    """Config kwargs with the published pi0 / pi0.5 layout: Gemma widths / 32, depth 2.
+
+    What is kept from ``lerobot/pi0_base`` / ``pi05_base`` (transformers' config defaults,
+    openpi's ``Pi0Config``): 224 px images in 14 px patches (256 image tokens); SigLIP with
+    16 heads and a 3.74x MLP; a Gemma VLM with 8 query heads over one KV head (multi-query),
+    head_dim x heads = hidden and an 8x MLP; an expert half the VLM's width with the same
+    heads and head_dim (it attends to the VLM's per-layer KV cache) and a 4x MLP; as many
+    expert layers as VLM layers; 50-step chunks in 32-dim action (and pi0 state) spaces,
+    10 flow steps; the image token id one past the text vocabulary, as in the published
+    configs (its embedding is never looked up: image features replace it). The vocabulary
+    is the tokenizer's, not Gemma's 257 152 tokens.
+    """
+    # SigLIP 1152 -> 64: 1152 / 32 = 36 does not split into 16 whole heads; 64 = 16 heads of 4
+    vlm_width, expert_width, vision_width = 2048 // 32, 1024 // 32, 64
+    head_dim = vlm_width // 8
+    vlm_text = {
+        "model_type": "gemma",
+        "hidden_size": vlm_width,
+        "num_hidden_layers": 2,
+        "intermediate_size": 8 * vlm_width,
+        "num_attention_heads": 8,
+        "num_key_value_heads": 1,
+        "head_dim": head_dim,
+        "vocab_size": vocab_size,
+    }
+    expert = {
+        **vlm_text,
+        "hidden_size": expert_width,
+        "intermediate_size": 4 * expert_width,
+    }
+    expert.pop("vocab_size")  # the config copies the VLM's
+    vlm = {
+        "model_type": "paligemma",
+        "text_config": vlm_text,
+        "vision_config": {
+            "model_type": "siglip_vision_model",
+            "hidden_size": vision_width,
+            "intermediate_size": round(vision_width * 4304 / 1152),
+            "patch_size": 14,
+            "image_size": 224,
+            "num_hidden_layers": 2,
+            "num_attention_heads": 16,
+            "vision_use_head": False,
+        },
+        "projection_dim": vlm_width,
+        "image_token_id": vocab_size,
+    }
+    return {"vlm_config": vlm, "dit_config": expert, "chunk_size": 50, "max_action_dim": 32,
+            "num_inference_steps": 10}
+
+
 def build_tiny_pi0(
-    variant: str = "pi0", *, tokenizer: Any = None, seed: int = 0, chunk_size: int = 4
+    variant: str = "pi0",
+    *,
+    tokenizer: Any = None,
+    seed: int = 0,
+    chunk_size: int | None = None,
+    published_layout: bool = False,
 ) -> tuple[Any, Any]:
     """A random-init pi0/pi0.5 small enough for CPU tests, and its tokenizer.
 
-    2 Gemma layers (hidden 32) in both the VLM and the expert (the expert attends to the
-    VLM's per-layer KV cache, so layer count, KV heads and head_dim must match), a 1-layer
-    SigLIP on 32x32 images with 8x8 patches (16 image tokens), 8-dim state/action spaces.
+    Default: 2 Gemma layers (hidden 32) in both the VLM and the expert (the expert attends
+    to the VLM's per-layer KV cache, so layer count, KV heads and head_dim must match), a
+    1-layer SigLIP on 32x32 images with 8x8 patches (16 image tokens), 8-dim state/action
+    spaces, 4-step chunks. ``published_layout=True``: the published configs' layout shrunk
+    in width and depth (see :func:`_published_layout`), about 0.4 M parameters.
     ``initializer_range`` is raised so that random weights react visibly to the prompt.
     """
     from transformers import (
@@ -467,44 +566,50 @@ def build_tiny_pi0(
     )
 
     tokenizer = tokenizer or tiny_tokenizer()
-    gemma = {
-        "model_type": "gemma",
-        "hidden_size": 32,
-        "num_hidden_layers": 2,
-        "intermediate_size": 64,
-        "num_attention_heads": 2,
-        "num_key_value_heads": 1,
-        "head_dim": 16,
-        "initializer_range": 0.2,
-    }
-    vlm = {
-        "model_type": "paligemma",
-        "text_config": {**gemma, "vocab_size": len(tokenizer)},
-        "vision_config": {
-            "model_type": "siglip_vision_model",
+    if published_layout:
+        common = _published_layout(len(tokenizer))
+        if chunk_size is not None:
+            common["chunk_size"] = chunk_size
+        state_dim = 32
+    else:
+        gemma = {
+            "model_type": "gemma",
             "hidden_size": 32,
+            "num_hidden_layers": 2,
             "intermediate_size": 64,
-            "patch_size": 8,
-            "image_size": 32,
-            "num_hidden_layers": 1,
             "num_attention_heads": 2,
-            "vision_use_head": False,
-        },
-        "projection_dim": 32,
-        "image_token_id": tokenizer.convert_tokens_to_ids("<image>"),
-        "initializer_range": 0.2,
-    }
-    common = {
-        "vlm_config": vlm,
-        "dit_config": gemma,
-        "chunk_size": chunk_size,
-        "max_action_dim": 8,
-        "initializer_range": 0.2,
-    }
+            "num_key_value_heads": 1,
+            "head_dim": 16,
+            "initializer_range": 0.2,
+        }
+        vlm = {
+            "model_type": "paligemma",
+            "text_config": {**gemma, "vocab_size": len(tokenizer)},
+            "vision_config": {
+                "model_type": "siglip_vision_model",
+                "hidden_size": 32,
+                "intermediate_size": 64,
+                "patch_size": 8,
+                "image_size": 32,
+                "num_hidden_layers": 1,
+                "num_attention_heads": 2,
+                "vision_use_head": False,
+            },
+            "projection_dim": 32,
+            "image_token_id": tokenizer.convert_tokens_to_ids("<image>"),
+        }
+        common = {"vlm_config": vlm, "dit_config": gemma, "chunk_size": chunk_size or 4,
+                  "max_action_dim": 8}
+        state_dim = 8
+    # raised in every sub-config so random weights react visibly to the prompt
+    common["initializer_range"] = 0.2
+    common["vlm_config"]["initializer_range"] = 0.2
+    common["vlm_config"]["text_config"]["initializer_range"] = 0.2
+    common["dit_config"]["initializer_range"] = 0.2
     if variant == "pi05":
         cls, cfg = PI05ForConditionalGeneration, PI05Config(**common)
     elif variant == "pi0":
-        cls, cfg = PI0ForConditionalGeneration, PI0Config(**common, max_state_dim=8)
+        cls, cfg = PI0ForConditionalGeneration, PI0Config(**common, max_state_dim=state_dim)
     else:
         raise VLAError(f"unknown pi0 variant {variant!r}; choose pi0 or pi05")
     with torch.random.fork_rng(devices=[]):  # seeded init without touching the global RNG
@@ -514,34 +619,113 @@ def build_tiny_pi0(
 
 
 # ---- loading ------------------------------------------------------------------------------
+_STATS_FILES = ("processor_config.json", "preprocessor_config.json", "norm_stats.json")
+
+
 def _looks_like_path(checkpoint: str) -> bool:
     return checkpoint.startswith(("/", ".", "~")) or checkpoint.count("/") > 1
 
 
+def _one_line(err: BaseException) -> str:
+    return " ".join(str(err).split()) or type(err).__name__
+
+
+def _stats_in(cfg: dict[str, Any]) -> dict[str, Any] | None:
+    """The statistics a processor config (``actions_*`` / ``state_*`` keys) or openpi's
+    ``norm_stats.json`` (``{"norm_stats": {"actions": ..., "state": ...}}``) holds."""
+    if isinstance(cfg.get("norm_stats"), dict):
+        return cfg
+    keys = {k: v for k, v in cfg.items() if k.startswith(("actions_", "state_"))}
+    return keys if any(v is not None for v in keys.values()) else None
+
+
+def _read_stats_file(f: Path) -> dict[str, Any]:
+    """Statistics from a JSON file named by the caller; one-line errors."""
+    try:
+        cfg = json.loads(f.read_text())
+    except (OSError, ValueError) as e:
+        raise VLAError(f"cannot read unnorm_stats file {f}: {_one_line(e)}") from e
+    stats = _stats_in(cfg) if isinstance(cfg, dict) else None
+    if stats is None:
+        raise VLAError(f"{f} holds no dataset statistics (expected openpi's "
+                       "{'norm_stats': {'actions': ..., 'state': ...}} or actions_*/state_* keys)")
+    return stats
+
+
 def _local_stats(path: Path) -> dict[str, Any] | None:
-    """Dataset statistics saved by ``PI0Processor.save_pretrained`` beside the weights."""
-    for name in ("processor_config.json", "preprocessor_config.json"):
+    """Dataset statistics beside the weights: ``PI0Processor.save_pretrained``'s config, or
+    openpi's ``norm_stats.json`` (top level or its ``assets/<dataset>/`` folder)."""
+    for name in _STATS_FILES:
         f = path / name
         if f.is_file():
             try:
                 cfg = json.loads(f.read_text())
             except (OSError, ValueError):
                 continue
-            keys = {k: v for k, v in cfg.items() if k.startswith(("actions_", "state_"))}
-            if any(v is not None for v in keys.values()):
-                return keys
-    return None
+            stats = _stats_in(cfg) if isinstance(cfg, dict) else None
+            if stats is not None:
+                return stats
+    assets = sorted(path.glob("assets/*/norm_stats.json"))
+    if len(assets) > 1:  # one per training dataset: which one is the user's robot
+        raise VLAError(f"{path} has statistics for several datasets; pass unnorm_stats=<one "
+                       f"of {', '.join(str(a) for a in assets)}>")
+    return _read_stats_file(assets[0]) if assets else None
+
+
+def _resolve_stats(unnorm_stats: dict[str, Any] | str | Path | None) -> dict[str, Any] | None:
+    if unnorm_stats is None or isinstance(unnorm_stats, dict):
+        return unnorm_stats
+    f = Path(unnorm_stats).expanduser()
+    if f.is_dir():
+        stats = _local_stats(f)
+        if stats is None:
+            raise VLAError(f"no dataset statistics in {f} (looked for {', '.join(_STATS_FILES)}"
+                           " and assets/*/norm_stats.json)")
+        return stats
+    if not f.is_file():
+        raise VLAError(f"unnorm_stats file not found: {unnorm_stats}")
+    return _read_stats_file(f)
+
+
+def _check_checkpoint_format(path: Path, checkpoint: str) -> None:
+    """Name the checkpoint formats a pi0 user meets that are not transformers' own."""
+    if not path.is_dir():
+        return
+    config = path / "config.json"
+    if not config.is_file():
+        if (path / "params").is_dir() or (path / "_CHECKPOINT_METADATA").exists():
+            raise VLAError(f"{checkpoint} is an openpi (JAX) checkpoint, not a transformers one: "
+                           "serve it with openpi's scripts/serve_policy.py and use --vla remote")
+        raise VLAError(f"{checkpoint} has no config.json; load_pi0 needs a transformers "
+                       "PI0 / PI05 checkpoint folder (config.json with model_type pi0 or pi05)")
+    try:
+        raw = json.loads(config.read_text())
+    except (OSError, ValueError) as e:
+        raise VLAError(f"cannot read {config}: {_one_line(e)}") from e
+    if isinstance(raw, dict) and "model_type" not in raw and "type" in raw:
+        raise VLAError(f"{checkpoint} is a LeRobot policy checkpoint (config.json 'type': "
+                       f"{raw['type']!r}), not transformers' format (config.json 'model_type': "
+                       "'pi0'); serve it with LeRobot or openpi and use --vla remote")
+    model_type = raw.get("model_type") if isinstance(raw, dict) else None
+    if model_type is not None and model_type not in ("pi0", "pi05"):
+        hint = "; it is OpenVLA-format: use --vla openvla" if "auto_map" in raw else ""
+        raise VLAError(f"{checkpoint} is a {model_type!r} model, not pi0/pi05 (load_pi0 "
+                       f"loads PI0ForConditionalGeneration / PI05ForConditionalGeneration){hint}")
 
 
 def load_pi0(
     checkpoint: str | None = None,
     *,
     tiny: bool = False,
+    published_layout: bool = False,
     device: str = "cpu",
     dtype: torch.dtype | str | None = None,
-    unnorm_stats: dict[str, Any] | None = None,
+    unnorm_stats: dict[str, Any] | str | Path | None = None,
+    raw_actions: bool = False,
     action_dim: int = ACTION_DIM,
     max_prompt_tokens: int | None = None,
+    long_prompt: str = "truncate",
+    num_inference_steps: int | None = None,
     tokenizer: Any = None,
     variant: str = "pi0",
     **kw: Any,
@@ -551,43 +735,51 @@ def load_pi0(
     Args:
         checkpoint: a transformers-format PI0/PI05 checkpoint (hub id or local folder).
         tiny: build a tiny random-init model instead (tests; no files, no network).
+        published_layout: with ``tiny``, keep the published configs' layout (see
+            :func:`build_tiny_pi0`).
         device: torch device.
         dtype: weights dtype; default float32 on CPU, bfloat16 elsewhere.
         unnorm_stats: dataset statistics to un-normalise actions (and normalise states):
-            ``{"action": {...}, "state": {...}}`` or flat action stats, each with
-            ``mean``/``std`` (pi0: ``a * std + mean``) or ``q01``/``q99`` (pi0.5:
-            ``(a + 1) / 2 * (q99 - q01) + q01``); pi0 prefers mean/std and pi0.5 quantiles
-            when both are given, as transformers' processors do. Defaults to the stats a
-            local checkpoint's ``processor_config.json`` holds; otherwise raw model actions.
+            ``{"action": {...}, "state": {...}}`` (or openpi's ``"actions"``) or flat action
+            stats, each with ``mean``/``std`` (pi0: ``a * std + mean``) or ``q01``/``q99``
+            (pi0.5: ``(a + 1) / 2 * (q99 - q01) + q01``); pi0 prefers mean/std and pi0.5
+            quantiles when both are given, as transformers' processors do. Or the path of
+            a JSON file holding them (openpi's ``norm_stats.json``, a processor config).
+            Default for a local checkpoint: ``processor_config.json``'s ``actions_*`` /
+            ``state_*`` entries, else ``norm_stats.json`` or ``assets/<dataset>/norm_stats.json``.
+        raw_actions: a checkpoint without statistics is not an error: actions come back
+            in the model's normalised space and states are passed as given.
         action_dim: leading dims of the model's padded action space to return.
         max_prompt_tokens: text-token limit (BOS included); default 48 (pi0) / 200 (pi0.5).
+        long_prompt: ``"truncate"`` (openpi's rule, warns once per command) or ``"error"``.
+        num_inference_steps: Euler steps of the flow; default the config's (10).
         tokenizer: tokenizer object or path; default the checkpoint's own.
         variant: ``pi0`` or ``pi05`` (only with ``tiny``; checkpoints carry their type).
         **kw: passed to ``from_pretrained`` (e.g. ``attn_implementation``, ``revision``).
 
     Raises:
-        VLAError: one line, for a missing checkpoint or tokenizer or an unloadable model.
+        VLAError: one line, naming the fix: a missing checkpoint, a LeRobot or openpi
+            (JAX) checkpoint or another model type in its place, no dataset statistics,
+            no tokenizer, weights that do not load.
     """
     if dtype is None:
         dtype = torch.float32 if str(device).startswith("cpu") else torch.bfloat16
     elif isinstance(dtype, str):
         dtype = getattr(torch, dtype)
+    options = dict(action_dim=action_dim, max_prompt_tokens=max_prompt_tokens,
+                   long_prompt=long_prompt, num_inference_steps=num_inference_steps)
     if tiny:
-        model, tok = build_tiny_pi0(variant, tokenizer=tokenizer)
+        model, tok = build_tiny_pi0(variant, tokenizer=tokenizer,
+                                    published_layout=published_layout)
         model = model.to(device=device, dtype=dtype)
-        return PI0VLA(
-            model,
-            tok,
-            action_dim=action_dim,
-            max_prompt_tokens=max_prompt_tokens,
-            unnorm_stats=unnorm_stats,
-            checkpoint=None,
-        )
+        return PI0VLA(model, tok, unnorm_stats=_resolve_stats(unnorm_stats), checkpoint=None,
+                      **options)
     if not checkpoint:
         raise VLAError("pi0 needs a checkpoint (hub id or local folder), or tiny=True")
     path = Path(checkpoint).expanduser()
     if not path.exists() and _looks_like_path(checkpoint):
         raise VLAError(f"pi0 checkpoint not found: {checkpoint}")
+    _check_checkpoint_format(path, checkpoint)
     from transformers import AutoConfig, AutoTokenizer, PI0ForConditionalGeneration
     from transformers import PI05ForConditionalGeneration as PI05
 
@@ -598,25 +790,32 @@ def load_pi0(
         }
         cfg = AutoConfig.from_pretrained(source, **hub_kw)
     except (OSError, ValueError) as e:
-        raise VLAError(f"cannot load pi0 config from {checkpoint}: {str(e).splitlines()[0]}") from e
+        raise VLAError(f"cannot load pi0 config from {checkpoint}: {_one_line(e)}") from e
     if cfg.model_type not in ("pi0", "pi05"):
-        raise VLAError(f"{checkpoint} is a {cfg.model_type!r} model, not pi0/pi05")
+        raise VLAError(f"{checkpoint} is a {cfg.model_type!r} model, not pi0/pi05 "
+                       "(load_pi0 loads PI0ForConditionalGeneration / PI05ForConditionalGeneration)")
+    # statistics before weights: a 7 GB load should not end in "no statistics"
+    stats = _resolve_stats(unnorm_stats)
+    if stats is None and path.is_dir():
+        stats = _local_stats(path)
+    if stats is None and not raw_actions:
+        where = (f"none in {checkpoint} ({', '.join(_STATS_FILES)}, assets/*/norm_stats.json)"
+                 if path.is_dir() else f"{checkpoint} is not a local folder")
+        raise VLAError(f"no dataset statistics to un-normalise pi0's actions: {where}; put "
+                       "openpi's norm_stats.json beside config.json, pass unnorm_stats=<its "
+                       "path or a dict>, or raw_actions=True for normalised actions")
+    if tokenizer is None or isinstance(tokenizer, str):
+        try:
+            tokenizer = AutoTokenizer.from_pretrained(tokenizer or source, **hub_kw)
+        except (OSError, ValueError, TypeError) as e:
+            raise VLAError(f"no tokenizer at {tokenizer or checkpoint} ({_one_line(e)}); pass "
+                           "tokenizer=<folder or hub id of the PaliGemma tokenizer>") from e
+    if not getattr(tokenizer, "is_fast", False):
+        raise VLAError("pi0 needs a fast tokenizer (offsets locate the command's tokens)")
     cls = PI05 if cfg.model_type == "pi05" else PI0ForConditionalGeneration
     try:
         model = cls.from_pretrained(source, dtype=dtype, **kw).to(device)
-        if tokenizer is None or isinstance(tokenizer, str):
-            tokenizer = AutoTokenizer.from_pretrained(tokenizer or source)
     except (OSError, ValueError) as e:
-        raise VLAError(f"cannot load pi0 from {checkpoint}: {str(e).splitlines()[0]}") from e
-    if not getattr(tokenizer, "is_fast", False):
-        raise VLAError("pi0 needs a fast tokenizer (offsets locate the command's tokens)")
-    if unnorm_stats is None and path.is_dir():
-        unnorm_stats = _local_stats(path)
-    return PI0VLA(
-        model,
-        tokenizer,
-        action_dim=action_dim,
-        max_prompt_tokens=max_prompt_tokens,
-        unnorm_stats=unnorm_stats,
-        checkpoint=checkpoint,
-    )
+        raise VLAError(f"cannot load pi0 from {checkpoint}: {_one_line(e)}") from e
+    return PI0VLA(model, tokenizer, unnorm_stats=stats, checkpoint=checkpoint,
+                  require_state_stats=not raw_actions, **options)

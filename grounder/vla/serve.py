@@ -1,7 +1,7 @@
 """Serve any registered VLA backend over a websocket, in openpi's wire format.
 
     python -m grounder.vla.serve --vla minivla --port 8000
-    python -m grounder.vla.serve --vla pi0 --port 8000 --arg device=cuda --arg steps=10
+    python -m grounder.vla.serve --vla pi0 --port 8000 --arg checkpoint=pi0_folder --arg device=cuda
     python -m grounder.vla.serve --import my_plugin.py --vla my_backend --port 0
 
 Clients: :class:`grounder.vla.remote.RemoteVLA` (``--vla remote --arg host=...`` in the
