@@ -22,11 +22,12 @@ features of the first frames) and ``minivla_lateral.png`` under
 
 from __future__ import annotations
 
-import argparse
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
+
+from grounder.vla.teacher_forcing import comparison_parser, parse_comparison
 
 
 def lateral_moves(vla, data: dict[str, np.ndarray], specs: list, steps: int) -> pd.DataFrame:
@@ -79,23 +80,12 @@ def summarise(moves: pd.DataFrame) -> pd.DataFrame:
 
 def main() -> None:
     """Entry point."""
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--checkpoints", default="shipped=default",
-                   help="comma-separated NAME=PATH; PATH 'default' is the shipped weights")
-    p.add_argument("--demos", default="data/demos_test")
+    p = comparison_parser(__doc__.splitlines()[0], demos="data/demos_test")
     p.add_argument("--steps", type=int, default=4, help="first frames of each episode")
-    p.add_argument("--out", default="benchmarks/results")
-    a = p.parse_args()
+    a, pairs, data, specs = parse_comparison(p)
     import torch
 
-    from grounder.vla.minivla import load_minivla, named_checkpoints
-    from grounder.vla.train_minivla import load_demos
-
-    try:
-        pairs = named_checkpoints(a.checkpoints)
-        data, specs = load_demos(a.demos, "*_grasped.npz")
-    except (ValueError, FileNotFoundError) as err:
-        p.error(str(err))
+    from grounder.vla.minivla import load_minivla
 
     torch.set_num_threads(1)
     moves, probe = [], {}

@@ -13,11 +13,12 @@ model's open rate) and ``minivla_release_timing.png`` under ``--out``.
 
 from __future__ import annotations
 
-import argparse
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
+
+from grounder.vla.teacher_forcing import comparison_parser, parse_comparison
 
 
 def open_rates(checkpoint: str | None, data: dict[str, np.ndarray], specs: list,
@@ -48,22 +49,10 @@ def open_rates(checkpoint: str | None, data: dict[str, np.ndarray], specs: list,
 
 def main() -> None:
     """Entry point."""
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--checkpoints", default="shipped=default",
-                   help="comma-separated NAME=PATH; PATH 'default' is the shipped weights")
-    p.add_argument("--demos", default="data/demos")
+    p = comparison_parser(__doc__.splitlines()[0], demos="data/demos")
     p.add_argument("--episodes", type=int, default=20, help="per task")
     p.add_argument("--max-step", type=int, default=12)
-    p.add_argument("--out", default="benchmarks/results")
-    a = p.parse_args()
-    from grounder.vla.minivla import named_checkpoints
-    from grounder.vla.train_minivla import load_demos
-
-    try:
-        pairs = named_checkpoints(a.checkpoints)
-        data, specs = load_demos(a.demos, "*_grasped.npz")
-    except (ValueError, FileNotFoundError) as err:
-        p.error(str(err))
+    a, pairs, data, specs = parse_comparison(p)
     frames = []
     for name, path in pairs:
         df = open_rates(path, data, specs, a.episodes)

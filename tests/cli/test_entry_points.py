@@ -222,3 +222,91 @@ def test_the_packages_import_without_cycles():
         if module not in seen:
             visit(module, [module])
     assert not cycles, "import cycles: " + "; ".join(" -> ".join(c) for c in cycles)
+
+
+# ---- run(Config(...)) on tiny models --------------------------------------------------
+@pytest.fixture(scope="module")
+def tiny_minivla_dir(tmp_path_factory) -> Path:
+    """A random-init tiny MiniVLA saved as a checkpoint folder (``--checkpoint DIR``)."""
+    import torch
+
+    from grounder.vla.minivla import build_tiny_minivla
+
+    torch.set_num_threads(1)
+    path = tmp_path_factory.mktemp("tiny_minivla")
+    model, tokenizer = build_tiny_minivla(seed=0)
+    model.save_pretrained(path)
+    tokenizer.save_pretrained(path)
+    return path
+
+
+def _diagnostics_config(tmp_path: Path, ckpt: Path) -> dict:
+    from diagnostics.synthetic import make_log
+
+    return {"log": str(make_log(tmp_path / "rollouts.jsonl", steps=4)), "embedder": "tfidf"}
+
+
+def _warm_start_config(tmp_path: Path, ckpt: Path) -> dict:
+    import numpy as np
+
+    from grounder.policy.warm_start import episode_specs
+
+    specs = episode_specs(("traffic",), 2)
+    frames = np.random.default_rng(0).integers(0, 256, (2, 128, 128, 3), dtype=np.uint8)
+    np.savez_compressed(tmp_path / "frames.npz", frames=frames,
+                        episode_ids=np.array([s.episode_id for s in specs]))
+    return {"tasks": "traffic", "scenes": 2, "frames": str(tmp_path / "frames.npz"),
+            "steps": 1, "batch_size": 2, "warmup": 1, "hidden": 32, "layers": 1,
+            "vision_depth": 1, "vision_dim": 16, "image_side": 56, "vocab_size": 800}
+
+
+def _aliasing_config(tmp_path: Path, ckpt: Path) -> dict:
+    import numpy as np
+
+    from aliasing.measure import Observations
+    from grounder.envs import sample_spec
+
+    frames = np.random.default_rng(0).integers(0, 256, (2, 128, 128, 3), dtype=np.uint8)
+    Observations(sample_spec("color", 0, "test", "grasped"), frames, [0, 5]).save(
+        tmp_path / "obs.npz")
+    return {"task": "color", "observations": str(tmp_path / "obs.npz"),
+            "checkpoint": str(ckpt), "families": "base",
+            "command": ["put the carrot on the red board"], "rollouts": 0}
+
+
+def _evaluate_config(tmp_path: Path, ckpt: Path) -> dict:
+    return {"tasks": "color", "policies": "raw,oracle", "seeds": "0", "episodes": 1,
+            "checkpoint": str(ckpt), "workers": 1, "max_steps": 2}
+
+
+def _probing_config(tmp_path: Path, ckpt: Path) -> dict:
+    return {"checkpoint": str(ckpt), "episodes": 6, "folds": 2, "bootstrap": 20,
+            "permutations": 5, "random_init": False}
+
+
+# Entry point -> the config fields of a small run (out= is added); those over ~15 s on a
+# loaded two-core machine are marked slow (the simulator's, the figures').
+RUNS = [
+    pytest.param("diagnostics.run", _diagnostics_config, id="diagnostics.run",
+                 marks=pytest.mark.slow),
+    pytest.param("grounder.policy.warm_start", _warm_start_config,
+                 id="grounder.policy.warm_start"),
+    pytest.param("aliasing.run", _aliasing_config, id="aliasing.run", marks=pytest.mark.slow),
+    pytest.param("grounder.evaluate", _evaluate_config, id="grounder.evaluate",
+                 marks=pytest.mark.slow),
+    pytest.param("probing.run", _probing_config, id="probing.run", marks=pytest.mark.slow),
+]
+
+
+@pytest.mark.parametrize(("name", "fields"), RUNS)
+def test_run_config_works_on_tiny_models(name, fields, tmp_path, tiny_minivla_dir,
+                                         monkeypatch):
+    monkeypatch.chdir(tmp_path)  # relative default outputs (caches, logs) land here
+    module = importlib.import_module(name)
+    out = tmp_path / "out"
+    cfg = module.Config(**fields(tmp_path, tiny_minivla_dir), out=str(out))
+    t0 = time.perf_counter()
+    result = module.run(cfg)
+    print(f"{name}: run(Config(...)) in {time.perf_counter() - t0:.1f} s")
+    assert result is not None
+    assert out.is_dir() and any(out.iterdir()), f"{name} wrote nothing under {out}"

@@ -40,19 +40,6 @@ def resolve_checkpoint(checkpoint: str | Path | None) -> Path:
     return path
 
 
-def named_checkpoints(text: str) -> list[tuple[str, str | None]]:
-    """``NAME=PATH,...`` -> ``[(name, path)]``, a PATH of ``default`` -> None (the shipped
-    weights, as :func:`load_minivla` takes them): the checkpoints a comparison runs.
-
-    Raises:
-        ValueError: an entry is not ``NAME=PATH``.
-    """
-    pairs = [c.split("=", 1) for c in text.split(",")]
-    if any(len(c) != 2 for c in pairs):
-        raise ValueError(f"checkpoints take NAME=PATH pairs, got {text!r}")
-    return [(name, None if path == "default" else path) for name, path in pairs]
-
-
 def build_tiny_minivla(seed: int = 0, image_size: int = 96):
     """A random-init MiniVLA and its tokenizer (no training data needed), for tests."""
     import numpy as np
