@@ -9,7 +9,10 @@ commands do not depend on the command policy: after a new grounder, only ``prior
 ``DIR/episodes.csv``. Every policy must cover the same (task, evaluation seed, episode)
 set, so the columns are measured on the same episodes; the table is then the
 evaluator's own (``summarize`` / ``write_tables``: ``table_{family}.csv`` / ``.md`` /
-``.png``), with ``episodes.csv`` and a ``merged.json`` naming the sources.
+``.png``), with ``episodes.csv`` and a ``merged.json`` naming the sources. Folders
+evaluated under different ``--phrasing`` splits (their ``phrasing`` column; folders
+from before the option are ``suite``) are refused: their columns would compare other
+instructions.
 """
 
 from __future__ import annotations
@@ -20,9 +23,22 @@ from pathlib import Path
 
 import pandas as pd
 
+from grounder.args import exit_with_error
 from grounder.evaluate import summarize, write_tables
 
 EPISODE_KEY = ["family", "task", "eval_seed", "episode"]
+DEFAULT_PHRASING = "suite"  # evaluator folders written before --phrasing existed
+
+
+def phrasing_of(rows: pd.DataFrame, source: Path) -> str:
+    """The one ``--phrasing`` split ``rows`` were evaluated under; ValueError (one line)
+    when they mix several."""
+    if "phrasing" not in rows:
+        return DEFAULT_PHRASING
+    found = list(dict.fromkeys(rows.phrasing.fillna(DEFAULT_PHRASING).astype(str)))
+    if len(found) > 1:
+        raise ValueError(f"{source} mixes phrasings {', '.join(found)}")
+    return found[0] if found else DEFAULT_PHRASING
 
 
 def take(spec: str) -> tuple[list[str], Path]:
@@ -37,9 +53,10 @@ def take(spec: str) -> tuple[list[str], Path]:
 
 
 def merge(takes: list[tuple[list[str], Path]]) -> pd.DataFrame:
-    """The chosen rows of each folder, in the order given; ValueError when a policy is
-    missing, taken twice, or evaluated on other episodes than the first one."""
-    parts, seen = [], set()
+    """The chosen rows of each folder, in the order given (with a ``phrasing`` column);
+    ValueError when a policy is missing, taken twice, evaluated on other episodes than
+    the first one, or under another ``--phrasing`` than the first one."""
+    parts, seen, phrasings = [], set(), []
     for policies, folder in takes:
         episodes = pd.read_csv(folder / "episodes.csv")
         for policy in policies:
@@ -48,8 +65,15 @@ def merge(takes: list[tuple[list[str], Path]]) -> pd.DataFrame:
             rows = episodes[episodes.policy == policy]
             if rows.empty:
                 raise ValueError(f"no {policy!r} rows in {folder / 'episodes.csv'}")
+            phrasing = phrasing_of(rows, folder / "episodes.csv")
+            if phrasings and phrasing != phrasings[0]:
+                raise ValueError(
+                    f"policy {policy!r} was evaluated under --phrasing {phrasing}, "
+                    f"{parts[0].policy.iloc[0]!r} under --phrasing {phrasings[0]}: tables "
+                    "of different phrasings do not merge")
             seen.add(policy)
-            parts.append(rows)
+            phrasings.append(phrasing)
+            parts.append(rows.assign(phrasing=phrasing))
     first = set(map(tuple, parts[0][EPISODE_KEY].values))
     for rows in parts[1:]:
         if set(map(tuple, rows[EPISODE_KEY].values)) != first:
@@ -70,16 +94,17 @@ def main(argv: list[str] | None = None) -> int:
     try:
         takes = [take(s) for s in a.take]
         episodes = merge(takes)
-    except ValueError as err:
-        p.error(str(err))
+    except ValueError as err:  # one line alone, exit 2
+        exit_with_error(p.prog, str(err))
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
     episodes.to_csv(out / "episodes.csv", index=False)
+    phrasing = str(episodes.phrasing.iloc[0])
     summary = summarize(episodes, a.metric)
-    write_tables(summary, out, a.metric)
+    write_tables(summary, out, a.metric, phrasing)
     (out / "merged.json").write_text(json.dumps(
         {"sources": [{"policies": pol, "dir": str(folder)} for pol, folder in takes],
-         "metric": a.metric}, indent=2) + "\n")
+         "metric": a.metric, "phrasing": phrasing}, indent=2) + "\n")
     for family, s in summary.items():
         print(family)
         print(s["table"].to_string())

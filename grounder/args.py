@@ -8,7 +8,8 @@ work). Input errors print ``prog: error: <one line>`` and exit 2, before any wor
 
 - :class:`VLAArgs` — which frozen VLA: ``check_vla()`` validates, ``build_vla()`` loads it
   through the one registry loader (:func:`grounder.vla.base.load_vla`);
-- :class:`EpisodeArgs` — which episodes: ``episode_specs()`` decodes them;
+- :class:`EpisodeArgs` — which episodes, and in which words (``--phrasing``):
+  ``episode_specs()`` decodes them;
 - :class:`WorkerArgs` — how rollouts run;
 - :class:`SceneArgs` — one task's episodes (``scene_spec()``), for the entry points that
   look at one scene at a time; :func:`with_default` gives a group's field another default.
@@ -25,7 +26,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, NoReturn, TypeVar
 
-# The task registry is plain data (no simulator); its split and start names are choices.
+# The task registry and the phrasing splits are plain data (no simulator); their names
+# are choices.
+from grounder.envs.phrasing import EVAL_PHRASINGS
 from grounder.envs.tasks import SPLITS, STARTS
 
 C = TypeVar("C")
@@ -102,6 +105,10 @@ class EpisodeArgs:
                      "(vl_think=pick,rl4vla=pick)")
     seeds: str = arg("0,1,2", "evaluation seeds; seed s uses episode seeds 10000*s + i")
     episodes: int = arg(64, "episodes per task per seed")
+    phrasing: str = arg("suite", "instruction wording: suite (the benchmark's own) or "
+                        "heldout (phrasings and synonyms never used in training, drawn "
+                        "from each episode's seed; see grounder.envs.phrasing); the scenes "
+                        "are the same", choices=EVAL_PHRASINGS)
 
     def task_names(self) -> tuple[str, ...]:
         """The tasks, groups expanded (raises :class:`ArgsError`)."""
@@ -152,13 +159,19 @@ class EpisodeArgs:
             raise ArgsError("--episodes must be >= 1")
         if self.split not in SPLITS:
             raise ArgsError(f"unknown split {self.split!r}; choose {', '.join(SPLITS)}")
+        if self.phrasing not in EVAL_PHRASINGS:
+            raise ArgsError(f"unknown phrasing {self.phrasing!r}; choose "
+                            f"{', '.join(EVAL_PHRASINGS)}")
 
     def episode_specs(self, task: str, seed: int) -> list[Any]:
-        """The episodes of one task and evaluation seed (seeds ``10000*seed + i``)."""
+        """The episodes of one task and evaluation seed (seeds ``10000*seed + i``), their
+        instructions worded by ``phrasing``."""
         from grounder.envs import sample_spec, task_info
+        from grounder.envs.phrasing import phrase_spec
 
         start = self.starts()[task_info(task).family]
-        return [sample_spec(task, 10_000 * seed + i, self.split, start)
+        return [phrase_spec(sample_spec(task, 10_000 * seed + i, self.split, start),
+                            self.phrasing)
                 for i in range(self.episodes)]
 
 

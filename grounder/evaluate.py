@@ -30,6 +30,14 @@ seeds, plus a ``notes`` column with each policy's ``<answer>`` fallback counts) 
 default; ``--metric any_step`` counts success at any step. VL-Think tasks start from
 ``grasped`` and RL4VLA from ``pick`` by default (as the shipped MiniVLA is trained);
 ``--start`` overrides (``pick``, ``grasped`` or ``vl_think=pick,rl4vla=pick``).
+
+``--phrasing heldout`` words every episode's instruction (what ``raw`` sends and what the
+command policies read) with phrasings and synonyms never used in training
+(:mod:`grounder.envs.phrasing`), drawn from the episode's seed; the scenes and the ground
+truth (``oracle``, ``truth:*``) are those of the default ``--phrasing suite``, the
+benchmark's own instructions. ``episodes.csv`` has a ``phrasing`` column, the markdown
+tables and ``eval.json`` name it, and ``benchmarks/merge_evals.py`` refuses to merge
+folders of different phrasings.
 """
 
 from __future__ import annotations
@@ -282,11 +290,8 @@ def check_config(cfg: EvalConfig) -> dict[str, Any]:
     baselines = [p for p in policies if p in ("textgrad", "gepa")]
     if baselines:
         from grounder.baselines.policy import BaselineFileError, check_baseline_commands
-        from grounder.envs import sample_spec, task_info
 
-        starts = resolve_starts(cfg.start)
-        specs = [sample_spec(t, 10_000 * s + i, cfg.split, starts[task_info(t).family])
-                 for t in tasks for s in seeds for i in range(cfg.episodes)]
+        specs = [spec for t in tasks for s in seeds for spec in cfg.episode_specs(t, s)]
         try:
             for p in baselines:
                 check_baseline_commands(cfg.baselines_dir, p, specs)
@@ -379,8 +384,10 @@ def _notes(sub: Any) -> str:
     return "; ".join(parts)
 
 
-def write_tables(summary: dict[str, Any], out: Path, metric: str) -> None:
-    """CSV + markdown + a seaborn figure per family."""
+def write_tables(summary: dict[str, Any], out: Path, metric: str,
+                 phrasing: str = "suite") -> None:
+    """CSV + markdown + a seaborn figure per family; the markdown's title and the
+    figures name the instruction ``phrasing`` (:mod:`grounder.envs.phrasing`)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -391,14 +398,16 @@ def write_tables(summary: dict[str, Any], out: Path, metric: str) -> None:
         table = s["table"]
         table.to_csv(out / f"table_{family}.csv")
         (out / f"table_{family}.md").write_text(
-            f"Success % ({metric}-step, mean ± std over seeds), {family}\n\n"
+            f"Success % ({metric}-step, mean ± std over seeds), {family}, "
+            f"{phrasing} phrasing\n\n"
             + table.to_markdown() + "\n")
         per_seed = s["per_seed"]
         col = per_seed.columns[-1]
         fig, ax = plt.subplots(figsize=(1.2 + 1.1 * per_seed.task.nunique(), 4))
         sns.barplot(data=per_seed, x="task", y=col, hue="policy", errorbar="sd", ax=ax,
                     hue_order=list(dict.fromkeys(s["numeric"].policy)))
-        ax.set(ylabel=f"success % ({metric})", ylim=(0, 100), title=family)
+        ax.set(ylabel=f"success % ({metric})", ylim=(0, 100),
+               title=family if phrasing == "suite" else f"{family} ({phrasing} phrasing)")
         ax.tick_params(axis="x", rotation=30)
         fig.tight_layout()
         fig.savefig(out / f"table_{family}.png", dpi=120)
@@ -409,7 +418,9 @@ def write_tables(summary: dict[str, Any], out: Path, metric: str) -> None:
         fig, ax = plt.subplots(figsize=(1.6 + 0.9 * grid.shape[1], 1.2 + 0.45 * grid.shape[0]))
         sns.heatmap(grid, annot=True, fmt=".0f", vmin=0, vmax=100, cmap="viridis",
                     cbar_kws={"label": f"success % ({metric})"}, ax=ax)
-        ax.set(title=f"{family}: success by command policy", xlabel="", ylabel="")
+        ax.set(title=f"{family}: success by command policy"
+               + ("" if phrasing == "suite" else f" ({phrasing} phrasing)"),
+               xlabel="", ylabel="")
         fig.tight_layout()
         fig.savefig(out / f"heatmap_{family}.png", dpi=120)
         plt.close(fig)
@@ -422,7 +433,7 @@ def evaluate(cfg: EvalConfig, resolved: dict[str, Any] | None = None) -> dict[st
     import pandas as pd
     import torch
 
-    from grounder.envs import sample_spec, task_info
+    from grounder.envs import task_info
     from grounder.rollout import RolloutConfig, RolloutEngine
     torch.set_num_threads(1)
     resolved = resolved or check_config(cfg)
@@ -443,15 +454,15 @@ def evaluate(cfg: EvalConfig, resolved: dict[str, Any] | None = None) -> dict[st
             family = task_info(task).family
             start = resolved["starts"][family]
             for seed in resolved["seeds"]:
-                specs = [sample_spec(task, 10_000 * seed + i, cfg.split, start)
-                         for i in range(cfg.episodes)]
+                specs = cfg.episode_specs(task, seed)
                 frames = engine.first_frames(specs) if needs_frames else None
                 for name, source in sources.items():
                     commands = source.commands(specs, frames, seed)
                     kinds = source.fallbacks()
                     for i, (spec, command) in enumerate(zip(specs, commands)):
                         row = {"family": family, "task": task, "start": start,
-                               "eval_seed": seed, "episode": spec.seed, "policy": name,
+                               "phrasing": cfg.phrasing, "eval_seed": seed,
+                               "episode": spec.seed, "policy": name,
                                "command": command, "contract": kinds is not None,
                                "fallback": None if kinds is None else kinds[i]}
                         row["order"] = len(jobs) + len(skipped)  # keeps policy order
@@ -472,7 +483,7 @@ def evaluate(cfg: EvalConfig, resolved: dict[str, Any] | None = None) -> dict[st
     df = df.reset_index(drop=True)
     df.to_csv(out / "episodes.csv", index=False)
     summary = summarize(df, cfg.metric)
-    write_tables(summary, out, cfg.metric)
+    write_tables(summary, out, cfg.metric, cfg.phrasing)
     meta = {"config": asdict(cfg), "resolved": {k: list(v) if isinstance(v, tuple) else v
                                                 for k, v in resolved.items()},
             "engine": stats, "vla": vla.describe(),
@@ -498,7 +509,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{PROG}: error: {str(err).splitlines()[0]}", file=sys.stderr)
         return 2
     for family, s in result["summary"].items():
-        print(f"\n== {family} (success %, {cfg.metric}-step, mean ± std over seeds) ==")
+        print(f"\n== {family} (success %, {cfg.metric}-step, mean ± std over seeds, "
+              f"{cfg.phrasing} phrasing) ==")
         print(s["table"].to_string())
     st = result["stats"]
     print(f"\nrollouts {st['requested']}: cache hits {st['hits']}, misses {st['misses']}, "

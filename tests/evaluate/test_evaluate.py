@@ -16,6 +16,7 @@ from grounder.evaluate import (
     available_policies,
     check_config,
     make_policy,
+    parse_args,
     register_policy,
     resolve_starts,
     summarize,
@@ -94,6 +95,8 @@ BAD = [
     (["--policies", "raw,truth:smell"], "unknown truth dimension 'smell'"),
     (["--workers", "0"], "--workers must be >= 1"),
     (["--bogus", "1"], "unrecognized arguments: --bogus 1"),
+    (["--phrasing", "foo"], "invalid choice: 'foo'"),
+    (["--phrasing", "train"], "invalid choice: 'train'"),  # training data's, not an eval's
 ]
 
 
@@ -107,6 +110,29 @@ def test_bad_input_exits_2_with_one_line(args, needle, tmp_path):
     errors = [ln for ln in proc.stderr.splitlines() if "error:" in ln]
     assert len(errors) == 1 and needle in errors[0], proc.stderr
     assert "Traceback" not in proc.stderr and not out.exists()
+
+
+def test_heldout_phrasing_rewords_the_same_episodes(tmp_path):
+    from grounder.envs.phrasing import phrase
+
+    cfg, resolved = parse_args(["--checkpoint", "tiny", "--tasks", "public_info,pepper",
+                                "--episodes", "3", "--phrasing", "heldout",
+                                "--out", str(tmp_path / "out")])
+    assert cfg.phrasing == "heldout" and resolved["tasks"] == ("public_info", "pepper")
+    suite = EvalConfig(tasks="public_info,pepper", episodes=3)
+    assert suite.phrasing == "suite"
+    for task in resolved["tasks"]:
+        a, b = suite.episode_specs(task, 1), cfg.episode_specs(task, 1)
+        assert [s.seed for s in a] == [s.seed for s in b]
+        assert [s.target for s in a] == [s.target for s in b]  # same scenes, other words
+        assert [phrase(s, "heldout").instruction for s in a] == [s.instruction for s in b]
+        assert all(x.instruction != y.instruction for x, y in zip(a, b))
+        assert make_policy("raw", cfg).commands(b, None, 1) == [s.instruction for s in b]
+        # the ground truth does not read the instruction
+        oracle = make_policy("oracle", cfg)
+        assert oracle.commands(a, None, 1) == oracle.commands(b, None, 1)
+    with pytest.raises(EvalInputError, match="unknown phrasing 'foo'"):
+        check_config(EvalConfig(checkpoint="tiny", phrasing="foo"))
 
 
 def test_truth_policies_write_only_from_the_asked_dimensions_and_skip_the_rest():
@@ -151,3 +177,25 @@ def test_tiny_end_to_end(tmp_path):
         assert "prior: fallbacks" in t.loc["average", "notes"]
     eps = pd.read_csv(out / "episodes.csv")
     assert len(eps) == 2 * 3 * 2 * 2 and (out / "rollouts.jsonl").exists()
+
+
+@pytest.mark.slow
+def test_one_episode_under_heldout_phrasing_records_it(tmp_path):
+    import json
+
+    from grounder.envs import sample_spec
+    from grounder.envs.phrasing import phrase
+
+    out = tmp_path / "eval"
+    proc = subprocess.run(
+        [sys.executable, "-m", "grounder.evaluate", "--tasks", "color", "--policies",
+         "raw,oracle", "--seeds", "0", "--episodes", "1", "--checkpoint", "tiny",
+         "--max-steps", "2", "--workers", "inline", "--phrasing", "heldout",
+         "--out", str(out)], capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    eps = pd.read_csv(out / "episodes.csv")
+    assert set(eps.phrasing) == {"heldout"} and len(eps) == 2
+    raw = eps[eps.policy == "raw"].command.iloc[0]
+    assert raw == phrase(sample_spec("color", 0, "test", "grasped"), "heldout").instruction
+    assert json.loads((out / "eval.json").read_text())["config"]["phrasing"] == "heldout"
+    assert "heldout phrasing" in (out / "table_vl_think.md").read_text().splitlines()[0]

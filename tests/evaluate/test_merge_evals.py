@@ -54,3 +54,25 @@ def test_bad_takes_exit_2_with_one_line(benchmark_script, spec, message, eval_fo
                           str(tmp_path / "out")])
     assert err.value.code == 2
     assert message in capsys.readouterr().err.strip().splitlines()[-1]
+
+
+def test_tables_of_different_phrasings_are_refused(benchmark_script, eval_folder, tmp_path,
+                                                  capsys):
+    merge_evals = benchmark_script("merge_evals")
+    suite = eval_folder("suite", {"raw": [[True, False]]})  # no column: written before it
+    heldout = eval_folder("heldout", {"prior": [[True, True]], "raw": [[False, False]]})
+    eps = pd.read_csv(heldout / "episodes.csv")
+    eps.assign(phrasing="heldout").to_csv(heldout / "episodes.csv", index=False)
+    with pytest.raises(SystemExit) as err:
+        merge_evals.main(["--take", f"raw={suite}", "--take", f"prior={heldout}",
+                          "--out", str(tmp_path / "out")])
+    assert err.value.code == 2
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert len(lines) == 1 and "evaluated under --phrasing heldout" in lines[0]
+    assert "'raw' under --phrasing suite" in lines[0] and not (tmp_path / "out").exists()
+    out = tmp_path / "same"
+    assert merge_evals.main(["--take", f"raw={heldout}", "--take", f"prior={heldout}",
+                             "--out", str(out)]) == 0
+    assert json.loads((out / "merged.json").read_text())["phrasing"] == "heldout"
+    assert "heldout phrasing" in (out / "table_vl_think.md").read_text().splitlines()[0]
+    assert set(pd.read_csv(out / "episodes.csv").phrasing) == {"heldout"}

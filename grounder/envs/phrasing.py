@@ -1,0 +1,393 @@
+"""Phrasing splits: the same episode asked for in other words.
+
+An episode's scene and ground truth never change with the phrasing; only its
+instruction does. Three splits, pairwise disjoint in their instruction templates, their
+target noun phrases and their synonyms:
+
+- ``suite``: the benchmark's own instruction (``spec.instruction``, unchanged): VL-Think's
+  ``put carrot on <concept> sign`` templates and RL4VLA's 17 templates (train and test).
+- ``train``: phrasings and synonyms a grounder's training data may draw from
+  (``put the carrot on top of the restroom symbol``).
+- ``heldout``: phrasings and synonyms never used in training, for the evaluator's
+  ``--phrasing heldout`` (``could you set the carrot down onto the sign for wireless``).
+
+A ``train`` / ``heldout`` instruction is ``TEMPLATE.format(object=..., target=...)``: one
+of :data:`INSTRUCTION_TEMPLATES`, the source object as ``the <term>`` and the target as
+one of the task's :data:`TARGET_NOUNS` around a concept term. Terms come from
+:data:`SYNONYMS` (concept, object and receptacle synonyms that keep the meaning: a user
+reading either wording picks the same board or plate); a name without a synonym in the
+split keeps its own name. The choice is drawn from its own stream of the episode seed,
+so ``(spec, phrasing)`` always gives the same instruction and the scene's stream is
+untouched. Beyond disjoint strings, no heldout term contains a train term (or the reverse)
+and no heldout template or noun is a suite or VLA-training one
+(:data:`grounder.envs.language.TEMPLATES`).
+
+``python -m grounder.envs.phrasing`` prints an example of every task under every split.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import re
+import sys
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from grounder.envs import icons, objects
+from grounder.envs.spec import EpisodeSpec
+from grounder.envs.tasks import RL4VLA_TEMPLATES, TASK_INFO, TASKS, VL_THINK, task_info
+
+PHRASINGS: tuple[str, ...] = ("suite", "train", "heldout")
+EVAL_PHRASINGS: tuple[str, ...] = ("suite", "heldout")
+"""The splits an evaluation may run under (``train`` phrasings are for training data)."""
+SPLIT_PHRASINGS: tuple[str, ...] = ("train", "heldout")
+
+# {object} and {target} are full noun phrases ("the carrot", "the sign for wireless").
+INSTRUCTION_TEMPLATES: dict[str, tuple[str, ...]] = {
+    "train": (
+        "put {object} on top of {target}",
+        "place {object} onto {target}",
+        "set {object} on {target}",
+        "move {object} over to {target}",
+        "carry {object} to {target} and put it down",
+        "please place {object} on {target}",
+        "{object} should go on {target}",
+        "would you put {object} on {target}",
+        "put {object} down on {target}",
+        "take {object} over to {target}",
+        "bring {object} to {target}",
+        "lift {object} and set it on {target}",
+    ),
+    "heldout": (
+        "could you set {object} down onto {target}",
+        "I'd like {object} placed on {target}",
+        "go ahead and put {object} on {target}",
+        "{object} belongs on {target}, please put it there",
+        "kindly move {object} so it rests on {target}",
+        "rest {object} on {target}",
+        "leave {object} on {target}",
+        "use the gripper to put {object} on {target}",
+        "deposit {object} onto {target}",
+        "the task is to place {object} on {target}",
+        "could you please drop {object} onto {target}",
+        "your job: get {object} onto {target}",
+    ),
+}
+
+# How each task's target is named around a concept term {c}; RL4VLA receptacles are
+# "the {c}".
+TARGET_NOUNS: dict[str, dict[str, tuple[str, ...]]] = {
+    "train": {
+        "arrow": ("the {c} arrow", "the {c} arrow sign", "the board with the {c} arrow"),
+        "color": ("the {c} board", "the {c} square"),
+        "laundry": ("the {c} symbol", "the {c} care label"),
+        "public_info": ("the {c} symbol", "the {c} board"),
+        "shape": ("the {c} shape", "the {c} board"),
+        "traffic": ("the {c} road sign", "the {c} symbol"),
+        "weather": ("the {c} weather icon", "the {c} symbol"),
+        "rl4vla": ("the {c}",),
+    },
+    "heldout": {
+        "arrow": ("the arrow pointing {c}", "the sign whose arrow points {c}"),
+        "color": ("the {c} one", "the board coloured {c}", "the {c} tile"),
+        "laundry": ("the care label that says {c}", "the laundry symbol meaning {c}"),
+        "public_info": ("the {c} pictogram", "the sign for {c}"),
+        "shape": ("the board with the {c}", "the board showing the {c}",
+                  "the board that has the {c} on it"),
+        "traffic": ("the traffic sign for {c}", "the road sign that means {c}"),
+        "weather": ("the forecast symbol for {c}", "the {c} weather pictogram"),
+        "rl4vla": ("the {c}",),
+    },
+}
+
+# Synonyms per vocabulary (a VL-Think task, ``object`` or ``receptacle``) and name; a name
+# with none in a split keeps its own name there.
+SYNONYMS: dict[str, dict[str, dict[str, tuple[str, ...]]]] = {
+    "train": {
+        "arrow": {"up": ("upward",), "down": ("downward",), "left": ("leftward",),
+                  "right": ("rightward",)},
+        "color": {"red": ("scarlet",), "green": ("grass green",), "blue": ("royal blue",),
+                  "yellow": ("lemon yellow",), "orange": ("tangerine",),
+                  "purple": ("violet",), "pink": ("rose pink",),
+                  "brown": ("chocolate brown",)},
+        "laundry": {"wash": ("washing",), "do not wash": ("no washing",),
+                    "hand wash": ("hand washing",), "bleach": ("bleaching",),
+                    "do not bleach": ("no bleaching",), "iron": ("ironing",),
+                    "do not iron": ("no ironing",), "tumble dry": ("tumble drying",),
+                    "do not tumble dry": ("no tumble drying",),
+                    "dry clean": ("dry cleaning",)},
+        "public_info": {"toilet": ("restroom",), "no smoking": ("smoking prohibited",),
+                        "wifi": ("wi-fi",), "parking": ("car park",),
+                        "information": ("info",), "first aid": ("medical station",),
+                        "elevator": ("lift",), "exit": ("way out",),
+                        "recycling": ("recycle",), "wheelchair access": ("accessibility",)},
+        "shape": {"circle": ("disc",), "square": ("square shape",),
+                  "rectangle": ("rectangular shape",), "triangle": ("three-sided shape",),
+                  "star": ("five-pointed star",), "heart": ("love heart",),
+                  "diamond": ("rhombus",), "pentagon": ("five-sided shape",),
+                  "hexagon": ("six-sided shape",), "cross": ("plus sign",),
+                  "crescent": ("crescent moon",), "arrow": ("pointer",)},
+        "traffic": {"stop": ("halt",), "yield": ("give way",), "no entry": ("do not enter",),
+                    "no parking": ("parking prohibited",),
+                    "no u-turn": ("u-turn prohibited",), "roundabout": ("traffic circle",),
+                    "one way": ("one-way street",), "pedestrian crossing": ("crosswalk",),
+                    "danger": ("warning",), "railway crossing": ("railroad crossing",),
+                    "traffic lights": ("traffic signals",), "priority road": ("main road",)},
+        "weather": {"sunny": ("sunshine",), "cloudy": ("overcast",),
+                    "partly cloudy": ("partly sunny",), "rainy": ("rain",),
+                    "thunderstorm": ("storm",), "snowy": ("snow",), "windy": ("wind",),
+                    "foggy": ("fog",), "clear night": ("night",)},
+        "object": {"carrot": (), "eggplant": (), "banana": (), "corn": ("corn cob",),
+                   "cucumber": (), "lemon": (), "tomato": (), "sponge": ("kitchen sponge",),
+                   "cube": ("block",), "orange": (), "bread": ("loaf",),
+                   "can": ("soda can",), "mushroom": (), "grapes": ("grape bunch",),
+                   "donut": ("doughnut",), "marker": ("marker pen",),
+                   "pepper": ("red pepper",), "potato": (),
+                   "champagne glass": ("stemmed glass",), "avocado": ("avocado half",),
+                   "watermelon slice": ("slice of watermelon",), "egg": (),
+                   "hamburger": ("burger",), "rubber duck": ("toy duck",), "mug": ("cup",)},
+        "receptacle": {"plate": ("dish",), "blue plate": ("blue dish",),
+                       "green plate": ("green dish",), "red plate": ("red dish",),
+                       "yellow plate": ("yellow dish",), "pink plate": ("pink dish",),
+                       "black plate": ("black dish",), "bowl": ("serving bowl",),
+                       "blue bowl": ("blue serving bowl",),
+                       "orange bowl": ("orange serving bowl",), "tray": ("wooden tray",),
+                       "metal tray": ("steel tray",), "basket": ("wicker basket",),
+                       "towel": ("cloth",), "red towel": ("red cloth",),
+                       "placemat": ("table mat",), "cutting board": ("chopping board",)},
+    },
+    "heldout": {
+        "arrow": {"up": ("upwards",), "down": ("downwards",), "left": ("leftwards",),
+                  "right": ("rightwards",)},
+        "color": {"red": ("cherry red",), "green": ("emerald green",),
+                  "blue": ("cobalt blue",), "yellow": ("canary yellow",),
+                  "orange": ("pumpkin orange",), "purple": ("plum",),
+                  "pink": ("hot pink",), "brown": ("chestnut brown",)},
+        "laundry": {"wash": ("machine washable",), "do not wash": ("not washable",),
+                    "hand wash": ("hand wash only",), "bleach": ("bleach safe",),
+                    "do not bleach": ("never bleach",), "iron": ("safe to iron",),
+                    "do not iron": ("never iron",), "tumble dry": ("machine dry",),
+                    "do not tumble dry": ("never tumble dry",),
+                    "dry clean": ("dry clean only",)},
+        "public_info": {"toilet": ("bathroom",), "no smoking": ("no cigarettes",),
+                        "wifi": ("wireless", "wireless internet"),
+                        "parking": ("parking lot",), "information": ("information point",),
+                        "first aid": ("first-aid post",), "elevator": ("passenger elevator",),
+                        "exit": ("emergency exit",), "recycling": ("recyclables",),
+                        "wheelchair access": ("disabled access",)},
+        "shape": {"circle": ("round shape",), "square": (), "rectangle": ("oblong",),
+                  "triangle": ("triangular shape",), "star": ("star shape",),
+                  "heart": ("valentine heart",), "diamond": ("lozenge",),
+                  "pentagon": ("pentagonal shape",), "hexagon": ("hexagonal shape",),
+                  "cross": ("cross shape",), "crescent": ("moon shape",),
+                  "arrow": ("arrow symbol",)},
+        "traffic": {"stop": ("come to a stop",), "yield": ("yield to oncoming traffic",),
+                    "no entry": ("entry forbidden",),
+                    "no parking": ("parking not allowed",),
+                    "no u-turn": ("no turning around",), "roundabout": ("rotary",),
+                    "one way": ("one-way traffic",),
+                    "pedestrian crossing": ("zebra crossing",), "danger": ("hazard",),
+                    "railway crossing": ("level crossing",),
+                    "traffic lights": ("stoplights",), "priority road": ("major road",)},
+        "weather": {"sunny": ("bright sun",), "cloudy": ("full cloud cover",),
+                    "partly cloudy": ("sunny intervals",), "rainy": ("showers",),
+                    "thunderstorm": ("thunder and lightning",), "snowy": ("snowfall",),
+                    "windy": ("breezy",), "foggy": ("misty",),
+                    "clear night": ("nighttime",)},
+        "object": {"carrot": (), "eggplant": ("aubergine",), "banana": (),
+                   "corn": ("ear of corn",), "cucumber": (), "lemon": (), "tomato": (),
+                   "sponge": ("scrub sponge",), "cube": ("toy cube",), "orange": (),
+                   "bread": (), "can": ("drink can",), "mushroom": (),
+                   "grapes": ("bunch of grapes",), "donut": ("frosted donut",),
+                   "marker": ("felt-tip pen",), "pepper": ("bell pepper",), "potato": (),
+                   "champagne glass": ("champagne flute",),
+                   "avocado": ("halved avocado",),
+                   "watermelon slice": ("watermelon wedge",), "egg": (),
+                   "hamburger": ("beefburger",), "rubber duck": ("rubber ducky",),
+                   "mug": ("coffee mug",)},
+        "receptacle": {"plate": ("dinner plate",), "blue plate": ("blue dinner plate",),
+                       "green plate": ("green dinner plate",),
+                       "red plate": ("red dinner plate",),
+                       "yellow plate": ("yellow dinner plate",),
+                       "pink plate": ("pink dinner plate",),
+                       "black plate": ("black dinner plate",), "bowl": ("soup bowl",),
+                       "blue bowl": ("blue soup bowl",),
+                       "orange bowl": ("orange soup bowl",), "tray": ("serving tray",),
+                       "metal tray": ("aluminium tray",), "basket": ("woven basket",),
+                       "towel": ("hand towel",), "red towel": ("red hand towel",),
+                       "placemat": ("dining mat",), "cutting board": ("carving board",)},
+    },
+}
+
+
+class UnknownPhrasingError(ValueError):
+    """A phrasing split that is not one of :data:`PHRASINGS` (one line)."""
+
+
+@dataclass(frozen=True)
+class Phrased:
+    """One episode's instruction under one phrasing split.
+
+    Attributes:
+        phrasing: ``suite``, ``train`` or ``heldout``.
+        instruction: the instruction a user gives.
+        template: the instruction template (``{object}`` / ``{target}`` slots); for
+            ``suite`` the benchmark's own.
+        object_phrase: how the instruction names the source object (``the carrot``).
+        target_phrase: how it names the target (``the sign for wireless``).
+        object_term: the object's name or synonym inside ``object_phrase``.
+        target_term: the concept's (receptacle's) name or synonym inside ``target_phrase``.
+    """
+
+    phrasing: str
+    instruction: str
+    template: str
+    object_phrase: str
+    target_phrase: str
+    object_term: str
+    target_term: str
+
+
+def check_phrasing(phrasing: str, allowed: Sequence[str] = PHRASINGS) -> str:
+    """``phrasing`` when it is one of ``allowed``.
+
+    Raises:
+        UnknownPhrasingError: one line naming the choices.
+    """
+    if phrasing not in allowed:
+        raise UnknownPhrasingError(f"unknown phrasing {phrasing!r}; choose "
+                                   f"{', '.join(allowed)}")
+    return phrasing
+
+
+def vocabulary_of(task: str, role: str = "target") -> str:
+    """The :data:`SYNONYMS` key naming ``task``'s targets (``role="target"``) or its
+    source objects (``role="object"``): the task itself for VL-Think boards, ``object``
+    for objects, ``receptacle`` for RL4VLA plates."""
+    if role == "object":
+        return "object"
+    return task if task in VL_THINK else "receptacle"
+
+
+def names(vocabulary: str) -> tuple[str, ...]:
+    """The suite's own names in one vocabulary (concept, object or receptacle names)."""
+    if vocabulary == "object":
+        return tuple(o.name for split in ("train", "test") for o in objects.objects_for_split(split))
+    if vocabulary == "receptacle":
+        return tuple(p.name for p in objects.PLATES)
+    return tuple(c.name for c in icons.concepts(vocabulary))
+
+
+def terms(phrasing: str, vocabulary: str, name: str) -> tuple[str, ...]:
+    """The words ``phrasing`` may call ``name`` of ``vocabulary``: its synonyms in that
+    split, or the name itself where it has none there (and always under ``suite``)."""
+    check_phrasing(phrasing)
+    if phrasing == "suite":
+        return (name,)
+    return SYNONYMS[phrasing][vocabulary].get(name) or (name,)
+
+
+def suite_templates() -> tuple[str, ...]:
+    """The benchmark's instruction templates in this module's form (VL-Think's
+    ``put {object} on {target}`` and RL4VLA's templates, ``the`` before a slot dropped)."""
+    return tuple(dict.fromkeys(skeleton(t) for t in ("put {object} on {target}",
+                                                      *RL4VLA_TEMPLATES)))
+
+
+def suite_nouns(task: str) -> tuple[str, ...]:
+    """How the benchmark's instruction names ``task``'s target, ``{c}`` for the name."""
+    if task not in VL_THINK:
+        return ("{c}",)
+    return (task_info(task).template.split(" on ", 1)[1].replace("{target}", "{c}"),)
+
+
+def skeleton(template: str) -> str:
+    """A template in canonical form for comparisons: ``{src}``/``{tgt}`` read as
+    ``{object}``/``{target}``, ``the`` before a slot dropped, lower case."""
+    t = template.replace("{src}", "{object}").replace("{tgt}", "{target}").lower()
+    t = re.sub(r"\bthe (\{(object|target|c)\})", r"\1", t)
+    return " ".join(t.split())
+
+
+def _rng(spec: EpisodeSpec, phrasing: str) -> np.random.Generator:
+    key = hashlib.sha1(f"phrasing/{phrasing}/{spec.task}/{spec.split}".encode()).digest()
+    return np.random.default_rng([int.from_bytes(key[:4], "little"), int(spec.seed)])
+
+
+def _pick(rng: np.random.Generator, options: Sequence[str]) -> str:
+    return options[int(rng.integers(len(options)))]
+
+
+def phrase(spec: EpisodeSpec, phrasing: str = "suite") -> Phrased:
+    """``spec``'s instruction under ``phrasing`` (deterministic in the spec's task, split
+    and seed; ``suite`` is the benchmark's instruction itself).
+
+    Raises:
+        UnknownPhrasingError: one line.
+    """
+    check_phrasing(phrasing)
+    vl_think = spec.task in VL_THINK
+    if phrasing == "suite":
+        template = task_info(spec.task).template
+        if not vl_think:
+            template = next((t for t in RL4VLA_TEMPLATES if t.format(
+                object=spec.source.name, target=spec.target.name) == spec.instruction),
+                template)
+        return Phrased("suite", spec.instruction, template,
+                       "carrot" if vl_think else spec.source.name,
+                       suite_nouns(spec.task)[0].format(c=spec.target.name),
+                       spec.source.name, spec.target.name)
+    rng = _rng(spec, phrasing)
+    template = _pick(rng, INSTRUCTION_TEMPLATES[phrasing])
+    noun = _pick(rng, TARGET_NOUNS[phrasing][spec.task if vl_think else "rl4vla"])
+    target_term = _pick(rng, terms(phrasing, vocabulary_of(spec.task), spec.target.name))
+    object_term = _pick(rng, terms(phrasing, "object", spec.source.name))
+    object_phrase = f"the {object_term}"
+    target_phrase = noun.format(c=target_term)
+    instruction = template.format(object=object_phrase, target=target_phrase)
+    return Phrased(phrasing, instruction, template, object_phrase, target_phrase,
+                   object_term, target_term)
+
+
+def phrase_spec(spec: EpisodeSpec, phrasing: str = "suite") -> EpisodeSpec:
+    """``spec`` with its instruction under ``phrasing`` (the scene is unchanged; ``suite``
+    returns ``spec`` itself)."""
+    if check_phrasing(phrasing) == "suite":
+        return spec
+    return dataclasses.replace(spec, instruction=phrase(spec, phrasing).instruction)
+
+
+def _pattern(term: str) -> re.Pattern[str]:
+    return re.compile(r"(?<![\w-])" + re.escape(term) + r"(?![\w-])", re.IGNORECASE)
+
+
+def resolve(text: str, vocabulary: str) -> set[str]:
+    """The names of ``vocabulary`` that ``text`` mentions, by their names or any split's
+    synonyms; a mention inside a longer one (``wash`` in ``do not wash``) counts only as
+    the longer one. A phrase that keeps its meaning resolves to exactly its own name."""
+    found: list[tuple[int, int, str]] = []
+    for name in names(vocabulary):
+        words = {name, *(t for p in SPLIT_PHRASINGS
+                         for t in SYNONYMS[p][vocabulary].get(name, ()))}
+        for w in words:
+            found += [(m.start(), m.end(), name) for m in _pattern(w).finditer(text)]
+    return {n for s, e, n in found
+            if not any(s2 <= s and e <= e2 and (s2, e2) != (s, e) for s2, e2, _ in found)}
+
+
+def _main(argv: Sequence[str]) -> None:
+    from grounder.envs.spec import sample_spec
+
+    seed = int(argv[0]) if argv else 0
+    for task in TASKS:
+        spec = sample_spec(task, seed, "test", TASK_INFO[task].default_start)
+        print(f"{task} (seed {seed}, target {spec.target.name!r})")
+        for p in PHRASINGS:
+            print(f"  {p:8s} {phrase(spec, p).instruction}")
+
+
+if __name__ == "__main__":
+    _main(sys.argv[1:])
