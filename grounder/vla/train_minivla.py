@@ -79,6 +79,10 @@ class TrainMiniVLAConfig:
         "depends on where the object is in the image, happens in the first two steps; "
         "drawn uniformly they are 1 in 8 of the samples and the policy learns the mean "
         "move per target place instead.")
+    demo_repeat: str = arg(
+        "", "How many times each ``--demos`` folder's frames enter the sampling pool, "
+        "comma-separated in the same order (e.g. ``1,1,3`` to weight a DAgger round "
+        "3x); empty = once each.")
     init_from: str = arg(
         "", "Continue from this checkpoint (its tokenizer and norm_stats are kept) with a "
         "fresh warm-up + cosine schedule; empty = train from scratch.")
@@ -87,16 +91,17 @@ class TrainMiniVLAConfig:
 def load_demos(folder: str | Path, pattern: str = "*.npz"
                ) -> tuple[dict[str, np.ndarray], list[dict]]:
     """Concatenate every shard matching ``pattern`` (e.g. ``*_grasped.npz``) under
-    ``folder`` (or several, comma-separated); episode ids become global."""
+    ``folder`` (or several, comma-separated); episode ids become global and ``folder``
+    holds each frame's folder index."""
     from grounder.envs.spec import EpisodeSpec
 
     folders = [folder] if isinstance(folder, Path) else str(folder).split(",")
-    shards = [s for f in folders for s in sorted(Path(f).glob(pattern))]
+    shards = [(k, s) for k, f in enumerate(folders) for s in sorted(Path(f).glob(pattern))]
     if not shards:
         raise FileNotFoundError(f"no demonstration shards ({pattern}) in {folder}; run "
                                 "python -m grounder.vla.demos first")
-    frames, actions, episode, step, specs = [], [], [], [], []
-    for shard in shards:
+    frames, actions, episode, step, source, specs = [], [], [], [], [], []
+    for k, shard in shards:
         data = np.load(shard)
         with open(shard.with_suffix(".jsonl")) as f:
             ep_specs = [EpisodeSpec.from_dict(json.loads(line)) for line in f]
@@ -104,9 +109,11 @@ def load_demos(folder: str | Path, pattern: str = "*.npz"
         actions.append(data["actions"])
         episode.append(data["episode"] + len(specs))
         step.append(data["step"])
+        source.append(np.full(len(data["step"]), k, np.int16))
         specs += ep_specs
     return ({"frames": np.concatenate(frames), "actions": np.concatenate(actions),
-             "episode": np.concatenate(episode), "step": np.concatenate(step)}, specs)
+             "episode": np.concatenate(episode), "step": np.concatenate(step),
+             "folder": np.concatenate(source)}, specs)
 
 
 def training_frames(actions: np.ndarray, episode: np.ndarray,
@@ -196,12 +203,15 @@ def run(cfg: TrainMiniVLAConfig) -> Path:
 
     # Pre-resize every frame once (model resolution), kept as uint8.
     frames = torch.from_numpy(data.pop("frames")).permute(0, 3, 1, 2)  # one copy in memory
-    resized = torch.cat([
-        torch.nn.functional.interpolate(frames[i:i + 2048].float(), size=cfg.image_size,
-                                        mode="bilinear", antialias=True,
-                                        align_corners=False).round().clamp(0, 255).byte()
-        for i in range(0, len(frames), 2048)
-    ])
+    if frames.shape[-1] == cfg.image_size:
+        resized = frames  # already at model resolution: no second copy in memory
+    else:
+        resized = torch.cat([
+            torch.nn.functional.interpolate(frames[i:i + 2048].float(), size=cfg.image_size,
+                                            mode="bilinear", antialias=True,
+                                            align_corners=False).round().clamp(0, 255).byte()
+            for i in range(0, len(frames), 2048)
+        ])
     del frames
     prompt_pool = [
         [tokenizer(openvla_prompt(training_instruction(s, rng, known)))["input_ids"]
@@ -222,6 +232,9 @@ def run(cfg: TrainMiniVLAConfig) -> Path:
         return path
 
     pool = training_frames(data["actions"], data["episode"], cfg.keep_after_release)
+    repeats = [int(r) for r in cfg.demo_repeat.split(",")] if cfg.demo_repeat else []
+    pool = np.concatenate([pool] + [pool[data["folder"][pool] == k]
+                                    for k, r in enumerate(repeats) for _ in range(r - 1)])
     early = pool[data["step"][pool] < cfg.early_steps]
     pool = np.concatenate([pool, *[early] * (cfg.early_repeat - 1)])
     pad_id = tokenizer.pad_token_id
@@ -307,6 +320,12 @@ def check(cfg: TrainMiniVLAConfig) -> None:
         if not Path(folder).is_dir():
             raise ArgsError(f"--demos folder {folder!r} does not exist; run "
                             "python -m grounder.vla.demos")
+    if cfg.demo_repeat:
+        repeats = cfg.demo_repeat.split(",")
+        if len(repeats) != len(cfg.demos.split(",")) or not all(
+                r.isdigit() and int(r) >= 1 for r in repeats):
+            raise ArgsError(f"--demo-repeat {cfg.demo_repeat!r}: one integer >= 1 per "
+                            f"--demos folder ({len(cfg.demos.split(','))})")
     if cfg.keep_after_release < 0:
         raise ArgsError("--keep-after-release must be >= 0")
     if cfg.early_steps < 0 or cfg.early_repeat < 1:

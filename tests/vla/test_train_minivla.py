@@ -64,7 +64,20 @@ def test_load_demos_concatenates_folders_with_global_episode_ids(tmp_path) -> No
     data, specs = load_demos(f"{tmp_path / 'a'},{tmp_path / 'b'}")
     np.testing.assert_array_equal(data["episode"], [0, 0, 1, 2, 2, 3])
     np.testing.assert_array_equal(data["frames"][:, 0, 0, 0], [0, 0, 0, 1, 1, 1])
+    np.testing.assert_array_equal(data["folder"], [0, 0, 0, 1, 1, 1])
     assert [s.seed for s in specs] == [0, 1, 2, 3]
+
+
+def test_demo_repeat_needs_one_count_per_folder(tmp_path, capsys) -> None:
+    for name in ("a", "b"):
+        (tmp_path / name).mkdir()
+    demos = f"{tmp_path / 'a'},{tmp_path / 'b'}"
+    for bad in ("2", "1,0", "1,x"):
+        with pytest.raises(SystemExit) as exc:
+            main(["--demos", demos, "--demo-repeat", bad, "--out", str(tmp_path / "out")])
+        assert exc.value.code == 2
+        assert "--demo-repeat" in capsys.readouterr().err.strip().splitlines()[-1]
+    assert not (tmp_path / "out").exists()
 
 
 @pytest.mark.parametrize("argv", [
