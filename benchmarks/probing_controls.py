@@ -19,17 +19,26 @@ one torch thread, one simulator:
 3. ``probing.erase``: position erased (LEACE) at the layer whose probe reads it best, under
    the oracle command (colour + place) and under ``truth:place`` (the place word is the
    only cue): held-out probe accuracy before / after vs the majority class, the action KL
-   to the unerased run, closed-loop success of ``--rollouts`` held-out episodes.
+   to the unerased run, closed-loop success of ``--rollouts`` held-out episodes;
+4. memory: one patching sweep of the first frames of ``--episodes`` episodes (all layers x
+   4 position groups), peak RSS against (RSS before + B's states the sweep keeps), a fresh
+   process's first sweep and the steady state, for each of :data:`MEMORY_VARIANTS` side by
+   side, each in its own process: the sweep before its memory fix (B's whole layer outputs,
+   logits at every position, groups x all frames per forward), the lean sweep in one
+   forward per layer, and the lean sweep in chunks (``probing.patch``'s default). Also the
+   largest difference of each variant's recovered KL from the first's (they must agree).
 
 Writes under ``--out``: ``probing_controls.csv`` (both tables) + ``probing_controls.png``,
 ``probing_layers.png`` (the default run's per-layer curves), ``probing_patch_recovered.csv``
 + ``probing_patch_heatmap.png``, ``probing_patch_success.csv``, ``probing_erasure.csv`` +
-``probing_erasure.png`` (oracle) / ``probing_erasure_place.png``, and ``probing_bench.csv`` (per stage: wall time, peak RSS).
+``probing_erasure.png`` (oracle) / ``probing_erasure_place.png``, ``probing_bench.csv`` (per
+stage: wall time, peak RSS) and ``probing_patch_memory.csv`` (the memory stage).
 """
 
 from __future__ import annotations
 
 import argparse
+import gc
 import json
 import shutil
 import subprocess
@@ -97,14 +106,63 @@ def plot_controls(table: pd.DataFrame, path: Path) -> None:
     plt.close(fig)
 
 
-def patch_memory(n: int) -> pd.DataFrame:
-    """Peak RSS of one patching sweep vs (RSS before + B's kept layer outputs), twice (a
-    fresh process's first sweep, then the steady state)."""
+MEMORY_VARIANTS = {
+    "before": "one forward per layer over groups x all frames; B's whole layer outputs "
+              "kept; logits at every position",
+    "lean, one forward per layer": "one forward per layer over groups x all frames; B's "
+                                   "states at the patched positions only; logits at the 7 "
+                                   "action positions only",
+    "lean, chunked (default)": "as lean, frames in chunks of batch_size // groups "
+                               "(probing.patch's default batch_size)",
+}
+"""The patching sweep's memory, measured side by side (each variant in a fresh process)."""
+
+
+def sweep_before(vla, images, cmd_a, cmd_b, layers, groups):
+    """The sweep as it ran before its memory fix, kept here to measure it beside the new
+    one: returns ``({(layer, group): KL(A patched || B)}, KL(A || B), bytes kept)``."""
+    import torch
+
+    from probing.hooks import release_freed_memory
+    from probing.patch import (
+        _index,
+        capture_states,
+        group_positions,
+        joint_kl,
+        patched_distributions,
+    )
+
+    positions = {g: group_positions(vla, images, cmd_a, cmd_b, g) for g in groups}
+    prefix = vla.greedy_prefix(images, cmd_a)
+    p_a = vla.action_distributions(images, cmd_a, prefix)
+    p_b, states_b = capture_states(vla, images, cmd_b, prefix, layers)
+    kl_ab = joint_kl(p_a, p_b)
+    n = len(images)
+    index = [_index(positions[g], row_offset=k * n) for k, g in enumerate(groups)]
+    index = tuple(torch.cat([ix[j] for ix in index]) for j in range(4))
+    kl = {}
+    for layer in layers:
+        probs = patched_distributions(vla, np.concatenate([images] * len(groups)),
+                                      cmd_a * len(groups),
+                                      np.concatenate([prefix] * len(groups)),
+                                      {layer: (states_b[layer], index)})
+        release_freed_memory()
+        for k, g in enumerate(groups):
+            kl[layer, g] = joint_kl(probs[k * n:(k + 1) * n], p_b)
+    return kl, kl_ab, sum(v.nbytes for v in states_b.values())
+
+
+def patch_memory(n: int, variant: str) -> list[dict]:
+    """Peak RSS of one patching sweep (``variant`` of :data:`MEMORY_VARIANTS`) vs (RSS
+    before + the states it keeps of B), twice: a fresh process's first sweep, then the
+    steady state. Also the recovered KL per (layer, group), to check the variants agree."""
+    import inspect
+
     import torch
 
     from grounder.vla.base import load_vla
     from probing.data import episode_specs
-    from probing.patch import GROUPS, command_pairs, patch_sweep, teacher_forced_lengths
+    from probing.patch import GROUPS, command_pairs, group_positions, patch_sweep
 
     torch.set_num_threads(1)
     vla = load_vla("minivla")
@@ -113,21 +171,66 @@ def patch_memory(n: int) -> pd.DataFrame:
     images = np.random.default_rng(0).integers(0, 256, (len(kept_specs), size, size, 3),
                                                dtype=np.uint8)
     layers = [k for k in vla.layer_modules() if k.startswith("llm.")]
-    patch_sweep(vla, images[:2], cmd_a[:2], cmd_b[:2])  # warm-up (lazy allocations)
-    t_len = max(teacher_forced_lengths(vla, cmd_b, vla.num_patches or 0))
+    groups = list(GROUPS)
+    default_batch = inspect.signature(patch_sweep).parameters["batch_size"].default
+    batch = {"before": None, "lean, one forward per layer": len(groups) * len(images),
+             "lean, chunked (default)": default_batch}[variant]
     d = vla.model.config.text_config.hidden_size
-    kept = len(images) * t_len * d * 4 * len(layers) / 2**20  # float32 (N, T, d) per layer
+    forwards: list[int] = []
+    vla.model.register_forward_pre_hook(lambda *args: forwards.append(1))
+
+    def sweep(imgs, a, b):
+        if batch is None:
+            kl, kl_ab, kept = sweep_before(vla, imgs, a, b, layers, groups)
+            return {k: 1 - v.sum() / kl_ab.sum() for k, v in kl.items()}, kept
+        rows = patch_sweep(vla, imgs, a, b, batch_size=batch)
+        sums = rows.groupby(["layer", "group"])[["kl_ab", "kl_patched"]].sum()
+        # B's states at the patched positions, for the largest chunk of frames
+        chunk = max(1, batch // len(groups))
+        sizes = np.zeros(len(imgs), dtype=int)
+        for g in groups:
+            sizes += [len(dst) for dst, _ in group_positions(vla, imgs, a, b, g)]
+        most = max(sizes[i:i + chunk].sum() for i in range(0, len(imgs), chunk))
+        return ({k: 1 - r.kl_patched / r.kl_ab for k, r in sums.iterrows()},
+                int(most) * d * 4 * len(layers))
+
+    sweep(images[:2], cmd_a[:2], cmd_b[:2])  # warm-up (lazy allocations)
     rows = []
     for rep in (1, 2):
+        gc.collect()
         model_rss = rss_mb()
         reset_peak()
+        forwards.clear()
         t0 = time.perf_counter()
-        patch_sweep(vla, images, cmd_a, cmd_b)
-        rows.append({"pass": rep, "frames": len(images), "layers": len(layers),
-                     "groups": len(GROUPS), "forwards": len(layers) + 2,
-                     "seconds": time.perf_counter() - t0, "model_rss_mb": model_rss,
-                     "kept_states_mb": kept, "peak_rss_mb": rss_mb("VmHWM"),
-                     "ratio": rss_mb("VmHWM") / (model_rss + kept)})
+        recovered, kept = sweep(images, cmd_a, cmd_b)
+        seconds = time.perf_counter() - t0
+        peak = rss_mb("VmHWM")
+        kept_mb = kept / 2**20
+        rows.append({"variant": variant, "pass": rep, "frames": len(images),
+                     "layers": len(layers), "groups": len(groups),
+                     "batch_rows": batch or len(groups) * len(images),
+                     "teacher_forced_forwards": len(forwards), "seconds": seconds,
+                     "model_rss_mb": model_rss, "kept_states_mb": kept_mb,
+                     "peak_rss_mb": peak, "peak_growth_mb": peak - model_rss,
+                     "ratio": peak / (model_rss + kept_mb),
+                     "recovered": {f"{k[0]}@{k[1]}": float(v) for k, v in recovered.items()}})
+    return rows
+
+
+def memory_stage(n: int) -> pd.DataFrame:
+    """Every :data:`MEMORY_VARIANTS` in its own fresh process, side by side; adds the
+    largest difference of each variant's recovered KL from the first one's."""
+    rows = []
+    for variant in MEMORY_VARIANTS:
+        proc = subprocess.run([sys.executable, __file__, "--memory-variant", variant,
+                               "--episodes", str(n)], capture_output=True, text=True)
+        if proc.returncode != 0:
+            raise SystemExit(f"memory variant {variant!r} failed:\n{proc.stderr[-3000:]}")
+        rows += json.loads(proc.stdout.strip().splitlines()[-1])
+    ref = rows[0]["recovered"]
+    for r in rows:
+        rec = r.pop("recovered")
+        r["recovered_max_abs_diff"] = max(abs(rec[k] - ref[k]) for k in ref)
     return pd.DataFrame(rows)
 
 
@@ -213,15 +316,23 @@ def main() -> None:
     p.add_argument("--stages", default="run,patch,erase,memory")
     p.add_argument("--work", default="outputs/probing_bench", help="each stage's own outputs")
     p.add_argument("--out", default="benchmarks/results")
+    p.add_argument("--memory-variant", choices=list(MEMORY_VARIANTS), default=None,
+                   help=argparse.SUPPRESS)
     a = p.parse_args()
     work, out = Path(a.work), Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
     stages = set(a.stages.split(","))
     timing = []
+    if a.memory_variant:
+        print(json.dumps(patch_memory(a.episodes, a.memory_variant)))
+        return
     if "memory" in stages:
-        mem = patch_memory(a.episodes)
+        mem = memory_stage(a.episodes)
         mem.to_csv(out / "probing_patch_memory.csv", index=False)
-        print(mem.to_string(index=False))
+        print(mem.to_string(index=False, float_format=lambda v: f"{v:.3g}"))
+        for variant, g in mem.groupby("variant", sort=False):
+            print(f"{variant}: peak <= 1.2 x (model + kept states) on both passes: "
+                  f"{bool((g.ratio <= 1.2).all())} (max {g.ratio.max():.2f})")
     if stages == {"memory"}:
         return
 

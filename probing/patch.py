@@ -9,9 +9,10 @@ distribution's divergence ``KL(A || B)`` the patch recovers::
     recovered_table(rows)                                       # layer x group heat-map values
 
 Everything is exact: the action-token distributions come from one teacher-forced forward
-(:meth:`~grounder.vla.base.TokenActionVLA.action_distributions`), every run of an
-observation on the same prefix (A's greedy action), so ``KL`` is the chain rule's joint KL
-at that prefix (:func:`aliasing.divergence.joint_kl`), with no sampling.
+(:func:`sweep_distributions`: bit for bit
+:meth:`~grounder.vla.base.TokenActionVLA.action_distributions`, with the head applied at the
+action positions only), every run of an observation on the same prefix (A's greedy
+action), so ``KL`` is the chain rule's joint KL at that prefix (:func:`aliasing.divergence.joint_kl`), with no sampling.
 ``recovered = 1 - KL(A patched || B) / KL(A || B)``: 0 when the patch changes nothing, 1
 when it turns A's distribution into B's.
 
@@ -34,8 +35,12 @@ tokens``):
 - ``all``: every position of the teacher-forced sequence (A and B of equal token length);
   patching it at any layer reproduces B's distribution, the upper bound.
 
-Cost: one batched forward per layer covers every group (rows = groups x observations),
-plus one forward each for A and B.
+Cost: the sweep takes the observations in chunks of ``batch_size // groups``; per chunk,
+one forward each for A and B and one batched forward per layer that covers every group
+(rows = groups x observations). It keeps B's states at the patched positions only (not
+whole layer outputs) and computes the logits at the 7 action positions only (not at every
+position of the sequence), so its peak memory is one chunk's forward, whatever the number
+of observations.
 
 **The CLI**, ``python -m probing.patch --task public_info``: on the first frames of
 ``--episodes`` episodes, command B names the target board and command A a distractor board,
@@ -55,11 +60,12 @@ valid ones, exit 2.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import sys
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -68,7 +74,7 @@ import numpy as np
 import torch
 
 from grounder.args import ArgsError, SceneArgs, VLAArgs, arg, check_out_dir
-from grounder.vla.base import ACTION_DIM, VLAError
+from grounder.vla.base import ACTION_DIM, VLAError, check_batch, check_images
 from probing.hooks import (
     EditedVLA,
     _lean_forward,
@@ -228,9 +234,86 @@ def joint_kl(p: np.ndarray, q: np.ndarray) -> np.ndarray:
     return _joint_kl(p, q)
 
 
+@contextlib.contextmanager
+def _logits_at_actions(vla: Any, lengths: Sequence[int]) -> Iterator[None]:
+    """Inside the block, the language model's head sees only the ``ACTION_DIM`` positions
+    whose logits give the action distributions (row ``i``: text positions
+    ``lengths[i] - 1 ..``, after the patches), so a forward returns logits ``(B, 7, V)``
+    instead of ``(B, T, V)`` (the same hidden states, the same head)."""
+    head = vla._core.language_model.get_output_embeddings()
+    steps = torch.arange(ACTION_DIM)
+    start = torch.as_tensor([n - 1 for n in lengths])
+
+    def gather(module: Any, args: tuple[Any, ...]) -> tuple[Any, ...]:
+        hidden = args[0]
+        if hidden.ndim != 3 or hidden.shape[0] != len(start):
+            return args
+        n_patches = hidden.shape[1] - int(max(lengths)) - (ACTION_DIM - 1)
+        idx = (start[:, None] + steps + n_patches).to(hidden.device)
+        taken = torch.gather(hidden, 1, idx[..., None].expand(-1, -1, hidden.shape[-1]))
+        return (taken, *args[1:])
+
+    handle = head.register_forward_pre_hook(gather)
+    try:
+        yield
+    finally:
+        handle.remove()
+
+
+def sweep_distributions(vla: Any, images: np.ndarray, commands: Sequence[str],
+                        prefix: np.ndarray, edits: dict[str, Callable] | None = None
+                        ) -> np.ndarray:
+    """Action distributions (N, 7, bins) of one teacher-forced forward at ``prefix``, with
+    ``edits`` (:func:`probing.hooks.edit_outputs`) active: what
+    :meth:`~grounder.vla.base.TokenActionVLA.action_distributions` returns, with the head
+    applied at the 7 action positions only. Every distribution of :func:`patch_sweep`
+    comes from here, so its runs compare like with like, bit for bit."""
+    images = check_images(images, vla.expected_image_hw)
+    commands = check_batch(images, commands)
+    prefix = np.asarray(prefix)
+    if prefix.shape != (len(images), ACTION_DIM):
+        raise PatchError(f"prefix must be ({len(images)}, {ACTION_DIM}), got {prefix.shape}")
+    rows, _ = vla.prompt_ids(commands)
+    lengths = [len(r) for r in rows]
+    seqs = [r + prefix[i, : ACTION_DIM - 1].tolist() for i, r in enumerate(rows)]
+    ids, mask = vla._pad(seqs)
+    pixel_values = vla.image_transform(images).to(vla.device)
+    with edit_outputs(vla, edits or {}), _logits_at_actions(vla, lengths), torch.no_grad():
+        logits = vla.model(input_ids=ids, attention_mask=mask,
+                           pixel_values=pixel_values).logits
+    if logits.shape[1] != ACTION_DIM:
+        raise PatchError(f"the head saw {logits.shape[1]} positions, not the {ACTION_DIM} "
+                         "action positions")
+    return vla._centre_probs(logits).double().cpu().numpy()
+
+
+def _keep_at(store: dict[str, torch.Tensor], name: str, rows: torch.Tensor,
+             pos: torch.Tensor) -> Callable[[torch.Tensor], torch.Tensor]:
+    """An edit that keeps ``h[rows, pos]`` (M, d) of a layer output and changes nothing."""
+    def fn(h: torch.Tensor) -> torch.Tensor:
+        store[name] = h[rows, pos].detach().clone()
+        return h
+
+    return fn
+
+
+def _put_at(source: torch.Tensor, dst_rows: torch.Tensor,
+            dst_pos: torch.Tensor) -> Callable[[torch.Tensor], torch.Tensor]:
+    """An edit that writes ``source`` (M, d) at ``h[dst_rows, dst_pos]``."""
+    def fn(h: torch.Tensor) -> torch.Tensor:
+        if dst_pos.numel() and int(dst_pos.max()) >= h.shape[1]:
+            raise PatchError(f"a patch position {int(dst_pos.max())} is outside the "
+                             f"layer's {h.shape[1]} positions (not a sequence layer?)")
+        out = h.clone()
+        out[dst_rows, dst_pos] = source.to(h.dtype)
+        return out
+
+    return fn
+
+
 def patch_sweep(vla: Any, images: np.ndarray, commands_a: Sequence[str],
                 commands_b: Sequence[str], *, layers: str | Sequence[str] | None = None,
-                groups: str | Sequence[str] = GROUPS) -> Any:
+                groups: str | Sequence[str] = GROUPS, batch_size: int = 32) -> Any:
     """Patch B's states into A's run at every layer x position group.
 
     Args:
@@ -240,6 +323,11 @@ def patch_sweep(vla: Any, images: np.ndarray, commands_a: Sequence[str],
         layers: sequence layers (default: every ``llm.layer.{i}``); short names or
             ``named_modules()`` paths of modules whose output spans the whole sequence.
         groups: position groups (:data:`GROUPS`, or ``all``).
+        batch_size: rows of one patched forward (groups x observations): the observations
+            go in chunks of ``max(1, batch_size // len(groups))``, which bounds the peak
+            memory. The values do not depend on it (bit for bit where the commands
+            tokenise to one length; otherwise up to float32 rounding, as each chunk pads
+            to its own width).
 
     Returns:
         DataFrame, one row per (layer, group, observation): ``kl_ab`` = KL(A || B),
@@ -256,6 +344,8 @@ def patch_sweep(vla: Any, images: np.ndarray, commands_a: Sequence[str],
     if not len(images) == len(commands_a) == len(commands_b):
         raise PatchError(f"{len(images)} frames, {len(commands_a)} A and {len(commands_b)} B "
                          "commands: one of each per observation")
+    if batch_size < 1:
+        raise PatchError(f"batch_size must be >= 1, got {batch_size}")
     groups = resolve_groups(groups)
     if layers is None:
         layers = "llm"
@@ -264,28 +354,47 @@ def patch_sweep(vla: Any, images: np.ndarray, commands_a: Sequence[str],
         resolve_module(vla, name)
     # every group's alignment is checked before any forward: a refusal costs nothing
     positions = {g: group_positions(vla, images, commands_a, commands_b, g) for g in groups}
-    prefix = vla.greedy_prefix(images, commands_a)
-    p_a = vla.action_distributions(images, commands_a, prefix)
-    p_b, states_b = capture_states(vla, images, commands_b, prefix, layers)
-    kl_ab = joint_kl(p_a, p_b)
     n = len(images)
-    tiled_images = np.concatenate([images] * len(groups))
-    tiled_commands = commands_a * len(groups)
-    tiled_prefix = np.concatenate([prefix] * len(groups))
-    index = [_index(positions[g], row_offset=k * n) for k, g in enumerate(groups)]
-    index = tuple(torch.cat([ix[j] for ix in index]) for j in range(4))
+    chunk = max(1, batch_size // len(groups))
+    kl_ab = np.zeros(n)
+    kl_p = {(layer, g): np.zeros(n) for layer in layers for g in groups}
+    for lo in range(0, n, chunk):
+        hi = min(n, lo + chunk)
+        c = hi - lo
+        imgs, cmd_a, cmd_b = images[lo:hi], commands_a[lo:hi], commands_b[lo:hi]
+        prefix = vla.greedy_prefix(imgs, cmd_a)
+        p_a = sweep_distributions(vla, imgs, cmd_a, prefix)
+        parts = [_index(positions[g][lo:hi], row_offset=k * c) for k, g in enumerate(groups)]
+        dst_rows, dst_pos, src_rows, src_pos = (torch.cat([ix[j] for ix in parts])
+                                                for j in range(4))
+        # B's states at the positions patched, every group's in order: (M, d) per layer
+        kept: dict[str, torch.Tensor] = {}
+        p_b = sweep_distributions(vla, imgs, cmd_b, prefix,
+                                  {name: _keep_at(kept, name, src_rows, src_pos)
+                                   for name in layers})
+        missing = [name for name in layers if name not in kept]
+        if missing:
+            raise PatchError(f"layers {', '.join(missing)} did not run in the forward")
+        kl_ab[lo:hi] = joint_kl(p_a, p_b)
+        tiled_images = np.concatenate([imgs] * len(groups))
+        tiled_prefix = np.concatenate([prefix] * len(groups))
+        for layer in layers:  # one forward per layer: rows = groups x observations
+            probs = sweep_distributions(vla, tiled_images, cmd_a * len(groups), tiled_prefix,
+                                        {layer: _put_at(kept.pop(layer), dst_rows, dst_pos)})
+            release_freed_memory()  # glibc keeps the forward's freed buffers otherwise
+            for k, g in enumerate(groups):
+                kl_p[layer, g][lo:hi] = joint_kl(probs[k * c:(k + 1) * c], p_b)
+        del kept, p_a, p_b
+        release_freed_memory()
     rows = []
-    for layer in layers:  # one forward per layer: rows = groups x observations
-        probs = patched_distributions(vla, tiled_images, tiled_commands, tiled_prefix,
-                                      {layer: (states_b[layer], index)})
-        release_freed_memory()  # glibc keeps the forward's freed buffers otherwise
-        for k, g in enumerate(groups):
-            kl_p = joint_kl(probs[k * n:(k + 1) * n], p_b)
+    for layer in layers:
+        for g in groups:
             for i in range(n):
-                rec = 1.0 - kl_p[i] / kl_ab[i] if kl_ab[i] > 0 else float("nan")
+                kp = kl_p[layer, g][i]
+                rec = 1.0 - kp / kl_ab[i] if kl_ab[i] > 0 else float("nan")
                 rows.append({"layer": layer, "group": g, "observation": i,
                              "command_a": commands_a[i], "command_b": commands_b[i],
-                             "kl_ab": float(kl_ab[i]), "kl_patched": float(kl_p[i]),
+                             "kl_ab": float(kl_ab[i]), "kl_patched": float(kp),
                              "recovered": float(rec)})
     return pd.DataFrame(rows)
 
@@ -535,6 +644,8 @@ class PatchConfig(SceneArgs, VLAArgs):
                         "(0 skips the closed loop)")
     max_steps: int | None = arg(None, "cap on control steps per rollout (default: the "
                                 "task's limit)")
+    batch_size: int = arg(32, "rows of one patched forward (position groups x frames): "
+                          "bounds the sweep's peak memory, not its values")
     threads: int = arg(1, "torch CPU threads")
     out: str = arg("outputs/patching", "output folder")
 
@@ -544,6 +655,7 @@ class PatchConfig(SceneArgs, VLAArgs):
         self.check_vla()
         for name, value, low in (("--episodes", self.episodes, 1),
                                  ("--rollouts", self.rollouts, 0),
+                                 ("--batch-size", self.batch_size, 1),
                                  ("--threads", self.threads, 1)):
             if value < low:
                 raise ArgsError(f"{name} must be >= {low}, got {value}")
@@ -611,7 +723,8 @@ def run(cfg: PatchConfig) -> dict[str, Any]:
         # the simulator's renderer dominates this process's memory: the sweep's own cost is
         # the resident memory it adds
         rss_sweep = rss_mb()
-        rows = patch_sweep(vla, images, cmd_a, cmd_b, layers=layers, groups=groups)
+        rows = patch_sweep(vla, images, cmd_a, cmd_b, layers=layers, groups=groups,
+                          batch_size=cfg.batch_size)
         rss_sweep_after = rss_mb()
     except (PatchError, RenderBackendError) as err:
         raise PatchRunError(str(err).splitlines()[0]) from None

@@ -146,6 +146,9 @@ def _cli(args, capsys):
     (["--source", "truth:size"], "unknown truth dimension 'size'"),
     (["--layer", "llm.layer.5"], "unknown layer 'llm.layer.5'; available: vision, projector, "
                                  "llm.layer.0..1"),
+    (["--layer", "language_model.model.nope"], "unknown layer 'language_model.model.nope'; "
+                                               "available: vision, projector, llm.layer.0..1, "
+                                               "or any named_modules() path"),
     (["--layer", "vision"], "layer 'vision' sees only the image"),
     (["--episodes", "2"], "2 episodes is fewer than the 4 cross-validation folds"),
 ])

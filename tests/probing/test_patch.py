@@ -87,12 +87,59 @@ def test_misaligned_or_bad_input_is_refused_in_one_line(vla, images):
         patch_sweep(vla, images, A, B, groups="prompt")
     with pytest.raises(PatchError, match="sequences of 96 and 95 tokens"):
         patch_sweep(vla, images, A, red, groups="all")
+    with pytest.raises(PatchError, match="batch_size must be >= 1, got 0"):
+        patch_sweep(vla, images, A, B, batch_size=0)
 
     class Plain:
         name = "plain"
 
     with pytest.raises(PatchError, match="needs an OpenVLA-format .* 'plain' is not one"):
         patch_sweep(Plain(), images, A, B)
+
+
+def test_commands_of_different_lengths_align_by_the_documented_rule(vla, images):
+    red = ["put the carrot on the red board on the left"] * 3  # one token shorter than A
+    last_a = vla.prepare_inputs(images, A)["positions"]["last_prompt"]
+    last_red = vla.prepare_inputs(images, red)["positions"]["last_prompt"]
+    assert (last_a - last_red == 1).all()
+    # suffix: the template's tail, position for position from the end; last_prompt: the last
+    for group in ("suffix", "last_prompt"):
+        for (dst, src), la in zip(group_positions(vla, images, A, red, group), last_a):
+            assert len(dst) == len(src) and dst[-1] == int(la)
+            np.testing.assert_array_equal(dst - src, 1)
+    rows = patch_sweep(vla, images, A, red, groups="suffix,last_prompt,patches")
+    assert (rows.kl_ab > 0).all() and rows.recovered.notna().all()
+
+
+def test_sweep_values_do_not_depend_on_its_batch_size(vla, images):
+    groups = "suffix,last_prompt,patches"
+    whole = patch_sweep(vla, images, A, B, groups=groups)  # one chunk
+    for batch_size in (1, 3, 6):  # chunks of 1, 1 and 2 observations
+        chunked = patch_sweep(vla, images, A, B, groups=groups, batch_size=batch_size)
+        assert list(chunked.layer + chunked.group) == list(whole.layer + whole.group)
+        np.testing.assert_array_equal(chunked.kl_ab, whole.kl_ab)
+        np.testing.assert_array_equal(chunked.kl_patched, whole.kl_patched)
+    # rows of different lengths: each chunk pads to its own width, so float32 rounding
+    # differs (the KLs here are ~1e-5 nats)
+    mixed = [B[0], "put the carrot on the red board on the left", B[2]]
+    whole = patch_sweep(vla, images, A, mixed, groups=groups)
+    chunked = patch_sweep(vla, images, A, mixed, groups=groups, batch_size=1)
+    np.testing.assert_allclose(chunked.kl_ab, whole.kl_ab, rtol=1e-2, atol=1e-7)
+    np.testing.assert_allclose(chunked.kl_patched, whole.kl_patched, rtol=1e-2, atol=1e-7)
+
+
+def test_sweep_distributions_are_the_backends_bit_for_bit(vla, images):
+    from probing.patch import sweep_distributions
+
+    cmds = [A[0], "put the carrot on the red board", "go"]  # three prompt lengths
+    prefix = vla.greedy_prefix(images, cmds)
+    np.testing.assert_array_equal(sweep_distributions(vla, images, cmds, prefix),
+                                  vla.action_distributions(images, cmds, prefix))
+    # the head is back to every position afterwards
+    inputs = vla.prepare_inputs(images, cmds)
+    out = vla.model(input_ids=inputs["input_ids"], attention_mask=inputs["attention_mask"],
+                    pixel_values=inputs["pixel_values"])
+    assert out.logits.shape[1] == inputs["positions"]["patches"].shape[1]
 
 
 # ---- the suffix group, closed-loop patching, the CLI -----------------------------------------
@@ -191,6 +238,7 @@ def _cli(args, capsys):
       "put the carrot on the red board on the left", "--groups", "instruction"],
      "tokenise to 12 and 11 instruction tokens"),
     (["--vla", "nope"], "unknown VLA backend 'nope'"),
+    (["--batch-size", "0"], "--batch-size must be >= 1, got 0"),
 ])
 def test_cli_bad_input_is_one_line_exit_2(args, needle, tmp_path, capsys, monkeypatch):
     import probing.data

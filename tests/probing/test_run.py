@@ -33,6 +33,9 @@ BAD = [
     (["--permutations", "-1"], "--permutations must be >= 0, got -1"),
     (["--episodes", "15", "--checkpoint", "tiny", "--layers", "llm.layer.7"],
      "unknown layer 'llm.layer.7'; available: vision, projector, llm.layer.0..1"),
+    (["--episodes", "15", "--checkpoint", "tiny", "--layers", "language_model.model.nope"],
+     "unknown layer 'language_model.model.nope'; available: vision, projector, "
+     "llm.layer.0..1, or any named_modules() path"),
     (["--rewrite-source", "prior", "--checkpoint", "tiny", "--episodes", "15", "--policy",
       "/no/such/policy"], "no policy model at /no/such/policy"),
     (["--rewrite-source", "grounder", "--adapter", "/no/adapter"], "no policy adapter at /no/adapter"),
