@@ -127,14 +127,18 @@ def test_with_image_size_resizes_the_position_grid_and_keeps_the_rest() -> None:
 
 
 def _recipe_train_args() -> list[str]:
-    """The ``train_minivla`` flags of the shipped recipe (scripts/train_minivla.sh)."""
+    """The ``train_minivla`` flags of the shipped recipe's last stage (scripts/train_minivla.sh):
+    the shared flags of its ``bc`` helper plus those of the final ``bc runs/minivla_v2`` call."""
     import re
     import shlex
     from pathlib import Path
 
     script = (Path(__file__).resolve().parents[2] / "scripts" / "train_minivla.sh").read_text()
-    call = re.search(r"-m grounder\.vla\.train_minivla(.*?)\n(?!\s)", script, re.S).group(1)
-    return shlex.split(call.replace("\\\n", " "))
+    script = script.replace("\\\n", " ")
+    shared = re.search(r'-m grounder\.vla\.train_minivla --out "\$out"(.*?)"\$@"', script).group(1)
+    final = re.search(r"^bc runs/minivla_v2 (.*)$", script, re.M).group(1)
+    final = final.replace('"$STEPS"', "3000").replace('"$POLICY"', "init")
+    return shlex.split(shared) + shlex.split(final)
 
 
 @pytest.mark.slow
@@ -166,13 +170,15 @@ def test_a_tiny_run_of_the_recipe_changes_the_weights(tmp_path) -> None:
     model.save_pretrained(init)
     tokenizer.save_pretrained(init)
     args = _recipe_train_args()
-    overrides = {"--demos": str(demos), "--out": str(tmp_path / "out"), "--init-from": str(init),
+    n_folders = len(args[args.index("--demos") + 1].split(","))
+    overrides = {"--demos": ",".join([str(demos)] * n_folders), "--init-from": str(init),
                  "--steps": "3", "--save-every": "2", "--threads": "1"}
     for i, flag in enumerate(args):
         if flag in overrides:
             args[i + 1] = overrides[flag]
     assert "--image-size" in args and args[args.index("--image-size") + 1] == "128"
-    assert main([*args, "--batch-size", "4", "--warmup", "1"]) == 0
+    assert "--demo-repeat" in args
+    assert main([*args, "--out", str(tmp_path / "out"), "--batch-size", "4", "--warmup", "1"]) == 0
     trained = load_minivla(tmp_path / "out" / "final")
     assert trained.model.config.vision_config.image_size == 128
     before = dict(model.named_parameters())
