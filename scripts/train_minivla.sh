@@ -11,7 +11,11 @@
 #   3. one DAgger round (~35 min): stage 2's policy acts (60 % of steps), the expert
 #      labels every visited state: the wrong boards and the hover above the object the
 #      policy itself reaches, with the way back;
-#   4. behaviour cloning from stage 2 on all of it, the DAgger frames 3x (~45 min).
+#   4. behaviour cloning from stage 2 on all of it, the DAgger frames 3x, stopped at step
+#      1500 of a 3000-step schedule (~30 min);
+#   5. the same data from stage 4 with an auxiliary grounding loss (train_minivla
+#      --aux-weight: the state that predicts the first action token must also say where
+#      the named target is on the table) for 2000 steps (~45 min).
 #
 #   bash scripts/train_minivla.sh           # everything into data/ and runs/
 #   bash scripts/train_minivla.sh --ship    # ... then copy the result into the package
@@ -20,7 +24,7 @@ cd "$(dirname "$0")/.."
 PY=.venv/bin/python
 COPY=false
 if [ "${1:-}" = "--ship" ]; then COPY=true; fi
-STEPS=${STEPS:-3000}
+STEPS=${STEPS:-2000}
 
 demos() {  # demos OUT_DIR SHARD_GLOB ARGS...: collect unless the shards exist
   local out=$1 glob=$2
@@ -53,8 +57,12 @@ demos data/dagger1 "*_pick.npz" --tasks rl4vla --start pick --episodes 200 \
 demos data/dagger1 "*_grasped.npz" --tasks vl_think --start grasped --episodes 100 \
   --first-seed 1000 --noise-seed 3 --policy "$POLICY" --policy-prob 0.6
 
+bc runs/minivla_v2_dagger --demos data/v2_demos,data/v2_demos_b,data/dagger1 \
+  --demo-repeat 1,1,3 --init-from "$POLICY" --steps 3000 --stop-at 1500 --warmup 100 \
+  --lr 2e-4 --save-every 500 --seed 11
 bc runs/minivla_v2 --demos data/v2_demos,data/v2_demos_b,data/dagger1 --demo-repeat 1,1,3 \
-  --init-from "$POLICY" --steps "$STEPS" --warmup 100 --lr 2e-4 --save-every 500 --seed 11
+  --init-from runs/minivla_v2_dagger/final --steps "$STEPS" --warmup 50 --lr 2e-4 \
+  --save-every 500 --seed 12 --aux-weight 1.0
 
 if [ "$COPY" = true ]; then
   cp runs/minivla_v2/final/{config.json,model.safetensors,tokenizer.json,tokenizer_config.json,train_config.json} \

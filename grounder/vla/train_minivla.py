@@ -83,6 +83,13 @@ class TrainMiniVLAConfig:
         "", "How many times each ``--demos`` folder's frames enter the sampling pool, "
         "comma-separated in the same order (e.g. ``1,1,3`` to weight a DAgger round "
         "3x); empty = once each.")
+    aux_weight: float = arg(
+        0.0, "Weight of an auxiliary grounding loss: a linear head (training only, not "
+        "saved) regresses the target's table position (and, from ``pick``, the source "
+        "object's) from the language model's state at the last prompt position, the one "
+        "that predicts the first action token. Every frame then carries the answer to "
+        "'where is the thing the words name', where the actions carry it only in the "
+        "few frames of the sideways move; 0 = plain behaviour cloning.")
     init_from: str = arg(
         "", "Continue from this checkpoint (its tokenizer and norm_stats are kept) with a "
         "fresh warm-up + cosine schedule; empty = train from scratch.")
@@ -219,7 +226,17 @@ def run(cfg: TrainMiniVLAConfig) -> Path:
     ]
     mean = torch.tensor(model_cfg.image_mean).view(1, 3, 1, 1)
     std = torch.tensor(model_cfg.image_std).view(1, 3, 1, 1)
-    opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    params = list(model.parameters())
+    if cfg.aux_weight > 0:
+        # per-episode targets: target xy, source xy (masked unless the source is on the
+        # table, i.e. visible where it was at reset), standardised over the episodes
+        aux_y = torch.tensor([[*s.target.xy[:2], *s.source.xy[:2]] for s in specs],
+                             dtype=torch.float32)
+        aux_mask = torch.tensor([[1.0, 1.0] + [float(s.start == "pick")] * 2 for s in specs])
+        aux_y = (aux_y - aux_y.mean(0)) / aux_y.std(0).clamp_min(1e-6)
+        aux_head = torch.nn.Linear(model_cfg.text_config.hidden_size, 4)
+        params += list(aux_head.parameters())
+    opt = torch.optim.AdamW(params, lr=cfg.lr, weight_decay=cfg.weight_decay)
     sched = get_cosine_schedule_with_warmup(opt, cfg.warmup, cfg.steps)
 
     def save(tag: str) -> Path:
@@ -267,9 +284,18 @@ def run(cfg: TrainMiniVLAConfig) -> Path:
             mask[j, : len(r)] = 1
         with torch.autocast("cpu", dtype=torch.bfloat16, enabled=cfg.bf16):
             outp = model(input_ids=ids, attention_mask=mask, pixel_values=pixel_values,
-                         labels=lab)
-        outp.loss.backward()
-        torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
+                         labels=lab, output_hidden_states=cfg.aux_weight > 0)
+        loss = outp.loss
+        if cfg.aux_weight > 0:
+            n_p = outp.logits.shape[1] - width
+            last = torch.tensor([n_p + len(r) - tokens.shape[1] - 1 for r in rows])  # last prompt token
+            state = outp.hidden_states[-1][torch.arange(len(rows)), last].float()
+            eps = torch.from_numpy(data["episode"][idx].astype(np.int64))
+            err = (aux_head(state) - aux_y[eps]) ** 2 * aux_mask[eps]
+            aux_loss = err.sum() / aux_mask[eps].sum()
+            loss = loss + cfg.aux_weight * aux_loss
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(params, 1.0)
         opt.step()
         lr = sched.get_last_lr()[0]
         sched.step()
@@ -283,6 +309,8 @@ def run(cfg: TrainMiniVLAConfig) -> Path:
                 acc = float((pred[sel] == tgt[sel]).float().mean())
             rec = {"step": step, "loss": outp.loss.item(), "token_acc": acc,
                    "lr": lr, "minutes": (time.time() - t0) / 60}
+            if cfg.aux_weight > 0:
+                rec["aux_loss"] = aux_loss.item()
             log.write(json.dumps(rec) + "\n")
             log.flush()
             bar.set_postfix(loss=f"{rec['loss']:.3f}", acc=f"{acc:.2f}")
@@ -326,6 +354,8 @@ def check(cfg: TrainMiniVLAConfig) -> None:
                 r.isdigit() and int(r) >= 1 for r in repeats):
             raise ArgsError(f"--demo-repeat {cfg.demo_repeat!r}: one integer >= 1 per "
                             f"--demos folder ({len(cfg.demos.split(','))})")
+    if cfg.aux_weight < 0:
+        raise ArgsError("--aux-weight must be >= 0")
     if cfg.keep_after_release < 0:
         raise ArgsError("--keep-after-release must be >= 0")
     if cfg.early_steps < 0 or cfg.early_repeat < 1:

@@ -189,3 +189,35 @@ def test_a_tiny_run_of_the_recipe_changes_the_weights(tmp_path) -> None:
     on_path.append("vision_backbone.featurizer.embeddings.patch_embedding.weight")
     still = [n for n in on_path if torch.equal(after[n], before[n])]
     assert len(on_path) > 20 and not still, still
+
+
+def test_aux_grounding_loss_trains_and_is_not_saved(tmp_path) -> None:
+    """``--aux-weight`` adds the grounding head's loss to the log; the saved checkpoint is
+    the plain OpenVLA-format model (no head)."""
+    import json
+
+    from grounder.envs import sample_spec
+    from grounder.vla.minivla import build_tiny_minivla, load_minivla
+
+    demos = tmp_path / "demos"
+    demos.mkdir()
+    rng = np.random.default_rng(0)
+    for task, start in (("color", "grasped"), ("pepper", "pick")):
+        np.savez(demos / f"{task}_{start}.npz",
+                 frames=rng.integers(0, 255, (4, 96, 96, 3), dtype=np.uint8),
+                 actions=rng.uniform(-1, 1, (4, 7)).astype(np.float32),
+                 episode=np.array([0, 0, 1, 1]), step=np.array([0, 1, 0, 1]))
+        specs = [sample_spec(task, s, "train", start) for s in (0, 1)]
+        (demos / f"{task}_{start}.jsonl").write_text(
+            "".join(json.dumps(s.to_dict()) + "\n" for s in specs))
+    init = tmp_path / "init"
+    model, tokenizer = build_tiny_minivla(seed=0, image_size=96)
+    model.save_pretrained(init)
+    tokenizer.save_pretrained(init)
+    assert main(["--demos", str(demos), "--out", str(tmp_path / "out"), "--init-from", str(init),
+                 "--image-size", "96", "--steps", "2", "--batch-size", "4", "--warmup", "1",
+                 "--threads", "1", "--bf16", "false", "--aux-weight", "0.5"]) == 0
+    log = [json.loads(line) for line in (tmp_path / "out" / "train_log.jsonl").open()]
+    assert log and np.isfinite(log[0]["aux_loss"]) and log[0]["aux_loss"] > 0
+    trained = load_minivla(tmp_path / "out" / "final")
+    assert set(trained.model.state_dict()) == set(model.state_dict())
