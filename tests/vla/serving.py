@@ -46,13 +46,14 @@ def _cmd(*args: str) -> list[str]:
 
 
 @contextmanager
-def served(vla: str, *args: str) -> Iterator[Server]:
-    """Start a server for ``vla`` on a free port; stop it on exit."""
-    proc = subprocess.Popen(_cmd("--vla", vla, "--port", "0", "--arg", f"seed={SEED}", *args),
-                            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True, env={**os.environ, "PYTHONPATH": str(ROOT)})
+def serve_process(cmd: list[str], vla: str, *, env: dict[str, str] | None = None,
+                  timeout: float = 90) -> Iterator[Server]:
+    """Run the server command ``cmd`` (serving ``vla``) until it prints its address; kill
+    it on exit."""
+    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, env={**os.environ, "PYTHONPATH": str(ROOT), **(env or {})})
     try:
-        ready, _, _ = select.select([proc.stdout], [], [], 90)
+        ready, _, _ = select.select([proc.stdout], [], [], timeout)
         line = proc.stdout.readline() if ready else ""
         if not line.startswith(f"serving {vla} on ws://127.0.0.1:"):
             proc.kill()
@@ -62,3 +63,11 @@ def served(vla: str, *args: str) -> Iterator[Server]:
         if proc.poll() is None:
             proc.kill()
             proc.communicate()
+
+
+@contextmanager
+def served(vla: str, *args: str) -> Iterator[Server]:
+    """Start a server for ``vla`` on a free port; stop it on exit."""
+    with serve_process(_cmd("--vla", vla, "--port", "0", "--arg", f"seed={SEED}", *args),
+                       vla) as server:
+        yield server

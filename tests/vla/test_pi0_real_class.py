@@ -12,10 +12,7 @@ not against itself.
 from __future__ import annotations
 
 import json
-import os
-import select
 import shutil
-import subprocess
 import sys
 import warnings
 from collections.abc import Iterator
@@ -25,7 +22,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from serving import ROOT, Server
+from serving import Server, serve_process
 from transformers import PI0Config, PI05Config
 
 from grounder.vla.base import VLAError, make_vla
@@ -395,20 +392,8 @@ def test_missing_tokenizer_and_weights(saved_pi0, tmp_path) -> None:
 def pi0_server(*args: str) -> Iterator[Server]:
     """``python -m grounder.vla.serve --vla pi0 ...`` on a free port."""
     cmd = [sys.executable, "-m", "grounder.vla.serve", "--vla", "pi0", "--port", "0", *args]
-    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True, env={**os.environ, "PYTHONPATH": str(ROOT),
-                                            "OMP_NUM_THREADS": "1"})
-    try:
-        ready, _, _ = select.select([proc.stdout], [], [], 120)
-        line = proc.stdout.readline() if ready else ""
-        if not line.startswith("serving pi0 on ws://127.0.0.1:"):
-            proc.kill()
-            raise AssertionError(f"server did not start: {line!r} {proc.communicate()[1]}")
-        yield Server(proc, int(line.strip().rsplit(":", 1)[1]))
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.communicate()
+    with serve_process(cmd, "pi0", env={"OMP_NUM_THREADS": "1"}, timeout=120) as server:
+        yield server
 
 
 @pytest.mark.slow
