@@ -49,12 +49,12 @@ ATTRIBUTES = ("colour", "position", "shape", "source_position")
 def describe_layouts(policy, specs: list, others: list, frames: np.ndarray, samples: int,
                      batch: int, seed: int) -> pd.DataFrame:
     """The alignment task of the warm start on held-out scenes: the image and
-    :data:`~grounder.policy.warm_start.DESCRIBE_REQUEST` in, the layout out, sampled at
+    :data:`~grounder.recipes.warm_start.DESCRIBE_REQUEST` in, the layout out, sampled at
     the policy's settings; one row per sample with its layout accuracy against the scene
     and against ``others[i]``, another scene of the task (what ignoring the image
     scores)."""
     from grounder.policy.prior_commands import layout_accuracy
-    from grounder.policy.warm_start import DESCRIBE_REQUEST, DescribePolicy
+    from grounder.recipes.warm_start import DESCRIBE_REQUEST, DescribePolicy
 
     describer = DescribePolicy(policy.model, policy.tokenizer, policy.image_processor,
                                config=policy.config)
@@ -186,7 +186,7 @@ def main() -> None:
     from grounder.envs import resolve_tasks
     from grounder.policy import PolicyConfig, load_policy
     from grounder.policy.prior_commands import prior_commands
-    from grounder.policy.warm_start import episode_specs, first_frames
+    from grounder.recipes.warm_start import episode_specs, first_frames
 
     tasks = resolve_tasks(a.tasks)
     specs = episode_specs(tasks, a.scenes, 0, split="test")

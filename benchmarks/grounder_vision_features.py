@@ -17,7 +17,7 @@ For every feature set a linear probe (a ridge classifier on standardised inputs,
 CV on the test frames) predicts each of the six attributes; the table gives its accuracy
 beside the majority class. Writes ``grounder_vision_features.csv`` / ``.png`` under ``--out``;
 ``--save DIR`` also saves the grounder with the pretrained tower (its language model still
-at random init) where ``python -m grounder.policy.warm_start --init DIR`` starts from it.
+at random init) where ``python -m grounder.recipes.warm_start --init DIR`` starts from it.
 """
 
 from __future__ import annotations
@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from grounder.policy.warm_start import BOARD_ATTRIBUTES
+from grounder.recipes.warm_start import BOARD_ATTRIBUTES
 
 # In the order the recorded results used (the probe's CV folds follow it).
 VL_THINK_TASKS = ("arrow", "color", "shape", "traffic", "weather", "laundry", "public_info")
@@ -82,7 +82,7 @@ def main() -> None:
     import torch
 
     from grounder.policy.vlm import EMBEDDED_DIR, CommandPolicy, PolicyConfig, load_embedded
-    from grounder.policy.warm_start import (
+    from grounder.recipes.warm_start import (
         WarmStartConfig,
         board_labels,
         build_fresh_model,
@@ -116,7 +116,7 @@ def main() -> None:
             .reshape(len(test_frames), -1),
         }
     if a.save:
-        from grounder.policy.warm_start import save_model
+        from grounder.recipes.warm_start import save_model
 
         save_model(Path(a.save), pretrained, pre_policy.tokenizer, pre_policy.image_processor,
                    {"vision_pretrain_steps": a.steps, "train_scenes": a.train_scenes,

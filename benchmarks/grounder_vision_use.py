@@ -48,7 +48,7 @@ def load(name: str):
     from dataclasses import replace
 
     from grounder.policy.vlm import EMBEDDED_DIR, load_embedded
-    from grounder.policy.warm_start import WarmStartConfig, build_fresh_model
+    from grounder.recipes.warm_start import WarmStartConfig, build_fresh_model
 
     if name.startswith("init:"):  # the shipped shape, as the warm start builds it
         shape = WarmStartConfig.from_saved(EMBEDDED_DIR)
@@ -62,8 +62,8 @@ def hop_accuracy(model, policies, specs, frames: np.ndarray, rows: int = 96,
     ``<think>`` prefix (see the module docstring); VL-Think scenes with several boards."""
     import torch
 
-    from grounder.policy import warm_start as ws
     from grounder.policy.prior_commands import LAYOUT_PLACES, scene_layout
+    from grounder.recipes import warm_start as ws
 
     policy = policies[("guided", True)]
     tok = policy.tokenizer
@@ -101,8 +101,8 @@ def measure(name: str, specs, frames: np.ndarray, batches: int, seed: int) -> di
     from sklearn.linear_model import LogisticRegression
     from sklearn.model_selection import cross_val_score
 
-    from grounder.policy import warm_start as ws
     from grounder.policy.vlm import CommandPolicy, PolicyConfig
+    from grounder.recipes import warm_start as ws
 
     model, tok, ip = load(name)
     model.eval()
@@ -165,7 +165,7 @@ def main() -> None:
     import torch
     from tqdm import tqdm
 
-    from grounder.policy.warm_start import episode_specs, first_frames
+    from grounder.recipes.warm_start import episode_specs, first_frames
 
     torch.set_num_threads(2)
     specs = episode_specs(VL_THINK_TASKS, a.scenes, split=a.split)

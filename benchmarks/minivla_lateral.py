@@ -10,7 +10,7 @@ the carrot's: its correlation with the carrot's start y is about -0.99. A policy
 does not read the carrot's place from the image can only learn the mean move for each
 target place; it then drops the carrot beside a middle board whenever the carrot started
 more than a board's half-width to the side. For every demonstration under ``--demos``
-(held-out ones: ``python -m grounder.vla.demos --split test --first-seed 90000``), each
+(held-out ones: ``python -m grounder.recipes.demos --split test --first-seed 90000``), each
 checkpoint predicts the action for the expert's frames under the oracle command (greedy).
 Writes ``minivla_lateral.csv`` (per checkpoint, step and target place: the correlation of
 predicted with expert y, and their mean absolute error; towards a side board both moves
@@ -32,7 +32,7 @@ from grounder.vla.teacher_forcing import comparison_parser, parse_comparison
 
 def lateral_moves(vla, data: dict[str, np.ndarray], specs: list, steps: int) -> pd.DataFrame:
     """Expert and ``vla``'s predicted y action on each demonstration's first ``steps``
-    frames (``data``, ``specs``: :func:`grounder.vla.train_minivla.load_demos`)."""
+    frames (``data``, ``specs``: :func:`grounder.recipes.train_minivla.load_demos`)."""
     from grounder.envs.language import oracle_command
 
     rows = []

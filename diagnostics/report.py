@@ -15,7 +15,7 @@ import pandas as pd
 
 from diagnostics.dimensions import ATTRIBUTE_DIMENSIONS, DIMENSION_LABELS, DIMENSIONS
 
-# Baseline outcomes in derive_prior.FAILURE_MODES order, success last.
+# Baseline outcomes in grounder.rollout.FAILURE_MODES order, success last.
 OUTCOME_COLOURS: dict[str, str] = {"wrong_target": "tab:red", "wrong_object": "tab:orange",
                                    "grasp_failed": "tab:brown", "timed_out": "tab:grey",
                                    "success": "tab:green"}

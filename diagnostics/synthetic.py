@@ -32,7 +32,7 @@ SUCCESS: dict[str, dict[str, float]] = {
     "rl4vla": {"raw": 0.20, "verbose": 0.15, "paraphrase": 0.20, "colour": 0.35,
                "position": 0.45, "colour_position": 0.55, "rename_object": 0.70},
 }
-# Failure modes (grounder.policy.derive_prior.FAILURE_MODES) drawn per task on failure.
+# Failure modes (grounder.rollout.FAILURE_MODES) drawn per task on failure.
 FAILURES: dict[str, dict[str, float]] = {
     "vl_think": {"wrong_target": 0.6, "timed_out": 0.25, "grasp_failed": 0.15},
     "multi_carrot": {"wrong_object": 0.55, "grasp_failed": 0.25, "timed_out": 0.2},
@@ -104,7 +104,7 @@ def style_weights(family: str, progress: float, trend: bool = True) -> dict[str,
 
 
 def _flags(success: bool, mode: str | None) -> dict[str, bool]:
-    # Flags consistent with derive_prior.failure_mode's reading of them.
+    # Flags consistent with grounder.rollout.failure_mode's reading of them.
     if success:
         return {"success": True, "success_any": True, "grasped_any": True,
                 "consecutive_grasp": True, "on_wrong_target_any": False,

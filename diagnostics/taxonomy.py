@@ -2,7 +2,7 @@
 
 For every episode (group) the raw instruction's own rollouts — the ``baseline`` rows, or,
 where a group has none, candidates whose command *is* the raw instruction — are classified
-with :func:`grounder.policy.derive_prior.failure_mode` (wrong target / wrong object /
+with :func:`grounder.rollout.failure_mode` (wrong target / wrong object /
 grasp failed / timed out). An episode's baseline **failed** when it did not succeed on most
 of its rollouts (success rate <= 1/2: an instruction that works one time in two is
 unreliable, and the rewrites of its episode show what fixes it); its failure type is the
@@ -32,14 +32,15 @@ ALL_TASKS = "(all)"
 
 
 def _modes():
-    # The classifier and the mode names live with the failure-derived prior; reuse them.
-    from grounder.policy.derive_prior import FAILURE_MODES, failure_mode
+    # The classifier and the mode names live with the rollout results; reuse them.
+    from grounder.rollout import FAILURE_MODES, failure_mode
 
     return FAILURE_MODES, failure_mode
 
 
 def classify_rollouts(frame):
-    """The failure mode of every rollout row (None on success), via derive_prior."""
+    """The failure mode of every rollout row (None on success), via
+    :func:`grounder.rollout.failure_mode`."""
     _, failure_mode = _modes()
     cols = ("success", "on_wrong_target_any", "grasped_wrong_object", "grasped_any")
     return [failure_mode(SimpleNamespace(**dict(zip(cols, vals))))

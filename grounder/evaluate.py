@@ -270,7 +270,7 @@ def check_config(cfg: EvalConfig) -> dict[str, Any]:
 
         if not (EMBEDDED_DIR / "model.safetensors").is_file():
             raise EvalInputError(f"no embedded grounder at {EMBEDDED_DIR}; train it with "
-                                 "python -m grounder.policy.warm_start, or pass --policy-model")
+                                 "python -m grounder.recipes.warm_start, or pass --policy-model")
     elif needs_vlm and not cfg.policy_model.startswith("tiny"):
         if cfg.policy_model.startswith((".", "/")) and not Path(cfg.policy_model).exists():
             raise EvalInputError(f"no policy model at {cfg.policy_model}")

@@ -85,6 +85,29 @@ class RolloutResult:
                    **{k: record[k] for k in names})
 
 
+# Why an episode failed, read from the result's flags: the failure-derived prior's recipe,
+# the language baselines' feedback and the diagnostics' failure taxonomy all classify with
+# this one function.
+FAILURE_MODES = ("wrong_target", "wrong_object", "grasp_failed", "timed_out")
+
+
+def failure_mode(result: Any) -> str | None:
+    """None on success, else one of :data:`FAILURE_MODES` (from the rollout's flags):
+    ``wrong_target`` (the source touched a non-target board / plate), ``wrong_object`` (a
+    distractor was grasped), ``grasp_failed`` (the source was never grasped), ``timed_out``
+    (held but never placed). ``result`` is a :class:`RolloutResult` or anything with its
+    ``success`` / ``on_wrong_target_any`` / ``grasped_wrong_object`` / ``grasped_any``."""
+    if result.success:
+        return None
+    if result.on_wrong_target_any:
+        return "wrong_target"
+    if result.grasped_wrong_object:
+        return "wrong_object"
+    if not result.grasped_any:
+        return "grasp_failed"
+    return "timed_out"
+
+
 # ---- the shared step loop ----------------------------------------------------------------
 class EpisodeStepper:
     """One episode as a state machine: ``reset() -> image``, then ``apply(actions)``

@@ -26,7 +26,7 @@ if [ "$STAGE" = "all" ] || [ "$STAGE" = "warm_start" ]; then
   # little data it collapses to near-constant features.
   $PY benchmarks/grounder_vision_features.py --save runs/grounder_ws0_vision \
     --out runs/grounder_ws0_vision
-  WS=($PY -m grounder.policy.warm_start --image-side 84 --vision-lr-ratio 0 --threads 2
+  WS=($PY -m grounder.recipes.warm_start --image-side 84 --vision-lr-ratio 0 --threads 2
       --log-every 50)
   # 1. Alignment: image + "describe the scene" in, the scene's layout out (VL-Think only).
   "${WS[@]}" --out runs/grounder_ws1_align --init runs/grounder_ws0_vision --tasks vl_think \

@@ -30,14 +30,14 @@ demos() {  # demos OUT_DIR SHARD_GLOB ARGS...: collect unless the shards exist
   local out=$1 glob=$2
   shift 2
   if ! compgen -G "$out/$glob" >/dev/null; then
-    $PY -m grounder.vla.demos --out "$out" "$@"
+    $PY -m grounder.recipes.demos --out "$out" "$@"
   fi
 }
 bc() {  # bc OUT_DIR ARGS...: train unless OUT_DIR/final exists
   local out=$1
   shift
   if [ ! -f "$out/final/config.json" ]; then
-    $PY -m grounder.vla.train_minivla --out "$out" --image-size 128 --threads 2 \
+    $PY -m grounder.recipes.train_minivla --out "$out" --image-size 128 --threads 2 \
       --bf16 false --keep-after-release 4 --early-steps 2 --early-repeat 4 "$@"
   fi
 }

@@ -12,7 +12,7 @@ text, proposal checks and per-key results.
   ``used <= total`` always holds.
 - **Metric** (:class:`EpisodeScorer`): rollout success of a command on episodes (the
   engine's ``run``), with the failure text the reflective methods read
-  (:func:`feedback_text`, built on :func:`grounder.policy.derive_prior.failure_mode`).
+  (:func:`feedback_text`, built on :func:`grounder.rollout.failure_mode`).
 - **Proposals** (:func:`check_proposal`): a reflection LM may emit noise (the tiny
   random-init grounder always does). A proposal is used only if its method's own tags or
   the ``<answer>`` contract deliver a clean short command; otherwise it is counted as
@@ -209,11 +209,11 @@ def _thing(item: Any) -> str:
 def feedback_text(result: Any, metric: str = "final") -> str:
     """What happened in one rollout, in words a reflection LM can act on.
 
-    Built from the rollout's flags (:func:`grounder.policy.derive_prior.failure_mode`) and
+    Built from the rollout's flags (:func:`grounder.rollout.failure_mode`) and
     the episode's ground truth — e.g. "the robot put the carrot on the wrong board; the
     target was the board showing a black fan of curved bars above a dot, in the middle".
     """
-    from grounder.policy.derive_prior import failure_mode
+    from grounder.rollout import failure_mode
 
     spec = result.spec
     src = spec.source.name if spec.family == "vl_think" else spec.source.description

@@ -9,7 +9,7 @@ Public face::
     print(policy.counter.summary())                         # fallbacks by kind
 
 ``model="embedded"`` is the shipped tiny grounder (:data:`EMBEDDED_DIR`), warm-started on
-the command-space prior (:mod:`.prior_commands`) by ``python -m grounder.policy.warm_start``;
+the command-space prior (:mod:`.prior_commands`) by ``python -m grounder.recipes.warm_start``;
 ``tiny=True`` builds a random-init model of the same class (tests).
 
 Importing this package is cheap; torch / transformers load on first use.

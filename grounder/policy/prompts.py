@@ -3,7 +3,7 @@
 - ``guided``: the structured command-space prior (the paper's guided prompt, paraphrased): the robot
   sees only pixels and reads words literally, so ground the target and the object in
   what is visible; plus a block of *prior rules* (derived from the frozen VLA's failures
-  by :mod:`grounder.policy.derive_prior`, or the reference's hand-written ones).
+  by :mod:`grounder.recipes.derive_prior`, or the reference's hand-written ones).
 - ``simple``: a generic rewrite request with no structure and no rules — the paper's
   "no reasoning" ablation.
 
@@ -84,7 +84,7 @@ def load_prior_rules(name_or_path: str | None = DEFAULT_PRIOR) -> str:
     if not path.is_file():
         raise UnknownPromptError(
             f"unknown prior rules {name_or_path!r}; choose {', '.join(PRIOR_FILES)}, none, "
-            "or a file written by python -m grounder.policy.derive_prior")
+            "or a file written by python -m grounder.recipes.derive_prior")
     if path.suffix == ".json":
         data = json.loads(path.read_text())
         return "\n".join(f"- {r['rule']}" if isinstance(r, dict) else f"- {r}"

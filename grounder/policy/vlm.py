@@ -22,7 +22,7 @@ from grounder.policy.prompts import DEFAULT_PRIOR, build_messages, load_prior_ru
 
 REAL_MODEL = "Qwen/Qwen3.5-9B"  # the paper's policy (a hub id: not downloadable here)
 EMBEDDED_NAME = "embedded"
-# The embedded tiny grounder: a Qwen2-VL trained here by python -m grounder.policy.warm_start
+# The embedded tiny grounder: a Qwen2-VL trained here by python -m grounder.recipes.warm_start
 # (see its DATA.md). It is the package's default policy, so everything runs offline.
 EMBEDDED_DIR = Path(__file__).parent / "embedded"
 DEFAULT_MODEL = EMBEDDED_NAME
@@ -213,7 +213,7 @@ class CommandPolicy:
 
 def load_embedded(path: str | Path = EMBEDDED_DIR) -> tuple[Any, Any, Any]:
     """(model, tokenizer, image_processor) of a folder written by
-    :mod:`grounder.policy.warm_start` (the shipped :data:`EMBEDDED_DIR` by default).
+    :mod:`grounder.recipes.warm_start` (the shipped :data:`EMBEDDED_DIR` by default).
 
     The image processor is rebuilt from the saved ``preprocessor_config.json`` as the PIL
     class (no AutoProcessor: it needs torchvision). Always float32: the model
@@ -233,7 +233,7 @@ def load_embedded(path: str | Path = EMBEDDED_DIR) -> tuple[Any, Any, Any]:
     if missing:
         raise PolicyLoadError(
             f"no embedded grounder at {folder} ({', '.join(missing)} missing); train it with "
-            "`python -m grounder.policy.warm_start` (see grounder/policy/embedded/DATA.md)")
+            "`python -m grounder.recipes.warm_start` (see grounder/policy/embedded/DATA.md)")
     try:
         model = AutoModelForImageTextToText.from_pretrained(folder).float().eval()
         tokenizer = PreTrainedTokenizerFast.from_pretrained(folder)
@@ -259,7 +259,7 @@ def _model_folder(model: str | Path) -> Path:
 
 
 def warm_start_config(model: str | Path) -> dict[str, Any] | None:
-    """The ``train_config.json`` of a grounder that :mod:`grounder.policy.warm_start`
+    """The ``train_config.json`` of a grounder that :mod:`grounder.recipes.warm_start`
     wrote (``embedded`` or a folder), or None for any other model."""
     import json
 

@@ -21,20 +21,20 @@ ROOT = Path(__file__).resolve().parents[2]
 ENTRY_POINTS = [
     "grounder.evaluate",
     "grounder.baselines.optimize",
-    "grounder.policy.derive_prior",
-    "grounder.policy.warm_start",
+    "grounder.recipes.derive_prior",
+    "grounder.recipes.warm_start",
     "probing.run",
     "aliasing.run",
     "diagnostics.run",
     "grounder.envs.show",
     "grounder.train",
-    "grounder.vla.train_minivla",
+    "grounder.recipes.train_minivla",
 ]
 MIGRATED = [e for e in ENTRY_POINTS if isinstance(e, str)]
 
 # Arguments an entry point needs before the bad one can be reached (a required --log).
 REQUIRED = {"diagnostics.run": ["--log", "missing.jsonl"],
-            "grounder.vla.train_minivla": ["--demos", "."]}
+            "grounder.recipes.train_minivla": ["--demos", "."]}
 # grounder.train's --help shows the grounder's own options; --help-all every TRL field too.
 FULL_HELP = {"grounder.train": "--help-all"}
 # TRL's name for the output folder.
@@ -43,30 +43,30 @@ OUT_FLAG = {"grounder.train": "--output_dir"}
 BAD_CHOICE = {
     "grounder.evaluate": (["--policies", "raw,nope"], "unknown policy 'nope'"),
     "grounder.baselines.optimize": (["--method", "dspy"], "invalid choice"),
-    "grounder.policy.derive_prior": (["--split", "val"], "invalid choice"),
-    "grounder.policy.warm_start": (["--kind", "qwen9_vl"], "--kind must be one of"),
+    "grounder.recipes.derive_prior": (["--split", "val"], "invalid choice"),
+    "grounder.recipes.warm_start": (["--kind", "qwen9_vl"], "--kind must be one of"),
     "probing.run": (["--vla", "nope"], "unknown VLA backend 'nope'"),
     "aliasing.run": (["--mode", "bogus"], "invalid choice"),
     "diagnostics.run": (["--embedder", "bert"], "invalid choice"),
     "grounder.envs.show": (["--task", "nope"], "unknown task 'nope'"),
     "grounder.train": (["--vla", "nope"], "unknown VLA backend 'nope'"),
-    "grounder.vla.train_minivla": (["--steps", "0"], "--steps and --batch-size must be >= 1"),
+    "grounder.recipes.train_minivla": (["--steps", "0"], "--steps and --batch-size must be >= 1"),
 }
 BAD_PATH = {
     "grounder.evaluate": (["--checkpoint", "/no/such/ckpt"], "/no/such/ckpt"),
     "grounder.baselines.optimize": (["--tasks", "color", "--checkpoint", "/no/such/ckpt"],
                                     "/no/such/ckpt"),
-    "grounder.policy.derive_prior": (["--checkpoint", "/no/such/ckpt"], "/no/such/ckpt"),
-    "grounder.policy.warm_start": (["--init", "/no/such/model"], "/no/such/model"),
+    "grounder.recipes.derive_prior": (["--checkpoint", "/no/such/ckpt"], "/no/such/ckpt"),
+    "grounder.recipes.warm_start": (["--init", "/no/such/model"], "/no/such/model"),
     "probing.run": (["--checkpoint", "/no/such/ckpt"], "/no/such/ckpt"),
     "aliasing.run": (["--observations", "/no/such/obs.npz"], "/no/such/obs.npz"),
     "diagnostics.run": ([], "missing.jsonl"),
     "grounder.envs.show": None,  # no input path
     "grounder.train": (["--checkpoint", "/no/such/ckpt"], "/no/such/ckpt"),
-    "grounder.vla.train_minivla": (["--init-from", "/no/such/ckpt"], "/no/such/ckpt"),
+    "grounder.recipes.train_minivla": (["--init-from", "/no/such/ckpt"], "/no/such/ckpt"),
 }
 # The output the entry point writes (derive_prior's --out is a file, the others' a folder).
-OUT_IS_FILE = {"grounder.policy.derive_prior"}
+OUT_IS_FILE = {"grounder.recipes.derive_prior"}
 
 
 def _config(name: str) -> type:
@@ -249,7 +249,7 @@ def _diagnostics_config(tmp_path: Path, ckpt: Path) -> dict:
 def _warm_start_config(tmp_path: Path, ckpt: Path) -> dict:
     import numpy as np
 
-    from grounder.policy.warm_start import episode_specs
+    from grounder.recipes.warm_start import episode_specs
 
     specs = episode_specs(("traffic",), 2)
     frames = np.random.default_rng(0).integers(0, 256, (2, 128, 128, 3), dtype=np.uint8)
@@ -289,8 +289,8 @@ def _probing_config(tmp_path: Path, ckpt: Path) -> dict:
 RUNS = [
     pytest.param("diagnostics.run", _diagnostics_config, id="diagnostics.run",
                  marks=pytest.mark.slow),
-    pytest.param("grounder.policy.warm_start", _warm_start_config,
-                 id="grounder.policy.warm_start"),
+    pytest.param("grounder.recipes.warm_start", _warm_start_config,
+                 id="grounder.recipes.warm_start"),
     pytest.param("aliasing.run", _aliasing_config, id="aliasing.run", marks=pytest.mark.slow),
     pytest.param("grounder.evaluate", _evaluate_config, id="grounder.evaluate",
                  marks=pytest.mark.slow),

@@ -96,10 +96,10 @@ def test_instruction_candidates_stand_in_for_missing_baselines():
     assert set(traffic["failure_type"]) == {"wrong_target"}
 
 
-def test_reuses_the_failure_classifier_of_derive_prior(monkeypatch):
-    import grounder.policy.derive_prior as dp
+def test_reuses_the_failure_classifier_of_the_rollout_results(monkeypatch):
+    import grounder.rollout as ro
 
-    monkeypatch.setattr(dp, "failure_mode", lambda r: None if r.success else "timed_out")
+    monkeypatch.setattr(ro, "failure_mode", lambda r: None if r.success else "timed_out")
     tax = _fit(_log())
     assert set(tax.table_["failure_type"]) == {"timed_out"}
 

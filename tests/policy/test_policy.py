@@ -1,4 +1,4 @@
-"""Prompts, prior rules, the tiny Qwen-VL policy and the failure-derived prior's logic."""
+"""Prompts, prior rules and the tiny Qwen-VL policy."""
 
 from __future__ import annotations
 
@@ -14,7 +14,6 @@ from grounder.policy import (
     load_prior_rules,
     system_prompt,
 )
-from grounder.policy.derive_prior import derive_rules, failure_mode, instruction_features
 from grounder.policy.tiny import TINY_KINDS
 
 
@@ -69,56 +68,9 @@ def test_missing_policy_model_is_a_clear_error(tmp_path):
         load_policy(PolicyConfig(tiny=True, adapter=str(tmp_path / "none")))
 
 
-class _R:
-    def __init__(self, **kw):
-        self.__dict__.update({"success": False, "on_wrong_target_any": False,
-                              "grasped_wrong_object": False, "grasped_any": True, **kw})
-
-
-def test_failure_classification_and_rules():
-    assert failure_mode(_R(success=True)) is None
-    assert failure_mode(_R(on_wrong_target_any=True)) == "wrong_target"
-    assert failure_mode(_R(grasped_wrong_object=True)) == "wrong_object"
-    assert failure_mode(_R(grasped_any=False)) == "grasp_failed"
-    assert failure_mode(_R()) == "timed_out"
-    rows = ([{"failure": "wrong_target", "abstract_symbol": True, "rare_object": False,
-              "similar_items": False}] * 8
-            + [{"failure": None, "abstract_symbol": False, "rare_object": False,
-                "similar_items": False}] * 8)
-    rules, evidence = derive_rules(rows)
-    feats = [r["feature"] for r in rules]
-    assert "abstract_symbol" in feats and "rare_object" not in feats
-    assert "colour" in rules[0]["rule"] and rules[0]["dominant_failure"] == "wrong_target"
-    assert evidence[0]["failure_rate"] == 1.0 and evidence[0]["failure_rate_without"] == 0.0
-
-
-def test_instruction_features():
-    from grounder.envs import sample_spec
-
-    assert instruction_features(sample_spec("traffic", 1))["abstract_symbol"]
-    assert not instruction_features(sample_spec("color", 1))["abstract_symbol"]
-    assert instruction_features(sample_spec("pepper", 1))["rare_object"]
-
-
 def test_thinking_prompt_reaches_the_chat_template():
     policy = load_policy(PolicyConfig(tiny=True, thinking=True, prior_rules="none"))
     text = policy.prompt("put carrot on stop sign")
     assert "<think>" in text and text.endswith("<|im_start|>assistant\n")
     assert "failures" not in text  # prior 'none'
     assert policy.describe()["thinking"] is True
-
-
-@pytest.mark.parametrize(("args", "needle"), [
-    (["--tasks", "nope"], "unknown task 'nope'"),
-    (["--checkpoint", "/no/ckpt"], "no VLA checkpoint at /no/ckpt"),
-    (["--episodes", "0"], "--episodes must be >= 1"),
-])
-def test_derive_prior_bad_input(args, needle, tmp_path):
-    import subprocess
-    import sys
-
-    out = tmp_path / "rules.json"
-    proc = subprocess.run([sys.executable, "-m", "grounder.policy.derive_prior", *args,
-                           "--out", str(out)], capture_output=True, text=True, timeout=120)
-    assert proc.returncode == 2 and needle in proc.stderr.strip().splitlines()[-1]
-    assert "Traceback" not in proc.stderr and not out.exists()

@@ -1,7 +1,8 @@
-"""grounder.vla.teacher_forcing.named_checkpoints: the NAME=PATH lists comparisons take."""
+"""grounder.vla.teacher_forcing: the NAME=PATH lists comparisons take, the demo shard reader."""
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 
 from grounder.vla.teacher_forcing import named_checkpoints
@@ -26,3 +27,25 @@ def test_parse_comparison_turns_missing_demos_into_one_usage_error(tmp_path, cap
     assert err.value.code == 2 and "error:" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         parse_comparison(p, ["--checkpoints", "just-a-path"])
+
+
+def test_load_demos_concatenates_folders_with_global_episode_ids(tmp_path) -> None:
+    import json
+
+    from grounder.envs import sample_spec
+    from grounder.vla.teacher_forcing import load_demos
+
+    for k, folder in enumerate(("a", "b")):
+        d = tmp_path / folder
+        d.mkdir()
+        np.savez(d / "color_grasped.npz", frames=np.full((3, 4, 4, 3), k, np.uint8),
+                 actions=np.zeros((3, 7), np.float32), episode=np.array([0, 0, 1]),
+                 step=np.array([0, 1, 0]))
+        specs = [sample_spec("color", s, "train", "grasped") for s in (2 * k, 2 * k + 1)]
+        (d / "color_grasped.jsonl").write_text(
+            "".join(json.dumps(s.to_dict()) + "\n" for s in specs))
+    data, specs = load_demos(f"{tmp_path / 'a'},{tmp_path / 'b'}")
+    np.testing.assert_array_equal(data["episode"], [0, 0, 1, 2, 2, 3])
+    np.testing.assert_array_equal(data["frames"][:, 0, 0, 0], [0, 0, 0, 1, 1, 1])
+    np.testing.assert_array_equal(data["folder"], [0, 0, 0, 1, 1, 1])
+    assert [s.seed for s in specs] == [0, 1, 2, 3]

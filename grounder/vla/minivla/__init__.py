@@ -1,7 +1,7 @@
 """The embedded default VLA: MiniVLA, trained here by behaviour cloning and shipped.
 
 ``load_minivla()`` loads the shipped weights (``grounder/vla/minivla/weights``); pass
-``checkpoint=`` for a retrained one (``python -m grounder.vla.train_minivla``), a shipped
+``checkpoint=`` for a retrained one (``python -m grounder.recipes.train_minivla``), a shipped
 version by name (:data:`NAMED_CHECKPOINTS`: ``minivla-v1`` reproduces the tables measured
 on the first weights) or ``tiny=True`` for a random-init model of the same classes (tests).
 """
@@ -32,7 +32,7 @@ def resolve_checkpoint(checkpoint: str | Path | None) -> Path:
     if not path.is_dir():
         raise VLAError(f"no VLA checkpoint at {checkpoint} (not a folder, nor a shipped "
                        f"MiniVLA: {', '.join(NAMED_CHECKPOINTS)}); train one with "
-                       "python -m grounder.vla.train_minivla")
+                       "python -m grounder.recipes.train_minivla")
     missing = [f for f in REQUIRED_FILES if not (path / f).is_file()]
     if missing:
         raise VLAError(f"{path} is not an OpenVLA-format checkpoint: {', '.join(missing)} "

@@ -1,7 +1,7 @@
 """Scripted-expert demonstrations for behaviour cloning (the embedded MiniVLA's data).
 
-    python -m grounder.vla.demos --tasks vl_think --start grasped --episodes 200 --out data/demos
-    python -m grounder.vla.demos --tasks rl4vla --start pick --episodes 200 --out data/demos
+    python -m grounder.recipes.demos --tasks vl_think --start grasped --episodes 200 --out data/demos
+    python -m grounder.recipes.demos --tasks rl4vla --start pick --episodes 200 --out data/demos
 
 One shard per (task, start): ``{task}_{start}.npz`` with ``frames`` (T, H, W, 3) uint8 as
 the VLA camera saw them, ``actions`` (T, 7) float32 (the expert's normalised
@@ -18,7 +18,7 @@ action at the visited state, so the data covers the states the policy itself rea
 are kept up to the first frame whose label no longer fits the state (the expert carrying
 an object the gripper has lost).
 
-    python -m grounder.vla.demos --tasks vl_think --start grasped --episodes 150 \
+    python -m grounder.recipes.demos --tasks vl_think --start grasped --episodes 150 \
         --policy runs/minivla/final --policy-prob 0.6 --out data/dagger1
 """
 
@@ -38,7 +38,7 @@ from grounder.envs.tasks import SPLITS, STARTS, TASKS, UnknownTaskError, resolve
 
 @dataclass
 class DemoConfig:
-    """Arguments of ``grounder.vla.demos``."""
+    """Arguments of ``grounder.recipes.demos``."""
 
     tasks: str = "vl_think,rl4vla"
     """Tasks or groups, comma-separated."""
@@ -153,7 +153,7 @@ def _collect(args: tuple[str, DemoConfig]) -> str:
 def parse_args(argv: list[str] | None = None) -> DemoConfig:
     """Parse arguments (exit 2 on bad input)."""
     d = DemoConfig()
-    p = argparse.ArgumentParser(prog="python -m grounder.vla.demos", description=__doc__,
+    p = argparse.ArgumentParser(prog="python -m grounder.recipes.demos", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--tasks", default=d.tasks)
     p.add_argument("--start", default=d.start, choices=STARTS)

@@ -1,11 +1,12 @@
-"""``python -m grounder.policy.derive_prior``: prior rules from the frozen VLA's own failures.
+"""``python -m grounder.recipes.derive_prior``: prior rules from the frozen VLA's own failures.
 
-    python -m grounder.policy.derive_prior --tasks vl_think,rl4vla --episodes 16 \\
+    python -m grounder.recipes.derive_prior --tasks vl_think,rl4vla --episodes 16 \\
         --out grounder/policy/priors/derived_embedded.json
 
 Runs the frozen VLA with the benchmark's raw instructions on ``--episodes`` episodes per
 task (``--split train`` by default: the prior must not peek at the evaluation split),
-classifies every failure from the episode's ground truth and the rollout's flags —
+classifies every failure from the episode's ground truth and the rollout's flags
+(:func:`grounder.rollout.failure_mode`) —
 
 - ``wrong_target``: the source touched a non-target board / plate (``on_wrong_target_any``);
 - ``wrong_object``: the robot grasped a distractor object (``grasped_wrong_object``);
@@ -36,8 +37,7 @@ from typing import Any
 from grounder.args import ArgsError, EpisodeArgs, VLAArgs, WorkerArgs, arg, check_out_file
 from grounder.envs.tasks import SPLITS
 
-PROG = "python -m grounder.policy.derive_prior"
-FAILURE_MODES = ("wrong_target", "wrong_object", "grasp_failed", "timed_out")
+PROG = "python -m grounder.recipes.derive_prior"
 FEATURES = ("abstract_symbol", "rare_object", "similar_items")
 
 # Rule wording per (feature, dominant failure mode); the first matching entry is used.
@@ -117,19 +117,6 @@ Config = DeriveConfig
 
 
 # ---- classification and features ---------------------------------------------------------
-def failure_mode(result: Any) -> str | None:
-    """None on success, else one of :data:`FAILURE_MODES` (from the rollout's flags)."""
-    if result.success:
-        return None
-    if result.on_wrong_target_any:
-        return "wrong_target"
-    if result.grasped_wrong_object:
-        return "wrong_object"
-    if not result.grasped_any:
-        return "grasp_failed"
-    return "timed_out"
-
-
 def instruction_features(spec: Any) -> dict[str, bool]:
     """Features of the instruction in its scene (ground truth only)."""
     from grounder.envs import objects  # the catalogue: no simulator until a mesh is built
@@ -219,7 +206,7 @@ def derive(cfg: DeriveConfig) -> dict[str, Any]:
 
     from grounder.envs import sample_spec, task_info
     from grounder.envs.language import oracle_command
-    from grounder.rollout import RolloutConfig, RolloutEngine
+    from grounder.rollout import RolloutConfig, RolloutEngine, failure_mode
 
     cfg.check()
     torch.set_num_threads(1)

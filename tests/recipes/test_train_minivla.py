@@ -1,11 +1,11 @@
-"""MiniVLA training data selection and CLI errors."""
+"""The MiniVLA training recipe: data selection, CLI errors, a tiny run of the recipe."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from grounder.vla.train_minivla import main, training_frames
+from grounder.recipes.train_minivla import main, training_frames
 
 OPEN, CLOSE = 1.0, -1.0
 
@@ -44,28 +44,6 @@ def test_cli_rejects_a_missing_folder_among_several(tmp_path, capsys) -> None:
         main(["--demos", f"{demos},{tmp_path / 'missing'}", "--out", str(tmp_path / "out")])
     assert exc.value.code == 2
     assert "missing" in capsys.readouterr().err.strip().splitlines()[-1]
-
-
-def test_load_demos_concatenates_folders_with_global_episode_ids(tmp_path) -> None:
-    import json
-
-    from grounder.envs import sample_spec
-    from grounder.vla.train_minivla import load_demos
-
-    for k, folder in enumerate(("a", "b")):
-        d = tmp_path / folder
-        d.mkdir()
-        np.savez(d / "color_grasped.npz", frames=np.full((3, 4, 4, 3), k, np.uint8),
-                 actions=np.zeros((3, 7), np.float32), episode=np.array([0, 0, 1]),
-                 step=np.array([0, 1, 0]))
-        specs = [sample_spec("color", s, "train", "grasped") for s in (2 * k, 2 * k + 1)]
-        (d / "color_grasped.jsonl").write_text(
-            "".join(json.dumps(s.to_dict()) + "\n" for s in specs))
-    data, specs = load_demos(f"{tmp_path / 'a'},{tmp_path / 'b'}")
-    np.testing.assert_array_equal(data["episode"], [0, 0, 1, 2, 2, 3])
-    np.testing.assert_array_equal(data["frames"][:, 0, 0, 0], [0, 0, 0, 1, 1, 1])
-    np.testing.assert_array_equal(data["folder"], [0, 0, 0, 1, 1, 1])
-    assert [s.seed for s in specs] == [0, 1, 2, 3]
 
 
 def test_demo_repeat_needs_one_count_per_folder(tmp_path, capsys) -> None:
@@ -135,7 +113,7 @@ def _recipe_train_args() -> list[str]:
 
     script = (Path(__file__).resolve().parents[2] / "scripts" / "train_minivla.sh").read_text()
     script = script.replace("\\\n", " ")
-    shared = re.search(r'-m grounder\.vla\.train_minivla --out "\$out"(.*?)"\$@"', script).group(1)
+    shared = re.search(r'-m grounder\.recipes\.train_minivla --out "\$out"(.*?)"\$@"', script).group(1)
     final = re.search(r"^bc runs/minivla_v2 (.*)$", script, re.M).group(1)
     final = final.replace('"$STEPS"', "3000").replace('"$POLICY"', "init")
     return shlex.split(shared) + shlex.split(final)

@@ -1,8 +1,8 @@
 """Train the embedded MiniVLA by behaviour cloning on the scripted expert's demonstrations.
 
-    python -m grounder.vla.demos --tasks vl_think --start grasped --episodes 300 --out data/demos
-    python -m grounder.vla.demos --tasks rl4vla --start pick --episodes 300 --out data/demos
-    python -m grounder.vla.train_minivla --demos data/demos --out runs/minivla --steps 6000
+    python -m grounder.recipes.demos --tasks vl_think --start grasped --episodes 300 --out data/demos
+    python -m grounder.recipes.demos --tasks rl4vla --start pick --episodes 300 --out data/demos
+    python -m grounder.recipes.train_minivla --demos data/demos --out runs/minivla --steps 6000
 
 Instructions are Bridge-like templates drawn afresh for every sample from the episode's
 ground truth (:func:`grounder.envs.language.training_instruction`): targets are described
@@ -23,16 +23,16 @@ import numpy as np
 
 from grounder.args import arg
 
-PROG = "python -m grounder.vla.train_minivla"
-SHIPPED_DIR = Path(__file__).parent / "minivla" / "weights"
+PROG = "python -m grounder.recipes.train_minivla"
+SHIPPED_DIR = Path(__file__).resolve().parents[1] / "vla" / "minivla" / "weights"
 
 
 @dataclass
 class TrainMiniVLAConfig:
-    """Arguments of ``grounder.vla.train_minivla`` (defaults made the shipped weights)."""
+    """Arguments of ``grounder.recipes.train_minivla`` (defaults made the shipped weights)."""
 
     demos: str = arg(
-        "data/demos", "Folder of demonstration shards (``grounder.vla.demos``); several "
+        "data/demos", "Folder of demonstration shards (``grounder.recipes.demos``); several "
         "comma-separated.")
     out: str = arg(
         "runs/minivla", "Output folder: checkpoints ``step_*/`` and ``final/``.")
@@ -95,34 +95,6 @@ class TrainMiniVLAConfig:
         "fresh warm-up + cosine schedule; empty = train from scratch.")
 
 
-def load_demos(folder: str | Path, pattern: str = "*.npz"
-               ) -> tuple[dict[str, np.ndarray], list[dict]]:
-    """Concatenate every shard matching ``pattern`` (e.g. ``*_grasped.npz``) under
-    ``folder`` (or several, comma-separated); episode ids become global and ``folder``
-    holds each frame's folder index."""
-    from grounder.envs.spec import EpisodeSpec
-
-    folders = [folder] if isinstance(folder, Path) else str(folder).split(",")
-    shards = [(k, s) for k, f in enumerate(folders) for s in sorted(Path(f).glob(pattern))]
-    if not shards:
-        raise FileNotFoundError(f"no demonstration shards ({pattern}) in {folder}; run "
-                                "python -m grounder.vla.demos first")
-    frames, actions, episode, step, source, specs = [], [], [], [], [], []
-    for k, shard in shards:
-        data = np.load(shard)
-        with open(shard.with_suffix(".jsonl")) as f:
-            ep_specs = [EpisodeSpec.from_dict(json.loads(line)) for line in f]
-        frames.append(data["frames"])
-        actions.append(data["actions"])
-        episode.append(data["episode"] + len(specs))
-        step.append(data["step"])
-        source.append(np.full(len(data["step"]), k, np.int16))
-        specs += ep_specs
-    return ({"frames": np.concatenate(frames), "actions": np.concatenate(actions),
-             "episode": np.concatenate(episode), "step": np.concatenate(step),
-             "folder": np.concatenate(source)}, specs)
-
-
 def training_frames(actions: np.ndarray, episode: np.ndarray,
                     keep_after_release: int) -> np.ndarray:
     """Indices of the frames to train on: every frame, or with ``keep_after_release`` > 0
@@ -178,6 +150,7 @@ def run(cfg: TrainMiniVLAConfig) -> Path:
         with_image_size,
     )
     from grounder.vla.minivla.tokenizer import train_tokenizer
+    from grounder.vla.teacher_forcing import load_demos
 
     torch.manual_seed(cfg.seed)
     torch.set_num_threads(cfg.threads)
@@ -347,7 +320,7 @@ def check(cfg: TrainMiniVLAConfig) -> None:
     for folder in cfg.demos.split(","):
         if not Path(folder).is_dir():
             raise ArgsError(f"--demos folder {folder!r} does not exist; run "
-                            "python -m grounder.vla.demos")
+                            "python -m grounder.recipes.demos")
     if cfg.demo_repeat:
         repeats = cfg.demo_repeat.split(",")
         if len(repeats) != len(cfg.demos.split(",")) or not all(

@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 import torch
 
-from grounder.policy import warm_start
 from grounder.policy.contract import is_well_formed
 from grounder.policy.prior_commands import scene_layout
-from grounder.policy.warm_start import WarmStartConfig, episode_specs
+from grounder.recipes import warm_start
+from grounder.recipes.warm_start import WarmStartConfig, episode_specs
 
 # A model small enough for a unit test (the shipped one is 128 wide, 4 layers).
 SMALL = ["--hidden", "32", "--layers", "1", "--vision-depth", "1", "--vision-dim", "16",
@@ -41,7 +41,7 @@ def test_bad_input_exits_2_with_one_line(argv, message, capsys):
         warm_start.main(argv)
     assert err.value.code == 2
     lines = [ln for ln in capsys.readouterr().err.strip().splitlines() if ln.strip()]
-    assert message in lines[-1] and lines[-1].startswith("python -m grounder.policy.warm_start")
+    assert message in lines[-1] and lines[-1].startswith("python -m grounder.recipes.warm_start")
 
 
 def _fake_frames(path, specs) -> None:

@@ -1,6 +1,6 @@
 """Warm-start the embedded tiny grounder on the command-space prior (supervised).
 
-    python -m grounder.policy.warm_start --out runs/warm_start --export grounder/policy/embedded
+    python -m grounder.recipes.warm_start --out runs/warm_start --export grounder/policy/embedded
 
 The policy GRPO starts from ("prior", before GRPO) is a VLM that already writes grounded
 commands the way the guided prompt asks. The real one (Qwen3.5-9B) knows from
@@ -46,12 +46,12 @@ from grounder.policy.prior_commands import PLACE_PHRASES
 from grounder.policy.tiny import TINY_KINDS
 from grounder.policy.vlm import CommandPolicy, warm_start_config
 
-PROG = "python -m grounder.policy.warm_start"
+PROG = "python -m grounder.recipes.warm_start"
 
 
 @dataclass
 class WarmStartConfig:
-    """Arguments of ``python -m grounder.policy.warm_start`` (defaults made the shipped
+    """Arguments of ``python -m grounder.recipes.warm_start`` (defaults made the shipped
     ``grounder/policy/embedded`` weights)."""
 
     out: str = arg("runs/warm_start", "Run folder: step_N/ checkpoints (with optimizer state), "
