@@ -284,8 +284,33 @@ def _probing_config(tmp_path: Path, ckpt: Path) -> dict:
             "permutations": 5, "random_init": False}
 
 
-# Entry point -> the config fields of a small run (out= is added); those over ~15 s on a
-# loaded two-core machine are marked slow (the simulator's, the figures').
+def _derive_prior_config(tmp_path: Path, ckpt: Path) -> dict:
+    return {"tasks": "color", "episodes": 1, "checkpoint": str(ckpt), "workers": "inline:1",
+            "max_steps": 2, "contrast": False, "min_episodes": 1}
+
+
+def _optimize_config(tmp_path: Path, ckpt: Path) -> dict:
+    return {"method": "gepa", "tasks": "color", "budget_episodes": 4, "episodes": 2,
+            "val_episodes": 1, "minibatch": 1, "reflection_lm": "tiny",
+            "lm_max_new_tokens": 24, "checkpoint": str(ckpt), "workers": "inline:1",
+            "max_steps": 2}
+
+
+def _train_config(tmp_path: Path, ckpt: Path) -> dict:
+    return {"tasks": "color", "episodes": 1, "checkpoint": str(ckpt), "policy_model": "tiny",
+            "workers": "inline:1", "max_episode_steps": 2, "max_steps": 1, "save_steps": 10,
+            "num_generations": 2, "per_device_train_batch_size": 2,
+            "gradient_accumulation_steps": 1, "max_completion_length": 12,
+            "report_to": "none", "logging_steps": 1}
+
+
+def _show_config(tmp_path: Path, ckpt: Path) -> dict:
+    return {"task": "color", "start": "grasped", "video": "gif", "camera_size": 64}
+
+
+# Entry point -> the config fields of a small run (the output folder is added: out=, or
+# grounder.train's output_dir=); those over ~15 s on a loaded two-core machine are marked
+# slow (the simulator's, the figures').
 RUNS = [
     pytest.param("diagnostics.run", _diagnostics_config, id="diagnostics.run",
                  marks=pytest.mark.slow),
@@ -295,6 +320,13 @@ RUNS = [
     pytest.param("grounder.evaluate", _evaluate_config, id="grounder.evaluate",
                  marks=pytest.mark.slow),
     pytest.param("probing.run", _probing_config, id="probing.run", marks=pytest.mark.slow),
+    pytest.param("grounder.recipes.derive_prior", _derive_prior_config,
+                 id="grounder.recipes.derive_prior", marks=pytest.mark.slow),
+    pytest.param("grounder.baselines.optimize", _optimize_config,
+                 id="grounder.baselines.optimize", marks=pytest.mark.slow),
+    pytest.param("grounder.train", _train_config, id="grounder.train", marks=pytest.mark.slow),
+    pytest.param("grounder.envs.show", _show_config, id="grounder.envs.show",
+                 marks=pytest.mark.slow),
 ]
 
 
@@ -304,7 +336,10 @@ def test_run_config_works_on_tiny_models(name, fields, tmp_path, tiny_minivla_di
     monkeypatch.chdir(tmp_path)  # relative default outputs (caches, logs) land here
     module = importlib.import_module(name)
     out = tmp_path / "out"
-    cfg = module.Config(**fields(tmp_path, tiny_minivla_dir), out=str(out))
+    # A file --out (derive_prior's) given as a folder gets its default file name inside it.
+    target = f"{out}/" if name in OUT_IS_FILE else str(out)
+    cfg = module.Config(**fields(tmp_path, tiny_minivla_dir),
+                        **{OUT_FLAG.get(name, "--out").lstrip("-"): target})
     t0 = time.perf_counter()
     result = module.run(cfg)
     print(f"{name}: run(Config(...)) in {time.perf_counter() - t0:.1f} s")
