@@ -62,7 +62,7 @@ def describe_layouts(policy, specs: list, others: list, frames: np.ndarray, samp
     for lo in range(0, len(specs), batch):
         chunk = specs[lo: lo + batch]
         outs = describer.generate(frames[lo: lo + batch], [DESCRIBE_REQUEST] * len(chunk),
-                                  num_return_sequences=samples, seed=seed + lo, count=False)
+                                  num_return_sequences=samples, seed=seed, count=False)
         for k, o in enumerate(outs):
             i = lo + k // samples
             rows.append({"task": specs[i].task, "family": specs[i].family,
@@ -205,7 +205,7 @@ def main() -> None:
         for lo in tqdm(range(0, len(specs), a.batch), desc=f"generate {prompt_set}"):
             chunk = specs[lo: lo + a.batch]
             outs = policy.generate(frames[lo: lo + a.batch], [s.instruction for s in chunk],
-                                   num_return_sequences=a.samples, seed=a.seed + lo)
+                                   num_return_sequences=a.samples, seed=a.seed)
             for k, o in enumerate(outs):
                 spec = chunk[k // a.samples]
                 other = others[lo + k // a.samples]

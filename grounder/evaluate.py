@@ -137,7 +137,14 @@ TRUTH_PREFIX = "truth:"
 
 
 class VLMPolicy(CommandSource):
-    """The command policy (``grounder.policy``) with one prompt set."""
+    """The command policy (``grounder.policy``) with one prompt set.
+
+    Each episode's command depends on the evaluation seed and the episode (its
+    instruction and first frame) only: every ``--policy-batch`` chunk is generated with
+    the same ``seed`` and :meth:`~grounder.policy.vlm.CommandPolicy.generate` samples each
+    row with its own generator, so neither the batch size nor the episodes batched
+    together change a command.
+    """
 
     needs_frames = True
 
@@ -160,8 +167,7 @@ class VLMPolicy(CommandSource):
         for lo in range(0, len(specs), self.batch):
             chunk = specs[lo: lo + self.batch]
             gen = self.policy.generate(frames[lo: lo + self.batch],
-                                       [s.instruction for s in chunk],
-                                       seed=seed * 1_000_003 + lo)
+                                       [s.instruction for s in chunk], seed=seed)
             out += [g.command for g in gen]
             kinds += [g.parsed.fallback for g in gen]
         self._last = kinds

@@ -249,7 +249,7 @@ def make_command_source(name: str, *, policy: str | None = None, adapter: str | 
         out: list[str] = []
         for i in range(0, len(specs), 8):  # small generation batches bound memory
             outs = model.generate(images[i:i + 8], [s.instruction for s in specs[i:i + 8]],
-                                  seed=seed + i)
+                                  seed=seed)  # per-row sampling: batch-invariant
             out += [o.command for o in outs]
         return out
 

@@ -6,10 +6,15 @@ embedded tiny grounder (a Qwen2-VL warm-started here on the command-space prior,
 :func:`load_policy`; a tiny random-init Qwen2-VL / Qwen2.5-VL with ``tiny=True``. Prompt = first frame + instruction + prior (:mod:`.prompts`); the
 completion goes through the ``<answer>`` contract (:mod:`.contract`), whose fallbacks
 are counted in :attr:`CommandPolicy.counter`.
+
+Sampling is per row (:class:`RowSampler`): the command written for an episode depends on
+the call's seed, the episode's instruction and first frame and the sample's index in its
+group, never on the other episodes of the generation batch (issue 25).
 """
 
 from __future__ import annotations
 
+import hashlib
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -34,6 +39,89 @@ ADAPTER_SETTINGS_FILE = "grounder_policy.json"
 # Placeholder tokens an untrained model can emit; generating one breaks the next forward
 # ("Image features and image tokens do not match"), so they are suppressed.
 PLACEHOLDERS = ("<|image_pad|>", "<|video_pad|>", "<|vision_start|>", "<|vision_end|>")
+
+
+def row_seed(seed: int, instruction: str, image: np.ndarray, sample: int) -> int:
+    """The seed of one row's sampling generator: a stable hash (SHA-256, unlike Python's
+    salted ``hash``) of the call's ``seed``, the row's instruction, its image (shape and
+    bytes) and ``sample``, the row's index in its group of ``num_return_sequences``."""
+    image = np.ascontiguousarray(image, np.uint8)
+    h = hashlib.sha256()
+    for part in (str(int(seed)), instruction, str(image.shape), str(int(sample))):
+        h.update(part.encode("utf-8"))
+        h.update(b"\0")
+    h.update(image.tobytes())
+    return int.from_bytes(h.digest()[:8], "little") & (2**63 - 1)
+
+
+# Sampling settings under which generate() adds no warper of its own (see row_sampler).
+NEUTRAL_WARPERS: dict[str, Any] = {"temperature": 1.0, "top_k": 0, "top_p": 1.0}
+
+
+def row_sampler(seeds: Sequence[int], temperature: float, top_k: int, top_p: float) -> Any:
+    """The ``logits_processor`` list of a sampled :meth:`CommandPolicy.generate`: HF's own
+    temperature / top-k / top-p warpers, in the order ``generate`` applies them, then a
+    :class:`RowSampler` over ``seeds`` (one per row). In transformers 5.x ``generate``
+    runs a custom ``logits_processor`` *before* the warpers it adds for ``do_sample=True``,
+    so they are applied here instead and ``generate`` is called with neutral ones
+    (:data:`NEUTRAL_WARPERS`); its own ``torch.multinomial`` then has one token of
+    nonzero probability per row to pick (any warper left from a model's generation config
+    keeps the most likely token, so it cannot undo the draw)."""
+    from transformers import (
+        LogitsProcessorList,
+        TemperatureLogitsWarper,
+        TopKLogitsWarper,
+        TopPLogitsWarper,
+    )
+
+    procs: list[Any] = []
+    if temperature != 1.0:
+        procs.append(TemperatureLogitsWarper(temperature))
+    if top_k:
+        procs.append(TopKLogitsWarper(top_k=top_k))
+    if top_p < 1.0:
+        procs.append(TopPLogitsWarper(top_p=top_p))
+    return LogitsProcessorList([*procs, RowSampler(seeds)])
+
+
+class RowSampler:
+    """A logits processor (``transformers``' protocol: ``(input_ids, scores) -> scores``)
+    that samples each row's next token with the row's own ``torch.Generator`` and masks
+    every other token to ``-inf``.
+
+    With one ``torch.manual_seed`` per call and HF's batched ``torch.multinomial``, row
+    ``k``'s draws depend on how many rows precede it, so an episode's command changed with
+    the episodes it was batched with. Here row ``k`` draws one uniform per step from
+    ``torch.Generator().manual_seed(seeds[k])`` (on the CPU, whatever the model's device)
+    and picks the token by inverse CDF of its own softmax: its sample depends on its own
+    logits and seed only. Rows that have finished keep drawing (HF pads them), which
+    touches no other row.
+
+    Args:
+        seeds: one seed per row of the expanded batch (rows x num_return_sequences,
+            row-major, as ``generate`` expands them), e.g. from :func:`row_seed`.
+    """
+
+    def __init__(self, seeds: Sequence[int]) -> None:
+        import torch
+
+        self.generators = [torch.Generator().manual_seed(int(s)) for s in seeds]
+
+    def __call__(self, input_ids: Any, scores: Any) -> Any:
+        """Scores with all but the drawn token of each row set to ``-inf``."""
+        import torch
+
+        if scores.shape[0] != len(self.generators):
+            raise ValueError(f"{scores.shape[0]} rows but {len(self.generators)} generators")
+        u = torch.stack([torch.rand((), generator=g, dtype=torch.float64)
+                         for g in self.generators]).to(scores.device)
+        probs = torch.softmax(scores.double(), dim=-1)
+        cdf = probs.cumsum(-1)
+        # The first token whose cumulative mass exceeds u * total: never a zero-mass one.
+        pick = torch.searchsorted(cdf, (u * cdf[:, -1]).unsqueeze(1), right=True)
+        pick = pick.clamp_(max=scores.shape[-1] - 1)
+        out = torch.full_like(scores, float("-inf"))
+        return out.scatter_(1, pick, 0.0)
 
 
 class PolicyLoadError(RuntimeError):
@@ -106,7 +194,15 @@ class CommandPolicy:
             torchvision, which does not import beside the CPU torch; or None when ``processor`` is given.
         processor: a full multimodal processor (real models where it loads).
         config: a :class:`PolicyConfig`.
+
+    Attributes:
+        row_sampling: sample each row with its own generator (:class:`RowSampler`; the
+            default). False restores the sampler of before issue 25 — one
+            ``torch.manual_seed`` per call and HF's batched multinomial, so a row's sample
+            depends on the rows beside it — for ``benchmarks/policy_batch_invariance.py``.
     """
+
+    row_sampling: bool = True
 
     def __init__(self, model: Any, tokenizer: Any, image_processor: Any = None, *,
                  processor: Any = None, config: PolicyConfig | None = None) -> None:
@@ -168,7 +264,15 @@ class CommandPolicy:
                  num_return_sequences: int = 1, seed: int | None = None,
                  count: bool = True) -> list[PolicyOutput]:
         """Commands for a batch of (first frame, instruction); ``num_return_sequences``
-        samples per row (a GRPO group), row-major. Never raises on a bad completion."""
+        samples per row (a GRPO group), row-major. Never raises on a bad completion.
+
+        Batch-invariant: row ``i``'s ``j``-th sample is drawn with its own generator,
+        seeded by :func:`row_seed` from ``seed`` (default ``config.seed``), the row's
+        instruction and image and ``j`` (:class:`RowSampler`), so it is the same whatever
+        other rows share the call, in any order; greedy decoding (``temperature`` 0) needs
+        no seed (and its group of ``num_return_sequences`` is copies of one completion).
+        Two rows with the same instruction and image get the same samples.
+        """
         import torch
 
         c = self.config
@@ -178,19 +282,29 @@ class CommandPolicy:
         if len(images) != len(instructions):
             raise ValueError(f"{len(images)} images but {len(instructions)} instructions")
         inputs = self.encode(images, instructions)
-        torch.manual_seed(c.seed if seed is None else seed)
+        base = c.seed if seed is None else seed
         sample = c.temperature > 0
         gen_kwargs: dict[str, Any] = dict(
             max_new_tokens=c.max_new_tokens or (160 if c.thinking else 48), do_sample=sample,
-            num_return_sequences=num_return_sequences,
+            num_return_sequences=num_return_sequences if sample else 1,
             pad_token_id=self.tokenizer.pad_token_id,
             suppress_tokens=self._suppress or None)
-        if sample:
+        if sample and not self.row_sampling:  # the batch-dependent sampler (benchmarks)
+            torch.manual_seed(base)
             gen_kwargs.update(temperature=c.temperature, top_p=c.top_p, top_k=c.top_k)
+        elif sample:
+            # Each row's token is drawn by RowSampler; HF's multinomial is forced to it.
+            seeds = [row_seed(base, instruction, image, j)
+                     for image, instruction in zip(images, instructions)
+                     for j in range(num_return_sequences)]
+            gen_kwargs.update(NEUTRAL_WARPERS, logits_processor=row_sampler(
+                seeds, c.temperature, c.top_k, c.top_p))
         with torch.no_grad():
             out = self.model.generate(**inputs, **gen_kwargs)
         new = out[:, inputs["input_ids"].shape[1]:]
         texts = self.tokenizer.batch_decode(new, skip_special_tokens=False)
+        if not sample:  # a greedy group: HF refuses num_return_sequences > 1; all alike
+            texts = [t for t in texts for _ in range(num_return_sequences)]
         eos = self.tokenizer.eos_token or "<|im_end|>"
         outputs = []
         for k, text in enumerate(texts):
