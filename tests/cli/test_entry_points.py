@@ -9,6 +9,7 @@ from __future__ import annotations
 import ast
 import dataclasses
 import importlib
+import inspect
 import subprocess
 import sys
 import time
@@ -308,6 +309,12 @@ def _show_config(tmp_path: Path, ckpt: Path) -> dict:
     return {"task": "color", "start": "grasped", "video": "gif", "camera_size": 64}
 
 
+def _train_minivla_config(tmp_path: Path, ckpt: Path, make_demos) -> dict:
+    demos, init, _ = make_demos(tmp_path, frames_per_episode=2, side=96)
+    return {"demos": str(demos), "init_from": str(init), "image_size": 96, "steps": 2,
+            "batch_size": 4, "warmup": 1, "threads": 1}
+
+
 # Entry point -> the config fields of a small run (the output folder is added: out=, or
 # grounder.train's output_dir=); those over ~15 s on a loaded two-core machine are marked
 # slow (the simulator's, the figures').
@@ -327,18 +334,23 @@ RUNS = [
     pytest.param("grounder.train", _train_config, id="grounder.train", marks=pytest.mark.slow),
     pytest.param("grounder.envs.show", _show_config, id="grounder.envs.show",
                  marks=pytest.mark.slow),
+    pytest.param("grounder.recipes.train_minivla", _train_minivla_config,
+                 id="grounder.recipes.train_minivla"),
 ]
 
 
 @pytest.mark.parametrize(("name", "fields"), RUNS)
 def test_run_config_works_on_tiny_models(name, fields, tmp_path, tiny_minivla_dir,
-                                         monkeypatch):
+                                         tiny_demos_and_init, monkeypatch):
     monkeypatch.chdir(tmp_path)  # relative default outputs (caches, logs) land here
     module = importlib.import_module(name)
     out = tmp_path / "out"
     # A file --out (derive_prior's) given as a folder gets its default file name inside it.
     target = f"{out}/" if name in OUT_IS_FILE else str(out)
-    cfg = module.Config(**fields(tmp_path, tiny_minivla_dir),
+    # the MiniVLA recipe also needs demonstration shards
+    extra = ({"make_demos": tiny_demos_and_init}
+             if "make_demos" in inspect.signature(fields).parameters else {})
+    cfg = module.Config(**fields(tmp_path, tiny_minivla_dir, **extra),
                         **{OUT_FLAG.get(name, "--out").lstrip("-"): target})
     t0 = time.perf_counter()
     result = module.run(cfg)

@@ -119,37 +119,8 @@ def _recipe_train_args() -> list[str]:
     return shlex.split(shared) + shlex.split(final)
 
 
-def _tiny_demos_and_init(tmp_path, frames_per_episode: int, side: int):
-    """Two episodes per (color, grasped) and (pepper, pick) shard of random frames at
-    ``side`` px with real specs, and a tiny random-init MiniVLA saved as ``init/``;
-    returns (demos folder, init folder, the model)."""
-    import json
-
-    from grounder.envs import sample_spec
-    from grounder.vla.minivla import build_tiny_minivla
-
-    demos = tmp_path / "demos"
-    demos.mkdir()
-    rng = np.random.default_rng(0)
-    n = 2 * frames_per_episode
-    for task, start in (("color", "grasped"), ("pepper", "pick")):
-        np.savez(demos / f"{task}_{start}.npz",
-                 frames=rng.integers(0, 255, (n, side, side, 3), dtype=np.uint8),
-                 actions=rng.uniform(-1, 1, (n, 7)).astype(np.float32),
-                 episode=np.repeat([0, 1], frames_per_episode),
-                 step=np.tile(np.arange(frames_per_episode), 2))
-        specs = [sample_spec(task, s, "train", start) for s in (0, 1)]
-        (demos / f"{task}_{start}.jsonl").write_text(
-            "".join(json.dumps(s.to_dict()) + "\n" for s in specs))
-    init = tmp_path / "init"
-    model, tokenizer = build_tiny_minivla(seed=0, image_size=96)
-    model.save_pretrained(init)
-    tokenizer.save_pretrained(init)
-    return demos, init, model
-
-
 @pytest.mark.slow
-def test_a_tiny_run_of_the_recipe_changes_the_weights(tmp_path) -> None:
+def test_a_tiny_run_of_the_recipe_changes_the_weights(tmp_path, tiny_demos_and_init) -> None:
     """The recipe's own flags on a two-episode subset (real specs, synthetic frames), from
     a tiny random-init MiniVLA: the run writes a loadable OpenVLA-format checkpoint whose
     weights moved."""
@@ -157,7 +128,7 @@ def test_a_tiny_run_of_the_recipe_changes_the_weights(tmp_path) -> None:
 
     from grounder.vla.minivla import load_minivla
 
-    demos, init, model = _tiny_demos_and_init(tmp_path, frames_per_episode=3, side=128)
+    demos, init, model = tiny_demos_and_init(tmp_path, frames_per_episode=3, side=128)
     args = _recipe_train_args()
     n_folders = len(args[args.index("--demos") + 1].split(","))
     overrides = {"--demos": ",".join([str(demos)] * n_folders), "--init-from": str(init),
@@ -180,14 +151,14 @@ def test_a_tiny_run_of_the_recipe_changes_the_weights(tmp_path) -> None:
     assert len(on_path) > 20 and not still, still
 
 
-def test_aux_grounding_loss_trains_and_is_not_saved(tmp_path) -> None:
+def test_aux_grounding_loss_trains_and_is_not_saved(tmp_path, tiny_demos_and_init) -> None:
     """``--aux-weight`` adds the grounding head's loss to the log; the saved checkpoint is
     the plain OpenVLA-format model (no head)."""
     import json
 
     from grounder.vla.minivla import load_minivla
 
-    demos, init, model = _tiny_demos_and_init(tmp_path, frames_per_episode=2, side=96)
+    demos, init, model = tiny_demos_and_init(tmp_path, frames_per_episode=2, side=96)
     assert main(["--demos", str(demos), "--out", str(tmp_path / "out"), "--init-from", str(init),
                  "--image-size", "96", "--steps", "2", "--batch-size", "4", "--warmup", "1",
                  "--threads", "1", "--bf16", "false", "--aux-weight", "0.5"]) == 0
