@@ -22,12 +22,15 @@ features of the first frames) and ``minivla_lateral.png`` under
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
-from grounder.vla.teacher_forcing import comparison_parser, parse_comparison
+from grounder.args import arg, with_default
+from grounder.vla.teacher_forcing import ComparisonArgs, parse_comparison
 
 
 def lateral_moves(vla, data: dict[str, np.ndarray], specs: list, steps: int) -> pd.DataFrame:
@@ -78,11 +81,18 @@ def summarise(moves: pd.DataFrame) -> pd.DataFrame:
             .reset_index())
 
 
-def main() -> None:
+@dataclass
+class Config(ComparisonArgs):
+    """Arguments of ``python benchmarks/minivla_lateral.py``."""
+
+    demos: str = with_default(ComparisonArgs, "demos", "data/demos_test")
+    steps: int = arg(4, "first frames of each episode")
+
+
+def main(argv: Sequence[str] | None = None) -> None:
     """Entry point."""
-    p = comparison_parser(__doc__.splitlines()[0], demos="data/demos_test")
-    p.add_argument("--steps", type=int, default=4, help="first frames of each episode")
-    a, pairs, data, specs = parse_comparison(p)
+    a, pairs, data, specs = parse_comparison(Config, argv, "python benchmarks/minivla_lateral.py",
+                                             __doc__)
     import torch
 
     from grounder.vla.minivla import load_minivla

@@ -13,12 +13,15 @@ model's open rate) and ``minivla_release_timing.png`` under ``--out``.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
-from grounder.vla.teacher_forcing import comparison_parser, parse_comparison
+from grounder.args import arg
+from grounder.vla.teacher_forcing import ComparisonArgs, parse_comparison
 
 
 def open_rates(checkpoint: str | None, data: dict[str, np.ndarray], specs: list,
@@ -47,12 +50,18 @@ def open_rates(checkpoint: str | None, data: dict[str, np.ndarray], specs: list,
     return pd.DataFrame(rows)
 
 
-def main() -> None:
+@dataclass
+class Config(ComparisonArgs):
+    """Arguments of ``python benchmarks/minivla_release_timing.py``."""
+
+    episodes: int = arg(20, "demonstrations replayed per task")
+    max_step: int = arg(12, "last demonstration step shown")
+
+
+def main(argv: Sequence[str] | None = None) -> None:
     """Entry point."""
-    p = comparison_parser(__doc__.splitlines()[0], demos="data/demos")
-    p.add_argument("--episodes", type=int, default=20, help="per task")
-    p.add_argument("--max-step", type=int, default=12)
-    a, pairs, data, specs = parse_comparison(p)
+    a, pairs, data, specs = parse_comparison(
+        Config, argv, "python benchmarks/minivla_release_timing.py", __doc__)
     frames = []
     for name, path in pairs:
         df = open_rates(path, data, specs, a.episodes)

@@ -293,10 +293,10 @@ def exit_with_error(prog: str, message: str) -> NoReturn:
     sys.exit(2)
 
 
-def _parser_class() -> type:
+def _parser_class(base: type | None = None) -> type:
     from transformers import HfArgumentParser
 
-    class OneLineErrorParser(HfArgumentParser):
+    class OneLineErrorParser(base or HfArgumentParser):
         """``prog: error: <message>`` alone (no usage block), exit 2."""
 
         def error(self, message: str) -> NoReturn:
@@ -305,18 +305,31 @@ def _parser_class() -> type:
     return OneLineErrorParser
 
 
-def build_parser(config_cls: type, prog: str, description: str | None = None) -> Any:
-    """The ``HfArgumentParser`` of ``config_cls`` (one dataclass: its groups are bases)."""
+def build_parser(config_cls: type, prog: str, description: str | None = None,
+                 base: type | None = None) -> Any:
+    """The ``HfArgumentParser`` of ``config_cls`` (one dataclass: its groups are bases).
+
+    ``base``: a subclass of ``HfArgumentParser`` to build on instead (``grounder.train``
+    passes TRL's ``TrlParser`` for its ``--config`` YAML files); the errors, the defaults in
+    ``--help`` and the ``--flag-name`` spellings are the same."""
     import argparse
 
-    parser = _parser_class()(config_cls, prog=prog, description=description,
-                             formatter_class=argparse.RawDescriptionHelpFormatter)
-    # HfArgumentParser sets ArgumentDefaultsHelpFormatter per action's help only when the
-    # formatter is its own; add the defaults to each help text ourselves.
+    parser = _parser_class(base)(config_cls, prog=prog, description=description,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     for action in parser._actions:
+        # HfArgumentParser sets ArgumentDefaultsHelpFormatter per action's help only when
+        # the formatter is its own; add the defaults to each help text ourselves.
         if action.help and action.help != argparse.SUPPRESS and action.dest != "help" \
-                and "(default" not in action.help:
+                and not action.required and "(default" not in action.help:
             action.help = f"{action.help} (default: {action.default})"
+        # --flag-name beside --flag_name (and --no-flag beside --no_flag) where the
+        # installed HfArgumentParser does not add it (older transformers, e.g. 4.40 of the
+        # pinned OpenVLA environment that runs grounder.vla.serve)
+        for option in list(action.option_strings):
+            hyphen = "--" + option[2:].replace("_", "-")
+            if option.startswith("--") and hyphen not in parser._option_string_actions:
+                action.option_strings.append(hyphen)
+                parser._option_string_actions[hyphen] = action
     return parser
 
 

@@ -791,15 +791,12 @@ def _print_short_help() -> None:
 
 
 def parse_args(argv: list[str] | None = None) -> tuple[GrounderConfig, str | None]:
-    """Parse (TRL's parser: every config field is a flag) and check; exit 2 with one line
+    """Parse (:func:`grounder.args.build_parser` on TRL's parser: every config field is a
+    flag, ``--config`` reads a YAML file) and check; exit 2 with one line
     on bad input. ``--help`` lists the grounder's options, ``--help-all`` every field."""
     from trl import TrlParser
 
-    from grounder.args import exit_with_error
-
-    class _Parser(TrlParser):
-        def error(self, message: str):  # one line, no usage block
-            exit_with_error(PROG, message)
+    from grounder.args import build_parser, exit_with_error
 
     argv = list(sys.argv[1:] if argv is None else argv)
     if "--help-all" in argv:
@@ -807,7 +804,8 @@ def parse_args(argv: list[str] | None = None) -> tuple[GrounderConfig, str | Non
     elif "-h" in argv or "--help" in argv:
         _print_short_help()
         sys.exit(0)
-    parser = _Parser(GrounderConfig, prog=PROG, description=__doc__.split("\n\n")[0])
+    # the one builder, on TRL's parser (its --config YAML files)
+    parser = build_parser(GrounderConfig, PROG, __doc__.split("\n\n")[0], base=TrlParser)
     try:
         (cfg,) = parser.parse_args_and_config(argv)
         return cfg, check_config(cfg)

@@ -24,47 +24,79 @@ an object the gripper has lost).
 
 from __future__ import annotations
 
-import argparse
 import json
 import multiprocessing as mp
 import sys
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from grounder.args import ArgsError, SceneArgs, arg, check_out_dir, parse_config, with_default
 from grounder.envs.tasks import SPLITS, STARTS, TASKS, UnknownTaskError, resolve_tasks
+
+PROG = "python -m grounder.recipes.demos"
 
 
 @dataclass
 class DemoConfig:
-    """Arguments of ``grounder.recipes.demos``."""
+    """Arguments of ``python -m grounder.recipes.demos`` (each field is a flag; ``--first-seed``
+    and ``--first_seed`` both work)."""
 
-    tasks: str = "vl_think,rl4vla"
-    """Tasks or groups, comma-separated."""
-    start: str = "grasped"
-    """Episode start: ``pick`` or ``grasped``."""
-    split: str = "train"
-    """Split the demonstrations come from (evaluation uses ``test``)."""
-    episodes: int = 200
-    """Episodes per task."""
-    first_seed: int = 0
-    """Seeds are ``first_seed .. first_seed + episodes - 1``."""
-    noise: float = 0.15
-    """Std of the Gaussian noise added to executed (not recorded) actions."""
-    noise_seed: int = 0
-    """Seed of the action-noise generator."""
-    workers: int = 2
-    """Simulator processes (one env each)."""
-    camera_size: int = 128
-    """VLA camera side in pixels."""
-    policy: str = ""
-    """DAgger: a MiniVLA / OpenVLA-format checkpoint whose actions are executed (with
-    probability ``policy_prob`` per step); empty = the expert alone."""
-    policy_prob: float = 0.6
-    """DAgger: probability that a step executes the policy's action."""
-    out: str = "data/demos"
-    """Output folder."""
+    tasks: str = arg("vl_think,rl4vla", "tasks or groups (vl_think, rl4vla), comma-separated")
+    start: str = arg("grasped", "episode start: pick (from the table) or grasped (the "
+                     "source object already in the gripper); the shards are "
+                     "{task}_{start}.npz", choices=STARTS)
+    split: str = with_default(SceneArgs, "split", "train")
+    episodes: int = arg(200, "episodes per task")
+    first_seed: int = arg(0, "episode seeds are first_seed .. first_seed + episodes - 1")
+    noise: float = arg(0.15, "std of the Gaussian (DART) noise added to executed, not "
+                       "recorded, actions while the arm travels")
+    noise_seed: int = arg(0, "seed of the action-noise generator")
+    workers: int = arg(2, "simulator processes (one task, one env each; a single task runs "
+                       "in this process)")
+    camera_size: int = arg(128, "VLA camera side in pixels (16 to 2048)")
+    policy: str = arg("", "DAgger: a MiniVLA / OpenVLA-format checkpoint (folder or shipped "
+                      "name) whose actions are executed with probability policy_prob per "
+                      "step; empty = the expert alone")
+    policy_prob: float = arg(0.6, "DAgger: probability that a step executes the policy's action")
+    out: str = arg("data/demos", "output folder of the shards")
+
+    def task_names(self) -> tuple[str, ...]:
+        """The tasks, groups expanded (raises :class:`ArgsError`)."""
+        try:
+            return resolve_tasks(self.tasks)
+        except UnknownTaskError as err:
+            raise ArgsError(str(err)) from None
+
+    def check(self) -> None:
+        """Everything checkable before any work (raises :class:`ArgsError`, one line)."""
+        self.task_names()
+        if self.start not in STARTS:
+            raise ArgsError(f"unknown start {self.start!r}; choose {', '.join(STARTS)}")
+        if self.split not in SPLITS:
+            raise ArgsError(f"unknown split {self.split!r}; choose {', '.join(SPLITS)}")
+        if self.episodes < 1 or self.first_seed < 0 or self.workers < 1:
+            raise ArgsError("--episodes and --workers must be >= 1 and --first-seed >= 0")
+        if self.noise < 0:
+            raise ArgsError(f"--noise must be >= 0, got {self.noise}")
+        if not 16 <= self.camera_size <= 2048:
+            raise ArgsError(f"--camera-size must be in [16, 2048], got {self.camera_size}")
+        if not 0 <= self.policy_prob <= 1:
+            raise ArgsError("--policy-prob must be in [0, 1]")
+        if self.policy:
+            from grounder.vla.base import VLAError
+            from grounder.vla.minivla import resolve_checkpoint
+
+            try:
+                resolve_checkpoint(self.policy)
+            except VLAError as err:
+                raise ArgsError(f"--policy: {err}") from None
+        check_out_dir(self.out)
+
+
+Config = DemoConfig
 
 
 def collect_task(task: str, cfg: DemoConfig) -> Path:
@@ -150,57 +182,33 @@ def _collect(args: tuple[str, DemoConfig]) -> str:
     return str(collect_task(*args))
 
 
-def parse_args(argv: list[str] | None = None) -> DemoConfig:
-    """Parse arguments (exit 2 on bad input)."""
-    d = DemoConfig()
-    p = argparse.ArgumentParser(prog="python -m grounder.recipes.demos", description=__doc__,
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--tasks", default=d.tasks)
-    p.add_argument("--start", default=d.start, choices=STARTS)
-    p.add_argument("--split", default=d.split, choices=SPLITS)
-    p.add_argument("--episodes", type=int, default=d.episodes)
-    p.add_argument("--first-seed", type=int, default=d.first_seed)
-    p.add_argument("--noise", type=float, default=d.noise)
-    p.add_argument("--noise-seed", type=int, default=d.noise_seed)
-    p.add_argument("--workers", type=int, default=d.workers)
-    p.add_argument("--camera-size", type=int, default=d.camera_size)
-    p.add_argument("--out", default=d.out)
-    p.add_argument("--policy", default=d.policy)
-    p.add_argument("--policy-prob", type=float, default=d.policy_prob)
-    a = p.parse_args(argv)
-    try:
-        resolve_tasks(a.tasks)
-    except UnknownTaskError as err:
-        p.error(str(err))
-    if a.episodes < 1 or a.first_seed < 0 or a.workers < 1:
-        p.error("--episodes and --workers must be >= 1 and --first-seed >= 0")
-    if not 0 <= a.policy_prob <= 1:
-        p.error("--policy-prob must be in [0, 1]")
-    if a.policy:
-        from grounder.vla.base import VLAError
-        from grounder.vla.minivla import resolve_checkpoint
-
-        try:
-            resolve_checkpoint(a.policy)
-        except VLAError as err:
-            p.error(f"--policy: {err}")
-    return DemoConfig(tasks=a.tasks, start=a.start, split=a.split, episodes=a.episodes,
-                      first_seed=a.first_seed, noise=a.noise, noise_seed=a.noise_seed,
-                      workers=a.workers, camera_size=a.camera_size, out=a.out,
-                      policy=a.policy, policy_prob=a.policy_prob)
-
-
-def main(argv: list[str] | None = None) -> int:
-    """Entry point."""
-    cfg = parse_args(argv)
+def run(cfg: DemoConfig) -> list[Path]:
+    """Check ``cfg`` (raises :class:`ArgsError`) and collect one shard per task: in
+    ``cfg.workers`` fresh processes, or in this one for a single task. Returns the shard
+    paths in task order."""
+    cfg.check()
+    tasks = cfg.task_names()
+    if len(tasks) == 1:
+        return [collect_task(tasks[0], cfg)]
     from tqdm import tqdm
 
-    tasks = resolve_tasks(cfg.tasks)
     ctx = mp.get_context("spawn")
+    done: dict[str, Path] = {}
     with ctx.Pool(min(cfg.workers, len(tasks)), maxtasksperchild=1) as pool:
-        for _ in tqdm(pool.imap_unordered(_collect, [(t, cfg) for t in tasks]),
-                      total=len(tasks), desc="demo shards"):
-            pass
+        for path in tqdm(pool.imap_unordered(_collect, [(t, cfg) for t in tasks]),
+                         total=len(tasks), desc="demo shards"):
+            done[Path(path).stem] = Path(path)
+    return [done[f"{t}_{cfg.start}"] for t in tasks]
+
+
+def parse_args(argv: Sequence[str] | None = None) -> DemoConfig:
+    """Parse and check arguments (bad input: one line, exit 2, nothing written)."""
+    return parse_config(DemoConfig, argv, PROG, __doc__)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point (bad input: one line, exit 2, nothing written)."""
+    run(parse_args(argv))
     return 0
 
 

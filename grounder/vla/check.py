@@ -36,16 +36,17 @@ status 0 when every check passes, 1 when one fails, 2 on bad input.
 
 from __future__ import annotations
 
-import argparse
 import os
 import sys
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from grounder.args import ArgsError, SceneArgs, VLAArgs, arg, check_out_dir, parse_config
 
 PROG = "python -m grounder.vla.check"
 GREY = 128  # the mid-grey of the blank frame
@@ -53,41 +54,54 @@ NUMERICAL_MARGIN = 10.0  # a consumption check must beat the numerical floor by 
 
 
 @dataclass
-class Config:
-    """Arguments of ``grounder.vla.check`` (each field is a command-line flag)."""
+class Config(SceneArgs, VLAArgs):
+    """Arguments of ``python -m grounder.vla.check`` (each field is a flag; the VLA and the
+    scene groups are :class:`grounder.args.VLAArgs` and :class:`grounder.args.SceneArgs`:
+    the observations are the first frames of episodes ``seed .. seed + episodes - 1`` of
+    ``task``)."""
 
-    vla: str = field(default="minivla", metadata={
-        "help": "registered VLA backend (minivla, openvla, pi0, remote, or a plug-in)"})
-    checkpoint: str | None = field(default=None, metadata={
-        "help": "checkpoint folder or hub id (default: the backend's own; 'tiny' = a "
-                "random-init tiny model; remote: host:port)"})
-    unnorm_key: str | None = field(default=None, metadata={
-        "help": "norm_stats dataset key of OpenVLA-format checkpoints with several"})
-    task: str = field(default="public_info", metadata={
-        "help": "suite task whose first frames are the observations"})
-    episodes: int = field(default=6, metadata={
-        "help": "episodes rendered (seeds seed .. seed+episodes-1); at least 2"})
-    seed: int = field(default=0, metadata={"help": "first episode seed; also seeds shuffles"})
-    split: str = field(default="test", metadata={"help": "episode split"})
-    observations: str | None = field(default=None, metadata={
-        "help": "an .npz with 'images' uint8 (N, H, W, 3) and 'commands' (N,) to use "
-                "instead of rendering"})
-    samples: int = field(default=256, metadata={
-        "help": "rollouts per input of the experiment whose resolution the words report"})
-    noise_draws: int = field(default=8, metadata={
-        "help": "noise draws per observation for continuous VLAs"})
-    min_change: float = field(default=1e-6, metadata={
-        "help": "smallest change (nats JS for token VLAs, action units otherwise) that "
-                "counts as consumed"})
-    batch_tolerance: float = field(default=1e-4, metadata={
-        "help": "largest batched-vs-single difference (probabilities or action units)"})
-    device: str = field(default="cpu", metadata={"help": "torch device of the VLA"})
-    threads: int = field(default=1, metadata={"help": "torch CPU threads"})
-    out: str | None = field(default="outputs/vla_check", metadata={
-        "help": "output folder for vla_check.csv and vla_check.png (empty: write nothing)"})
+    unnorm_key: str | None = arg(
+        None, "norm_stats dataset key of OpenVLA-format checkpoints with several")
+    episodes: int = arg(6, "episodes rendered (seeds seed .. seed+episodes-1); at least 2")
+    observations: str | None = arg(
+        None, "an .npz with 'images' uint8 (N, H, W, 3) and 'commands' (N,) to use instead "
+        "of rendering")
+    samples: int = arg(256, "rollouts per input of the experiment whose resolution the "
+                       "words report")
+    noise_draws: int = arg(8, "noise draws per observation for continuous VLAs")
+    min_change: float = arg(1e-6, "smallest change (nats JS for token VLAs, action units "
+                            "otherwise) that counts as consumed")
+    batch_tolerance: float = arg(1e-4, "largest batched-vs-single difference (probabilities "
+                                 "or action units)")
+    threads: int = arg(1, "torch CPU threads")
+    out: str | None = arg("outputs/vla_check", "output folder for vla_check.csv and "
+                          "vla_check.png (empty: write nothing)")
+
+    def __post_init__(self) -> None:
+        if self.out == "":
+            self.out = None
+
+    def check(self) -> None:
+        """Everything checkable before loading or rendering anything (raises
+        :class:`CheckInputError`, one line)."""
+        try:
+            self.check_vla()
+            self.check_scene()
+        except ArgsError as err:
+            raise CheckInputError(str(err)) from None
+        for name, value, low in (("--episodes", self.episodes, 2),
+                                 ("--samples", self.samples, 1),
+                                 ("--noise-draws", self.noise_draws, 1),
+                                 ("--threads", self.threads, 1)):
+            if value < low:
+                raise CheckInputError(f"{name} must be >= {low}, got {value}")
+        if self.observations is not None and not Path(self.observations).is_file():
+            raise CheckInputError(f"no observations file {self.observations}")
+        if self.out is not None:
+            check_out_dir(self.out)
 
 
-class CheckInputError(ValueError):
+class CheckInputError(ArgsError):
     """Bad input (backend, checkpoint, observations): one line, exit status 2."""
 
 
@@ -114,13 +128,14 @@ class CheckResult:
 
 
 # ---- observations -----------------------------------------------------------------------
-def render_observations(task: str, episodes: int, seed: int = 0,
-                        split: str = "test") -> tuple[np.ndarray, list[str]]:
-    """First frames and raw instructions of ``episodes`` episodes of ``task`` (probing's
-    renderer: one simulator process for all of them)."""
+def render_observations(task: str, episodes: int, seed: int = 0, split: str = "test",
+                        start: str | None = None) -> tuple[np.ndarray, list[str]]:
+    """First frames and raw instructions of ``episodes`` episodes of ``task`` from
+    ``start`` (default: the task's own; probing's renderer: one simulator process for all
+    of them)."""
     from probing.data import episode_specs, render_frames
 
-    specs = episode_specs(task, episodes, seed, split)
+    specs = episode_specs(task, episodes, seed, split, start)
     images, _ = render_frames(specs)
     return images, [s.instruction for s in specs]
 
@@ -517,36 +532,20 @@ def plot(results: Sequence[CheckResult], path: str | Path, title: str) -> None:
 
 
 # ---- entry points -------------------------------------------------------------------------
-def _checkpoint_missing(cfg: Config) -> str | None:
-    """A one-line reason when ``--checkpoint`` names a local path that does not exist."""
-    ckpt = cfg.checkpoint
-    if ckpt is None or ckpt == "tiny" or cfg.vla == "remote":
-        return None
-    # a hub id is "org/name"; a bare name may be a backend's own (minivla-v1): its loader
-    # says what is wrong with those
-    looks_local = ckpt.startswith((".", "/", "~")) or ckpt.count("/") > 1
-    if looks_local and not Path(ckpt).expanduser().exists():
-        return f"checkpoint not found: {ckpt}"
-    return None
-
-
 def load_backend(cfg: Config) -> Any:
-    """The backend of ``cfg`` (exit-2 errors as :class:`CheckInputError`)."""
-    from grounder.vla.base import VLAError, available_backends, load_vla
+    """The backend of ``cfg`` through the registry loader (:meth:`VLAArgs.build_vla`);
+    exit-2 errors as :class:`CheckInputError`."""
+    from grounder.vla.base import VLAError
 
-    if cfg.vla not in available_backends():
-        raise CheckInputError(f"unknown VLA backend {cfg.vla!r}; choose one of "
-                              f"{', '.join(available_backends())}")
-    reason = _checkpoint_missing(cfg)
-    if reason:
-        raise CheckInputError(reason)
+    try:
+        cfg.check_vla()
+    except ArgsError as err:
+        raise CheckInputError(str(err)) from None
     kwargs: dict[str, Any] = {}
-    if cfg.vla != "remote":
-        kwargs["device"] = cfg.device
     if cfg.unnorm_key is not None:
         kwargs["unnorm_key"] = cfg.unnorm_key
     try:
-        return load_vla(cfg.vla, cfg.checkpoint, **kwargs)
+        return cfg.build_vla(**kwargs)
     except (VLAError, OSError, TypeError) as err:
         raise CheckInputError(str(err).splitlines()[0] if str(err) else repr(err)) from None
 
@@ -563,6 +562,7 @@ def run(cfg: Config, vla: Any = None) -> Any:
     Raises:
         CheckInputError: bad input (one line).
     """
+    cfg.check()
     import torch
 
     torch.set_num_threads(cfg.threads)
@@ -573,12 +573,8 @@ def run(cfg: Config, vla: Any = None) -> Any:
         vla = load_backend(cfg)
     t_load = time.perf_counter()
     if cfg.observations is None:
-        if cfg.episodes < 2:
-            raise CheckInputError(f"--episodes must be >= 2, got {cfg.episodes}")
-        try:
-            images, commands = render_observations(cfg.task, cfg.episodes, cfg.seed, cfg.split)
-        except ValueError as err:  # unknown task / split
-            raise CheckInputError(str(err).splitlines()[0]) from None
+        images, commands = render_observations(cfg.task_name(), cfg.episodes, cfg.seed,
+                                               cfg.split, cfg.start_name())
     t_obs = time.perf_counter()
     results = check_vla(vla, images, commands, cfg)
     df = to_frame(results)
@@ -596,35 +592,20 @@ def run(cfg: Config, vla: Any = None) -> Any:
 
 
 def parse_args(argv: Sequence[str] | None = None) -> Config:
-    """A :class:`Config` from the command line (one flag per field, its help the field's)."""
-    p = argparse.ArgumentParser(prog=PROG, description=__doc__,
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
-    for f in fields(Config):
-        flag = "--" + f.name.replace("_", "-")
-        kind = {"int": int, "float": float}.get(str(f.type).split(" ")[0], str)
-        p.add_argument(flag, dest=f.name, type=kind, default=f.default,
-                       help=f.metadata["help"] + f" (default: {f.default})")
-    cfg = Config(**vars(p.parse_args(argv)))
-    if cfg.out == "":
-        cfg.out = None
-    return cfg
+    """A checked :class:`Config` from the command line (:func:`grounder.args.parse_config`:
+    every field is a flag; bad input is one line and exit 2)."""
+    return parse_config(Config, argv, PROG, __doc__)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point: print the report; 0 all pass, 1 a check fails, 2 bad input."""
-    cfg = parse_args(argv)
     # nothing may be downloaded at run time: hub checkpoints must already be in the cache
     os.environ.setdefault("HF_HUB_OFFLINE", "1")
-    for name, value, low in (("--episodes", cfg.episodes, 2), ("--samples", cfg.samples, 1),
-                             ("--noise-draws", cfg.noise_draws, 1),
-                             ("--threads", cfg.threads, 1)):
-        if value < low:
-            print(f"{PROG}: error: {name} must be >= {low}, got {value}", file=sys.stderr)
-            return 2
+    cfg = parse_args(argv)
     try:
         df = run(cfg)
     except CheckInputError as err:
-        print(f"{PROG}: error: {err}", file=sys.stderr)
+        print(f"{PROG}: error: {str(err).splitlines()[0]}", file=sys.stderr)
         return 2
     print(format_table(df))
     failed = df.loc[~df["pass"], "check"].tolist()

@@ -29,7 +29,6 @@ in flight are answered first (up to 30 s; a second signal stops at once).
 
 from __future__ import annotations
 
-import argparse
 import asyncio
 import contextlib
 import http
@@ -43,6 +42,7 @@ import sys
 import traceback
 from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, NoReturn
 
@@ -51,6 +51,7 @@ from websockets.asyncio.server import ServerConnection
 from websockets.asyncio.server import serve as ws_serve
 from websockets.exceptions import ConnectionClosed
 
+from grounder.args import ArgsError, arg, exit_with_error, parse_config
 from grounder.vla.base import (
     VLA,
     ContinuousVLA,
@@ -343,16 +344,12 @@ async def serve(server: VLAServer, host: str, port: int,
 
 
 # ---- CLI ----------------------------------------------------------------------------------
-class _Parser(argparse.ArgumentParser):
-    """argparse whose errors are one line (``prog: error: ...``), exit 2."""
-
-    def error(self, message: str) -> NoReturn:
-        _fail(message)
+class ServeInputError(ArgsError):
+    """Bad input of the server command line (one line, exit status 2)."""
 
 
 def _fail(message: str) -> NoReturn:
-    print(f"{PROG}: error: {message}", file=sys.stderr)
-    raise SystemExit(2)
+    exit_with_error(PROG, message)
 
 
 def _parse_value(text: str) -> Any:
@@ -406,70 +403,115 @@ def _check_port(host: str, port: int) -> None:
         probe.bind(address)
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The ``python -m grounder.vla.serve`` argument parser."""
-    p = _Parser(prog=PROG, description=__doc__,
-                formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--vla", required=True, help="registered backend name")
-    p.add_argument("--port", type=int, default=8000, help="TCP port (0: pick a free one)")
-    p.add_argument("--host", default="127.0.0.1",
-                   help="bind address (0.0.0.0 exposes it to the network)")
-    p.add_argument("--arg", action="append", default=[], metavar="KEY=VALUE",
-                   help="backend kwarg for make_vla (repeatable; values parsed as JSON)")
-    p.add_argument("--import", dest="imports", action="append", default=[], metavar="MODULE",
-                   help="module or .py file to import first (plugin backends; repeatable)")
-    p.add_argument("--image-key", default="observation/image",
-                   help="image key of openpi infer observations")
-    p.add_argument("--state-key", default="observation/state",
-                   help="state key of openpi infer observations")
-    p.add_argument("--prompt-key", default="prompt", help="prompt key of openpi observations")
-    p.add_argument("--log-level", default="WARNING",
-                   choices=["DEBUG", "INFO", "WARNING", "ERROR"])
-    return p
+@dataclass
+class Config:
+    """Arguments of ``python -m grounder.vla.serve`` (each field is a flag; ``--arg`` and
+    ``--import`` repeat)."""
+
+    vla: str = field(metadata={"help": "registered backend name (plugin backends: --import "
+                                       "their module first)"})
+    port: int = arg(8000, "TCP port (0: pick a free one)")
+    host: str = arg("127.0.0.1", "bind address (0.0.0.0 exposes it to the network)")
+    imports: list[str] = arg([], "module or .py file to import first (plugin backends; "
+                             "repeatable)", aliases=["--import"], action="append",
+                             metavar="MODULE")
+    image_key: str = arg("observation/image", "image key of openpi infer observations")
+    state_key: str = arg("observation/state", "state key of openpi infer observations")
+    prompt_key: str = arg("prompt", "prompt key of openpi observations")
+    log_level: str = arg("WARNING", "logging level", choices=("DEBUG", "INFO", "WARNING",
+                                                              "ERROR"))
+    # (last: the field's name shadows grounder.args.arg in the class body)
+    arg: list[str] = field(default_factory=list, metadata={
+        "help": "backend kwarg for make_vla (repeatable; values parsed as JSON)",
+        "action": "append", "metavar": "KEY=VALUE"})
+
+    def __post_init__(self) -> None:
+        # the parser appends one list per occurrence of a repeatable flag
+        for name in ("imports", "arg"):
+            setattr(self, name, [item for group in getattr(self, name)
+                                 for item in ([group] if isinstance(group, str) else group)])
+
+    def kwargs(self) -> dict[str, Any]:
+        """The backend kwargs of ``--arg`` (raises :class:`ServeInputError`)."""
+        try:
+            return parse_kwargs(self.arg)
+        except ValueError as err:
+            raise ServeInputError(str(err)) from None
+
+    def check(self) -> None:
+        """What needs no import or socket (raises :class:`ServeInputError`, one line)."""
+        if not 0 <= self.port <= 65535:
+            raise ServeInputError(f"--port must be in [0, 65535], got {self.port}")
+        self.kwargs()
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    """CLI entry point; returns the exit code (2 on bad input)."""
-    args = build_parser().parse_args(argv)
-    logging.basicConfig(level=args.log_level, format="%(name)s: %(message)s")
-    if not 0 <= args.port <= 65535:
-        _fail(f"--port must be in [0, 65535], got {args.port}")
-    for spec in args.imports:
+def run(cfg: Config, ready: Callable[[str, int], None] | None = None) -> dict[str, Any]:
+    """Import the plugins, build the backend and serve it until SIGTERM / ctrl-c;
+    ``ready(host, port)`` is called once the socket listens.
+
+    Returns:
+        ``{"vla", "host", "port"}`` of the server that ran.
+
+    Raises:
+        ServeInputError: bad input (one line): a plugin that does not import, an unknown
+            backend, a busy port, a backend that cannot be built.
+    """
+    cfg.check()
+    for spec in cfg.imports:
         try:
             import_plugin(spec)
         except Exception as err:  # noqa: BLE001 — any import failure is bad input here
-            _fail(f"--import {spec}: {_one_line(err)}")
-    if args.vla not in available_backends():
-        _fail(f"unknown VLA backend {args.vla!r}; choose one of {', '.join(available_backends())}"
-              " (plugin backends need --import)")
+            raise ServeInputError(f"--import {spec}: {_one_line(err)}") from None
+    if cfg.vla not in available_backends():
+        raise ServeInputError(f"unknown VLA backend {cfg.vla!r}; choose one of "
+                              f"{', '.join(available_backends())} (plugin backends need "
+                              "--import)")
+    kwargs = cfg.kwargs()
     try:
-        kwargs = parse_kwargs(args.arg)
-    except ValueError as err:
-        _fail(str(err))
-    try:
-        _check_port(args.host, args.port)
+        _check_port(cfg.host, cfg.port)
     except OSError as err:
-        _fail(f"cannot listen on {args.host}:{args.port}: {err.strerror or err}")
+        raise ServeInputError(f"cannot listen on {cfg.host}:{cfg.port}: "
+                              f"{err.strerror or err}") from None
     try:
-        vla = make_vla(args.vla, **kwargs)
+        vla = make_vla(cfg.vla, **kwargs)
     except (VLAError, TypeError, ValueError, OSError, ImportError) as err:
         # bad kwargs, missing checkpoint files or optional dependencies: all fixable input
-        _fail(f"cannot build backend {args.vla!r}: {_one_line(err, expected=True)}")
+        raise ServeInputError(f"cannot build backend {cfg.vla!r}: "
+                              f"{_one_line(err, expected=True)}") from None
 
-    server = VLAServer(vla, args.vla, image_key=args.image_key, state_key=args.state_key,
-                       prompt_key=args.prompt_key)
+    server = VLAServer(vla, cfg.vla, image_key=cfg.image_key, state_key=cfg.state_key,
+                       prompt_key=cfg.prompt_key)
+    bound: dict[str, Any] = {"vla": cfg.vla, "host": cfg.host, "port": cfg.port}
 
-    def ready(host: str, port: int) -> None:
-        print(f"serving {args.vla} on ws://{host}:{port}", flush=True)
+    def on_ready(host: str, port: int) -> None:
+        bound.update(host=host, port=port)
+        if ready is not None:
+            ready(host, port)
 
     try:
-        asyncio.run(serve(server, args.host, args.port, ready))
+        asyncio.run(serve(server, cfg.host, cfg.port, on_ready))
     except OSError as err:  # lost a race for the port between the check and the bind
-        _fail(f"cannot listen on {args.host}:{args.port}: {err.strerror or err}")
+        raise ServeInputError(f"cannot listen on {cfg.host}:{cfg.port}: "
+                              f"{err.strerror or err}") from None
     finally:
         with contextlib.suppress(Exception):
             vla.close()
-    print(f"stopped serving {args.vla}", file=sys.stderr, flush=True)
+    return bound
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """CLI entry point; returns 0 once stopped (bad input: one line, exit 2)."""
+    cfg = parse_config(Config, argv, PROG, __doc__)
+    logging.basicConfig(level=cfg.log_level, format="%(name)s: %(message)s")
+
+    def ready(host: str, port: int) -> None:
+        print(f"serving {cfg.vla} on ws://{host}:{port}", flush=True)
+
+    try:
+        run(cfg, ready)
+    except ServeInputError as err:
+        _fail(str(err))
+    print(f"stopped serving {cfg.vla}", file=sys.stderr, flush=True)
     return 0
 
 

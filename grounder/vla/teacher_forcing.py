@@ -2,17 +2,21 @@
 expert's demonstration frames (``benchmarks/minivla_lateral.py``,
 ``benchmarks/minivla_release_timing.py``), and :func:`load_demos`, the one reader of the
 demonstration shards (``{task}_{start}.npz`` + ``.jsonl``) that the demonstration recipe
-writes and the MiniVLA training recipe trains on."""
+writes and the MiniVLA training recipe trains on. A comparison script's ``Config``
+inherits :class:`ComparisonArgs` and is parsed by :func:`parse_comparison` (the shared
+builder, :mod:`grounder.args`)."""
 
 from __future__ import annotations
 
-import argparse
 import json
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
+
+from grounder.args import ArgsError, arg, check_out_dir, exit_with_error, parse_config
 
 
 def named_checkpoints(text: str) -> list[tuple[str, str | None]]:
@@ -70,24 +74,42 @@ def comparison_inputs(checkpoints: str, demos: str
     return pairs, data, specs
 
 
-def comparison_parser(description: str, demos: str) -> argparse.ArgumentParser:
-    """A parser with the comparisons' ``--checkpoints`` and ``--demos`` (default
-    ``demos``) and ``--out``; a script adds its own flags."""
-    p = argparse.ArgumentParser(description=description)
-    p.add_argument("--checkpoints", default="shipped=default",
-                   help="comma-separated NAME=PATH; PATH 'default' is the shipped weights")
-    p.add_argument("--demos", default=demos)
-    p.add_argument("--out", default="benchmarks/results")
-    return p
+@dataclass
+class ComparisonArgs:
+    """The arguments every teacher-forced comparison takes; a script's ``Config``
+    inherits them and adds its own fields (parsed by :func:`parse_comparison`)."""
+
+    checkpoints: str = arg("shipped=default", "comma-separated NAME=PATH; PATH 'default' is "
+                           "the shipped weights")
+    demos: str = arg("data/demos", "folder(s) of demonstration shards (comma-separated); "
+                     "the VL-Think grasped ones (*_grasped.npz) are compared on")
+    out: str = arg("benchmarks/results", "output folder")
+
+    def check(self) -> None:
+        """The checkpoint list, the demonstrations and the output folder, before any work
+        (raises :class:`grounder.args.ArgsError`, one line)."""
+        try:
+            named_checkpoints(self.checkpoints)
+        except ValueError as err:
+            raise ArgsError(str(err)) from None
+        if not any(any(Path(f).glob("*_grasped.npz")) for f in self.demos.split(",")):
+            raise ArgsError(f"no demonstration shards (*_grasped.npz) in {self.demos}; run "
+                            "python -m grounder.recipes.demos first")
+        check_out_dir(self.out)
 
 
-def parse_comparison(p: argparse.ArgumentParser, argv: Sequence[str] | None = None
-                     ) -> tuple[argparse.Namespace, list[tuple[str, str | None]],
-                                dict[str, np.ndarray], list[Any]]:
-    """``(args, checkpoints, frames, specs)`` of a :func:`comparison_parser` command line
-    (:func:`comparison_inputs`); bad input is ``p.error`` (one line, exit 2)."""
-    a = p.parse_args(argv)
+C = TypeVar("C", bound=ComparisonArgs)
+
+
+def parse_comparison(config_cls: type[C], argv: Sequence[str] | None, prog: str,
+                     description: str | None = None
+                     ) -> tuple[C, list[tuple[str, str | None]], dict[str, np.ndarray], list[Any]]:
+    """``(cfg, checkpoints, frames, specs)`` of a comparison's command line: ``argv``
+    parsed into ``config_cls`` (a :class:`ComparisonArgs`) by
+    :func:`grounder.args.parse_config`, then :func:`comparison_inputs`; bad input is one
+    ``prog: error: ...`` line and exit 2."""
+    cfg = parse_config(config_cls, argv, prog, description)
     try:
-        return (a, *comparison_inputs(a.checkpoints, a.demos))
+        return (cfg, *comparison_inputs(cfg.checkpoints, cfg.demos))
     except (ValueError, FileNotFoundError) as err:
-        p.error(str(err))
+        exit_with_error(prog, str(err))

@@ -30,6 +30,8 @@ ENTRY_POINTS = [
     "grounder.envs.show",
     "grounder.train",
     "grounder.recipes.train_minivla",
+    "grounder.recipes.demos",
+    "grounder.vla.check",
 ]
 MIGRATED = [e for e in ENTRY_POINTS if isinstance(e, str)]
 
@@ -52,6 +54,8 @@ BAD_CHOICE = {
     "grounder.envs.show": (["--task", "nope"], "unknown task 'nope'"),
     "grounder.train": (["--vla", "nope"], "unknown VLA backend 'nope'"),
     "grounder.recipes.train_minivla": (["--steps", "0"], "--steps and --batch-size must be >= 1"),
+    "grounder.recipes.demos": (["--start", "auto"], "invalid choice"),
+    "grounder.vla.check": (["--vla", "gpt"], "unknown VLA backend 'gpt'"),
 }
 BAD_PATH = {
     "grounder.evaluate": (["--checkpoint", "/no/such/ckpt"], "/no/such/ckpt"),
@@ -65,6 +69,8 @@ BAD_PATH = {
     "grounder.envs.show": None,  # no input path
     "grounder.train": (["--checkpoint", "/no/such/ckpt"], "/no/such/ckpt"),
     "grounder.recipes.train_minivla": (["--init-from", "/no/such/ckpt"], "/no/such/ckpt"),
+    "grounder.recipes.demos": (["--policy", "/no/such/ckpt"], "/no/such/ckpt"),
+    "grounder.vla.check": (["--observations", "/no/such/obs.npz"], "/no/such/obs.npz"),
 }
 # The output the entry point writes (derive_prior's --out is a file, the others' a folder).
 OUT_IS_FILE = {"grounder.recipes.derive_prior"}
@@ -315,6 +321,21 @@ def _train_minivla_config(tmp_path: Path, ckpt: Path, make_demos) -> dict:
             "batch_size": 4, "warmup": 1, "threads": 1}
 
 
+def _demos_config(tmp_path: Path, ckpt: Path) -> dict:
+    return {"tasks": "color", "episodes": 1, "workers": 1, "camera_size": 64}
+
+
+def _check_config(tmp_path: Path, ckpt: Path) -> dict:
+    import numpy as np
+
+    images = np.random.default_rng(0).integers(0, 256, (3, 96, 96, 3), dtype=np.uint8)
+    commands = ["put the carrot on the red board", "put the carrot on the blue board",
+                "put the carrot on the green board"]
+    np.savez(tmp_path / "obs.npz", images=images, commands=np.array(commands))
+    return {"checkpoint": str(ckpt), "observations": str(tmp_path / "obs.npz"),
+            "samples": 16}
+
+
 # Entry point -> the config fields of a small run (the output folder is added: out=, or
 # grounder.train's output_dir=); those over ~15 s on a loaded two-core machine are marked
 # slow (the simulator's, the figures').
@@ -336,6 +357,9 @@ RUNS = [
                  marks=pytest.mark.slow),
     pytest.param("grounder.recipes.train_minivla", _train_minivla_config,
                  id="grounder.recipes.train_minivla"),
+    pytest.param("grounder.recipes.demos", _demos_config, id="grounder.recipes.demos",
+                 marks=pytest.mark.slow),
+    pytest.param("grounder.vla.check", _check_config, id="grounder.vla.check"),
 ]
 
 

@@ -121,13 +121,18 @@ def test_shuffle_words():
 
 @pytest.mark.parametrize("argv, message", [
     (["--vla", "gpt"], "unknown VLA backend 'gpt'; choose one of minivla"),
-    (["--checkpoint", "/nonexistent/minivla"], "checkpoint not found: /nonexistent/minivla"),
+    (["--checkpoint", "/nonexistent/minivla"], "no VLA checkpoint at /nonexistent/minivla"),
     (["--checkpoint", "tiny", "--observations", "/nonexistent.npz"],
      "no observations file /nonexistent.npz"),
     (["--episodes", "1"], "--episodes must be >= 2, got 1"),
+    (["--noise-draws", "0"], "--noise-draws must be >= 1, got 0"),
 ])
 def test_bad_input_is_one_line_exit_2(argv, message, capsys):
-    assert main([*argv, "--out", ""]) == 2
+    try:  # the parser's checks exit 2; the run's own input errors return 2
+        code = main([*argv, "--out", ""])
+    except SystemExit as exc:
+        code = exc.code
+    assert code == 2
     err = capsys.readouterr().err.strip()
     assert err.startswith("python -m grounder.vla.check: error: ") and message in err
     assert len(err.splitlines()) == 1

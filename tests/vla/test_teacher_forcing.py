@@ -18,15 +18,27 @@ def test_an_entry_without_a_name_is_a_value_error():
         named_checkpoints("old=/tmp/old,/tmp/new")
 
 
-def test_parse_comparison_turns_missing_demos_into_one_usage_error(tmp_path, capsys):
-    from grounder.vla.teacher_forcing import comparison_parser, parse_comparison
+def test_parse_comparison_turns_bad_input_into_one_line_exit_2(tmp_path, capsys):
+    from dataclasses import dataclass
 
-    p = comparison_parser("x", demos=str(tmp_path / "none"))
-    with pytest.raises(SystemExit) as err:
-        parse_comparison(p, [])
-    assert err.value.code == 2 and "error:" in capsys.readouterr().err
-    with pytest.raises(SystemExit):
-        parse_comparison(p, ["--checkpoints", "just-a-path"])
+    from grounder.args import arg, with_default
+    from grounder.vla.teacher_forcing import ComparisonArgs, parse_comparison
+
+    @dataclass
+    class Config(ComparisonArgs):
+        demos: str = with_default(ComparisonArgs, "demos", str(tmp_path / "none"))
+        steps: int = arg(4, "first frames of each episode")
+
+    for argv, needle in (([], "no demonstration shards"),
+                         (["--demos", str(tmp_path), "--checkpoints", "just-a-path"],
+                          "NAME=PATH"),
+                         (["--no-such-flag", "1"], "unrecognized arguments: --no-such-flag")):
+        with pytest.raises(SystemExit) as err:
+            parse_comparison(Config, [*argv, "--out", str(tmp_path / "out")], "cmp")
+        lines = capsys.readouterr().err.strip().splitlines()
+        assert err.value.code == 2 and len(lines) == 1
+        assert lines[0].startswith("cmp: error: ") and needle in lines[0], lines
+    assert not (tmp_path / "out").exists()
 
 
 def test_load_demos_concatenates_folders_with_global_episode_ids(tmp_path) -> None:
