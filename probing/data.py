@@ -30,7 +30,7 @@ from typing import Any
 
 import numpy as np
 
-from grounder.envs import VL_THINK, EpisodeSpec, sample_spec, task_info
+from grounder.envs import EpisodeSpec, sample_spec, task_info
 from grounder.envs.language import (
     UnknownDimensionError,
     oracle_command,
@@ -55,16 +55,10 @@ class ProbeDataError(ValueError):
     """Bad probing input (label, rewrite source, episode count); the message is one line."""
 
 
-def default_start(task: str) -> str:
-    """The episode start the embedded MiniVLA is trained on: ``grasped`` for VL-Think tasks
-    (the source already in the gripper), ``pick`` for RL4VLA tasks."""
-    return "grasped" if task_info(task).name in VL_THINK else "pick"
-
-
 def episode_specs(task: str, episodes: int, seed: int = 0, split: str = "test",
                   start: str | None = None) -> list[EpisodeSpec]:
     """Specs of episodes ``seed .. seed + episodes - 1`` (no simulator)."""
-    start = start or default_start(task)
+    start = start or task_info(task).default_start
     return [sample_spec(task, s, split, start) for s in range(seed, seed + episodes)]
 
 

@@ -32,7 +32,7 @@ import hashlib
 import re
 import sys
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -378,16 +378,44 @@ def resolve(text: str, vocabulary: str) -> set[str]:
             if not any(s2 <= s and e <= e2 and (s2, e2) != (s, e) for s2, e2, _ in found)}
 
 
-def _main(argv: Sequence[str]) -> None:
+@dataclass
+class PhrasingConfig:
+    """Arguments of ``python -m grounder.envs.phrasing``: every task's instruction under
+    each phrasing split, for one episode seed."""
+
+    seed: int = field(default=0, metadata={"help": "Episode seed (>= 0)."})
+
+    def check(self) -> None:
+        """Bad input -> :class:`grounder.args.ArgsError`."""
+        from grounder.args import ArgsError  # here: grounder.args imports this module
+
+        if self.seed < 0:
+            raise ArgsError(f"--seed must be >= 0, got {self.seed}")
+
+
+Config = PhrasingConfig
+
+
+def run(cfg: PhrasingConfig) -> dict[str, dict[str, str]]:
+    """Task -> phrasing split -> the instruction of episode ``cfg.seed`` (printed too)."""
     from grounder.envs.spec import sample_spec
 
-    seed = int(argv[0]) if argv else 0
+    table: dict[str, dict[str, str]] = {}
     for task in TASKS:
-        spec = sample_spec(task, seed, "test", TASK_INFO[task].default_start)
-        print(f"{task} (seed {seed}, target {spec.target.name!r})")
-        for p in PHRASINGS:
-            print(f"  {p:8s} {phrase(spec, p).instruction}")
+        spec = sample_spec(task, cfg.seed, "test", TASK_INFO[task].default_start)
+        print(f"{task} (seed {cfg.seed}, target {spec.target.name!r})")
+        table[task] = {p: phrase(spec, p).instruction for p in PHRASINGS}
+        for p, text in table[task].items():
+            print(f"  {p:8s} {text}")
+    return table
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point (bad input: one line, exit 2)."""
+    from grounder.args import cli_main  # here: grounder.args imports this module
+
+    return cli_main(PhrasingConfig, run, argv, "python -m grounder.envs.phrasing", __doc__)
 
 
 if __name__ == "__main__":
-    _main(sys.argv[1:])
+    sys.exit(main())

@@ -32,6 +32,8 @@ ENTRY_POINTS = [
     "grounder.recipes.train_minivla",
     "grounder.recipes.demos",
     "grounder.vla.check",
+    "grounder.envs.icons",
+    "grounder.envs.phrasing",
 ]
 MIGRATED = [e for e in ENTRY_POINTS if isinstance(e, str)]
 
@@ -42,6 +44,12 @@ REQUIRED = {"diagnostics.run": ["--log", "missing.jsonl"],
 FULL_HELP = {"grounder.train": "--help-all"}
 # TRL's name for the output folder.
 OUT_FLAG = {"grounder.train": "--output_dir"}
+# Entry points that only print (no output flag).
+NO_OUT = {"grounder.envs.phrasing"}
+
+
+def _out_args(name: str, out: Path) -> list[str]:
+    return [] if name in NO_OUT else [OUT_FLAG.get(name, "--out"), str(out)]
 # One unknown choice and one missing path per entry point (the message it must name).
 BAD_CHOICE = {
     "grounder.evaluate": (["--policies", "raw,nope"], "unknown policy 'nope'"),
@@ -56,6 +64,8 @@ BAD_CHOICE = {
     "grounder.recipes.train_minivla": (["--steps", "0"], "--steps and --batch-size must be >= 1"),
     "grounder.recipes.demos": (["--start", "auto"], "invalid choice"),
     "grounder.vla.check": (["--vla", "gpt"], "unknown VLA backend 'gpt'"),
+    "grounder.envs.icons": (["--sizes", "3"], "--sizes must each be in 8-512"),
+    "grounder.envs.phrasing": (["--seed", "-1"], "--seed must be >= 0"),
 }
 BAD_PATH = {
     "grounder.evaluate": (["--checkpoint", "/no/such/ckpt"], "/no/such/ckpt"),
@@ -71,6 +81,8 @@ BAD_PATH = {
     "grounder.recipes.train_minivla": (["--init-from", "/no/such/ckpt"], "/no/such/ckpt"),
     "grounder.recipes.demos": (["--policy", "/no/such/ckpt"], "/no/such/ckpt"),
     "grounder.vla.check": (["--observations", "/no/such/obs.npz"], "/no/such/obs.npz"),
+    "grounder.envs.icons": None,  # no input path
+    "grounder.envs.phrasing": None,
 }
 # The output the entry point writes (derive_prior's --out is a file, the others' a folder).
 OUT_IS_FILE = {"grounder.recipes.derive_prior"}
@@ -119,7 +131,7 @@ def test_unknown_flag_is_one_line_exit_2(name, capsys, tmp_path):
     _config(name)
     out = tmp_path / "out"
     code, _, err, _ = _main_exit(name, [*REQUIRED.get(name, []), "--no-such-flag", "1",
-                                        OUT_FLAG.get(name, "--out"), str(out)], capsys)
+                                        *_out_args(name, out)], capsys)
     assert code == 2
     assert "--no-such-flag" in _one_error_line(name, err)
     assert not out.exists()
@@ -132,6 +144,8 @@ def test_bad_input_is_one_line_exit_2_quick_and_writes_nothing(name, kind, capsy
     monkeypatch.chdir(tmp_path)  # relative default outputs would land here
     importlib.import_module(name)  # the module's own import is not the check's time
     out = tmp_path / "out"
+    if kind == "out" and name in NO_OUT:
+        pytest.skip(f"{name} writes no files")
     if kind == "out":
         blocker = tmp_path / "a_file"
         blocker.write_text("not a folder")
@@ -143,7 +157,7 @@ def test_bad_input_is_one_line_exit_2_quick_and_writes_nothing(name, kind, capsy
         case = (BAD_CHOICE if kind == "choice" else BAD_PATH)[name]
         if case is None:
             pytest.skip(f"{name} takes no input path")
-        argv, needle = [*REQUIRED.get(name, []), *case[0], OUT_FLAG.get(name, "--out"), str(out)], case[1]
+        argv, needle = [*REQUIRED.get(name, []), *case[0], *_out_args(name, out)], case[1]
     before = set(tmp_path.iterdir())
     code, _, err, seconds = _main_exit(name, argv, capsys)
     assert code == 2

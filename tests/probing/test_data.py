@@ -11,7 +11,6 @@ from probing.data import (
     action_labels,
     check_label,
     control_types,
-    default_start,
     episode_specs,
     label_of,
     make_command_source,
@@ -22,7 +21,6 @@ from probing.data import (
 
 
 def test_specs_labels_and_starts():
-    assert default_start("public_info") == "grasped" and default_start("pepper") == "pick"
     specs = episode_specs("public_info", 5, seed=3)
     assert [s.seed for s in specs] == [3, 4, 5, 6, 7]
     assert all(s.start == "grasped" and s.split == "test" for s in specs)
