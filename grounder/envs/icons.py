@@ -9,7 +9,7 @@ the concepts of one task differ in colour *and* silhouette wherever the real-wor
 allows it.  Icons are rendered on a supersampled canvas and downsampled with LANCZOS, which
 gives clean anti-aliasing at small sizes.  Rendering is fully deterministic.
 
-Run ``python grounder/envs/icons.py OUT_DIR`` to write contact sheets for visual checks.
+Run ``python -m grounder.envs.icons --out OUT_DIR`` to write contact sheets for visual checks.
 """
 
 from __future__ import annotations

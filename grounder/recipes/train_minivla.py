@@ -93,6 +93,11 @@ class TrainMiniVLAConfig:
     init_from: str = arg(
         "", "Continue from this checkpoint (its tokenizer and norm_stats are kept) with a "
         "fresh warm-up + cosine schedule; empty = train from scratch.")
+    init_scale: str = arg(
+        "hf", "From scratch: ``hf`` draws linear weights from N(0, 0.02) (transformers' "
+        "default, how minivla-v1 was made); ``fan_in`` draws the projector's and the "
+        "language model's from N(0, 1/fan_in), so the image reaches the last prompt state "
+        "from the first steps.", choices=["hf", "fan_in"])
 
 
 def training_frames(actions: np.ndarray, episode: np.ndarray,
@@ -146,6 +151,7 @@ def run(cfg: TrainMiniVLAConfig) -> Path:
     )
     from grounder.vla.minivla.modeling import (
         MiniVLAForActionPrediction,
+        scale_init_by_fan_in,
         tiny_config,
         with_image_size,
     )
@@ -177,6 +183,8 @@ def run(cfg: TrainMiniVLAConfig) -> Path:
                                 eos_token_id=tokenizer.eos_token_id,
                                 pad_token_id=tokenizer.pad_token_id, norm_stats=norm_stats)
         model = MiniVLAForActionPrediction(model_cfg)
+        if cfg.init_scale == "fan_in":
+            scale_init_by_fan_in(model)
     tokens = ActionTokenizer(len(tokenizer)).encode(
         normalize_actions(data["actions"], norm_stats))
     n_params = sum(p.numel() for p in model.parameters())

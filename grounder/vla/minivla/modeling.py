@@ -181,6 +181,22 @@ class MiniVLAForActionPrediction(PreTrainedModel):
         )
 
 
+def scale_init_by_fan_in(model: MiniVLAForActionPrediction) -> MiniVLAForActionPrediction:
+    """Re-draw every linear weight of the projector and the language model from
+    N(0, 1/fan_in), in place; returns ``model``.
+
+    The transformers default (N(0, 0.02) whatever the width) suits large pretrained models.
+    At this model's widths each of the projector's three layers shrinks its input about
+    3x, so the gradient of the last prompt state reaching the vision tower is ~20x smaller
+    than with fan-in scaling: a fresh MiniVLA then learns from language alone (a place
+    word) while the image moves no prediction for hundreds of steps.
+    """
+    for name, module in model.named_modules():
+        if isinstance(module, nn.Linear) and name.startswith(("projector", "language_model")):
+            nn.init.normal_(module.weight, std=module.in_features ** -0.5)
+    return model
+
+
 def with_image_size(model: MiniVLAForActionPrediction,
                     image_size: int) -> MiniVLAForActionPrediction:
     """A copy of ``model`` for ``image_size`` px inputs: same patch size, the vision

@@ -1,0 +1,43 @@
+"""MiniVLA's fan-in initialisation (train_minivla --init-scale fan_in)."""
+import torch
+
+from grounder.vla.minivla.modeling import (
+    MiniVLAForActionPrediction,
+    scale_init_by_fan_in,
+    tiny_config,
+)
+
+
+def _vision_gradient(model: MiniVLAForActionPrediction) -> float:
+    """Norm of the gradient a random readout of the last prompt state sends to the vision
+    tower's patch embedding (random images, one prompt)."""
+    torch.manual_seed(1)
+    pixels = torch.rand(4, 3, 64, 64) * 2 - 1
+    ids = torch.tensor([[1, 5, 6, 7, 8]]).expand(4, -1)
+    last = model(input_ids=ids, pixel_values=pixels,
+                 output_hidden_states=True).hidden_states[-2][:, -1]
+    torch.manual_seed(2)
+    (last * torch.randn_like(last)).sum().backward()
+    return float(model.vision_backbone.featurizer.embeddings.patch_embedding.weight.grad.norm())
+
+
+def test_fan_in_init_rescales_projector_and_language_model_only():
+    torch.manual_seed(0)
+    model = MiniVLAForActionPrediction(tiny_config(vocab_size=300, image_size=64))
+    vision_before = {n: p.clone() for n, p in model.vision_backbone.named_parameters()}
+    assert scale_init_by_fan_in(model) is model
+    fc1 = model.projector.fc1.weight
+    assert abs(float(fc1.std()) - fc1.shape[1] ** -0.5) < 0.1 * fc1.shape[1] ** -0.5
+    q = model.language_model.model.layers[0].self_attn.q_proj.weight
+    assert abs(float(q.std()) - q.shape[1] ** -0.5) < 0.1 * q.shape[1] ** -0.5
+    for n, p in model.vision_backbone.named_parameters():
+        assert torch.equal(p, vision_before[n]), n
+
+
+def test_fan_in_init_sends_the_vision_tower_a_larger_gradient():
+    torch.manual_seed(0)
+    default = MiniVLAForActionPrediction(tiny_config(vocab_size=300, image_size=64))
+    torch.manual_seed(0)
+    scaled = scale_init_by_fan_in(
+        MiniVLAForActionPrediction(tiny_config(vocab_size=300, image_size=64)))
+    assert _vision_gradient(scaled) > 5 * _vision_gradient(default)
