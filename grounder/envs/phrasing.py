@@ -30,15 +30,14 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import re
-import sys
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
 from grounder.envs import icons, objects
 from grounder.envs.spec import EpisodeSpec
-from grounder.envs.tasks import RL4VLA_TEMPLATES, TASK_INFO, TASKS, VL_THINK, task_info
+from grounder.envs.tasks import RL4VLA_TEMPLATES, VL_THINK, task_info
 
 PHRASINGS: tuple[str, ...] = ("suite", "train", "heldout")
 EVAL_PHRASINGS: tuple[str, ...] = ("suite", "heldout")
@@ -376,46 +375,3 @@ def resolve(text: str, vocabulary: str) -> set[str]:
             found += [(m.start(), m.end(), name) for m in _pattern(w).finditer(text)]
     return {n for s, e, n in found
             if not any(s2 <= s and e <= e2 and (s2, e2) != (s, e) for s2, e2, _ in found)}
-
-
-@dataclass
-class PhrasingConfig:
-    """Arguments of ``python -m grounder.envs.phrasing``: every task's instruction under
-    each phrasing split, for one episode seed."""
-
-    seed: int = field(default=0, metadata={"help": "Episode seed (>= 0)."})
-
-    def check(self) -> None:
-        """Bad input -> :class:`grounder.args.ArgsError`."""
-        from grounder.args import ArgsError  # here: grounder.args imports this module
-
-        if self.seed < 0:
-            raise ArgsError(f"--seed must be >= 0, got {self.seed}")
-
-
-Config = PhrasingConfig
-
-
-def run(cfg: PhrasingConfig) -> dict[str, dict[str, str]]:
-    """Task -> phrasing split -> the instruction of episode ``cfg.seed`` (printed too)."""
-    from grounder.envs.spec import sample_spec
-
-    table: dict[str, dict[str, str]] = {}
-    for task in TASKS:
-        spec = sample_spec(task, cfg.seed, "test", TASK_INFO[task].default_start)
-        print(f"{task} (seed {cfg.seed}, target {spec.target.name!r})")
-        table[task] = {p: phrase(spec, p).instruction for p in PHRASINGS}
-        for p, text in table[task].items():
-            print(f"  {p:8s} {text}")
-    return table
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point (bad input: one line, exit 2)."""
-    from grounder.args import cli_main  # here: grounder.args imports this module
-
-    return cli_main(PhrasingConfig, run, argv, "python -m grounder.envs.phrasing", __doc__)
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -32,8 +32,8 @@ ENTRY_POINTS = [
     "grounder.recipes.train_minivla",
     "grounder.recipes.demos",
     "grounder.vla.check",
-    "grounder.envs.icons",
-    "grounder.envs.phrasing",
+    "grounder.envs.icon_sheets",
+    "grounder.envs.phrasing_table",
 ]
 MIGRATED = [e for e in ENTRY_POINTS if isinstance(e, str)]
 
@@ -45,7 +45,7 @@ FULL_HELP = {"grounder.train": "--help-all"}
 # TRL's name for the output folder.
 OUT_FLAG = {"grounder.train": "--output_dir"}
 # Entry points that only print (no output flag).
-NO_OUT = {"grounder.envs.phrasing"}
+NO_OUT = {"grounder.envs.phrasing_table"}
 
 
 def _out_args(name: str, out: Path) -> list[str]:
@@ -64,8 +64,8 @@ BAD_CHOICE = {
     "grounder.recipes.train_minivla": (["--steps", "0"], "--steps and --batch-size must be >= 1"),
     "grounder.recipes.demos": (["--start", "auto"], "invalid choice"),
     "grounder.vla.check": (["--vla", "gpt"], "unknown VLA backend 'gpt'"),
-    "grounder.envs.icons": (["--sizes", "3"], "--sizes must each be in 8-512"),
-    "grounder.envs.phrasing": (["--seed", "-1"], "--seed must be >= 0"),
+    "grounder.envs.icon_sheets": (["--sizes", "3"], "--sizes must each be in 8-512"),
+    "grounder.envs.phrasing_table": (["--seed", "-1"], "--seed must be >= 0"),
 }
 BAD_PATH = {
     "grounder.evaluate": (["--checkpoint", "/no/such/ckpt"], "/no/such/ckpt"),
@@ -81,8 +81,8 @@ BAD_PATH = {
     "grounder.recipes.train_minivla": (["--init-from", "/no/such/ckpt"], "/no/such/ckpt"),
     "grounder.recipes.demos": (["--policy", "/no/such/ckpt"], "/no/such/ckpt"),
     "grounder.vla.check": (["--observations", "/no/such/obs.npz"], "/no/such/obs.npz"),
-    "grounder.envs.icons": None,  # no input path
-    "grounder.envs.phrasing": None,
+    "grounder.envs.icon_sheets": None,  # no input path
+    "grounder.envs.phrasing_table": None,
 }
 # The output the entry point writes (derive_prior's --out is a file, the others' a folder).
 OUT_IS_FILE = {"grounder.recipes.derive_prior"}

@@ -1,3 +1,4 @@
+# ruff: noqa  (the session's scratch experiment, kept verbatim as the record of what was run)
 """Scratch experiment: can MiniVLA learn colour/shape grounding from first frames?"""
 import json, sys, time
 import numpy as np, torch

@@ -1,3 +1,4 @@
+# ruff: noqa  (the session's scratch experiment, kept verbatim as the record of what was run)
 """Does image content reach the last prompt token through the LLM? Predict the left board's colour there."""
 import sys, time, numpy as np, torch
 import grounder.vla.minivla  # noqa

@@ -1,3 +1,4 @@
+# ruff: noqa  (the session's scratch experiment, kept verbatim as the record of what was run)
 """Can the MiniVLA vision tower (scratch) learn each slot's board colour?"""
 import numpy as np, torch, time
 import grounder.vla.minivla  # noqa
