@@ -4,9 +4,10 @@ from __future__ import annotations
 
 import sys
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
+from grounder.args import ArgsError, arg, check_out_dir, cli_main
 from grounder.envs.icons import contact_sheet
 from grounder.envs.tasks import TASKS
 
@@ -16,14 +17,11 @@ class IconsConfig:
     """Arguments of ``python -m grounder.envs.icon_sheets``: contact sheets of every task's board
     icons, to check by eye what the camera sees."""
 
-    out: str = field(default="icons", metadata={"help": "Folder for <task>_<size>.png."})
-    sizes: str = field(default="24,32", metadata={
-        "help": "Comma-separated icon sizes in pixels (each 8-512)."})
+    out: str = arg("icons", "Folder for <task>_<size>.png.")
+    sizes: str = arg("24,32", "Comma-separated icon sizes in pixels (each 8-512).")
 
     def check(self) -> None:
         """Bad input -> :class:`grounder.args.ArgsError` (before anything is written)."""
-        from grounder.args import ArgsError, check_out_dir
-
         try:
             sizes = [int(s) for s in self.sizes.split(",")]
         except ValueError:
@@ -48,8 +46,6 @@ def run(cfg: IconsConfig) -> Path:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point (bad input: one line, exit 2, nothing written)."""
-    from grounder.args import cli_main
-
     return cli_main(IconsConfig, run, argv, "python -m grounder.envs.icon_sheets", __doc__,
                     report=lambda cfg, out: print(f"contact sheets -> {out}/"))
 

@@ -4,9 +4,11 @@ from __future__ import annotations
 
 import sys
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
+from grounder.args import ArgsError, arg, cli_main
 from grounder.envs.phrasing import PHRASINGS, phrase
+from grounder.envs.spec import sample_spec
 from grounder.envs.tasks import TASK_INFO, TASKS
 
 
@@ -15,12 +17,10 @@ class PhrasingConfig:
     """Arguments of ``python -m grounder.envs.phrasing_table``: every task's instruction under
     each phrasing split, for one episode seed."""
 
-    seed: int = field(default=0, metadata={"help": "Episode seed (>= 0)."})
+    seed: int = arg(0, "Episode seed (>= 0).")
 
     def check(self) -> None:
         """Bad input -> :class:`grounder.args.ArgsError`."""
-        from grounder.args import ArgsError
-
         if self.seed < 0:
             raise ArgsError(f"--seed must be >= 0, got {self.seed}")
 
@@ -30,8 +30,6 @@ Config = PhrasingConfig
 
 def run(cfg: PhrasingConfig) -> dict[str, dict[str, str]]:
     """Task -> phrasing split -> the instruction of episode ``cfg.seed`` (printed too)."""
-    from grounder.envs.spec import sample_spec
-
     table: dict[str, dict[str, str]] = {}
     for task in TASKS:
         spec = sample_spec(task, cfg.seed, "test", TASK_INFO[task].default_start)
@@ -44,8 +42,6 @@ def run(cfg: PhrasingConfig) -> dict[str, dict[str, str]]:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point (bad input: one line, exit 2)."""
-    from grounder.args import cli_main
-
     return cli_main(PhrasingConfig, run, argv, "python -m grounder.envs.phrasing_table", __doc__)
 
 

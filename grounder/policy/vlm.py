@@ -9,7 +9,7 @@ are counted in :attr:`CommandPolicy.counter`.
 
 Sampling is per row (:class:`RowSampler`): the command written for an episode depends on
 the call's seed, the episode's instruction and first frame and the sample's index in its
-group, never on the other episodes of the generation batch (issue 25).
+group, never on the other episodes of the generation batch.
 """
 
 from __future__ import annotations
@@ -197,7 +197,7 @@ class CommandPolicy:
 
     Attributes:
         row_sampling: sample each row with its own generator (:class:`RowSampler`; the
-            default). False restores the sampler of before issue 25 — one
+            default). False restores the earlier batch-dependent sampler — one
             ``torch.manual_seed`` per call and HF's batched multinomial, so a row's sample
             depends on the rows beside it — for ``benchmarks/policy_batch_invariance.py``.
     """
