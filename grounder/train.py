@@ -39,8 +39,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from trl import GRPOConfig
-
 PROG = "python -m grounder.train"
 RUN_FILE = "grounder_run.json"  # what a checkpoint was trained with (checked on resume)
 LOG_FILE = "rollouts.jsonl"
@@ -59,9 +57,10 @@ LOG_FIELDS = (
 
 
 @dataclass
-class GrounderConfig(GRPOConfig):
-    """Arguments of ``grounder.train``: TRL's ``GRPOConfig`` (every field is a flag) with
-    the paper's values as defaults, plus the grounder's own fields below.
+class GrounderOptions:
+    """The grounder's own options, and the ``GRPOConfig`` fields it gives the paper's
+    values (what ``--help`` shows). Importing it needs neither TRL nor torch, so bad input
+    is caught in about a second; :class:`GrounderConfig` adds the rest of TRL's fields.
 
     Paper defaults (the reference implementation's): lr 5e-6 cosine, warmup 0.05, weight decay 0.01,
     gradient accumulation 8 with one prompt per device step, grad clip 1.0, G = 8,
@@ -157,10 +156,72 @@ class GrounderConfig(GRPOConfig):
         "help": "Pin data-loader memory (the rows are small prompts and one image; off "
                 "avoids the no-accelerator warning on CPU)."})
 
-    def __post_init__(self) -> None:
-        if self.gradient_checkpointing is not None:  # the old name, given explicitly
-            self.activation_checkpointing = self.gradient_checkpointing
-        super().__post_init__()
+
+def _define_grounder_config() -> type:
+    from trl import GRPOConfig
+
+    @dataclass
+    class GrounderConfig(GrounderOptions, GRPOConfig):
+        """Arguments of ``grounder.train``: TRL's ``GRPOConfig`` (every field is a flag)
+        with the paper's values as defaults, plus the grounder's own fields
+        (:class:`GrounderOptions`)."""
+
+        def __post_init__(self) -> None:
+            if self.gradient_checkpointing is not None:  # the old name, given explicitly
+                self.activation_checkpointing = self.gradient_checkpointing
+            super().__post_init__()
+
+    GrounderConfig.__module__, GrounderConfig.__qualname__ = __name__, "GrounderConfig"
+    return GrounderConfig
+
+
+def grounder_config_class() -> type:
+    """:class:`GrounderConfig` (defined on first use: it subclasses TRL's ``GRPOConfig``,
+    whose import takes seconds: transformers' trainer utilities, PEFT and torch)."""
+    cls = globals().get("GrounderConfig")
+    if cls is None:
+        cls = globals()["GrounderConfig"] = _define_grounder_config()
+    return cls
+
+
+def __getattr__(name: str) -> Any:
+    # ``from grounder.train import GrounderConfig`` / ``Config`` define the class lazily
+    if name in ("GrounderConfig", "Config"):
+        return grounder_config_class()
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def trl_option_names() -> frozenset[str] | None:
+    """The field names of TRL's ``GRPOConfig`` (with its bases), read from the installed
+    sources without importing them; None when a class is not found where expected (then
+    only the full parser decides). A test checks the set against ``dataclasses.fields``."""
+    import ast
+    import importlib.util
+
+    names: set[str] = set()
+    for module, cls_name in TRL_CONFIG_CLASSES:
+        # the top package's spec only: find_spec of a submodule would import its parents
+        package, *rest = module.split(".")
+        spec = importlib.util.find_spec(package)
+        if spec is None or not spec.submodule_search_locations:
+            return None
+        source = Path(spec.submodule_search_locations[0], *rest[:-1], rest[-1] + ".py")
+        if not source.is_file():
+            return None
+        tree = ast.parse(source.read_text())
+        body = next((node.body for node in tree.body
+                     if isinstance(node, ast.ClassDef) and node.name == cls_name), None)
+        if body is None:
+            return None
+        names |= {node.target.id for node in body
+                  if isinstance(node, ast.AnnAssign) and isinstance(node.target, ast.Name)}
+    return frozenset(names)
+
+
+# where GRPOConfig's fields are declared: the class and its dataclass bases
+TRL_CONFIG_CLASSES = (("trl.trainer.grpo_config", "GRPOConfig"),
+                      ("trl.trainer.base_config", "_BaseConfig"),
+                      ("transformers.training_args", "TrainingArguments"))
 
 
 class TrainInputError(ValueError):
@@ -426,7 +487,7 @@ def format_reward(completions: Sequence[Any], **_: Any) -> list[float]:
 
 
 # ---- pieces ------------------------------------------------------------------------------
-def lora_config(cfg: GrounderConfig) -> Any:
+def lora_config(cfg: GrounderOptions) -> Any:
     """PEFT LoRA on the language model's projections (:data:`LORA_TARGETS`)."""
     from peft import LoraConfig
 
@@ -467,7 +528,7 @@ def episode_schedule(n: int, total: int, seed: int) -> list[int]:
     return out[:total]
 
 
-def build_dataset(cfg: GrounderConfig, engine: Any, policy: Any) -> Any:
+def build_dataset(cfg: GrounderOptions, engine: Any, policy: Any) -> Any:
     """The training rows in schedule order (:func:`episode_schedule`), one per prompt:
     ``prompt`` (chat messages), ``image`` (first frame), ``spec`` (JSON),
     ``instruction``, ``task``."""
@@ -490,7 +551,7 @@ def build_dataset(cfg: GrounderConfig, engine: Any, policy: Any) -> Any:
     return Dataset.from_list([rows[i] for i in order])
 
 
-def _tasks(cfg: GrounderConfig) -> tuple[str, ...]:
+def _tasks(cfg: GrounderOptions) -> tuple[str, ...]:
     from grounder.envs.tasks import UnknownTaskError, resolve_tasks
 
     try:
@@ -499,14 +560,14 @@ def _tasks(cfg: GrounderConfig) -> tuple[str, ...]:
         raise TrainInputError(str(err)) from None
 
 
-def run_identity(cfg: GrounderConfig) -> dict[str, Any]:
+def run_identity(cfg: GrounderOptions) -> dict[str, Any]:
     """What a checkpoint depends on; a resume with a different identity is refused."""
     return {"policy_model": cfg.policy_model, "vla": cfg.vla, "checkpoint": cfg.checkpoint,
             "tasks": cfg.tasks, "prompt_set": cfg.prompt_set, "thinking": cfg.thinking,
             "lora_r": cfg.lora_r}
 
 
-def check_config(cfg: GrounderConfig) -> str | None:
+def check_config(cfg: GrounderOptions) -> str | None:
     """Validate before heavy work; returns the checkpoint to resume from (or None).
 
     Raises:
@@ -679,7 +740,7 @@ def make_processor(policy: Any) -> Any:
 
 
 # ---- main --------------------------------------------------------------------------------
-def train(cfg: GrounderConfig, resume_from: str | None = None,
+def train(cfg: GrounderOptions, resume_from: str | None = None,
           callbacks: Sequence[Any] = ()) -> dict[str, Any]:
     """Run GRPO; returns ``{"trainer", "reward", "adapter", ...accounting}``. Writes under
     ``output_dir``. ``callbacks``: extra ``transformers`` trainer callbacks."""
@@ -766,36 +827,59 @@ def train(cfg: GrounderConfig, resume_from: str | None = None,
     return {"trainer": trainer, "reward": reward, "adapter": out / "adapter", **summary}
 
 
-def own_fields() -> list[dataclasses.Field]:
-    """The grounder's own options and the GRPOConfig fields it sets the paper's defaults
-    for (what ``--help`` shows; ``--help-all`` adds the rest of TRL's)."""
-    base = {f.name: f for f in dataclasses.fields(GRPOConfig)}
-    return [f for f in dataclasses.fields(GrounderConfig)
-            if f.name not in base or f.default != base[f.name].default]
-
-
 def _print_short_help() -> None:
     import argparse
 
     from grounder.args import build_parser
 
-    fields = own_fields()
-    short = dataclasses.make_dataclass(
-        "GrounderOptions", [(f.name, f.type, f) for f in fields])
-    parser = build_parser(short, PROG, __doc__)
+    parser = build_parser(GrounderOptions, PROG, __doc__)
     parser.formatter_class = argparse.RawDescriptionHelpFormatter
-    n_rest = len(dataclasses.fields(GrounderConfig)) - len(fields)
+    trl_names = trl_option_names()
+    n_rest = len(trl_names - {f.name for f in dataclasses.fields(GrounderOptions)}) \
+        if trl_names else "The other"
     parser.epilog = (f"{n_rest} more options of TRL's GRPOConfig (logging, precision, "
                      f"generation, ...): {PROG} --help-all")
     parser.print_help()
 
 
-def parse_args(argv: list[str] | None = None) -> tuple[GrounderConfig, str | None]:
+def _early_check(argv: list[str]) -> None:
+    """Bad input that needs no TRL (unknown flags, bad values of the grounder's options):
+    one line and exit 2 in about a second, before TRL's import. The full parse decides
+    everything else (and everything, when ``--config`` brings a YAML file)."""
+    from grounder.args import build_parser, exit_with_error
+
+    if any(a == "--config" or a.startswith("--config=") for a in argv):
+        return
+    parser = build_parser(GrounderOptions, PROG)
+    options, rest = parser.parse_known_args(argv)  # argparse's own type errors exit 2 here
+    known = trl_option_names()
+    if known is not None:
+        spelled = {n.replace("_", "-") for n in known | {"help_all"}}
+        unknown, in_unknown = [], False
+        for token in rest:
+            if not token.startswith("-"):
+                if in_unknown:  # the unknown flag's values, as argparse reports them
+                    unknown.append(token)
+                continue
+            name = token.split("=", 1)[0].lstrip("-").replace("_", "-")
+            bare = name[3:] if name.startswith("no-") else name
+            # a prefix of a field's flag is accepted too (argparse's abbreviations)
+            in_unknown = not any(f.startswith(name) or f.startswith(bare) for f in spelled)
+            if in_unknown:
+                unknown.append(token)
+        if unknown:
+            exit_with_error(PROG, "unrecognized arguments: " + " ".join(unknown))
+    if not rest:  # only the grounder's options: their checks need no TRL either
+        try:
+            check_config(options)
+        except TrainInputError as err:
+            exit_with_error(PROG, str(err))
+
+
+def parse_args(argv: list[str] | None = None) -> tuple[GrounderOptions, str | None]:
     """Parse (:func:`grounder.args.build_parser` on TRL's parser: every config field is a
     flag, ``--config`` reads a YAML file) and check; exit 2 with one line
     on bad input. ``--help`` lists the grounder's options, ``--help-all`` every field."""
-    from trl import TrlParser
-
     from grounder.args import build_parser, exit_with_error
 
     argv = list(sys.argv[1:] if argv is None else argv)
@@ -804,8 +888,13 @@ def parse_args(argv: list[str] | None = None) -> tuple[GrounderConfig, str | Non
     elif "-h" in argv or "--help" in argv:
         _print_short_help()
         sys.exit(0)
+    else:
+        _early_check(argv)
+    from trl import TrlParser
+
     # the one builder, on TRL's parser (its --config YAML files)
-    parser = build_parser(GrounderConfig, PROG, __doc__.split("\n\n")[0], base=TrlParser)
+    parser = build_parser(grounder_config_class(), PROG, __doc__.split("\n\n")[0],
+                          base=TrlParser)
     try:
         (cfg,) = parser.parse_args_and_config(argv)
         return cfg, check_config(cfg)
@@ -819,10 +908,9 @@ def parse_args(argv: list[str] | None = None) -> tuple[GrounderConfig, str | Non
         exit_with_error(PROG, message)
 
 
-Config = GrounderConfig
 
 
-def run(cfg: GrounderConfig, callbacks: Sequence[Any] = ()) -> dict[str, Any]:
+def run(cfg: GrounderOptions, callbacks: Sequence[Any] = ()) -> dict[str, Any]:
     """Check ``cfg`` (raises :class:`TrainInputError`) and train (see :func:`train`)."""
     return train(cfg, check_config(cfg), callbacks)
 

@@ -183,13 +183,9 @@ def test_import_grounder_envs_loads_no_simulator():
     assert proc.stdout.strip() == "[]"
 
 
-# The trainer's config is TRL's GRPOConfig, and importing trl imports torch.
-TORCH_AT_IMPORT = {"grounder.train"}
-
-
 @pytest.mark.parametrize("name", MIGRATED)
 def test_help_loads_no_simulator_and_no_torch(name):
-    banned = SIMULATOR if name in TORCH_AT_IMPORT else SIMULATOR + ("torch",)
+    banned = SIMULATOR + ("torch",)
     proc = _fresh_python(
         "import sys\n"
         f"from {name} import main\n"
@@ -197,6 +193,30 @@ def test_help_loads_no_simulator_and_no_torch(name):
         f"print(sorted(m for m in {banned!r} if m in sys.modules))")
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout.strip().splitlines()[-1] == "[]"
+
+
+@pytest.mark.parametrize("argv", [["--no-such-flag", "1"], ["--episodes", "0"],
+                                  ["--learning_rate", "1e-4", "--max_steps", "0"]])
+def test_trainer_bad_input_is_caught_before_trl_is_imported(argv):
+    # TRL's GRPOConfig import takes seconds (transformers' trainer utilities, PEFT, torch)
+    proc = _fresh_python(
+        "import sys\n"
+        "from grounder.train import main\n"
+        f"try:\n    main({argv!r})\nexcept SystemExit as e:\n    print('exit', e.code)\n"
+        "print(sorted(m for m in ('trl', 'peft', 'torch') if m in sys.modules))")
+    assert proc.stdout.strip().splitlines()[-2:] == ["exit 2", "[]"], proc.stdout + proc.stderr
+    assert "grounder.train: error:" in proc.stderr
+
+
+def test_trainer_reads_trl_option_names_without_importing_trl():
+    from trl import GRPOConfig
+
+    from grounder.train import GrounderConfig, GrounderOptions, trl_option_names
+
+    assert trl_option_names() == {f.name for f in dataclasses.fields(GRPOConfig)}
+    assert issubclass(GrounderConfig, GrounderOptions) and issubclass(GrounderConfig, GRPOConfig)
+    cfg = GrounderConfig(output_dir="x")
+    assert cfg.learning_rate == 5e-6 and cfg.num_generations == 8  # the paper's defaults
 
 
 def _import_graph() -> dict[str, set[str]]:
