@@ -327,14 +327,8 @@ class PI0VLA(ContinuousVLA, WhiteBoxVLA):
         """(batch, chunk_size, max_action_dim): noise lives in the model's padded action space."""
         return (int(batch), self.chunk_size, self.max_action_dim)
 
-    def sample_actions(
-        self,
-        images: np.ndarray,
-        commands: Sequence[str],
-        noise: np.ndarray,
-        *,
-        states: np.ndarray | None = None,
-    ) -> np.ndarray:
+    def sample_actions(self, images: np.ndarray, commands: Sequence[str], noise: np.ndarray,
+                       *, states: np.ndarray | None = None) -> np.ndarray:
         """Integrate the flow from caller-supplied ``noise``: same noise -> common random numbers.
 
         ``noise`` is (B, chunk_size, max_action_dim), or (chunk_size, max_action_dim) to share
@@ -361,15 +355,9 @@ class PI0VLA(ContinuousVLA, WhiteBoxVLA):
             actions = self.action_norm.unnormalize(actions)
         return actions.astype(np.float32)
 
-    def act(
-        self,
-        images: np.ndarray,
-        commands: Sequence[str],
-        *,
-        states: np.ndarray | None = None,
-        temperature: float = 0.0,
-        seed: int | None = None,
-    ) -> np.ndarray:
+    def act(self, images: np.ndarray, commands: Sequence[str], *,
+            states: np.ndarray | None = None, temperature: float = 0.0,
+            seed: int | None = None) -> np.ndarray:
         """Action chunks float32 (B, chunk_size, action_dim) from fresh N(0, I) noise.
 
         Flow matching has no greedy decode, so ``temperature`` is accepted for the protocol

@@ -344,15 +344,9 @@ class RemoteVLA(VLA):
         return {**super().describe(), "address": self.uri,
                 "server": dict(self._served) if not self.openpi else dict(self.metadata)}
 
-    def act(
-        self,
-        images: np.ndarray,
-        commands: Sequence[str],
-        *,
-        states: np.ndarray | None = None,
-        temperature: float = 0.0,
-        seed: int | None = None,
-    ) -> np.ndarray:
+    def act(self, images: np.ndarray, commands: Sequence[str], *,
+            states: np.ndarray | None = None, temperature: float = 0.0,
+            seed: int | None = None) -> np.ndarray:
         """Actions from the server: see :meth:`grounder.vla.base.VLA.act`."""
         images = check_images(images)
         commands = check_batch(images, commands)
@@ -395,12 +389,8 @@ class RemoteVLA(VLA):
 class RemoteTokenActionVLA(RemoteVLA, TokenActionVLA):
     """A remote :class:`TokenActionVLA` (the server's backend emits action tokens)."""
 
-    def action_distributions(
-        self,
-        images: np.ndarray,
-        commands: Sequence[str],
-        prefix_tokens: np.ndarray | None = None,
-    ) -> np.ndarray:
+    def action_distributions(self, images: np.ndarray, commands: Sequence[str],
+                             prefix_tokens: np.ndarray | None = None) -> np.ndarray:
         """See :meth:`grounder.vla.base.TokenActionVLA.action_distributions`."""
         images = check_images(images)
         commands = check_batch(images, commands)
@@ -431,14 +421,8 @@ class RemoteContinuousVLA(RemoteVLA, ContinuousVLA):
             self._cache[key] = tuple(int(n) for n in self._method("noise_shape", batch=int(batch)))
         return self._cache[key]
 
-    def sample_actions(
-        self,
-        images: np.ndarray,
-        commands: Sequence[str],
-        noise: np.ndarray,
-        *,
-        states: np.ndarray | None = None,
-    ) -> np.ndarray:
+    def sample_actions(self, images: np.ndarray, commands: Sequence[str], noise: np.ndarray,
+                       *, states: np.ndarray | None = None) -> np.ndarray:
         """See :meth:`grounder.vla.base.ContinuousVLA.sample_actions`."""
         images = check_images(images)
         commands = check_batch(images, commands)
