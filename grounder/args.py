@@ -14,7 +14,8 @@ work). Input errors print ``prog: error: <one line>`` and exit 2, before any wor
 - :class:`SceneArgs` — one task's episodes (``scene_spec()``), for the entry points that
   look at one scene at a time; :func:`with_default` gives a group's field another default.
 
-Outputs are checked before any work: :func:`check_out_dir`, :func:`check_out_file`.
+Outputs are checked before any work: :func:`check_out_dir`, :func:`check_out_file`; numeric
+minimums with :func:`check_minimums`.
 """
 
 from __future__ import annotations
@@ -249,6 +250,19 @@ class SceneArgs:
         from grounder.envs import sample_spec
 
         return sample_spec(self.task_name(), self.seed + offset, self.split, self.start_name())
+
+
+# ---- numbers -----------------------------------------------------------------------------
+def check_minimums(*bounds: tuple[str, float, float]) -> None:
+    """Check each ``(flag, value, low)``: ``value >= low``.
+
+    Raises:
+        ArgsError: one line, ``{flag} must be >= {low}, got {value}``, for the first
+            value below its minimum.
+    """
+    for flag, value, low in bounds:
+        if value < low:
+            raise ArgsError(f"{flag} must be >= {low}, got {value}")
 
 
 # ---- output folders ----------------------------------------------------------------------

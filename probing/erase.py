@@ -70,7 +70,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from grounder.args import ArgsError, SceneArgs, VLAArgs, arg, check_out_dir
+from grounder.args import ArgsError, SceneArgs, VLAArgs, arg, check_minimums, check_out_dir
 from grounder.vla.base import ACTION_DIM
 from probing.hooks import EditedVLA, is_decode_step
 from probing.run import parse_frames
@@ -365,12 +365,9 @@ class EraseConfig(SceneArgs, VLAArgs):
 
         self.check_scene()
         self.check_vla()
-        for name, value, low in (("--episodes", self.episodes, 1), ("--folds", self.folds, 2),
-                                 ("--rollouts", self.rollouts, 0),
-                                 ("--bootstrap", self.bootstrap, 1),
-                                 ("--threads", self.threads, 1)):
-            if value < low:
-                raise ArgsError(f"{name} must be >= {low}, got {value}")
+        check_minimums(("--episodes", self.episodes, 1), ("--folds", self.folds, 2),
+                       ("--rollouts", self.rollouts, 0), ("--bootstrap", self.bootstrap, 1),
+                       ("--threads", self.threads, 1))
         if self.label not in LABELS:
             raise ArgsError(f"unknown label {self.label!r}; choose one of {', '.join(LABELS)}")
         if self.method not in METHODS:

@@ -73,7 +73,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from grounder.args import ArgsError, SceneArgs, VLAArgs, arg, check_out_dir
+from grounder.args import ArgsError, SceneArgs, VLAArgs, arg, check_minimums, check_out_dir
 from grounder.vla.base import ACTION_DIM, VLAError, check_batch, check_images
 from probing.hooks import (
     EditedVLA,
@@ -653,12 +653,8 @@ class PatchConfig(SceneArgs, VLAArgs):
         """Everything checkable before the VLA loads (raises :class:`ArgsError`)."""
         self.check_scene()
         self.check_vla()
-        for name, value, low in (("--episodes", self.episodes, 1),
-                                 ("--rollouts", self.rollouts, 0),
-                                 ("--batch-size", self.batch_size, 1),
-                                 ("--threads", self.threads, 1)):
-            if value < low:
-                raise ArgsError(f"{name} must be >= {low}, got {value}")
+        check_minimums(("--episodes", self.episodes, 1), ("--rollouts", self.rollouts, 0),
+                       ("--batch-size", self.batch_size, 1), ("--threads", self.threads, 1))
         if self.max_steps is not None and self.max_steps < 1:
             raise ArgsError(f"--max-steps must be >= 1, got {self.max_steps}")
         if (self.command_a is None) != (self.command_b is None):

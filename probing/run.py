@@ -73,7 +73,7 @@ from typing import Any
 
 import numpy as np
 
-from grounder.args import ArgsError, SceneArgs, VLAArgs, arg, check_out_dir
+from grounder.args import ArgsError, SceneArgs, VLAArgs, arg, check_minimums, check_out_dir
 from grounder.memory import peak_rss_mb, rss_mb
 
 PROG = "python -m probing.run"
@@ -132,13 +132,9 @@ class ProbeRunConfig(SceneArgs, VLAArgs):
 
         self.check_scene()
         self.check_vla()
-        for name, value, low in (("--episodes", self.episodes, 1), ("--folds", self.folds, 2),
-                                 ("--batch-size", self.batch_size, 1),
-                                 ("--bootstrap", self.bootstrap, 1),
-                                 ("--permutations", self.permutations, 0),
-                                 ("--threads", self.threads, 1)):
-            if value < low:
-                raise ArgsError(f"{name} must be >= {low}, got {value}")
+        check_minimums(("--episodes", self.episodes, 1), ("--folds", self.folds, 2),
+                       ("--batch-size", self.batch_size, 1), ("--bootstrap", self.bootstrap, 1),
+                       ("--permutations", self.permutations, 0), ("--threads", self.threads, 1))
         self.frame_steps()
         try:
             check_rewrite_source(self.rewrite_source)

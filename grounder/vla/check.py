@@ -46,7 +46,15 @@ from typing import Any
 
 import numpy as np
 
-from grounder.args import ArgsError, SceneArgs, VLAArgs, arg, check_out_dir, parse_config
+from grounder.args import (
+    ArgsError,
+    SceneArgs,
+    VLAArgs,
+    arg,
+    check_minimums,
+    check_out_dir,
+    parse_config,
+)
 
 PROG = "python -m grounder.vla.check"
 GREY = 128  # the mid-grey of the blank frame
@@ -87,14 +95,11 @@ class Config(SceneArgs, VLAArgs):
         try:
             self.check_vla()
             self.check_scene()
+            check_minimums(("--episodes", self.episodes, 2), ("--samples", self.samples, 1),
+                           ("--noise-draws", self.noise_draws, 1),
+                           ("--threads", self.threads, 1))
         except ArgsError as err:
             raise CheckInputError(str(err)) from None
-        for name, value, low in (("--episodes", self.episodes, 2),
-                                 ("--samples", self.samples, 1),
-                                 ("--noise-draws", self.noise_draws, 1),
-                                 ("--threads", self.threads, 1)):
-            if value < low:
-                raise CheckInputError(f"{name} must be >= {low}, got {value}")
         if self.observations is not None and not Path(self.observations).is_file():
             raise CheckInputError(f"no observations file {self.observations}")
         if self.out is not None:
