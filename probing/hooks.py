@@ -43,6 +43,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from grounder.names import expand_names
 from grounder.vla.base import VLAError, WhiteBoxVLA
 from grounder.vla.openvla import layer_output_tensor
 
@@ -158,19 +159,16 @@ def resolve_layers(vla: WhiteBoxVLA, spec: str | Sequence[str] | None) -> list[s
     available = vla.layer_modules()
     if spec is None or spec == "all" or spec == ["all"]:
         return default_layers(vla)
-    items = spec.split(",") if isinstance(spec, str) else list(spec)
-    out: list[str] = []
-    for raw in items:
-        name = raw.strip()
-        if not name:
-            continue
+
+    def members(name: str) -> list[str]:
         names = [n for n in default_layers(vla) if n.startswith("llm.")] if name == "llm" \
             else [name]
         for n in names:
             if n not in available:
                 resolve_module(vla, n)  # a module path, or the one-line error
-            if n not in out:
-                out.append(n)
+        return names
+
+    out = expand_names(spec, members)
     if not out:
         raise LayerError(f"no layer given; available: {_summarise(available)}")
     return sorted(out, key=layer_sort_key)

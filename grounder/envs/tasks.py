@@ -8,6 +8,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from grounder.names import expand_names
+
 VL_THINK = ("arrow", "color", "laundry", "public_info", "shape", "traffic", "weather")
 RL4VLA = ("multi_carrot", "multi_plate", "pepper")
 GROUPS: dict[str, tuple[str, ...]] = {"vl_think": VL_THINK, "rl4vla": RL4VLA}
@@ -104,21 +106,16 @@ def resolve_tasks(spec: str | list[str] | tuple[str, ...]) -> tuple[str, ...]:
     Raises:
         UnknownTaskError: with one line listing the known tasks and groups.
     """
-    items = spec.split(",") if isinstance(spec, str) else list(spec)
-    out: list[str] = []
-    for raw in items:
-        name = raw.strip()
-        if not name:
-            continue
+    def members(name: str) -> tuple[str, ...]:
         names = GROUPS.get(name, (name,))
-        for n in names:
-            if n not in TASK_INFO:
-                raise UnknownTaskError(
-                    f"unknown task {name!r}; known tasks: {', '.join(TASKS)}; "
-                    f"groups: {', '.join(GROUPS)}"
-                )
-            if n not in out:
-                out.append(n)
+        if any(n not in TASK_INFO for n in names):
+            raise UnknownTaskError(
+                f"unknown task {name!r}; known tasks: {', '.join(TASKS)}; "
+                f"groups: {', '.join(GROUPS)}"
+            )
+        return names
+
+    out = expand_names(spec, members)
     if not out:
         raise UnknownTaskError(f"no task given; known tasks: {', '.join(TASKS)}")
     return tuple(out)
