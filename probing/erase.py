@@ -608,17 +608,12 @@ def format_report(cfg: EraseConfig, layer: str, layers_df: Any, probe: Any, kl: 
     return "\n".join(lines)
 
 
-def _report(cfg: EraseConfig, result: dict[str, Any]) -> None:
-    print(result["table"])
-    print(f"wall {result['timing_s']['total']:.0f} s · peak RSS {result['peak_rss_mb']:.0f} "
-          f"MB · outputs in {cfg.out}/")
-
-
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point (bad input: one line, exit 2, nothing written)."""
     from grounder.args import cli_main
+    from probing.patch import print_report
 
-    return cli_main(EraseConfig, run, argv, PROG, __doc__, (EraseRunError,), _report)
+    return cli_main(EraseConfig, run, argv, PROG, __doc__, (EraseRunError,), print_report)
 
 
 if __name__ == "__main__":

@@ -807,7 +807,9 @@ def format_report(table: Any, best: tuple[str, str, float], success: Any, n: int
     return "\n".join(lines)
 
 
-def _report(cfg: PatchConfig, result: dict[str, Any]) -> None:
+def print_report(cfg: Any, result: dict[str, Any]) -> None:
+    """What ``probing.patch`` and ``probing.erase`` print after a run: the result's
+    ``table``, then wall time, peak RSS and the output folder."""
     print(result["table"])
     print(f"wall {result['timing_s']['total']:.0f} s · peak RSS {result['peak_rss_mb']:.0f} "
           f"MB · outputs in {cfg.out}/")
@@ -817,7 +819,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Entry point (bad input: one line, exit 2, nothing written)."""
     from grounder.args import cli_main
 
-    return cli_main(PatchConfig, run, argv, PROG, __doc__, (PatchRunError,), _report)
+    return cli_main(PatchConfig, run, argv, PROG, __doc__, (PatchRunError,), print_report)
 
 
 if __name__ == "__main__":
