@@ -371,6 +371,20 @@ def parse_config(config_cls: type[C], argv: Sequence[str] | None, prog: str,
     return cfg
 
 
+def parse_resolved(config_cls: type[C], argv: Sequence[str] | None, prog: str,
+                   description: str | None, resolve: Any,
+                   errors: tuple[type[BaseException], ...] = (ArgsError,)) -> tuple[C, Any]:
+    """:func:`parse_config`, then ``resolve(cfg)``: the checks that read more than the
+    config (tasks, files, models) and return what they resolved. A ``resolve`` error of
+    one of ``errors`` exits 2 with one line, before any work. Returns
+    ``(cfg, resolve(cfg))``."""
+    cfg = parse_config(config_cls, argv, prog, description)
+    try:
+        return cfg, resolve(cfg)
+    except errors as err:
+        exit_with_error(prog, str(err))
+
+
 def config_dict(cfg: Any) -> dict[str, Any]:
     """A config as a JSON-ready dict (for run records)."""
     return dataclasses.asdict(cfg)

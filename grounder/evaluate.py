@@ -309,13 +309,9 @@ def check_config(cfg: EvalConfig) -> dict[str, Any]:
 
 def parse_args(argv: list[str] | None = None) -> tuple[EvalConfig, dict[str, Any]]:
     """Parse and check arguments (exit 2 with one line on bad input)."""
-    from grounder.args import exit_with_error, parse_config
+    from grounder.args import parse_resolved
 
-    cfg = parse_config(EvalConfig, argv, PROG, __doc__)
-    try:
-        return cfg, check_config(cfg)
-    except EvalInputError as err:
-        exit_with_error(PROG, str(err))
+    return parse_resolved(EvalConfig, argv, PROG, __doc__, check_config, (EvalInputError,))
 
 
 # ---- tables ------------------------------------------------------------------------------

@@ -161,13 +161,10 @@ def check_config(cfg: OptimizeConfig) -> dict[str, Any]:
 
 def parse_args(argv: Sequence[str] | None = None) -> tuple[OptimizeConfig, dict[str, Any]]:
     """Parse and check arguments (exit 2 with one line on bad input, nothing written)."""
-    from grounder.args import exit_with_error, parse_config
+    from grounder.args import parse_resolved
 
-    cfg = parse_config(OptimizeConfig, argv, PROG, __doc__)
-    try:
-        return cfg, check_config(cfg)
-    except OptimizeInputError as err:
-        exit_with_error(PROG, str(err))
+    return parse_resolved(OptimizeConfig, argv, PROG, __doc__, check_config,
+                          (OptimizeInputError,))
 
 
 # ---- running -------------------------------------------------------------------------------

@@ -349,14 +349,9 @@ def check(cfg: TrainMiniVLAConfig) -> None:
 
 def parse_args(argv: list[str] | None = None) -> TrainMiniVLAConfig:
     """CLI built from :class:`TrainMiniVLAConfig` (one line, exit 2 on bad input)."""
-    from grounder.args import ArgsError, exit_with_error, parse_config
+    from grounder.args import parse_resolved
 
-    cfg = parse_config(TrainMiniVLAConfig, argv, PROG, __doc__)
-    try:
-        check(cfg)
-    except ArgsError as err:
-        exit_with_error(PROG, str(err))
-    return cfg
+    return parse_resolved(TrainMiniVLAConfig, argv, PROG, __doc__, check)[0]
 
 
 if __name__ == "__main__":

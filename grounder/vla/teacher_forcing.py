@@ -16,7 +16,7 @@ from typing import Any, TypeVar
 
 import numpy as np
 
-from grounder.args import ArgsError, arg, check_out_dir, exit_with_error, parse_config
+from grounder.args import ArgsError, arg, check_out_dir, parse_resolved
 
 
 def named_checkpoints(text: str) -> list[tuple[str, str | None]]:
@@ -106,10 +106,9 @@ def parse_comparison(config_cls: type[C], argv: Sequence[str] | None, prog: str,
                      ) -> tuple[C, list[tuple[str, str | None]], dict[str, np.ndarray], list[Any]]:
     """``(cfg, checkpoints, frames, specs)`` of a comparison's command line: ``argv``
     parsed into ``config_cls`` (a :class:`ComparisonArgs`) by
-    :func:`grounder.args.parse_config`, then :func:`comparison_inputs`; bad input is one
+    :func:`grounder.args.parse_resolved` with :func:`comparison_inputs`; bad input is one
     ``prog: error: ...`` line and exit 2."""
-    cfg = parse_config(config_cls, argv, prog, description)
-    try:
-        return (cfg, *comparison_inputs(cfg.checkpoints, cfg.demos))
-    except (ValueError, FileNotFoundError) as err:
-        exit_with_error(prog, str(err))
+    cfg, inputs = parse_resolved(config_cls, argv, prog, description,
+                                 lambda c: comparison_inputs(c.checkpoints, c.demos),
+                                 (ValueError, FileNotFoundError))
+    return (cfg, *inputs)
