@@ -1,5 +1,6 @@
 """What both language-space baselines share: keys, episode budget, rollout metric, feedback
-text, proposal checks and per-key results.
+text, proposal checks and per-key results (:class:`KeyResult`, what every adapter's
+:class:`KeyOptimizer` returns).
 
 - **Keys** (:func:`build_keys`): the unit that owns one optimised text. ``template``: one
   command template per task (``{target}`` / ``{object}`` are filled from the names the
@@ -25,7 +26,8 @@ import string
 from collections import Counter
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
-from typing import Any
+from pathlib import Path
+from typing import Any, Protocol
 
 from grounder.envs.spec import EpisodeSpec
 from grounder.policy.contract import approx_tokens, clean_command, is_valid, parse_completion
@@ -454,6 +456,15 @@ class KeyResult:
     episode_id: str | None = None
     extra: dict[str, Any] = field(default_factory=dict)
 
+    @classmethod
+    def unscored(cls, data: KeyData) -> KeyResult:
+        """``data``'s result before anything is scored: its seed text, success unknown
+        (nan), no episodes used."""
+        return cls(key=data.key, task=data.task, granularity=data.granularity,
+                   seed_text=data.seed_text, text=data.seed_text, success=float("nan"),
+                   seed_success=float("nan"), episodes_used=0, instruction=data.instruction,
+                   episode_id=data.episode_id)
+
     @property
     def garbage_total(self) -> int:
         """Unusable proposals."""
@@ -462,6 +473,25 @@ class KeyResult:
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready."""
         return {**asdict(self), "garbage_total": self.garbage_total}
+
+
+class KeyOptimizer(Protocol):
+    """What an adapter's ``optimize_key(data, scorer, lm, ...)`` is (``grounder.baselines.
+    optimize`` calls each method's through this one signature).
+
+    Args:
+        data: the key (seed text, train and validation episodes).
+        scorer: the metric, booked on the key's budget.
+        lm: the reflection LM (``str -> str``; :mod:`.lm`).
+        minibatch: episodes per optimisation step (the method says which).
+        seed: the method's seed.
+        max_iterations: optional cap on the method's steps (the budget is the real limit).
+        log_dir: a folder for the method's own log (None: none written).
+    """
+
+    def __call__(self, data: KeyData, scorer: EpisodeScorer, lm: Any, *, minibatch: int = 3,
+                 seed: int = 0, max_iterations: int | None = None,
+                 log_dir: str | Path | None = None) -> KeyResult: ...
 
 
 def val_minimum(keys: Sequence[KeyData], rollouts_per_episode: int = 1) -> int:

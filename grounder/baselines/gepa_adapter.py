@@ -207,17 +207,10 @@ class _Log:
 def optimize_key(data: KeyData, scorer: EpisodeScorer, lm: Any, *, minibatch: int = 3,
                  seed: int = 0, max_iterations: int | None = None,
                  log_dir: str | Path | None = None) -> KeyResult:
-    """Optimise ``data``'s text with ``gepa.optimize`` (see the module docstring).
-
-    Args:
-        data: the key (seed text, train and validation episodes).
-        scorer: the metric, booked on the key's budget.
-        lm: the reflection LM (``str -> str``; :mod:`.lm`).
-        minibatch: GEPA's reflection minibatch size.
-        seed: GEPA's seed.
-        max_iterations: optional cap on GEPA iterations (the budget is the real limit).
-        log_dir: folder for GEPA's log of this key (None: kept in memory only).
-    """
+    """Optimise ``data``'s text with ``gepa.optimize`` (see the module docstring), a
+    :class:`~grounder.baselines.common.KeyOptimizer`: ``minibatch`` is GEPA's reflection
+    minibatch size, ``seed`` GEPA's seed, ``max_iterations`` caps GEPA iterations and
+    ``log_dir`` gets GEPA's log of this key (None: kept in memory only)."""
     import gepa
     from gepa.proposer.reflective_mutation.reflection_lm import StatelessReflectionLM
 
@@ -237,9 +230,7 @@ def optimize_key(data: KeyData, scorer: EpisodeScorer, lm: Any, *, minibatch: in
     stoppers: list[Any] = [stopper]
     if max_iterations is not None:
         stoppers.append(lambda state: watcher.iterations >= max_iterations)
-    res = KeyResult(key=data.key, task=data.task, granularity=g, seed_text=data.seed_text,
-                    text=data.seed_text, success=float("nan"), seed_success=float("nan"),
-                    episodes_used=0, instruction=data.instruction, episode_id=data.episode_id)
+    res = KeyResult.unscored(data)
     try:
         result = gepa.optimize(
             seed_candidate={COMPONENT: data.seed_text}, trainset=list(data.train),

@@ -192,7 +192,7 @@ def run_optimization(cfg: OptimizeConfig, resolved: dict[str, Any] | None = None
     """
     import torch
 
-    from grounder.baselines.common import EpisodeBudget, EpisodeScorer, val_minimum
+    from grounder.baselines.common import EpisodeBudget, EpisodeScorer, KeyOptimizer, val_minimum
     from grounder.baselines.lm import describe_lm, make_reflection_lm
 
     torch.set_num_threads(1)
@@ -225,7 +225,7 @@ def run_optimization(cfg: OptimizeConfig, resolved: dict[str, Any] | None = None
             progress=False))
         run = engine.run
         counter = lambda: engine.stats.misses  # noqa: E731 — simulated episodes so far
-    optimize_key = _import(METHODS[method])
+    optimize_key: KeyOptimizer = _import(METHODS[method])
     keys = resolved["keys"]
     budget = EpisodeBudget(cfg.budget_episodes)
     history: list[dict[str, Any]] = []

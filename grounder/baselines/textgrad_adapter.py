@@ -85,25 +85,16 @@ def import_textgrad(log_dir: str | Path | None = None) -> Any:
 def optimize_key(data: KeyData, scorer: EpisodeScorer, lm: Any, *, minibatch: int = 3,
                  seed: int = 0, max_iterations: int | None = None,
                  log_dir: str | Path | None = None) -> KeyResult:
-    """Optimise ``data``'s text with TextGrad (see the module docstring).
-
-    Args:
-        data: the key (seed text, train and validation episodes).
-        scorer: the metric, booked on the key's budget.
-        lm: the reflection LM (``str -> str``; :mod:`.lm`).
-        minibatch: training episodes per step.
-        seed: order of the minibatches.
-        max_iterations: optional cap on steps (the budget is the real limit).
-        log_dir: where textgrad writes its log (first import only).
-    """
+    """Optimise ``data``'s text with TextGrad (see the module docstring), a
+    :class:`~grounder.baselines.common.KeyOptimizer`: ``minibatch`` is the training
+    episodes per step, ``seed`` orders the minibatches, ``max_iterations`` caps the steps
+    and ``log_dir`` is where textgrad writes its log (first import only)."""
     tg = import_textgrad(log_dir)
     from grounder.baselines.textgrad_engine import CallableEngine
 
     g = data.granularity
     engine = CallableEngine(lm, getattr(lm, "name", "reflection-lm"))
-    res = KeyResult(key=data.key, task=data.task, granularity=g, seed_text=data.seed_text,
-                    text=data.seed_text, success=float("nan"), seed_success=float("nan"),
-                    episodes_used=0, instruction=data.instruction, episode_id=data.episode_id)
+    res = KeyResult.unscored(data)
     garbage: Counter[str] = Counter()
     val = data.val
     try:
