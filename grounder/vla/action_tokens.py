@@ -92,7 +92,10 @@ def compute_norm_stats(actions: np.ndarray, normalize_mask: np.ndarray | None = 
     }
 
 
-def _stats(norm_stats: Mapping, unnorm_key: str | None) -> Mapping:
+def _bounds(norm_stats: Mapping, unnorm_key: str | None
+            ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(q01, q99, mask)`` of the dataset's action stats (mask: the normalised dims;
+    every dim when the stats have none)."""
     if unnorm_key is None:
         if len(norm_stats) != 1:
             raise KeyError(
@@ -101,15 +104,15 @@ def _stats(norm_stats: Mapping, unnorm_key: str | None) -> Mapping:
         unnorm_key = next(iter(norm_stats))
     if unnorm_key not in norm_stats:
         raise KeyError(f"unnorm_key {unnorm_key!r} not in norm_stats {sorted(norm_stats)}")
-    return norm_stats[unnorm_key]["action"]
+    s = norm_stats[unnorm_key]["action"]
+    lo, hi = np.asarray(s["q01"]), np.asarray(s["q99"])
+    return lo, hi, np.asarray(s.get("mask", np.ones_like(lo, bool)), bool)
 
 
 def normalize_actions(actions: np.ndarray, norm_stats: Mapping,
                       unnorm_key: str | None = None) -> np.ndarray:
     """Raw actions -> [-1, 1] with q01/q99 on masked dims (clipped, as OpenVLA's data)."""
-    s = _stats(norm_stats, unnorm_key)
-    lo, hi = np.asarray(s["q01"]), np.asarray(s["q99"])
-    mask = np.asarray(s.get("mask", np.ones_like(lo, bool)), bool)
+    lo, hi, mask = _bounds(norm_stats, unnorm_key)
     a = np.asarray(actions, dtype=np.float64)
     scaled = 2.0 * (a - lo) / np.maximum(hi - lo, 1e-8) - 1.0
     return np.clip(np.where(mask, scaled, a), -1.0, 1.0)
@@ -118,8 +121,6 @@ def normalize_actions(actions: np.ndarray, norm_stats: Mapping,
 def unnormalize_actions(normalized: np.ndarray, norm_stats: Mapping,
                         unnorm_key: str | None = None) -> np.ndarray:
     """OpenVLA's ``predict_action`` un-normalisation of [-1, 1] actions."""
-    s = _stats(norm_stats, unnorm_key)
-    lo, hi = np.asarray(s["q01"]), np.asarray(s["q99"])
-    mask = np.asarray(s.get("mask", np.ones_like(lo, bool)), bool)
+    lo, hi, mask = _bounds(norm_stats, unnorm_key)
     x = np.asarray(normalized, dtype=np.float64)
     return np.where(mask, 0.5 * (x + 1.0) * (hi - lo) + lo, x)
