@@ -177,8 +177,16 @@ def token_floor(p: np.ndarray, n: int = 256, *, metric: str = "js", centers: np.
     return _summed(metric, a, b, centers, smoothing)
 
 
+class _Row:
+    """A test result that is one DataFrame row."""
+
+    def to_dict(self) -> dict:
+        """A flat dict (for DataFrame rows)."""
+        return asdict(self)
+
+
 @dataclass
-class DivergenceTest:
+class DivergenceTest(_Row):
     """An exact divergence with its sampling-noise floor, power and p-value at ``n``.
 
     Attributes:
@@ -205,11 +213,6 @@ class DivergenceTest:
     p_value: float
     aliased: bool
     n: int
-
-    def to_dict(self) -> dict:
-        """A flat dict (for DataFrame rows)."""
-        return asdict(self)
-
 
 def token_divergence_test(p: np.ndarray, q: np.ndarray, *, n: int = 256, metric: str = "js",
                           centers: np.ndarray | None = None, alpha: float = 0.05,
@@ -349,7 +352,7 @@ def permutation_test(x: np.ndarray, y: np.ndarray, stat: Callable[[np.ndarray, n
 
 
 @dataclass
-class ContinuousTest:
+class ContinuousTest(_Row):
     """A sample-based divergence between two commands with its floor and p-value.
 
     Attributes:
@@ -367,11 +370,6 @@ class ContinuousTest:
     p_value: float
     aliased: bool
     n: int
-
-    def to_dict(self) -> dict:
-        """A flat dict (for DataFrame rows)."""
-        return asdict(self)
-
 
 def continuous_divergence_test(x: np.ndarray, y: np.ndarray, x_fresh: np.ndarray, *,
                                metric: str = "mmd2", paired: bool = True, alpha: float = 0.05,
