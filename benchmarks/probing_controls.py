@@ -234,14 +234,19 @@ def memory_stage(n: int) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
+def episode_flags(a: argparse.Namespace, folds: bool = True) -> list[str]:
+    """The flags every stage shares: the same public_info episodes (and CV folds)."""
+    return ["--task", "public_info", "--episodes", str(a.episodes),
+            *(["--folds", str(a.folds)] if folds else [])]
+
+
 def controls_stage(a: argparse.Namespace, work: Path, out: Path, timing: list) -> None:
     """Stage 1: probing.run with its controls, under both rewrite sources."""
     tables = []
     for source in SOURCES:
         name = "run_" + source.replace(":", "_")
         res, wall = stage(name, "probing.run", [
-            "--task", "public_info", "--episodes", str(a.episodes), "--folds", str(a.folds),
-            "--rewrite-source", source, "--bootstrap", "500",
+            *episode_flags(a), "--rewrite-source", source, "--bootstrap", "500",
             "--permutations", str(a.permutations)], work)
         timing.append({"stage": f"probing.run ({source})", "wall_s": wall,
                        "peak_rss_mb": res["peak_rss_mb"], "episodes": res["n_episodes"],
@@ -262,8 +267,7 @@ def controls_stage(a: argparse.Namespace, work: Path, out: Path, timing: list) -
 def patch_stage(a: argparse.Namespace, work: Path, out: Path, timing: list) -> None:
     """Stage 2: probing.patch, heat-map and closed loop."""
     res, wall = stage("patch", "probing.patch", [
-        "--task", "public_info", "--episodes", str(a.episodes),
-        "--rollouts", str(a.rollouts)], work)
+        *episode_flags(a, folds=False), "--rollouts", str(a.rollouts)], work)
     timing.append({"stage": "probing.patch", "wall_s": wall, "peak_rss_mb": res["peak_rss_mb"],
                    "episodes": res["n_frames"], "dropped": res["dropped_episodes"],
                    "sweep_s": res["timing_s"]["sweep"],
@@ -282,8 +286,7 @@ def erase_stage(a: argparse.Namespace, work: Path, out: Path, timing: list) -> N
     for source in ERASE_SOURCES:
         name = "erase_" + source.replace(":", "_")
         res, wall = stage(name, "probing.erase", [
-            "--task", "public_info", "--episodes", str(a.episodes), "--folds", str(a.folds),
-            "--source", source, "--rollouts", str(a.rollouts)], work)
+            *episode_flags(a), "--source", source, "--rollouts", str(a.rollouts)], work)
         timing.append({"stage": f"probing.erase ({source})", "wall_s": wall,
                        "peak_rss_mb": res["peak_rss_mb"], "episodes": res["n_fit_episodes"],
                        "dropped": np.nan})
