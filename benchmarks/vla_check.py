@@ -13,29 +13,40 @@ under ``--out``, and the last shipped run's report (``vla_check.csv`` + ``.png``
 
 from __future__ import annotations
 
-import argparse
 import platform
+from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
 import pandas as pd
 
+from grounder.args import arg, parse_config
 
-def main() -> None:
-    p = argparse.ArgumentParser(description=__doc__,
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--repeats", type=int, default=2)
-    p.add_argument("--episodes", type=int, default=6)
-    p.add_argument("--threads", type=int, default=1)
-    p.add_argument("--out", default="benchmarks/results")
-    a = p.parse_args()
-    from grounder.vla.check import Config, blank_images_inside, format_table, load_backend, run
+PROG = "python benchmarks/vla_check.py"
+
+
+@dataclass
+class Config:
+    """Arguments of ``python benchmarks/vla_check.py`` (each field is a flag)."""
+
+    repeats: int = arg(2, "whole checks per model (shipped and image-blanked)")
+    episodes: int = arg(6, "first frames rendered per check (grounder.vla.check --episodes)")
+    threads: int = arg(1, "torch CPU threads of each check")
+    out: str = arg("benchmarks/results", "folder of vla_check.csv and of the last shipped "
+                   "run's report (vla_check_minivla/)")
+
+
+def main(argv: Sequence[str] | None = None) -> None:
+    a = parse_config(Config, argv, PROG, __doc__)
+    from grounder.vla.check import Config as CheckConfig
+    from grounder.vla.check import blank_images_inside, format_table, load_backend, run
 
     out = Path(a.out)
     rows = []
     for rep in range(a.repeats):
         for model in ("minivla", "minivla, image blanked in the forward"):
             last_shipped = model == "minivla" and rep == a.repeats - 1
-            cfg = Config(episodes=a.episodes, threads=a.threads,
+            cfg = CheckConfig(episodes=a.episodes, threads=a.threads,
                          out=str(out / "vla_check_minivla") if last_shipped else None)
             # the wrapped model is loaded here, so its load time is not in its row
             vla = None if model == "minivla" else blank_images_inside(load_backend(cfg))

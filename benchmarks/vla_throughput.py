@@ -10,24 +10,33 @@ exact token distributions (one teacher-forced forward) vs greedy decoding. Write
 
 from __future__ import annotations
 
-import argparse
 import time
+from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
+from grounder.args import arg, parse_config
 
-def main() -> None:
-    p = argparse.ArgumentParser(description=__doc__,
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--vla", default="minivla")
-    p.add_argument("--tiny", action="store_true", help="random-init model (no weights)")
-    p.add_argument("--batches", default="1,8,32")
-    p.add_argument("--repeats", type=int, default=5)
-    p.add_argument("--threads", type=int, default=1)
-    p.add_argument("--out", default="benchmarks/results")
-    a = p.parse_args()
+PROG = "python benchmarks/vla_throughput.py"
+
+
+@dataclass
+class Config:
+    """Arguments of ``python benchmarks/vla_throughput.py`` (each field is a flag)."""
+
+    vla: str = arg("minivla", "registered VLA backend to time (grounder.vla.base.make_vla)")
+    tiny: bool = arg(False, "random-init model (no weights)")
+    batches: str = arg("1,8,32", "comma-separated batch sizes B")
+    repeats: int = arg(5, "interleaved timing rounds per batch size")
+    threads: int = arg(1, "torch CPU threads")
+    out: str = arg("benchmarks/results", "folder of vla_throughput.csv and .png")
+
+
+def main(argv: Sequence[str] | None = None) -> None:
+    a = parse_config(Config, argv, PROG, __doc__)
     import torch
 
     torch.set_num_threads(a.threads)
