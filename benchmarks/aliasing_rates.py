@@ -12,20 +12,30 @@ compared with the oracle command on the first frame plus ``--frames`` expert fra
 
 from __future__ import annotations
 
-import argparse
+from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
+from grounder.args import arg, parse_config
 
-def main() -> None:
-    p = argparse.ArgumentParser(description=__doc__,
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--tasks", default="shape,color")
-    p.add_argument("--episodes", type=int, default=5)
-    p.add_argument("--frames", type=int, default=2)
-    p.add_argument("--samples", default="64,256", help="N values of the floor")
-    p.add_argument("--checkpoint", default="auto")
-    p.add_argument("--out", default="benchmarks/results")
-    a = p.parse_args()
+PROG = "python benchmarks/aliasing_rates.py"
+
+
+@dataclass
+class Config:
+    """Arguments of ``python benchmarks/aliasing_rates.py`` (each field is a flag)."""
+
+    tasks: str = arg("shape,color", "comma-separated tasks and/or groups")
+    episodes: int = arg(5, "held-out (test split) episodes per task")
+    frames: int = arg(2, "expert frames compared besides the first")
+    samples: str = arg("64,256", "N values of the floor (comma-separated)")
+    checkpoint: str = arg("auto", "MiniVLA weights: auto (the shipped ones) or a folder or "
+                          "version name")
+    out: str = arg("benchmarks/results", "folder of aliasing_rates.csv and .png")
+
+
+def main(argv: Sequence[str] | None = None) -> None:
+    a = parse_config(Config, argv, PROG, __doc__)
 
     import matplotlib
 

@@ -21,24 +21,36 @@ Writes ``aliasing_speed.csv`` / ``.png`` under ``--out``.
 
 from __future__ import annotations
 
-import argparse
 import time
+from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from grounder.args import arg, parse_config
 
-def main() -> None:
-    p = argparse.ArgumentParser(description=__doc__,
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--frames", type=int, default=1, help="K frames besides the first")
-    p.add_argument("--commands", type=int, default=6)
-    p.add_argument("--samples", default="16,64,256,1024")
-    p.add_argument("--repeats", type=int, default=3, help="timing repeats of the exact path")
-    p.add_argument("--tv-target", type=float, default=0.05)
-    p.add_argument("--checkpoint", default="auto")
-    p.add_argument("--out", default="benchmarks/results")
-    a = p.parse_args()
+PROG = "python benchmarks/aliasing_speed.py"
+
+
+@dataclass
+class Config:
+    """Arguments of ``python benchmarks/aliasing_speed.py`` (each field is a flag)."""
+
+    frames: int = arg(1, "K frames besides the first")
+    commands: int = arg(6, "commands of the command set compared (its first ones)")
+    samples: str = arg("16,64,256,1024", "comma-separated sample counts S of the sampling "
+                       "side")
+    repeats: int = arg(3, "timing repeats of the exact path")
+    tv_target: float = arg(0.05, "total variation (dimension 0) the headline speed-up's S "
+                           "must reach")
+    checkpoint: str = arg("auto", "MiniVLA weights: auto (the shipped ones) or a folder or "
+                          "version name")
+    out: str = arg("benchmarks/results", "folder of aliasing_speed.csv and .png")
+
+
+def main(argv: Sequence[str] | None = None) -> None:
+    a = parse_config(Config, argv, PROG, __doc__)
 
     import matplotlib
 
