@@ -90,6 +90,16 @@ class TrainMiniVLAConfig:
         "that predicts the first action token. Every frame then carries the answer to "
         "'where is the thing the words name', where the actions carry it only in the "
         "few frames of the sideways move; 0 = plain behaviour cloning.")
+    grounding_weight: float = arg(
+        0.0, "Weight of the counterfactual grounding loss: each step also asks a batch of "
+        "reset frames about a random board of the scene (an instruction drawn as for the "
+        "demonstrations, with that board as the target), and a linear head (training only, "
+        "not saved) classifies the board's slot (left / center / right) from the last "
+        "prompt state. Each demonstration frame has one target, so the action loss can be "
+        "fitted from the frame alone; these questions have three answers per frame, so "
+        "only the words can tell them apart. 0 = off.")
+    grounding_batch: int = arg(
+        32, "Reset frames per step for the grounding loss.")
     init_from: str = arg(
         "", "Continue from this checkpoint (its tokenizer and norm_stats are kept) with a "
         "fresh warm-up + cosine schedule; empty = train from scratch.")
@@ -114,6 +124,28 @@ def training_frames(actions: np.ndarray, episode: np.ndarray,
         if len(opens):
             keep[idx[opens[-1] + keep_after_release:]] = False
     return np.flatnonzero(keep)
+
+
+SLOTS = ("left", "center", "right")
+
+
+def counterfactual_questions(specs, rng: np.random.Generator, known: frozenset[str],
+                             variants: int) -> list[list[tuple[str, int]]]:
+    """For each episode, ``variants`` instructions per board of its scene, each naming that
+    board as the target (drawn by :func:`grounder.envs.language.training_instruction`),
+    with the board's slot index in :data:`SLOTS`: ``[(instruction, slot), ...]``. Items
+    off the three slots (none in VL-Think) are left out."""
+    from dataclasses import replace
+
+    from grounder.envs.language import training_instruction
+
+    questions = []
+    for spec in specs:
+        boards = [i for i in spec.items if i.kind != "object" and i.position in SLOTS]
+        questions.append([
+            (training_instruction(replace(spec, target=b), rng, known), SLOTS.index(b.position))
+            for b in boards for _ in range(variants)])
+    return questions
 
 
 def build_corpus(specs, rng: np.random.Generator, known: frozenset[str]) -> list[str]:
@@ -217,6 +249,13 @@ def run(cfg: TrainMiniVLAConfig) -> Path:
         aux_y = (aux_y - aux_y.mean(0)) / aux_y.std(0).clamp_min(1e-6)
         aux_head = torch.nn.Linear(model_cfg.text_config.hidden_size, 4)
         params += list(aux_head.parameters())
+    if cfg.grounding_weight > 0:
+        questions = [[(tokenizer(openvla_prompt(q))["input_ids"], slot) for q, slot in qs]
+                     for qs in counterfactual_questions(specs, rng, known, cfg.variants)]
+        resets = np.flatnonzero(data["step"] == 0)
+        resets = resets[[len(questions[int(data["episode"][i])]) > 0 for i in resets]]
+        grounding_head = torch.nn.Linear(model_cfg.text_config.hidden_size, len(SLOTS))
+        params += list(grounding_head.parameters())
     opt = torch.optim.AdamW(params, lr=cfg.lr, weight_decay=cfg.weight_decay)
     sched = get_cosine_schedule_with_warmup(opt, cfg.warmup, cfg.steps)
 
@@ -275,6 +314,28 @@ def run(cfg: TrainMiniVLAConfig) -> Path:
             err = (aux_head(state) - aux_y[eps]) ** 2 * aux_mask[eps]
             aux_loss = err.sum() / aux_mask[eps].sum()
             loss = loss + cfg.aux_weight * aux_loss
+        if cfg.grounding_weight > 0:
+            g_idx = resets[rng.integers(0, len(resets), cfg.grounding_batch)]
+            asked = [questions[int(data["episode"][i])] for i in g_idx]
+            asked = [qs[int(rng.integers(len(qs)))] for qs in asked]
+            g_width = max(len(q) for q, _ in asked)
+            g_ids = torch.full((len(asked), g_width), pad_id, dtype=torch.long)
+            g_mask = torch.zeros_like(g_ids)
+            for j, (q, _) in enumerate(asked):
+                g_ids[j, : len(q)] = torch.tensor(q)
+                g_mask[j, : len(q)] = 1
+            g_pixels = (resized[g_idx].float() / 255.0 - mean) / std
+            with torch.autocast("cpu", dtype=torch.bfloat16, enabled=cfg.bf16):
+                g_out = model(input_ids=g_ids, attention_mask=g_mask, pixel_values=g_pixels,
+                              output_hidden_states=True)
+            g_last = torch.tensor([g_out.logits.shape[1] - g_width + len(q) - 1
+                                   for q, _ in asked])
+            g_state = g_out.hidden_states[-1][torch.arange(len(asked)), g_last].float()
+            g_logits = grounding_head(g_state)
+            g_slots = torch.tensor([slot for _, slot in asked])
+            grounding_loss = torch.nn.functional.cross_entropy(g_logits, g_slots)
+            grounding_acc = float((g_logits.argmax(-1) == g_slots).float().mean())
+            loss = loss + cfg.grounding_weight * grounding_loss
         loss.backward()
         torch.nn.utils.clip_grad_norm_(params, 1.0)
         opt.step()
@@ -292,6 +353,9 @@ def run(cfg: TrainMiniVLAConfig) -> Path:
                    "lr": lr, "minutes": (time.time() - t0) / 60}
             if cfg.aux_weight > 0:
                 rec["aux_loss"] = aux_loss.item()
+            if cfg.grounding_weight > 0:
+                rec["grounding_loss"] = grounding_loss.item()
+                rec["grounding_acc"] = grounding_acc
             log.write(json.dumps(rec) + "\n")
             log.flush()
             bar.set_postfix(loss=f"{rec['loss']:.3f}", acc=f"{acc:.2f}")
@@ -337,6 +401,8 @@ def check(cfg: TrainMiniVLAConfig) -> None:
                             f"--demos folder ({len(cfg.demos.split(','))})")
     if cfg.aux_weight < 0:
         raise ArgsError("--aux-weight must be >= 0")
+    if cfg.grounding_weight < 0 or cfg.grounding_batch < 1:
+        raise ArgsError("--grounding-weight must be >= 0 and --grounding-batch >= 1")
     if cfg.keep_after_release < 0:
         raise ArgsError("--keep-after-release must be >= 0")
     if cfg.early_steps < 0 or cfg.early_repeat < 1:

@@ -64,6 +64,7 @@ def test_demo_repeat_needs_one_count_per_folder(tmp_path, capsys) -> None:
     ["--demos", "/nonexistent/demos"],
     ["--steps", "0"],
     ["--early-repeat", "0"],
+    ["--grounding-weight", "-1"],
 ])
 def test_cli_bad_input_exits_2(argv: list[str], tmp_path, capsys) -> None:
     demos = tmp_path / "demos"
@@ -164,5 +165,46 @@ def test_aux_grounding_loss_trains_and_is_not_saved(tmp_path, tiny_demos_and_ini
                  "--threads", "1", "--bf16", "false", "--aux-weight", "0.5"]) == 0
     log = [json.loads(line) for line in (tmp_path / "out" / "train_log.jsonl").open()]
     assert log and np.isfinite(log[0]["aux_loss"]) and log[0]["aux_loss"] > 0
+    trained = load_minivla(tmp_path / "out" / "final")
+    assert set(trained.model.state_dict()) == set(model.state_dict())
+
+
+def test_counterfactual_questions_ask_about_every_board_with_its_slot() -> None:
+    """Every board of a VL-Think scene is asked about, each question names that board as
+    the target, and the answers of one frame differ (the frame alone cannot tell them)."""
+    import re
+
+    from grounder.envs import sample_spec
+    from grounder.envs.language import truth_command
+    from grounder.recipes.train_minivla import SLOTS, counterfactual_questions
+
+    specs = [sample_spec("color", seed, "train", "grasped") for seed in range(6)]
+    questions = counterfactual_questions(specs, np.random.default_rng(0), frozenset(), 20)
+    for spec, asked in zip(specs, questions):
+        assert {slot for _, slot in asked} == {0, 1, 2}
+        by_slot = {SLOTS.index(b.position): b for b in spec.items if b.kind == "board"}
+        for text, slot in asked:  # the target phrase names the asked board, not the others
+            target_phrase = re.split(r" (?:on|onto|to) the ", text, maxsplit=1)[-1].split()
+            colour = by_slot[slot].colour
+            assert not any(b.colour in target_phrase
+                           for s, b in by_slot.items() if s != slot and b.colour != colour)
+        own = next(t for t, s in asked if s == SLOTS.index(spec.target.position))
+        assert own and truth_command(spec, "colour")
+
+
+def test_counterfactual_grounding_loss_is_logged_and_not_saved(tmp_path,
+                                                                tiny_demos_and_init) -> None:
+    import json
+
+    from grounder.vla.minivla import load_minivla
+
+    demos, init, model = tiny_demos_and_init(tmp_path, frames_per_episode=2, side=96)
+    assert main(["--demos", str(demos), "--out", str(tmp_path / "out"), "--init-from", str(init),
+                 "--image-size", "96", "--steps", "2", "--batch-size", "4", "--warmup", "1",
+                 "--threads", "1", "--bf16", "false", "--grounding-weight", "1",
+                 "--grounding-batch", "3"]) == 0
+    log = [json.loads(line) for line in (tmp_path / "out" / "train_log.jsonl").open()]
+    assert log and np.isfinite(log[0]["grounding_loss"]) and log[0]["grounding_loss"] > 0
+    assert 0.0 <= log[0]["grounding_acc"] <= 1.0
     trained = load_minivla(tmp_path / "out" / "final")
     assert set(trained.model.state_dict()) == set(model.state_dict())
