@@ -11,13 +11,28 @@ episodes, so the steps are the ones demonstrations and rollouts pay for. Writes
 
 from __future__ import annotations
 
-import argparse
 import multiprocessing as mp
 import resource
 import time
+from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
 import pandas as pd
+
+from grounder.args import arg, parse_config
+
+PROG = "python benchmarks/env_speed.py"
+
+
+@dataclass
+class Config:
+    """Arguments of ``python benchmarks/env_speed.py`` (each field is a flag)."""
+
+    episodes: int = arg(6, "expert episodes per (family, robot) configuration and repeat")
+    repeats: int = arg(2, "interleaved rounds over the configurations")
+    camera: int = arg(128, "camera side in pixels")
+    out: str = arg("benchmarks/results", "folder of env_speed.csv and .png")
 
 FAMILY_TASKS = {"vl_think": "public_info", "rl4vla": "multi_plate"}
 ROBOTS = ("panda", "panda_decimated")
@@ -56,14 +71,8 @@ def _measure(args: tuple[str, str, int, int]) -> dict:
             "make_s": make_s, "peak_rss_mb": rss_mb}
 
 
-def main() -> None:
-    p = argparse.ArgumentParser(description=__doc__,
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--episodes", type=int, default=6)
-    p.add_argument("--repeats", type=int, default=2)
-    p.add_argument("--camera", type=int, default=128)
-    p.add_argument("--out", default="benchmarks/results")
-    a = p.parse_args()
+def main(argv: Sequence[str] | None = None) -> None:
+    a = parse_config(Config, argv, PROG, __doc__)
     ctx = mp.get_context("spawn")
     rows = []
     for rep in range(a.repeats):

@@ -8,14 +8,33 @@ Writes ``expert_success.csv`` (one row per episode) and ``expert_success_summary
 
 from __future__ import annotations
 
-import argparse
 import multiprocessing as mp
 import os
 import time
+from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
 import pandas as pd
 from tqdm import tqdm
+
+from grounder.args import arg, parse_config
+
+PROG = "python benchmarks/expert_success.py"
+
+
+@dataclass
+class Config:
+    """Arguments of ``python benchmarks/expert_success.py`` (each field is a flag)."""
+
+    tasks: str = arg("vl_think,rl4vla", "comma-separated tasks and/or groups")
+    seeds: int = arg(100, "episodes per task: episode seeds 0 .. seeds-1")
+    split: str = arg("train", "episode split: train or test (held out)")
+    start: str = arg("pick", "episode start: pick or grasped")
+    workers: int = arg(2, "simulator worker processes")
+    chunk: int = arg(25, "episodes per worker job")
+    out: str = arg("benchmarks/results", "folder of expert_success.csv, "
+                   "expert_success_summary.csv and expert_success.png")
 
 
 def _run_task(args: tuple[str, list[int], str, str]) -> list[dict]:
@@ -43,17 +62,8 @@ def _run_task(args: tuple[str, list[int], str, str]) -> list[dict]:
     return rows
 
 
-def main() -> None:
-    p = argparse.ArgumentParser(description=__doc__,
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--tasks", default="vl_think,rl4vla")
-    p.add_argument("--seeds", type=int, default=100)
-    p.add_argument("--split", default="train")
-    p.add_argument("--start", default="pick")
-    p.add_argument("--workers", type=int, default=2)
-    p.add_argument("--chunk", type=int, default=25, help="episodes per worker job")
-    p.add_argument("--out", default="benchmarks/results")
-    a = p.parse_args()
+def main(argv: Sequence[str] | None = None) -> None:
+    a = parse_config(Config, argv, PROG, __doc__)
     from grounder.envs import resolve_tasks
 
     tasks = resolve_tasks(a.tasks)

@@ -5,19 +5,29 @@
 
 from __future__ import annotations
 
-import argparse
+from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 from PIL import Image, ImageDraw
 
+from grounder.args import arg, parse_config
 
-def main() -> None:
-    p = argparse.ArgumentParser(description=__doc__)
-    p.add_argument("--seed", type=int, default=3)
-    p.add_argument("--start", default="pick")
-    p.add_argument("--out", default="benchmarks/results/gallery.png")
-    a = p.parse_args()
+PROG = "python benchmarks/render_gallery.py"
+
+
+@dataclass
+class Config:
+    """Arguments of ``python benchmarks/render_gallery.py`` (each field is a flag)."""
+
+    seed: int = arg(3, "episode seed of every task's first frame")
+    start: str = arg("pick", "episode start: pick or grasped")
+    out: str = arg("benchmarks/results/gallery.png", "the PNG written")
+
+
+def main(argv: Sequence[str] | None = None) -> None:
+    a = parse_config(Config, argv, PROG, __doc__)
     from grounder.envs import TASKS, make_env, sample_spec
     from grounder.envs.scene import CAMERA_NAME
 
