@@ -14,24 +14,31 @@ out (``n``). Writes ``minivla_first_move.csv`` under ``--out``.
 
 from __future__ import annotations
 
-import argparse
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
+from grounder.args import arg, parse_config
+
+PROG = "python benchmarks/minivla_first_move.py"
 TASKS = ("color", "public_info", "traffic", "shape", "weather", "arrow", "laundry")
 DIMS = ("colour", "shape", "place", "colour+place")
 
 
+@dataclass
+class Config:
+    """Arguments of ``python benchmarks/minivla_first_move.py`` (each field is a flag)."""
+
+    checkpoints: str = arg("v1=minivla-v1", "NAME=CHECKPOINT pairs (a shipped name or a "
+                           "folder), comma-separated")
+    episodes: int = arg(16, "first frames per task")
+    out: str = arg("benchmarks/results", "folder of minivla_first_move.csv")
+
+
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description=__doc__,
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--checkpoints", default="v1=minivla-v1",
-                   help="NAME=CHECKPOINT pairs (a shipped name or a folder)")
-    p.add_argument("--episodes", type=int, default=16, help="first frames per task")
-    p.add_argument("--out", default="benchmarks/results")
-    a = p.parse_args(argv)
+    a = parse_config(Config, argv, PROG, __doc__)
     import torch
 
     torch.set_num_threads(1)

@@ -26,13 +26,28 @@ language model). Writes ``openvla_capture_cost.csv`` under ``--out``.
 
 from __future__ import annotations
 
-import argparse
 import time
+from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 import torch
+
+from grounder.args import arg, parse_config
+
+PROG = "python benchmarks/openvla_capture_cost.py"
+
+
+@dataclass
+class Config:
+    """Arguments of ``python benchmarks/openvla_capture_cost.py`` (each field is a flag)."""
+
+    batch: int = arg(8, "observations per capture batch")
+    repeats: int = arg(5, "timed batches per version (after one untimed)")
+    threads: int = arg(1, "torch CPU threads")
+    out: str = arg("benchmarks/results", "folder of openvla_capture_cost.csv")
 
 COMMANDS = ["put the carrot on the red board", "put the carrot on the blue board on the left"]
 
@@ -124,13 +139,8 @@ def measure(vlas: dict, layers: list[str] | None, images: np.ndarray, commands: 
                 calls[v] / (repeats + 1)) for v in vlas}
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--batch", type=int, default=8)
-    parser.add_argument("--repeats", type=int, default=5)
-    parser.add_argument("--threads", type=int, default=1)
-    parser.add_argument("--out", default="benchmarks/results")
-    args = parser.parse_args()
+def main(argv: Sequence[str] | None = None) -> None:
+    args = parse_config(Config, argv, PROG, __doc__.splitlines()[0])
     torch.set_num_threads(args.threads)
 
     rows = []

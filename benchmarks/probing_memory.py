@@ -19,27 +19,36 @@ save. Writes ``probing_memory.csv`` under ``--out``.
 
 from __future__ import annotations
 
-import argparse
 import gc
 import time
+from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
+from grounder.args import arg, parse_config
 from grounder.memory import reset_peak, rss_mb
 
+PROG = "python benchmarks/probing_memory.py"
 
-def main() -> None:
-    p = argparse.ArgumentParser(description=__doc__,
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--vla", default="minivla")
-    p.add_argument("--checkpoint", default=None, help="'tiny' = random-init tiny MiniVLA")
-    p.add_argument("--examples", type=int, default=512)
-    p.add_argument("--batches", default="1,16,64")
-    p.add_argument("--threads", type=int, default=1)
-    p.add_argument("--out", default="benchmarks/results")
-    a = p.parse_args()
+
+@dataclass
+class Config:
+    """Arguments of ``python benchmarks/probing_memory.py`` (each field is a flag)."""
+
+    vla: str = arg("minivla", "frozen VLA backend (as probing.run's --vla)")
+    checkpoint: str | None = arg(None, "'tiny' = random-init tiny MiniVLA (default: the "
+                                 "backend's own weights)")
+    examples: int = arg(512, "synthetic (image, command) rows per batch size")
+    batches: str = arg("1,16,64", "comma-separated batch sizes")
+    threads: int = arg(1, "torch CPU threads")
+    out: str = arg("benchmarks/results", "folder of probing_memory.csv")
+
+
+def main(argv: Sequence[str] | None = None) -> None:
+    a = parse_config(Config, argv, PROG, __doc__)
 
     import torch
 
