@@ -19,11 +19,14 @@ Writes the evaluator's outputs (tables, ``heatmap_{family}.png``) under ``--out`
 
 from __future__ import annotations
 
-import argparse
+from dataclasses import dataclass
 from pathlib import Path
 
 import pandas as pd
 
+from grounder.args import arg, parse_config
+
+PROG = "python benchmarks/minivla_profile.py"
 PROFILE = "raw,truth:colour,truth:shape,truth:place,oracle"
 # (family, policy, comparison, threshold); "raw_gap" is oracle - raw.
 FIGURES: tuple[tuple[str, str, str, float], ...] = (
@@ -35,6 +38,24 @@ FIGURES: tuple[tuple[str, str, str, float], ...] = (
     ("rl4vla", "oracle", ">=", 50.0),
     ("rl4vla", "raw_gap", ">=", 20.0),
 )
+
+
+@dataclass
+class Config:
+    """Arguments of ``python benchmarks/minivla_profile.py`` (each field is a flag; all
+    but ``--from-eval`` are the evaluator's own, ``grounder.evaluate``)."""
+
+    checkpoint: str | None = arg(None, "MiniVLA weights (default: shipped)")
+    vla: str = arg("minivla", "frozen VLA backend")
+    tasks: str = arg("vl_think,rl4vla", "comma-separated tasks and/or groups")
+    policies: str = arg(PROFILE, "comma-separated policies evaluated")
+    seeds: str = arg("0,1,2", "evaluation seeds; seed s uses episode seeds 10000*s + i")
+    episodes: int = arg(30, "episodes per task per seed")
+    workers: str = arg("2", "simulator workers: N processes, ray, ray:N, or inline")
+    out: str = arg("benchmarks/results/minivla_profile", "folder of the evaluator's outputs "
+                   "and figures.csv / figures.md")
+    from_eval: str | None = arg(None, "recompute the figures from this folder's episodes.csv "
+                                "(no rollouts)")
 
 
 def figures(summary: dict) -> pd.DataFrame:
@@ -61,19 +82,7 @@ def figures(summary: dict) -> pd.DataFrame:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description=__doc__,
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--checkpoint", default=None, help="MiniVLA weights (default: shipped)")
-    p.add_argument("--vla", default="minivla")
-    p.add_argument("--tasks", default="vl_think,rl4vla")
-    p.add_argument("--policies", default=PROFILE)
-    p.add_argument("--seeds", default="0,1,2")
-    p.add_argument("--episodes", type=int, default=30)
-    p.add_argument("--workers", default="2")
-    p.add_argument("--out", default="benchmarks/results/minivla_profile")
-    p.add_argument("--from-eval", default=None,
-                   help="recompute the figures from this folder's episodes.csv (no rollouts)")
-    a = p.parse_args(argv)
+    a = parse_config(Config, argv, PROG, __doc__)
     from grounder.evaluate import EvalConfig, check_config, run, summarize, write_tables
 
     if a.from_eval:  # the evaluator's tables and figures again, from its episodes
