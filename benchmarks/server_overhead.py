@@ -13,19 +13,51 @@ same on both sides.
 
 from __future__ import annotations
 
-import argparse
 import os
 import select
 import subprocess
 import sys
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
+from grounder.args import arg, parse_config
+
+PROG = "python benchmarks/server_overhead.py"
 ROOT = Path(__file__).resolve().parents[1]
 TINY = ROOT / "tests" / "vla" / "tiny_backends.py"
+
+
+@dataclass
+class Config:
+    """Arguments of ``python benchmarks/server_overhead.py`` (each field is a flag;
+    ``--arg`` and ``--import`` repeat, as for ``grounder.vla.serve``)."""
+
+    vla: str = arg("test_token", "registered backend to benchmark")
+    imports: list[str] = arg([], "plugin module/file registering the backend (test_* load "
+                             "the tiny ones; repeatable)", aliases=["--import"],
+                             action="append", metavar="MODULE")
+    batches: str = arg("1,8", "comma-separated batch sizes")
+    image_size: int = arg(128, "square image side in pixels")
+    repeats: int = arg(50, "timed calls per (batch, mode)")
+    warmup: int = arg(5, "untimed calls first")
+    threads: int = arg(1, "torch CPU threads on both sides (equal, so only the transport "
+                       "differs)")
+    out: str = arg(str(ROOT / "benchmarks" / "results"), "folder of server_overhead.csv "
+                   "and .png")
+    # (last: the field's name shadows grounder.args.arg in the class body)
+    arg: list[str] = field(default_factory=list, metadata={
+        "help": "backend kwarg (repeatable), as for grounder.vla.serve",
+        "action": "append", "metavar": "KEY=VALUE"})
+
+    def __post_init__(self) -> None:
+        # the parser appends one list per occurrence of a repeatable flag
+        for name in ("imports", "arg"):
+            setattr(self, name, [item for group in getattr(self, name)
+                                 for item in ([group] if isinstance(group, str) else group)])
 
 
 def _start_server(vla: str, imports: list[str], pairs: list[str],
@@ -48,21 +80,7 @@ def _start_server(vla: str, imports: list[str], pairs: list[str],
 
 def main(argv: list[str] | None = None) -> int:
     """Run the benchmark; returns the exit code."""
-    p = argparse.ArgumentParser(description=__doc__,
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--vla", default="test_token", help="registered backend to benchmark")
-    p.add_argument("--arg", action="append", default=[], metavar="KEY=VALUE",
-                   help="backend kwarg (repeatable), as for grounder.vla.serve")
-    p.add_argument("--import", dest="imports", action="append", default=[],
-                   help="plugin module/file registering the backend (test_* load the tiny ones)")
-    p.add_argument("--batches", default="1,8", help="comma-separated batch sizes")
-    p.add_argument("--image-size", type=int, default=128, help="square image side in pixels")
-    p.add_argument("--repeats", type=int, default=50, help="timed calls per (batch, mode)")
-    p.add_argument("--warmup", type=int, default=5, help="untimed calls first")
-    p.add_argument("--threads", type=int, default=1,
-                   help="torch CPU threads on both sides (equal, so only the transport differs)")
-    p.add_argument("--out", default=str(ROOT / "benchmarks" / "results"))
-    a = p.parse_args(argv)
+    a = parse_config(Config, argv, PROG, __doc__)
 
     from grounder.vla.base import make_vla
     from grounder.vla.remote import RemoteVLA
