@@ -25,14 +25,36 @@ seconds of each pass are recorded. Prints the table and writes
 
 from __future__ import annotations
 
-import argparse
 import time
+from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
+from grounder.args import arg, parse_config
+
+PROG = "python benchmarks/policy_batch_invariance.py"
 FRAMES_CACHE = "data/policy_batch_invariance/first_frames.npz"
+
+
+@dataclass
+class Config:
+    """Arguments of ``python benchmarks/policy_batch_invariance.py`` (each field is a
+    flag)."""
+
+    episodes: int = arg(36, "held-out VL-Think episodes (first frames), task-interleaved")
+    batches: str = arg("6,12", "batch sizes compared with batch 1")
+    models: str = arg("tiny,embedded,grounder", "policy models: tiny (random-init tiny "
+                      "Qwen2-VL), embedded (shipped grounder before GRPO), grounder (with "
+                      "the shipped GRPO adapter)")
+    temperatures: str = arg("0.6,0", "comma-separated sampling temperatures (0: greedy)")
+    modes: str = arg("before,old_sampler,after", "comma-separated samplers compared: "
+                     "before, old_sampler, after")
+    seed: int = arg(0, "generation seed, and the seed of the shuffled order")
+    frames_cache: str = arg(FRAMES_CACHE, "the .npz the first frames are rendered into once")
+    out: str = arg("benchmarks/results", "folder of policy_batch_invariance.csv")
 
 
 def episodes(n: int) -> list:
@@ -77,19 +99,9 @@ def commands(policy, frames: np.ndarray, instructions: list[str], order: np.ndar
     return cmd, text, time.perf_counter() - t0
 
 
-def main() -> None:
+def main(argv: Sequence[str] | None = None) -> None:
     """Entry point."""
-    p = argparse.ArgumentParser(description=__doc__,
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--episodes", type=int, default=36)
-    p.add_argument("--batches", default="6,12", help="batch sizes compared with batch 1")
-    p.add_argument("--models", default="tiny,embedded,grounder")
-    p.add_argument("--temperatures", default="0.6,0")
-    p.add_argument("--modes", default="before,old_sampler,after")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--frames-cache", default=FRAMES_CACHE)
-    p.add_argument("--out", default="benchmarks/results")
-    a = p.parse_args()
+    a = parse_config(Config, argv, PROG, __doc__)
 
     import torch
 

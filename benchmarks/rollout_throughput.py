@@ -24,14 +24,41 @@ Writes ``rollout_throughput.json`` under ``--out``.
 
 from __future__ import annotations
 
-import argparse
 import json
 import multiprocessing as mp
 import time
+from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
+
+from grounder.args import arg, check_minimums, parse_config
+
+PROG = "python benchmarks/rollout_throughput.py"
+
+
+@dataclass
+class Config:
+    """Arguments of ``python benchmarks/rollout_throughput.py`` (each field is a flag)."""
+
+    task: str = arg("color", "suite task")
+    start: str = arg("grasped", "episode start: pick or grasped")
+    episodes: int = arg(4, "episodes through the rollout engine per repeat")
+    workers: int = arg(2, "simulator worker processes (and the VLA batch)")
+    sim_steps: int = arg(60, "steps per worker, floor 1")
+    vla_calls: int = arg(30, "calls, floor 2")
+    groups: int = arg(2, "GRPO groups for the cache part")
+    repeats: int = arg(5, "interleaved measurement rounds")
+    max_steps: int | None = arg(None, "cap on control steps per episode (default: the "
+                                "task's limit)")
+    checkpoint: str | None = arg(None, "default: shipped; 'tiny' = random")
+    out: str = arg("benchmarks/results", "folder of rollout_throughput.json and .csv")
+
+    def check(self) -> None:
+        """Bad input -> :class:`grounder.args.ArgsError`."""
+        check_minimums(("--repeats", self.repeats, 1))
 
 
 def _sim_only(args: tuple[str, str, int, int]) -> tuple[int, float]:
@@ -86,23 +113,8 @@ def grpo_groups(specs, n_commands: int, baseline: int, rng: np.random.Generator)
     return out_specs, out_cmds
 
 
-def main() -> None:
-    p = argparse.ArgumentParser(description=__doc__,
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--task", default="color")
-    p.add_argument("--start", default="grasped")
-    p.add_argument("--episodes", type=int, default=4)
-    p.add_argument("--workers", type=int, default=2)
-    p.add_argument("--sim-steps", type=int, default=60, help="steps per worker, floor 1")
-    p.add_argument("--vla-calls", type=int, default=30, help="calls, floor 2")
-    p.add_argument("--groups", type=int, default=2, help="GRPO groups for the cache part")
-    p.add_argument("--repeats", type=int, default=5, help="interleaved measurement rounds")
-    p.add_argument("--max-steps", type=int, default=None)
-    p.add_argument("--checkpoint", default=None, help="default: shipped; 'tiny' = random")
-    p.add_argument("--out", default="benchmarks/results")
-    a = p.parse_args()
-    if a.repeats < 1:
-        p.error(f"--repeats must be >= 1, got {a.repeats}")
+def main(argv: Sequence[str] | None = None) -> None:
+    a = parse_config(Config, argv, PROG, __doc__)
     import torch
 
     torch.set_num_threads(1)
