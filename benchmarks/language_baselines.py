@@ -22,33 +22,53 @@ methods' commands on the same episodes. Everything intermediate goes to ``--run-
 
 from __future__ import annotations
 
-import argparse
 import sys
+from dataclasses import dataclass
 from pathlib import Path
 
 import pandas as pd
 
+from grounder.args import arg, exit_with_error, parse_config
+
+PROG = "python benchmarks/language_baselines.py"
+
+
+@dataclass
+class Config:
+    """Arguments of ``python benchmarks/language_baselines.py`` (each field is a flag; the
+    optimisation ones are ``grounder.baselines.optimize``'s, the ``--eval-*`` ones the
+    evaluator's)."""
+
+    methods: str = arg("textgrad,gepa", "comma-separated language-space optimisers "
+                       "(textgrad, gepa)")
+    tasks: str = arg("vl_think", "comma-separated task names and/or groups (vl_think, rl4vla)")
+    budget_episodes: int = arg(1024, "rollouts each method may request (cache hits count, "
+                               "as in GRPO's budget)")
+    granularity: str = arg("template", "what one optimised text covers: template (per task), "
+                           "instruction, or episode")
+    reflection_lm: str = arg("embedded", "reflection LM: embedded (the shipped tiny "
+                             "grounder), tiny (random-init), a local model folder / cached hub "
+                             "name, or openai:URL:MODEL")
+    episodes: int = arg(8, "train episodes per key")
+    val_episodes: int = arg(4, "validation episodes per key")
+    minibatch: int = arg(3, "episodes per optimisation step (TextGrad's batch, GEPA's "
+                         "reflection minibatch)")
+    eval_seeds: str = arg("0,1,2", "evaluation seeds; seed s uses test episode seeds "
+                          "10000*s + i")
+    eval_episodes: int = arg(64, "test episodes per task per evaluation seed")
+    workers: str = arg("2", "simulator workers: N processes, ray, ray:N, or inline")
+    checkpoint: str | None = arg(None, "VLA checkpoint (default: shipped)")
+    max_steps: int | None = arg(None, "cap on control steps per episode (default: the "
+                                "task's limit)")
+    seed: int = arg(0, "seed of the methods (minibatch order, GEPA's RNG) and of the "
+                    "reflection LM")
+    run_dir: str = arg("runs/language_baselines", "folder of everything intermediate "
+                       "(commands, histories, rollout logs, the evaluator's tables)")
+    out: str = arg("benchmarks/results", "folder of language_baselines.csv and .png")
+
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description=__doc__,
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--methods", default="textgrad,gepa")
-    p.add_argument("--tasks", default="vl_think")
-    p.add_argument("--budget-episodes", type=int, default=1024)
-    p.add_argument("--granularity", default="template")
-    p.add_argument("--reflection-lm", default="embedded")
-    p.add_argument("--episodes", type=int, default=8, help="train episodes per key")
-    p.add_argument("--val-episodes", type=int, default=4, help="validation episodes per key")
-    p.add_argument("--minibatch", type=int, default=3)
-    p.add_argument("--eval-seeds", default="0,1,2")
-    p.add_argument("--eval-episodes", type=int, default=64)
-    p.add_argument("--workers", default="2")
-    p.add_argument("--checkpoint", default=None, help="VLA checkpoint (default: shipped)")
-    p.add_argument("--max-steps", type=int, default=None)
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--run-dir", default="runs/language_baselines")
-    p.add_argument("--out", default="benchmarks/results")
-    a = p.parse_args(argv)
+    a = parse_config(Config, argv, PROG, __doc__)
 
     from grounder.baselines.optimize import (
         OptimizeConfig,
@@ -69,7 +89,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         resolved = {m: check_optimize(c) for m, c in cfgs.items()}
     except OptimizeInputError as err:
-        p.error(str(err))
+        exit_with_error(PROG, str(err))
     docs, histories = {}, []
     for m in methods:
         result = run_optimization(cfgs[m], resolved[m])
@@ -82,7 +102,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         eres = evaluate(ecfg, check_config(ecfg))
     except EvalInputError as err:
-        p.error(str(err))
+        exit_with_error(PROG, str(err))
 
     rows = []
     for family, s in eres["summary"].items():
