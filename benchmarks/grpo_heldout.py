@@ -20,7 +20,7 @@ and seed), ``grpo_heldout_summary.csv`` (mean ± std over seeds) and
 
 from __future__ import annotations
 
-import argparse
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import matplotlib
@@ -30,9 +30,28 @@ import matplotlib.pyplot as plt
 import pandas as pd
 import seaborn as sns
 
+from grounder.args import arg, exit_with_error, parse_config
 from grounder.evaluate import summarize
 
+PROG = "python benchmarks/grpo_heldout.py"
 ROOT = Path(__file__).resolve().parents[1]
+
+
+@dataclass
+class Config:
+    """Arguments of ``python benchmarks/grpo_heldout.py`` (each field is a flag; ``--eval``
+    repeats)."""
+
+    eval: list[str] = field(metadata={
+        "help": "an evaluation of the run at STEP (0 = the prior); repeatable",
+        "action": "append", "metavar": "LABEL:STEP=DIR"})
+    out: str = arg(str(ROOT / "benchmarks" / "results"), "folder of grpo_heldout.csv, "
+                   "grpo_heldout_summary.csv and grpo_heldout.png")
+
+    def __post_init__(self) -> None:
+        # the parser appends one list per occurrence of a repeatable flag
+        self.eval = [item for group in self.eval
+                    for item in ([group] if isinstance(group, str) else group)]
 
 
 def parse_point(spec: str) -> tuple[str, int, Path]:
@@ -49,16 +68,11 @@ def parse_point(spec: str) -> tuple[str, int, Path]:
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point."""
-    p = argparse.ArgumentParser(description=__doc__,
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--eval", action="append", required=True, metavar="LABEL:STEP=DIR",
-                   help="an evaluation of the run at STEP (0 = the prior); repeatable")
-    p.add_argument("--out", default=str(ROOT / "benchmarks" / "results"))
-    a = p.parse_args(argv)
+    a = parse_config(Config, argv, PROG, __doc__)
     try:
         points = [parse_point(s) for s in a.eval]
     except ValueError as err:
-        p.error(str(err))
+        exit_with_error(PROG, str(err))
     rows, refs = [], []
     for label, step, folder in points:
         policy = "prior" if step == 0 else "grounder"
@@ -74,7 +88,8 @@ def main(argv: list[str] | None = None) -> int:
                      for r in mine.itertuples()]
             refs.append(seeds[seeds.policy.isin(["raw", "oracle"])])
         if not found:
-            p.error(f"--eval {label}:{step}: no {policy} rows in {folder / 'episodes.csv'}")
+            exit_with_error(PROG, f"--eval {label}:{step}: no {policy} rows in "
+                                  f"{folder / 'episodes.csv'}")
     table = pd.DataFrame(rows).sort_values(["run", "step", "eval_seed"])
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)

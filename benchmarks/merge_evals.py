@@ -17,17 +17,37 @@ instructions.
 
 from __future__ import annotations
 
-import argparse
 import json
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import pandas as pd
 
-from grounder.args import exit_with_error
+from grounder.args import arg, exit_with_error, parse_config
 from grounder.evaluate import summarize, write_tables
 
+PROG = "python benchmarks/merge_evals.py"
 EPISODE_KEY = ["family", "task", "eval_seed", "episode"]
 DEFAULT_PHRASING = "suite"  # evaluator folders written before --phrasing existed
+
+
+@dataclass
+class Config:
+    """Arguments of ``python benchmarks/merge_evals.py`` (each field is a flag; ``--take``
+    repeats)."""
+
+    take: list[str] = field(metadata={
+        "help": "policies to take from an evaluator folder; repeatable",
+        "action": "append", "metavar": "POLICIES=DIR"})
+    out: str = field(metadata={"help": "folder of the merged tables, episodes.csv and "
+                                       "merged.json"})
+    metric: str = arg("final", "success metric of the table: final (final-step success) or "
+                      "any_step", choices=("final", "any_step"))
+
+    def __post_init__(self) -> None:
+        # the parser appends one list per occurrence of a repeatable flag
+        self.take = [item for group in self.take
+                    for item in ([group] if isinstance(group, str) else group)]
 
 
 def phrasing_of(rows: pd.DataFrame, source: Path) -> str:
@@ -84,18 +104,12 @@ def merge(takes: list[tuple[list[str], Path]]) -> pd.DataFrame:
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point."""
-    p = argparse.ArgumentParser(description=__doc__,
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--take", action="append", required=True, metavar="POLICIES=DIR",
-                   help="policies to take from an evaluator folder; repeatable")
-    p.add_argument("--metric", default="final", choices=("final", "any_step"))
-    p.add_argument("--out", required=True)
-    a = p.parse_args(argv)
+    a = parse_config(Config, argv, PROG, __doc__)
     try:
         takes = [take(s) for s in a.take]
         episodes = merge(takes)
     except ValueError as err:  # one line alone, exit 2
-        exit_with_error(p.prog, str(err))
+        exit_with_error(PROG, str(err))
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
     episodes.to_csv(out / "episodes.csv", index=False)

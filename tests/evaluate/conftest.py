@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import importlib.util
+import sys
 from pathlib import Path
 
 import pandas as pd
@@ -12,12 +13,14 @@ BENCHMARKS = Path(__file__).resolve().parents[2] / "benchmarks"
 
 
 @pytest.fixture
-def benchmark_script():
-    """``benchmark_script(name)`` imports ``benchmarks/{name}.py`` (not a package)."""
+def benchmark_script(monkeypatch):
+    """``benchmark_script(name)`` imports ``benchmarks/{name}.py`` (not a package),
+    registered in ``sys.modules`` for the test (its ``Config`` dataclass needs its module)."""
 
     def load(name: str):
         spec = importlib.util.spec_from_file_location(name, BENCHMARKS / f"{name}.py")
         module = importlib.util.module_from_spec(spec)
+        monkeypatch.setitem(sys.modules, name, module)
         spec.loader.exec_module(module)
         return module
 
