@@ -40,10 +40,10 @@ Reads what ``python -m grounder.train`` wrote under each ``--run`` (``rollouts.j
 
 from __future__ import annotations
 
-import argparse
 import json
 import shutil
 import sys
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import matplotlib
@@ -62,8 +62,30 @@ from diagnostics.grpo import (
     step_time_summary,
     training_curve,
 )
+from grounder.args import arg, exit_with_error, parse_config
 
+PROG = "python benchmarks/grpo_report.py"
 ROOT = Path(__file__).resolve().parents[1]
+
+
+@dataclass
+class Config:
+    """Arguments of ``python benchmarks/grpo_report.py`` (each field is a flag; ``--run``
+    repeats)."""
+
+    run: list[str] = field(metadata={
+        "help": "output_dir of grounder.train, optionally label=DIR; repeatable",
+        "action": "append"})
+    eval: str | None = arg(None, "output folder of grounder.evaluate")
+    window: int = arg(20, "rolling-mean window (steps)")
+    prefix: str = arg("grpo", "file-name prefix of the outputs")
+    max_step: int | None = arg(None, "only steps <= this (compare runs cut at the same step)")
+    out: str = arg(str(ROOT / "benchmarks" / "results"), "folder of the tables and figures")
+
+    def __post_init__(self) -> None:
+        # the parser appends one list per occurrence of a repeatable flag
+        self.run = [item for group in self.run
+                    for item in ([group] if isinstance(group, str) else group)]
 
 
 def parse_runs(specs: list[str]) -> dict[str, Path]:
@@ -77,21 +99,11 @@ def parse_runs(specs: list[str]) -> dict[str, Path]:
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point."""
-    p = argparse.ArgumentParser(description=__doc__,
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--run", action="append", required=True,
-                   help="output_dir of grounder.train, optionally label=DIR; repeatable")
-    p.add_argument("--eval", default=None, help="output folder of grounder.evaluate")
-    p.add_argument("--window", type=int, default=20, help="rolling-mean window (steps)")
-    p.add_argument("--prefix", default="grpo", help="file-name prefix of the outputs")
-    p.add_argument("--max-step", type=int, default=None,
-                   help="only steps <= this (compare runs cut at the same step)")
-    p.add_argument("--out", default=str(ROOT / "benchmarks" / "results"))
-    a = p.parse_args(argv)
+    a = parse_config(Config, argv, PROG, __doc__)
     runs, out = parse_runs(a.run), Path(a.out)
     for run in runs.values():
         if not (run / "rollouts.jsonl").is_file():
-            p.error(f"no rollouts.jsonl in {run}")
+            exit_with_error(PROG, f"no rollouts.jsonl in {run}")
     out.mkdir(parents=True, exist_ok=True)
     pre = a.prefix
 
@@ -103,7 +115,7 @@ def main(argv: list[str] | None = None) -> int:
         logs = {label: read_log(run / "rollouts.jsonl", a.max_step)
                 for label, run in runs.items()}
     except ValueError as err:
-        p.error(str(err))
+        exit_with_error(PROG, str(err))
     curve = pd.concat([training_curve(df, a.window).assign(run=label)
                        for label, df in logs.items()], ignore_index=True)
     curve.to_csv(out / f"{pre}_curve.csv", index=False)
