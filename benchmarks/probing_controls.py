@@ -44,12 +44,17 @@ import shutil
 import subprocess
 import sys
 import time
+from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
+from grounder.args import arg, parse_config
 from grounder.memory import reset_peak, rss_mb
+
+PROG = "python benchmarks/probing_controls.py"
 
 SOURCES = ("truth:colour", "oracle")
 ERASE_SOURCES = ("oracle", "truth:place")
@@ -59,6 +64,32 @@ BARS = (("probe", "{rew}"), ("text-only", "text-only (grey frame), {rew}"),
         ("swap: image's label", "prompt-swap, image's label, {rew}"),
         ("swap: command's label", "prompt-swap, command's label, {rew}"),
         ("shuffled labels (null)", "shuffled labels, {rew}"))
+MEMORY_VARIANTS = {
+    "before": "one forward per layer over groups x all frames; B's whole layer outputs "
+              "kept; logits at every position",
+    "lean, one forward per layer": "one forward per layer over groups x all frames; B's "
+                                   "states at the patched positions only; logits at the 7 "
+                                   "action positions only",
+    "lean, chunked (default)": "as lean, frames in chunks of batch_size // groups "
+                               "(probing.patch's default batch_size)",
+}
+"""The patching sweep's memory, measured side by side (each variant in a fresh process)."""
+
+
+@dataclass
+class Config:
+    """Arguments of ``python benchmarks/probing_controls.py`` (each field is a flag;
+    ``--memory-variant`` is internal: the memory stage runs this script once per variant)."""
+
+    episodes: int = arg(24, "public_info episodes of every stage")
+    rollouts: int = arg(12, "held-out closed-loop episodes of probing.patch and probing.erase")
+    folds: int = arg(3, "cross-validation folds of probing.run and probing.erase")
+    permutations: int = arg(100, "label permutations of probing.run's shuffled-label null")
+    stages: str = arg("run,patch,erase,memory", "comma-separated stages: run, patch, erase, "
+                      "memory")
+    work: str = arg("outputs/probing_bench", "each stage's own outputs")
+    out: str = arg("benchmarks/results", "folder of the tables and figures")
+    memory_variant: str | None = arg(None, argparse.SUPPRESS, choices=list(MEMORY_VARIANTS))
 
 
 def stage(name: str, module: str, args: list[str], work: Path) -> tuple[dict, float]:
@@ -104,18 +135,6 @@ def plot_controls(table: pd.DataFrame, path: Path) -> None:
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
-
-
-MEMORY_VARIANTS = {
-    "before": "one forward per layer over groups x all frames; B's whole layer outputs "
-              "kept; logits at every position",
-    "lean, one forward per layer": "one forward per layer over groups x all frames; B's "
-                                   "states at the patched positions only; logits at the 7 "
-                                   "action positions only",
-    "lean, chunked (default)": "as lean, frames in chunks of batch_size // groups "
-                               "(probing.patch's default batch_size)",
-}
-"""The patching sweep's memory, measured side by side (each variant in a fresh process)."""
 
 
 def sweep_before(vla, images, cmd_a, cmd_b, layers, groups):
@@ -234,13 +253,13 @@ def memory_stage(n: int) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
-def episode_flags(a: argparse.Namespace, folds: bool = True) -> list[str]:
+def episode_flags(a: Config, folds: bool = True) -> list[str]:
     """The flags every stage shares: the same public_info episodes (and CV folds)."""
     return ["--task", "public_info", "--episodes", str(a.episodes),
             *(["--folds", str(a.folds)] if folds else [])]
 
 
-def controls_stage(a: argparse.Namespace, work: Path, out: Path, timing: list) -> None:
+def controls_stage(a: Config, work: Path, out: Path, timing: list) -> None:
     """Stage 1: probing.run with its controls, under both rewrite sources."""
     tables = []
     for source in SOURCES:
@@ -264,7 +283,7 @@ def controls_stage(a: argparse.Namespace, work: Path, out: Path, timing: list) -
     plot_controls(controls, out / "probing_controls.png")
 
 
-def patch_stage(a: argparse.Namespace, work: Path, out: Path, timing: list) -> None:
+def patch_stage(a: Config, work: Path, out: Path, timing: list) -> None:
     """Stage 2: probing.patch, heat-map and closed loop."""
     res, wall = stage("patch", "probing.patch", [
         *episode_flags(a, folds=False), "--rollouts", str(a.rollouts)], work)
@@ -280,7 +299,7 @@ def patch_stage(a: argparse.Namespace, work: Path, out: Path, timing: list) -> N
     success.to_csv(out / "probing_patch_success.csv", index=False)
 
 
-def erase_stage(a: argparse.Namespace, work: Path, out: Path, timing: list) -> None:
+def erase_stage(a: Config, work: Path, out: Path, timing: list) -> None:
     """Stage 3: probing.erase under each of ERASE_SOURCES."""
     rows = []
     for source in ERASE_SOURCES:
@@ -309,19 +328,8 @@ def erase_stage(a: argparse.Namespace, work: Path, out: Path, timing: list) -> N
     pd.DataFrame(rows).to_csv(out / "probing_erasure.csv", index=False)
 
 
-def main() -> None:
-    p = argparse.ArgumentParser(description=__doc__,
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--episodes", type=int, default=24)
-    p.add_argument("--rollouts", type=int, default=12)
-    p.add_argument("--folds", type=int, default=3)
-    p.add_argument("--permutations", type=int, default=100)
-    p.add_argument("--stages", default="run,patch,erase,memory")
-    p.add_argument("--work", default="outputs/probing_bench", help="each stage's own outputs")
-    p.add_argument("--out", default="benchmarks/results")
-    p.add_argument("--memory-variant", choices=list(MEMORY_VARIANTS), default=None,
-                   help=argparse.SUPPRESS)
-    a = p.parse_args()
+def main(argv: Sequence[str] | None = None) -> None:
+    a = parse_config(Config, argv, PROG, __doc__)
     work, out = Path(a.work), Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
     stages = set(a.stages.split(","))
