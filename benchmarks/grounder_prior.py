@@ -35,13 +35,46 @@ the distribution the warm start imitates: its accuracy is 1 by construction). Wr
 
 from __future__ import annotations
 
-import argparse
 import time
+from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 from tqdm import tqdm
+
+from grounder.args import ArgsError, arg, parse_config
+
+PROG = "python benchmarks/grounder_prior.py"
+
+
+@dataclass
+class Config:
+    """Arguments of ``python benchmarks/grounder_prior.py`` (each field is a flag)."""
+
+    tasks: str = arg("vl_think,rl4vla", "comma-separated tasks and/or groups")
+    scenes: int = arg(40, "test-split scenes per task")
+    samples: int = arg(4, "commands per scene")
+    prompt_sets: str = arg("guided,simple", "comma-separated prompt sets of the policy")
+    model: str = arg("embedded", "policy model (default: shipped)")
+    adapter: str | None = arg(None, "also measure this GRPO LoRA adapter (rows "
+                              "policy=grounder)")
+    thinking: str = arg("off", "comma-separated: off (answer only), on (<think> first)")
+    frames: str = arg("data/warm_start/first_frames_test.npz",
+                      "cache of the rendered first frames")
+    describe: bool = arg(False, "also measure the alignment task: image + describe request "
+                         "-> layout (writes grounder_prior_describe.csv)")
+    batch: int = arg(8, "scenes per generate call")
+    seed: int = arg(0, "sampling seed of the policy and of the prior sampler")
+    out: str = arg("benchmarks/results", "folder of the grounder_prior*.csv tables and "
+                   "figures")
+
+    def check(self) -> None:
+        """Bad input -> :class:`grounder.args.ArgsError`."""
+        bad = set(self.thinking.split(",")) - {"off", "on"}
+        if bad:
+            raise ArgsError(f"--thinking takes off and/or on, got {', '.join(sorted(bad))}")
 
 ATTRIBUTES = ("colour", "position", "shape", "source_position")
 
@@ -156,30 +189,8 @@ def command_row(command: str, spec, fallback: str | None) -> dict:
     return row
 
 
-def main() -> None:
-    p = argparse.ArgumentParser(description=__doc__,
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--tasks", default="vl_think,rl4vla")
-    p.add_argument("--scenes", type=int, default=40, help="test-split scenes per task")
-    p.add_argument("--samples", type=int, default=4, help="commands per scene")
-    p.add_argument("--prompt-sets", default="guided,simple")
-    p.add_argument("--model", default="embedded", help="policy model (default: shipped)")
-    p.add_argument("--adapter", default=None,
-                   help="also measure this GRPO LoRA adapter (rows policy=grounder)")
-    p.add_argument("--thinking", default="off",
-                   help="comma-separated: off (answer only), on (<think> first)")
-    p.add_argument("--frames", default="data/warm_start/first_frames_test.npz",
-                   help="cache of the rendered first frames")
-    p.add_argument("--describe", action="store_true",
-                   help="also measure the alignment task: image + describe request -> layout "
-                        "(writes grounder_prior_describe.csv)")
-    p.add_argument("--batch", type=int, default=8, help="scenes per generate call")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--out", default="benchmarks/results")
-    a = p.parse_args()
-    bad = set(a.thinking.split(",")) - {"off", "on"}
-    if bad:
-        p.error(f"--thinking takes off and/or on, got {', '.join(sorted(bad))}")
+def main(argv: Sequence[str] | None = None) -> None:
+    a = parse_config(Config, argv, PROG, __doc__)
     import torch
 
     torch.set_num_threads(1)
