@@ -22,17 +22,39 @@ at random init) where ``python -m grounder.recipes.warm_start --init DIR`` start
 
 from __future__ import annotations
 
-import argparse
-from dataclasses import replace
+from collections.abc import Sequence
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
+from grounder.args import ArgsError, arg, parse_config
 from grounder.recipes.warm_start import BOARD_ATTRIBUTES
+
+PROG = "python benchmarks/grounder_vision_features.py"
 
 # In the order the recorded results used (the probe's CV folds follow it).
 VL_THINK_TASKS = ("arrow", "color", "shape", "traffic", "weather", "laundry", "public_info")
+
+
+@dataclass
+class Config:
+    """Arguments of ``python benchmarks/grounder_vision_features.py`` (each field is a
+    flag)."""
+
+    train_scenes: int = arg(300, "train scenes per task")
+    test_scenes: int = arg(40, "held-out scenes per task")
+    steps: int = arg(1500, "vision pretraining steps")
+    seed: int = arg(0, "seed of the fresh grounder and of its vision pretraining")
+    out: str = arg("benchmarks/results", "folder of grounder_vision_features.csv and .png")
+    save: str | None = arg(None, "save the grounder with the pretrained tower here "
+                           "(warm_start --init)")
+
+    def check(self) -> None:
+        """Bad input -> :class:`grounder.args.ArgsError`."""
+        if min(self.train_scenes, self.test_scenes, self.steps) < 1:
+            raise ArgsError("--train-scenes, --test-scenes and --steps must be >= 1")
 
 
 def pooled_pixels(frames: np.ndarray, side: int = 21) -> np.ndarray:
@@ -61,19 +83,8 @@ def probe_table(features: dict[str, np.ndarray], y: pd.DataFrame) -> pd.DataFram
     return pd.DataFrame(rows)
 
 
-def main() -> None:
-    p = argparse.ArgumentParser(description=__doc__,
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--train-scenes", type=int, default=300, help="train scenes per task")
-    p.add_argument("--test-scenes", type=int, default=40, help="held-out scenes per task")
-    p.add_argument("--steps", type=int, default=1500, help="vision pretraining steps")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--out", default="benchmarks/results")
-    p.add_argument("--save", default=None,
-                   help="save the grounder with the pretrained tower here (warm_start --init)")
-    a = p.parse_args()
-    if min(a.train_scenes, a.test_scenes, a.steps) < 1:
-        p.error("--train-scenes, --test-scenes and --steps must be >= 1")
+def main(argv: Sequence[str] | None = None) -> None:
+    a = parse_config(Config, argv, PROG, __doc__)
     import matplotlib
 
     matplotlib.use("Agg")
