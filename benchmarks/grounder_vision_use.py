@@ -34,13 +34,33 @@ Writes ``grounder_vision_use.csv`` and ``grounder_vision_use.png`` under ``--out
 
 from __future__ import annotations
 
-import argparse
+from collections.abc import Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
+from grounder.args import arg, exit_with_error, parse_config
+
+PROG = "python benchmarks/grounder_vision_use.py"
 VL_THINK_TASKS = ("arrow", "color", "shape", "traffic", "weather", "laundry", "public_info")
+
+
+@dataclass
+class Config:
+    """Arguments of ``python benchmarks/grounder_vision_use.py MODEL [MODEL ...]`` (each
+    field but ``models``, the positional arguments, is a flag)."""
+
+    models: list[str] = field(metadata={"help": "embedded, a model folder, or init:KIND",
+                                        "positional": True, "nargs": "+"})
+    scenes: int = arg(120, "scenes per task")
+    split: str = arg("test", "episode split of the scenes", choices=("test", "train"))
+    batches: int = arg(6, "loss-test batches of 16 rows")
+    frames: str | None = arg(None, "first-frame cache (default: "
+                             "data/warm_start/first_frames_SPLIT.npz)")
+    seed: int = arg(0, "seed of the measurements' random draws")
+    out: str = arg("benchmarks/results", "folder of grounder_vision_use.csv and .png")
 
 
 def load(name: str):
@@ -142,26 +162,17 @@ def measure(name: str, specs, frames: np.ndarray, batches: int, seed: int) -> di
             **{k: float(np.mean(v)) for k, v in losses.items()}}
 
 
-def main() -> None:
-    p = argparse.ArgumentParser(description=__doc__,
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("models", nargs="+", help="embedded, a model folder, or init:KIND")
-    p.add_argument("--scenes", type=int, default=120, help="scenes per task")
-    p.add_argument("--split", default="test", choices=("test", "train"))
-    p.add_argument("--batches", type=int, default=6, help="loss-test batches of 16 rows")
-    p.add_argument("--frames", default=None,
-                   help="first-frame cache (default: data/warm_start/first_frames_SPLIT.npz)")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--out", default="benchmarks/results")
-    a = p.parse_args()
+def main(argv: Sequence[str] | None = None) -> None:
+    a = parse_config(Config, argv, PROG, __doc__)
     from grounder.policy.tiny import TINY_KINDS
 
     for name in a.models:
         if name.startswith("init:") and name[5:] not in TINY_KINDS:
-            p.error(f"{name}: choose init:KIND with KIND in {', '.join(TINY_KINDS)}")
+            exit_with_error(PROG, f"{name}: choose init:KIND with KIND in "
+                                  f"{', '.join(TINY_KINDS)}")
         if not name.startswith("init:") and name != "embedded" and not (
                 Path(name) / "config.json").is_file():
-            p.error(f"no saved model at {name} (config.json missing)")
+            exit_with_error(PROG, f"no saved model at {name} (config.json missing)")
     import torch
     from tqdm import tqdm
 

@@ -311,10 +311,20 @@ def _parser_class(base: type | None = None) -> type:
     from transformers import HfArgumentParser
 
     class OneLineErrorParser(base or HfArgumentParser):
-        """``prog: error: <message>`` alone (no usage block), exit 2."""
+        """``prog: error: <message>`` alone (no usage block), exit 2; a field whose
+        metadata has ``positional=True`` is a positional argument (its other metadata,
+        e.g. ``nargs``, passed to ``add_argument``)."""
 
         def error(self, message: str) -> NoReturn:
             exit_with_error(self.prog, message)
+
+        @staticmethod
+        def _parse_dataclass_field(parser: Any, field: dataclasses.Field) -> None:
+            if field.metadata.get("positional"):
+                parser.add_argument(field.name, **{k: v for k, v in field.metadata.items()
+                                                   if k != "positional"})
+            else:
+                (base or HfArgumentParser)._parse_dataclass_field(parser, field)
 
     return OneLineErrorParser
 
