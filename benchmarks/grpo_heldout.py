@@ -44,14 +44,9 @@ class Config:
 
     eval: list[str] = field(metadata={
         "help": "an evaluation of the run at STEP (0 = the prior); repeatable",
-        "action": "append", "metavar": "LABEL:STEP=DIR"})
+        "action": "extend", "metavar": "LABEL:STEP=DIR"})
     out: str = arg(str(ROOT / "benchmarks" / "results"), "folder of grpo_heldout.csv, "
                    "grpo_heldout_summary.csv and grpo_heldout.png")
-
-    def __post_init__(self) -> None:
-        # the parser appends one list per occurrence of a repeatable flag
-        self.eval = [item for group in self.eval
-                    for item in ([group] if isinstance(group, str) else group)]
 
 
 def parse_point(spec: str) -> tuple[str, int, Path]:

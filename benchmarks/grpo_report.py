@@ -75,17 +75,12 @@ class Config:
 
     run: list[str] = field(metadata={
         "help": "output_dir of grounder.train, optionally label=DIR; repeatable",
-        "action": "append"})
+        "action": "extend"})
     eval: str | None = arg(None, "output folder of grounder.evaluate")
     window: int = arg(20, "rolling-mean window (steps)")
     prefix: str = arg("grpo", "file-name prefix of the outputs")
     max_step: int | None = arg(None, "only steps <= this (compare runs cut at the same step)")
     out: str = arg(str(ROOT / "benchmarks" / "results"), "folder of the tables and figures")
-
-    def __post_init__(self) -> None:
-        # the parser appends one list per occurrence of a repeatable flag
-        self.run = [item for group in self.run
-                    for item in ([group] if isinstance(group, str) else group)]
 
 
 def parse_runs(specs: list[str]) -> dict[str, Path]:

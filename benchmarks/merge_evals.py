@@ -38,16 +38,11 @@ class Config:
 
     take: list[str] = field(metadata={
         "help": "policies to take from an evaluator folder; repeatable",
-        "action": "append", "metavar": "POLICIES=DIR"})
+        "action": "extend", "metavar": "POLICIES=DIR"})
     out: str = field(metadata={"help": "folder of the merged tables, episodes.csv and "
                                        "merged.json"})
     metric: str = arg("final", "success metric of the table: final (final-step success) or "
                       "any_step", choices=("final", "any_step"))
-
-    def __post_init__(self) -> None:
-        # the parser appends one list per occurrence of a repeatable flag
-        self.take = [item for group in self.take
-                    for item in ([group] if isinstance(group, str) else group)]
 
 
 def phrasing_of(rows: pd.DataFrame, source: Path) -> str:

@@ -39,7 +39,7 @@ class Config:
     vla: str = arg("test_token", "registered backend to benchmark")
     imports: list[str] = arg([], "plugin module/file registering the backend (test_* load "
                              "the tiny ones; repeatable)", aliases=["--import"],
-                             action="append", metavar="MODULE")
+                             action="extend", metavar="MODULE")
     batches: str = arg("1,8", "comma-separated batch sizes")
     image_size: int = arg(128, "square image side in pixels")
     repeats: int = arg(50, "timed calls per (batch, mode)")
@@ -51,13 +51,7 @@ class Config:
     # (last: the field's name shadows grounder.args.arg in the class body)
     arg: list[str] = field(default_factory=list, metadata={
         "help": "backend kwarg (repeatable), as for grounder.vla.serve",
-        "action": "append", "metavar": "KEY=VALUE"})
-
-    def __post_init__(self) -> None:
-        # the parser appends one list per occurrence of a repeatable flag
-        for name in ("imports", "arg"):
-            setattr(self, name, [item for group in getattr(self, name)
-                                 for item in ([group] if isinstance(group, str) else group)])
+        "action": "extend", "metavar": "KEY=VALUE"})
 
 
 def _start_server(vla: str, imports: list[str], pairs: list[str],

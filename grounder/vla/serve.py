@@ -413,7 +413,7 @@ class Config:
     port: int = arg(8000, "TCP port (0: pick a free one)")
     host: str = arg("127.0.0.1", "bind address (0.0.0.0 exposes it to the network)")
     imports: list[str] = arg([], "module or .py file to import first (plugin backends; "
-                             "repeatable)", aliases=["--import"], action="append",
+                             "repeatable)", aliases=["--import"], action="extend",
                              metavar="MODULE")
     image_key: str = arg("observation/image", "image key of openpi infer observations")
     state_key: str = arg("observation/state", "state key of openpi infer observations")
@@ -423,13 +423,7 @@ class Config:
     # (last: the field's name shadows grounder.args.arg in the class body)
     arg: list[str] = field(default_factory=list, metadata={
         "help": "backend kwarg for make_vla (repeatable; values parsed as JSON)",
-        "action": "append", "metavar": "KEY=VALUE"})
-
-    def __post_init__(self) -> None:
-        # the parser appends one list per occurrence of a repeatable flag
-        for name in ("imports", "arg"):
-            setattr(self, name, [item for group in getattr(self, name)
-                                 for item in ([group] if isinstance(group, str) else group)])
+        "action": "extend", "metavar": "KEY=VALUE"})
 
     def kwargs(self) -> dict[str, Any]:
         """The backend kwargs of ``--arg`` (raises :class:`ServeInputError`)."""
