@@ -24,7 +24,15 @@ from pathlib import Path
 
 import pandas as pd
 
-from grounder.args import arg, parse_config
+from grounder.args import (
+    EpisodeArgs,
+    VLAArgs,
+    WorkerArgs,
+    arg,
+    group_values,
+    parse_config,
+    with_default,
+)
 
 PROG = "python benchmarks/minivla_profile.py"
 PROFILE = "raw,truth:colour,truth:shape,truth:place,oracle"
@@ -41,17 +49,14 @@ FIGURES: tuple[tuple[str, str, str, float], ...] = (
 
 
 @dataclass
-class Config:
+class Config(VLAArgs, EpisodeArgs, WorkerArgs):
     """Arguments of ``python benchmarks/minivla_profile.py`` (each field is a flag; all
-    but ``--from-eval`` are the evaluator's own, ``grounder.evaluate``)."""
+    but ``--from-eval`` are the evaluator's own, ``grounder.evaluate``: its VLA, episode
+    and worker groups, :mod:`grounder.args`, and its policies and output folder)."""
 
-    checkpoint: str | None = arg(None, "MiniVLA weights (default: shipped)")
-    vla: str = arg("minivla", "frozen VLA backend")
-    tasks: str = arg("vl_think,rl4vla", "comma-separated tasks and/or groups")
+    tasks: str = with_default(EpisodeArgs, "tasks", "vl_think,rl4vla")
+    episodes: int = with_default(EpisodeArgs, "episodes", 30)
     policies: str = arg(PROFILE, "comma-separated policies evaluated")
-    seeds: str = arg("0,1,2", "evaluation seeds; seed s uses episode seeds 10000*s + i")
-    episodes: int = arg(30, "episodes per task per seed")
-    workers: str = arg("2", "simulator workers: N processes, ray, ray:N, or inline")
     out: str = arg("benchmarks/results/minivla_profile", "folder of the evaluator's outputs "
                    "and figures.csv / figures.md")
     from_eval: str | None = arg(None, "recompute the figures from this folder's episodes.csv "
@@ -90,9 +95,8 @@ def main(argv: list[str] | None = None) -> int:
         summary = summarize(pd.read_csv(out / "episodes.csv"))
         write_tables(summary, out, "final")
     else:
-        cfg = EvalConfig(vla=a.vla, checkpoint=a.checkpoint, tasks=a.tasks,
-                         policies=a.policies, seeds=a.seeds, episodes=a.episodes,
-                         workers=a.workers, out=a.out)
+        cfg = EvalConfig(**group_values(a, VLAArgs, EpisodeArgs, WorkerArgs),
+                         policies=a.policies, out=a.out)
         check_config(cfg)
         summary = run(cfg)["summary"]
         out = Path(a.out)

@@ -395,6 +395,14 @@ def parse_resolved(config_cls: type[C], argv: Sequence[str] | None, prog: str,
         exit_with_error(prog, str(err))
 
 
+def group_values(cfg: Any, *groups: type) -> dict[str, Any]:
+    """``cfg``'s values of the fields the ``groups`` declare, as keyword arguments of another
+    config that composes the same groups (an entry point that runs another one's
+    ``Config`` passes its groups through whole)."""
+    return {f.name: getattr(cfg, f.name) for group in groups
+            for f in dataclasses.fields(group)}
+
+
 def config_dict(cfg: Any) -> dict[str, Any]:
     """A config as a JSON-ready dict (for run records)."""
     return dataclasses.asdict(cfg)
