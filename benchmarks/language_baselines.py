@@ -28,40 +28,24 @@ from pathlib import Path
 
 import pandas as pd
 
-from grounder.args import arg, exit_with_error, parse_config
+from grounder.args import VLAArgs, WorkerArgs, arg, exit_with_error, group_values, parse_config
+from grounder.baselines.optimize import SearchArgs
 
 PROG = "python benchmarks/language_baselines.py"
 
 
 @dataclass
-class Config:
-    """Arguments of ``python benchmarks/language_baselines.py`` (each field is a flag; the
-    optimisation ones are ``grounder.baselines.optimize``'s, the ``--eval-*`` ones the
-    evaluator's)."""
+class Config(SearchArgs, VLAArgs, WorkerArgs):
+    """Arguments of ``python benchmarks/language_baselines.py`` (each field is a flag): the
+    VLA and the workers of both steps (:mod:`grounder.args`' groups), the search of every
+    method (``grounder.baselines.optimize``'s :class:`SearchArgs`), the methods, the
+    evaluator's ``--eval-*`` and the folders."""
 
     methods: str = arg("textgrad,gepa", "comma-separated language-space optimisers "
                        "(textgrad, gepa)")
-    tasks: str = arg("vl_think", "comma-separated task names and/or groups (vl_think, rl4vla)")
-    budget_episodes: int = arg(1024, "rollouts each method may request (cache hits count, "
-                               "as in GRPO's budget)")
-    granularity: str = arg("template", "what one optimised text covers: template (per task), "
-                           "instruction, or episode")
-    reflection_lm: str = arg("embedded", "reflection LM: embedded (the shipped tiny "
-                             "grounder), tiny (random-init), a local model folder / cached hub "
-                             "name, or openai:URL:MODEL")
-    episodes: int = arg(8, "train episodes per key")
-    val_episodes: int = arg(4, "validation episodes per key")
-    minibatch: int = arg(3, "episodes per optimisation step (TextGrad's batch, GEPA's "
-                         "reflection minibatch)")
     eval_seeds: str = arg("0,1,2", "evaluation seeds; seed s uses test episode seeds "
                           "10000*s + i")
     eval_episodes: int = arg(64, "test episodes per task per evaluation seed")
-    workers: str = arg("2", "simulator workers: N processes, ray, ray:N, or inline")
-    checkpoint: str | None = arg(None, "VLA checkpoint (default: shipped)")
-    max_steps: int | None = arg(None, "cap on control steps per episode (default: the "
-                                "task's limit)")
-    seed: int = arg(0, "seed of the methods (minibatch order, GEPA's RNG) and of the "
-                    "reflection LM")
     run_dir: str = arg("runs/language_baselines", "folder of everything intermediate "
                        "(commands, histories, rollout logs, the evaluator's tables)")
     out: str = arg("benchmarks/results", "folder of language_baselines.csv and .png")
@@ -81,11 +65,9 @@ def main(argv: list[str] | None = None) -> int:
 
     methods = [m.strip() for m in a.methods.split(",") if m.strip()]
     run_dir = Path(a.run_dir)
-    cfgs = {m: OptimizeConfig(
-        method=m, tasks=a.tasks, budget_episodes=a.budget_episodes, granularity=a.granularity,
-        reflection_lm=a.reflection_lm, out=str(run_dir), episodes=a.episodes,
-        val_episodes=a.val_episodes, minibatch=a.minibatch, checkpoint=a.checkpoint,
-        workers=a.workers, max_steps=a.max_steps, seed=a.seed) for m in methods}
+    cfgs = {m: OptimizeConfig(method=m, out=str(run_dir),
+                              **group_values(a, SearchArgs, VLAArgs, WorkerArgs))
+            for m in methods}
     try:
         resolved = {m: check_optimize(c) for m, c in cfgs.items()}
     except OptimizeInputError as err:
@@ -97,8 +79,8 @@ def main(argv: list[str] | None = None) -> int:
         histories.append(pd.DataFrame(result["history"]))
     ecfg = EvalConfig(tasks=a.tasks, policies=",".join(["raw", "oracle", *methods]),
                       seeds=a.eval_seeds, episodes=a.eval_episodes, split="test",
-                      checkpoint=a.checkpoint, workers=a.workers, max_steps=a.max_steps,
-                      baselines_dir=str(run_dir), out=str(run_dir / "eval"))
+                      baselines_dir=str(run_dir), out=str(run_dir / "eval"),
+                      **group_values(a, VLAArgs, WorkerArgs))
     try:
         eres = evaluate(ecfg, check_config(ecfg))
     except EvalInputError as err:

@@ -40,27 +40,38 @@ METHODS = {"textgrad": "grounder.baselines.textgrad_adapter:optimize_key",
 
 
 @dataclass
-class OptimizeConfig(VLAArgs, WorkerArgs):
-    """Arguments of ``grounder.baselines.optimize``: the VLA and the workers (shared groups,
-    :mod:`grounder.args`) plus the method, its episodes, budget and reflection LM."""
+class SearchArgs:
+    """One language-space search: its tasks, rollout budget, granularity, reflection LM,
+    episodes per key and seed (what ``benchmarks/language_baselines.py`` gives each
+    method)."""
 
-    method: str = arg("gepa", "language-space optimiser: textgrad or gepa",
-                      choices=tuple(METHODS))
     tasks: str = arg("vl_think", "comma-separated task names and/or groups (vl_think, rl4vla)")
-    budget_episodes: int = arg(1024, "rollouts the whole run may request (cache hits count, "
-                               "as in GRPO's budget)")
+    budget_episodes: int = arg(1024, "rollouts one method's run may request (cache hits "
+                               "count, as in GRPO's budget)")
     granularity: str = arg("template", "what one optimised text covers: template (per task), "
                            "instruction, or episode")
     reflection_lm: str = arg("embedded", "reflection LM: embedded (the shipped tiny "
                              "grounder), tiny (random-init), a local model folder / cached hub "
                              "name, or openai:URL:MODEL")
-    out: str = arg("runs/baselines", "output folder")
     episodes: int = arg(8, "training episodes per key (episode granularity: episodes = keys "
                         "per task)")
     val_episodes: int = arg(4, "validation episodes per key (same split, other seeds; "
                             "ignored for episode)")
     minibatch: int = arg(3, "episodes per optimisation step (TextGrad's batch, GEPA's "
                          "reflection minibatch)")
+    seed: int = arg(0, "seed of the methods (minibatch order, GEPA's RNG) and of the "
+                    "reflection LM")
+
+
+@dataclass
+class OptimizeConfig(SearchArgs, VLAArgs, WorkerArgs):
+    """Arguments of ``grounder.baselines.optimize``: the VLA and the workers (shared groups,
+    :mod:`grounder.args`), the search (:class:`SearchArgs`) plus the method, its episodes'
+    split and start, and the reflection LM's sampling."""
+
+    method: str = arg("gepa", "language-space optimiser: textgrad or gepa",
+                      choices=tuple(METHODS))
+    out: str = arg("runs/baselines", "output folder")
     split: str = arg("train", "split of the optimisation episodes (test only with "
                      "--granularity episode)")
     first_seed: int = arg(0, "first episode seed of the optimisation episodes")
@@ -76,8 +87,6 @@ class OptimizeConfig(VLAArgs, WorkerArgs):
     lm_temperature: float = arg(0.7, "reflection LM: sampling temperature (0 = greedy)")
     lm_max_prompt_tokens: int = arg(3072, "reflection LM: prompts are cut to their last N "
                                     "tokens")
-    seed: int = arg(0, "seed of the methods (minibatch order, GEPA's RNG) and of the "
-                    "reflection LM")
 
 
 Config = OptimizeConfig
