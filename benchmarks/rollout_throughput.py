@@ -34,14 +34,15 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from grounder.args import arg, check_minimums, parse_config
+from grounder.args import VLAArgs, arg, check_minimums, parse_config
 
 PROG = "python benchmarks/rollout_throughput.py"
 
 
 @dataclass
-class Config:
-    """Arguments of ``python benchmarks/rollout_throughput.py`` (each field is a flag)."""
+class Config(VLAArgs):
+    """Arguments of ``python benchmarks/rollout_throughput.py`` (each field is a flag): the
+    VLA (:class:`grounder.args.VLAArgs`) and the measurement."""
 
     task: str = arg("color", "suite task")
     start: str = arg("grasped", "episode start: pick or grasped")
@@ -53,11 +54,11 @@ class Config:
     repeats: int = arg(5, "interleaved measurement rounds")
     max_steps: int | None = arg(None, "cap on control steps per episode (default: the "
                                 "task's limit)")
-    checkpoint: str | None = arg(None, "default: shipped; 'tiny' = random")
     out: str = arg("benchmarks/results", "folder of rollout_throughput.json and .csv")
 
     def check(self) -> None:
         """Bad input -> :class:`grounder.args.ArgsError`."""
+        self.check_vla()
         check_minimums(("--repeats", self.repeats, 1))
 
 
@@ -87,17 +88,6 @@ def _sim_only(args: tuple[str, str, int, int]) -> tuple[int, float]:
     return done, elapsed
 
 
-def load_vla(checkpoint: str | None):
-    """The shipped MiniVLA, a checkpoint, or ``tiny``."""
-    from grounder.vla.minivla import WEIGHTS_DIR, load_minivla
-
-    if checkpoint == "tiny":
-        return load_minivla(tiny=True)
-    if checkpoint is None and not (WEIGHTS_DIR / "config.json").is_file():
-        raise SystemExit(f"no shipped MiniVLA weights at {WEIGHTS_DIR}; pass --checkpoint")
-    return load_minivla(checkpoint)
-
-
 def grpo_groups(specs, n_commands: int, baseline: int, rng: np.random.Generator):
     """(specs, commands) of GRPO groups: sampled grounded commands + the raw baseline."""
     from grounder.envs.language import source_phrases, target_phrases
@@ -121,7 +111,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     from grounder.envs import sample_spec
     from grounder.rollout import RolloutConfig, RolloutEngine
 
-    vla = load_vla(a.checkpoint)
+    vla = a.build_vla()
     rounds = []
     with RolloutEngine(vla, RolloutConfig(workers=a.workers, max_steps=a.max_steps)) as engine, \
             mp.get_context("spawn").Pool(a.workers) as sim_pool:
