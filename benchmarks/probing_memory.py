@@ -28,23 +28,25 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from grounder.args import arg, parse_config
+from grounder.args import VLAArgs, arg, parse_config
 from grounder.memory import reset_peak, rss_mb
 
 PROG = "python benchmarks/probing_memory.py"
 
 
 @dataclass
-class Config:
-    """Arguments of ``python benchmarks/probing_memory.py`` (each field is a flag)."""
+class Config(VLAArgs):
+    """Arguments of ``python benchmarks/probing_memory.py`` (each field is a flag): the VLA
+    (:class:`grounder.args.VLAArgs`, as probing.run's) and the measurement."""
 
-    vla: str = arg("minivla", "frozen VLA backend (as probing.run's --vla)")
-    checkpoint: str | None = arg(None, "'tiny' = random-init tiny MiniVLA (default: the "
-                                 "backend's own weights)")
     examples: int = arg(512, "synthetic (image, command) rows per batch size")
     batches: str = arg("1,16,64", "comma-separated batch sizes")
     threads: int = arg(1, "torch CPU threads")
     out: str = arg("benchmarks/results", "folder of probing_memory.csv")
+
+    def check(self) -> None:
+        """Bad input -> :class:`grounder.args.ArgsError`."""
+        self.check_vla()
 
 
 def main(argv: Sequence[str] | None = None) -> None:
@@ -54,9 +56,8 @@ def main(argv: Sequence[str] | None = None) -> None:
 
     torch.set_num_threads(a.threads)
     from probing.hooks import extract_features
-    from probing.run import ProbeRunConfig, load_vla
 
-    vla = load_vla(ProbeRunConfig(vla=a.vla, checkpoint=a.checkpoint))
+    vla = a.build_vla()
     size = getattr(getattr(vla, "model", None), "config", None)
     size = size.vision_config.image_size if size is not None else 128
     rng = np.random.default_rng(0)

@@ -188,11 +188,6 @@ def parse_frames(text: str) -> list[int]:
     return steps
 
 
-def load_vla(cfg: ProbeRunConfig) -> Any:
-    """The VLA of ``cfg`` (kept for benchmarks/probing_memory.py: :meth:`VLAArgs.build_vla`)."""
-    return cfg.build_vla()
-
-
 def _probes(layers_df: Any) -> Any:
     """The probe rows (no controls) of a per-layer table (older tables have no variant)."""
     if "variant" not in layers_df:
