@@ -18,13 +18,14 @@ import select
 import subprocess
 import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
-from grounder.args import arg, parse_config
+from grounder.args import arg, parse_config, with_default
+from grounder.vla.serve import BackendArgs
 
 PROG = "python benchmarks/server_overhead.py"
 ROOT = Path(__file__).resolve().parents[1]
@@ -32,14 +33,13 @@ TINY = ROOT / "tests" / "vla" / "tiny_backends.py"
 
 
 @dataclass
-class Config:
-    """Arguments of ``python benchmarks/server_overhead.py`` (each field is a flag;
-    ``--arg`` and ``--import`` repeat, as for ``grounder.vla.serve``)."""
+class Config(BackendArgs):
+    """Arguments of ``python benchmarks/server_overhead.py`` (each field is a flag): the
+    backend as for ``grounder.vla.serve`` (:class:`grounder.vla.serve.BackendArgs`;
+    ``--arg`` and ``--import`` repeat; without ``--import`` the ``test_*`` backends load
+    the tiny ones of tests/vla/tiny_backends.py) and the timing."""
 
-    vla: str = arg("test_token", "registered backend to benchmark")
-    imports: list[str] = arg([], "plugin module/file registering the backend (test_* load "
-                             "the tiny ones; repeatable)", aliases=["--import"],
-                             action="extend", metavar="MODULE")
+    vla: str = with_default(BackendArgs, "vla", "test_token")
     batches: str = arg("1,8", "comma-separated batch sizes")
     image_size: int = arg(128, "square image side in pixels")
     repeats: int = arg(50, "timed calls per (batch, mode)")
@@ -48,10 +48,10 @@ class Config:
                        "differs)")
     out: str = arg(str(ROOT / "benchmarks" / "results"), "folder of server_overhead.csv "
                    "and .png")
-    # (last: the field's name shadows grounder.args.arg in the class body)
-    arg: list[str] = field(default_factory=list, metadata={
-        "help": "backend kwarg (repeatable), as for grounder.vla.serve",
-        "action": "extend", "metavar": "KEY=VALUE"})
+
+    def check(self) -> None:
+        """Bad input -> :class:`grounder.args.ArgsError`."""
+        self.kwargs()
 
 
 def _start_server(vla: str, imports: list[str], pairs: list[str],
@@ -78,12 +78,12 @@ def main(argv: list[str] | None = None) -> int:
 
     from grounder.vla.base import make_vla
     from grounder.vla.remote import RemoteVLA
-    from grounder.vla.serve import import_plugin, parse_kwargs
+    from grounder.vla.serve import import_plugin
 
     imports = list(a.imports) or ([str(TINY)] if a.vla.startswith("test_") else [])
     for spec in imports:
         import_plugin(spec)
-    kwargs = parse_kwargs(a.arg)
+    kwargs = a.kwargs()
     batches = [int(b) for b in a.batches.split(",")]
 
     import torch

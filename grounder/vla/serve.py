@@ -404,22 +404,15 @@ def _check_port(host: str, port: int) -> None:
 
 
 @dataclass
-class Config:
-    """Arguments of ``python -m grounder.vla.serve`` (each field is a flag; ``--arg`` and
-    ``--import`` repeat)."""
+class BackendArgs:
+    """Which registered backend: its name, the plugin modules that register it and its
+    ``make_vla`` kwargs (``--import`` and ``--arg`` repeat)."""
 
     vla: str = field(metadata={"help": "registered backend name (plugin backends: --import "
                                        "their module first)"})
-    port: int = arg(8000, "TCP port (0: pick a free one)")
-    host: str = arg("127.0.0.1", "bind address (0.0.0.0 exposes it to the network)")
     imports: list[str] = arg([], "module or .py file to import first (plugin backends; "
                              "repeatable)", aliases=["--import"], action="extend",
                              metavar="MODULE")
-    image_key: str = arg("observation/image", "image key of openpi infer observations")
-    state_key: str = arg("observation/state", "state key of openpi infer observations")
-    prompt_key: str = arg("prompt", "prompt key of openpi observations")
-    log_level: str = arg("WARNING", "logging level", choices=("DEBUG", "INFO", "WARNING",
-                                                              "ERROR"))
     # (last: the field's name shadows grounder.args.arg in the class body)
     arg: list[str] = field(default_factory=list, metadata={
         "help": "backend kwarg for make_vla (repeatable; values parsed as JSON)",
@@ -431,6 +424,20 @@ class Config:
             return parse_kwargs(self.arg)
         except ValueError as err:
             raise ServeInputError(str(err)) from None
+
+
+@dataclass
+class Config(BackendArgs):
+    """Arguments of ``python -m grounder.vla.serve`` (each field is a flag): the backend
+    (:class:`BackendArgs`) and the server."""
+
+    port: int = arg(8000, "TCP port (0: pick a free one)")
+    host: str = arg("127.0.0.1", "bind address (0.0.0.0 exposes it to the network)")
+    image_key: str = arg("observation/image", "image key of openpi infer observations")
+    state_key: str = arg("observation/state", "state key of openpi infer observations")
+    prompt_key: str = arg("prompt", "prompt key of openpi observations")
+    log_level: str = arg("WARNING", "logging level", choices=("DEBUG", "INFO", "WARNING",
+                                                              "ERROR"))
 
     def check(self) -> None:
         """What needs no import or socket (raises :class:`ServeInputError`, one line)."""
