@@ -100,6 +100,11 @@ class TrainMiniVLAConfig:
         "only the words can tell them apart. 0 = off.")
     grounding_batch: int = arg(
         32, "Reset frames per step for the grounding loss.")
+    grounding_tasks: str = arg(
+        "", "Comma-separated tasks whose reset frames the grounding loss asks about; empty "
+        "= every task. A first stage on ``color`` (plain coloured boards) is a curriculum: "
+        "there the word-to-board lookup forms within ~1000 steps, on the whole suite at "
+        "once it had not formed after 1500.")
     init_from: str = arg(
         "", "Continue from this checkpoint (its tokenizer and norm_stats are kept) with a "
         "fresh warm-up + cosine schedule; empty = train from scratch.")
@@ -107,7 +112,8 @@ class TrainMiniVLAConfig:
         "hf", "From scratch: ``hf`` draws linear weights from N(0, 0.02) (transformers' "
         "default, how minivla-v1 was made); ``fan_in`` draws the projector's and the "
         "language model's from N(0, 1/fan_in), so the image reaches the last prompt state "
-        "from the first steps.", choices=["hf", "fan_in"])
+        "from the first steps; ``fan_in_all`` the vision tower's too.",
+        choices=["hf", "fan_in", "fan_in_all"])
 
 
 def training_frames(actions: np.ndarray, episode: np.ndarray,
@@ -215,8 +221,8 @@ def run(cfg: TrainMiniVLAConfig) -> Path:
                                 eos_token_id=tokenizer.eos_token_id,
                                 pad_token_id=tokenizer.pad_token_id, norm_stats=norm_stats)
         model = MiniVLAForActionPrediction(model_cfg)
-        if cfg.init_scale == "fan_in":
-            scale_init_by_fan_in(model)
+        if cfg.init_scale != "hf":
+            scale_init_by_fan_in(model, vision=cfg.init_scale == "fan_in_all")
     tokens = ActionTokenizer(len(tokenizer)).encode(
         normalize_actions(data["actions"], norm_stats))
     n_params = sum(p.numel() for p in model.parameters())
@@ -252,8 +258,14 @@ def run(cfg: TrainMiniVLAConfig) -> Path:
     if cfg.grounding_weight > 0:
         questions = [[(tokenizer(openvla_prompt(q))["input_ids"], slot) for q, slot in qs]
                      for qs in counterfactual_questions(specs, rng, known, cfg.variants)]
+        asked_tasks = set(filter(None, cfg.grounding_tasks.split(","))) or None
         resets = np.flatnonzero(data["step"] == 0)
-        resets = resets[[len(questions[int(data["episode"][i])]) > 0 for i in resets]]
+        resets = resets[[len(questions[int(data["episode"][i])]) > 0 and (
+            asked_tasks is None or specs[int(data["episode"][i])].task in asked_tasks)
+            for i in resets]]
+        if not len(resets):
+            raise ValueError(f"--grounding-tasks {cfg.grounding_tasks!r}: no reset frames "
+                             "of those tasks in --demos")
         grounding_head = torch.nn.Linear(model_cfg.text_config.hidden_size, len(SLOTS))
         params += list(grounding_head.parameters())
     opt = torch.optim.AdamW(params, lr=cfg.lr, weight_decay=cfg.weight_decay)
@@ -403,6 +415,13 @@ def check(cfg: TrainMiniVLAConfig) -> None:
         raise ArgsError("--aux-weight must be >= 0")
     if cfg.grounding_weight < 0 or cfg.grounding_batch < 1:
         raise ArgsError("--grounding-weight must be >= 0 and --grounding-batch >= 1")
+    if cfg.grounding_tasks:
+        from grounder.envs.tasks import UnknownTaskError, resolve_tasks
+
+        try:
+            resolve_tasks(cfg.grounding_tasks)
+        except UnknownTaskError as err:
+            raise ArgsError(f"--grounding-tasks: {err}") from None
     if cfg.keep_after_release < 0:
         raise ArgsError("--keep-after-release must be >= 0")
     if cfg.early_steps < 0 or cfg.early_repeat < 1:

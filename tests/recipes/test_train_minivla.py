@@ -65,6 +65,7 @@ def test_demo_repeat_needs_one_count_per_folder(tmp_path, capsys) -> None:
     ["--steps", "0"],
     ["--early-repeat", "0"],
     ["--grounding-weight", "-1"],
+    ["--grounding-tasks", "no_such_task"],
 ])
 def test_cli_bad_input_exits_2(argv: list[str], tmp_path, capsys) -> None:
     demos = tmp_path / "demos"
@@ -202,7 +203,7 @@ def test_counterfactual_grounding_loss_is_logged_and_not_saved(tmp_path,
     assert main(["--demos", str(demos), "--out", str(tmp_path / "out"), "--init-from", str(init),
                  "--image-size", "96", "--steps", "2", "--batch-size", "4", "--warmup", "1",
                  "--threads", "1", "--bf16", "false", "--grounding-weight", "1",
-                 "--grounding-batch", "3"]) == 0
+                 "--grounding-batch", "3", "--grounding-tasks", "color"]) == 0
     log = [json.loads(line) for line in (tmp_path / "out" / "train_log.jsonl").open()]
     assert log and np.isfinite(log[0]["grounding_loss"]) and log[0]["grounding_loss"] > 0
     assert 0.0 <= log[0]["grounding_acc"] <= 1.0

@@ -41,3 +41,11 @@ def test_fan_in_init_sends_the_vision_tower_a_larger_gradient():
     scaled = scale_init_by_fan_in(
         MiniVLAForActionPrediction(tiny_config(vocab_size=300, image_size=64)))
     assert _vision_gradient(scaled) > 5 * _vision_gradient(default)
+
+
+def test_fan_in_init_with_vision_rescales_the_vision_tower_too():
+    torch.manual_seed(0)
+    model = scale_init_by_fan_in(
+        MiniVLAForActionPrediction(tiny_config(vocab_size=300, image_size=64)), vision=True)
+    fc1 = model.vision_backbone.featurizer.encoder.layers[0].mlp.fc1.weight
+    assert abs(float(fc1.std()) - fc1.shape[1] ** -0.5) < 0.1 * fc1.shape[1] ** -0.5

@@ -181,9 +181,10 @@ class MiniVLAForActionPrediction(PreTrainedModel):
         )
 
 
-def scale_init_by_fan_in(model: MiniVLAForActionPrediction) -> MiniVLAForActionPrediction:
-    """Re-draw every linear weight of the projector and the language model from
-    N(0, 1/fan_in), in place; returns ``model``.
+def scale_init_by_fan_in(model: MiniVLAForActionPrediction,
+                         vision: bool = False) -> MiniVLAForActionPrediction:
+    """Re-draw every linear weight of the projector and the language model (and with
+    ``vision`` the vision tower's too) from N(0, 1/fan_in), in place; returns ``model``.
 
     The transformers default (N(0, 0.02) whatever the width) suits large pretrained models.
     At this model's widths each of the projector's three layers shrinks its input about
@@ -191,8 +192,9 @@ def scale_init_by_fan_in(model: MiniVLAForActionPrediction) -> MiniVLAForActionP
     than with fan-in scaling: a fresh MiniVLA then learns from language alone (a place
     word) while the image moves no prediction for hundreds of steps.
     """
+    parts = ("projector", "language_model") + (("vision_backbone",) if vision else ())
     for name, module in model.named_modules():
-        if isinstance(module, nn.Linear) and name.startswith(("projector", "language_model")):
+        if isinstance(module, nn.Linear) and name.startswith(parts):
             nn.init.normal_(module.weight, std=module.in_features ** -0.5)
     return model
 

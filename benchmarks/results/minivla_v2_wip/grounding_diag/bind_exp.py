@@ -1,6 +1,7 @@
 # ruff: noqa  (the session's scratch experiment, kept verbatim as the record of what was run)
 """Scratch: the smallest binding check. Which slot holds the board whose colour is named?
 argv: tag steps lr [task=color] [prompt=word|sentence] [init=all|pl|hf] [patch=32] [relabel=1]
+      [dim=colour|shape|both] [save=folder] [from=folder (a saved model + head: a curriculum stage)]
 relabel=1: every frame is asked about a random board (one whose colour/shape is unique in
 the scene), so the answer depends on the word, not on the frame alone (which a model can
 memorise: each demo frame has one target)."""
@@ -61,6 +62,9 @@ for n_, mod in model.named_modules():
     if isinstance(mod, torch.nn.Linear) and (INIT == "all" or (INIT == "pl" and n_.startswith(("language_model", "projector")))):
         torch.nn.init.normal_(mod.weight, std=mod.in_features ** -0.5)
 head = torch.nn.Linear(model.config.text_config.hidden_size, 3)
+if "from" in opt_:
+    model = MiniVLAForActionPrediction.from_pretrained(opt_["from"])
+    head.load_state_dict(torch.load(opt_["from"] + "/head.pt"))
 params = list(model.parameters()) + list(head.parameters())
 opt = torch.optim.AdamW(params, lr=lr, weight_decay=0.01)
 sched = get_cosine_schedule_with_warmup(opt, 30, steps)
@@ -93,3 +97,5 @@ for step in range(steps):
     loss.backward(); torch.nn.utils.clip_grad_norm_(params, 1.0); opt.step(); sched.step(); opt.zero_grad()
     if (step + 1) % 50 == 0:
         print(tag, {"step": step + 1, "loss": round(loss.item(), 3), "min": round((time.time() - t0) / 60, 2), "acc": evaluate()}, flush=True)
+if "save" in opt_:
+    model.save_pretrained(opt_["save"]); torch.save(head.state_dict(), opt_["save"] + "/head.pt")
