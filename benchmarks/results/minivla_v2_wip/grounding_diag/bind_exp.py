@@ -53,8 +53,17 @@ def ask(i, r):
     return phrase(w, d), POS[pos]
 n = len(eps); perm = rng.permutation(n); test = perm[: n // 10]; train = perm[n // 10:]
 print(tag, "n", n, flush=True)
-if RELABEL:  # fixed questions for the held-out frames
-    tr = np.random.default_rng(1); qa = [ask(i, tr) for i in test]
+if RELABEL:  # fixed questions for the held-out frames (testdim=colour|shape: only those)
+    tr = np.random.default_rng(1)
+    if "testdim" in opt_:
+        test = np.array([i for i in test if any(d == opt_["testdim"] for _, d, _ in askable(specs[eps[i]]))])
+        def ask_test(i, r):
+            opts = [(p, d, w) for p, d, w in askable(specs[eps[i]]) if d == opt_["testdim"]]
+            pos, d, w = opts[r.integers(len(opts))]
+            return phrase(w, d), POS[pos]
+        qa = [ask_test(i, tr) for i in test]
+    else:
+        qa = [ask(i, tr) for i in test]
     test_prompts = {int(i): q for i, (q, _) in zip(test, qa)}; y_test = torch.tensor([a for _, a in qa])
 tok = AutoTokenizer.from_pretrained("benchmarks/results/minivla_v2_wip/dagger_aux")
 model = MiniVLAForActionPrediction(tiny_config(vocab_size=len(tok), patch_size=PATCH))
