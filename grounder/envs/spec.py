@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import hashlib
 import json
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -125,6 +125,21 @@ class EpisodeSpec:
                 "items": tuple(item(d) for d in data["items"]),
             }
         )
+
+    def with_target(self, item: SceneItem) -> EpisodeSpec:
+        """The same scene with ``item`` (a board or receptacle of it) as the target: roles
+        swapped, the instruction a plain description of the new goal (the benchmark's
+        instruction named the old one). A counterfactual episode: it keeps the seed, so
+        its ``episode_id`` is the original's (its ``fingerprint`` differs)."""
+        if item not in self.items or item.kind == "object":
+            raise ValueError(f"{item.name!r} is not a board or receptacle of this scene")
+        if item == self.target:
+            return self
+        new = replace(item, role="target")
+        old = replace(self.target, role="distractor")
+        items = tuple(new if i == item else old if i == self.target else i for i in self.items)
+        return replace(self, target=new, items=items,
+                       instruction=f"put the {self.source.name} on the {item.description}")
 
     def fingerprint(self) -> str:
         """A content hash; two specs with equal fingerprints build identical scenes."""

@@ -61,6 +61,10 @@ class DemoConfig:
                       "name) whose actions are executed with probability policy_prob per "
                       "step; empty = the expert alone")
     policy_prob: float = arg(0.6, "DAgger: probability that a step executes the policy's action")
+    all_targets: bool = arg(False, "counterfactual demonstrations: each seed's scene once per "
+                            "board / receptacle, each as the target (EpisodeSpec.with_target), "
+                            "so one first frame leads to different moves and only the "
+                            "instruction tells them apart")
     out: str = arg("data/demos", "output folder of the shards")
 
     def task_names(self) -> tuple[str, ...]:
@@ -136,8 +140,19 @@ def collect_task(task: str, cfg: DemoConfig) -> Path:
 
     frames, actions, episode, step, specs = [], [], [], [], []
     kept = succeeded = 0
-    for seed in range(cfg.first_seed, cfg.first_seed + cfg.episodes):
-        spec = sample_spec(task, seed, cfg.split, cfg.start)
+    def episode_specs():
+        for seed in range(cfg.first_seed, cfg.first_seed + cfg.episodes):
+            spec = sample_spec(task, seed, cfg.split, cfg.start)
+            if not cfg.all_targets:
+                yield spec
+                continue
+            for item in spec.items:
+                if item.kind != "object":
+                    yield spec.with_target(item)
+
+    attempted = 0
+    for spec in episode_specs():
+        attempted += 1
         if policy is not None:
             latest["command"] = training_instruction(spec, rng, known)
         trajectory, consistent = [], True
@@ -173,7 +188,7 @@ def collect_task(task: str, cfg: DemoConfig) -> Path:
     with open(out / f"{task}_{cfg.start}.jsonl", "w") as f:
         for s in specs:
             f.write(json.dumps(s) + "\n")
-    print(f"{task}: kept {kept}/{cfg.episodes} episodes ({succeeded} successful), "
+    print(f"{task}: kept {kept}/{attempted} episodes ({succeeded} successful), "
           f"{len(frames)} frames -> {path}", flush=True)
     return path
 

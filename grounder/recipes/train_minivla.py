@@ -141,15 +141,13 @@ def counterfactual_questions(specs, rng: np.random.Generator, known: frozenset[s
     board as the target (drawn by :func:`grounder.envs.language.training_instruction`),
     with the board's slot index in :data:`SLOTS`: ``[(instruction, slot), ...]``. Items
     off the three slots (none in VL-Think) are left out."""
-    from dataclasses import replace
-
     from grounder.envs.language import training_instruction
 
     questions = []
     for spec in specs:
         boards = [i for i in spec.items if i.kind != "object" and i.position in SLOTS]
         questions.append([
-            (training_instruction(replace(spec, target=b), rng, known), SLOTS.index(b.position))
+            (training_instruction(spec.with_target(b), rng, known), SLOTS.index(b.position))
             for b in boards for _ in range(variants)])
     return questions
 

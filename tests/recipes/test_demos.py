@@ -1,0 +1,43 @@
+"""Demonstration recipe: counterfactual targets (``--all-targets``)."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from grounder.envs import sample_spec
+
+
+def test_with_target_swaps_roles_and_keeps_the_scene() -> None:
+    spec = sample_spec("color", 3, "train", "grasped")
+    other = next(i for i in spec.items if i.kind == "board" and i != spec.target)
+    moved = spec.with_target(other)
+    assert moved.target.name == other.name and moved.target.role == "target"
+    assert [i.role for i in moved.items].count("target") == 1
+    assert {(i.name, i.colour, i.position, i.xy) for i in moved.items} == \
+        {(i.name, i.colour, i.position, i.xy) for i in spec.items}
+    assert moved.seed == spec.seed and moved.fingerprint() != spec.fingerprint()
+    assert other.description in moved.instruction
+    assert spec.with_target(spec.target) is spec
+    with pytest.raises(ValueError, match="not a board"):
+        spec.with_target(spec.source)
+
+
+@pytest.mark.slow
+def test_all_targets_records_one_scene_once_per_board(tmp_path) -> None:
+    from grounder.recipes.demos import DemoConfig, run
+
+    run(DemoConfig(tasks="color", episodes=1, workers=1, camera_size=64, all_targets=True,
+                   out=str(tmp_path)))
+    specs = [json.loads(line) for line in (tmp_path / "color_grasped.jsonl").open()]
+    shard = np.load(tmp_path / "color_grasped.npz")
+    assert len({s["seed"] for s in specs}) == 1
+    assert len({s["target"]["position"] for s in specs}) == len(specs) == 3
+    firsts = shard["frames"][shard["step"] == 0]
+    # one scene (the renderer differs by a few pixel levels between resets)
+    assert len(firsts) == 3 and np.abs(firsts[0].astype(int) - firsts[1]).mean() < 0.01
+    # the sideways moves differ: each episode heads for its own board
+    moves = [shard["actions"][(shard["episode"] == e)][:2, 1].sum() for e in range(3)]
+    assert len({round(float(m), 2) for m in moves}) == 3
