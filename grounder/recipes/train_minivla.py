@@ -18,10 +18,14 @@ import sys
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from grounder.args import arg
+
+if TYPE_CHECKING:
+    import torch
 
 PROG = "python -m grounder.recipes.train_minivla"
 SHIPPED_DIR = Path(__file__).resolve().parents[1] / "vla" / "minivla" / "weights"
@@ -132,6 +136,16 @@ def training_frames(actions: np.ndarray, episode: np.ndarray,
     return np.flatnonzero(keep)
 
 
+def right_pad(rows: list[list[int]], fill: int) -> torch.Tensor:
+    """``rows`` as one ``long`` tensor, each padded on the right with ``fill``."""
+    import torch
+
+    out = torch.full((len(rows), max(len(r) for r in rows)), fill, dtype=torch.long)
+    for j, r in enumerate(rows):
+        out[j, : len(r)] = torch.tensor(r, dtype=torch.long)
+    return out
+
+
 SLOTS = ("left", "center", "right")
 
 
@@ -179,6 +193,7 @@ def run(cfg: TrainMiniVLAConfig) -> Path:
 
     from grounder.envs.language import training_instruction
     from grounder.envs.objects import objects_for_split
+    from grounder.envs.tasks import resolve_tasks
     from grounder.vla.action_tokens import (
         ActionTokenizer,
         compute_norm_stats,
@@ -256,7 +271,8 @@ def run(cfg: TrainMiniVLAConfig) -> Path:
     if cfg.grounding_weight > 0:
         questions = [[(tokenizer(openvla_prompt(q))["input_ids"], slot) for q, slot in qs]
                      for qs in counterfactual_questions(specs, rng, known, cfg.variants)]
-        asked_tasks = set(filter(None, cfg.grounding_tasks.split(","))) or None
+        # groups (vl_think) expand as check() expands them
+        asked_tasks = set(resolve_tasks(cfg.grounding_tasks)) if cfg.grounding_tasks else None
         resets = np.flatnonzero(data["step"] == 0)
         resets = resets[[len(questions[int(data["episode"][i])]) > 0 and (
             asked_tasks is None or specs[int(data["episode"][i])].task in asked_tasks)
@@ -305,13 +321,8 @@ def run(cfg: TrainMiniVLAConfig) -> Path:
             rows.append(prompt + act)
             labels.append([-100] * len(prompt) + act)
         width = max(len(r) for r in rows)
-        ids = torch.full((len(rows), width), pad_id, dtype=torch.long)
-        lab = torch.full((len(rows), width), -100, dtype=torch.long)
-        mask = torch.zeros((len(rows), width), dtype=torch.long)
-        for j, (r, lb) in enumerate(zip(rows, labels)):
-            ids[j, : len(r)] = torch.tensor(r)
-            lab[j, : len(lb)] = torch.tensor(lb)
-            mask[j, : len(r)] = 1
+        ids, lab = right_pad(rows, pad_id), right_pad(labels, -100)
+        mask = right_pad([[1] * len(r) for r in rows], 0)
         with torch.autocast("cpu", dtype=torch.bfloat16, enabled=cfg.bf16):
             outp = model(input_ids=ids, attention_mask=mask, pixel_values=pixel_values,
                          labels=lab, output_hidden_states=cfg.aux_weight > 0)
@@ -329,11 +340,8 @@ def run(cfg: TrainMiniVLAConfig) -> Path:
             asked = [questions[int(data["episode"][i])] for i in g_idx]
             asked = [qs[int(rng.integers(len(qs)))] for qs in asked]
             g_width = max(len(q) for q, _ in asked)
-            g_ids = torch.full((len(asked), g_width), pad_id, dtype=torch.long)
-            g_mask = torch.zeros_like(g_ids)
-            for j, (q, _) in enumerate(asked):
-                g_ids[j, : len(q)] = torch.tensor(q)
-                g_mask[j, : len(q)] = 1
+            g_ids = right_pad([q for q, _ in asked], pad_id)
+            g_mask = right_pad([[1] * len(q) for q, _ in asked], 0)
             g_pixels = (resized[g_idx].float() / 255.0 - mean) / std
             with torch.autocast("cpu", dtype=torch.bfloat16, enabled=cfg.bf16):
                 g_out = model(input_ids=g_ids, attention_mask=g_mask, pixel_values=g_pixels,

@@ -193,8 +193,9 @@ def test_counterfactual_questions_ask_about_every_board_with_its_slot() -> None:
         assert own and truth_command(spec, "colour")
 
 
-def test_counterfactual_grounding_loss_is_logged_and_not_saved(tmp_path,
-                                                                tiny_demos_and_init) -> None:
+@pytest.mark.parametrize("tasks", ["color", "vl_think"])  # a task, or a group of them
+def test_counterfactual_grounding_loss_is_logged_and_not_saved(tmp_path, tiny_demos_and_init,
+                                                                tasks) -> None:
     import json
 
     from grounder.vla.minivla import load_minivla
@@ -203,7 +204,7 @@ def test_counterfactual_grounding_loss_is_logged_and_not_saved(tmp_path,
     assert main(["--demos", str(demos), "--out", str(tmp_path / "out"), "--init-from", str(init),
                  "--image-size", "96", "--steps", "2", "--batch-size", "4", "--warmup", "1",
                  "--threads", "1", "--bf16", "false", "--grounding-weight", "1",
-                 "--grounding-batch", "3", "--grounding-tasks", "color"]) == 0
+                 "--grounding-batch", "3", "--grounding-tasks", tasks]) == 0
     log = [json.loads(line) for line in (tmp_path / "out" / "train_log.jsonl").open()]
     assert log and np.isfinite(log[0]["grounding_loss"]) and log[0]["grounding_loss"] > 0
     assert 0.0 <= log[0]["grounding_acc"] <= 1.0
