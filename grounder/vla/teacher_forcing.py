@@ -44,18 +44,30 @@ def load_demos(folder: str | Path, pattern: str = "*.npz"
     if not shards:
         raise FileNotFoundError(f"no demonstration shards ({pattern}) in {folder}; run "
                                 "python -m grounder.recipes.demos first")
-    frames, actions, episode, step, source, specs = [], [], [], [], [], []
-    for k, shard in shards:
-        data = np.load(shard)
+    # Frames are most of the memory: fill one preallocated array shard by shard, so
+    # loading peaks at the data's size plus one shard, not twice the data's size.
+    lengths = []
+    for _, shard in shards:
+        with np.load(shard) as data:
+            lengths.append(len(data["step"]))
+    frames = None
+    actions, episode, step, source, specs = [], [], [], [], []
+    start = 0
+    for (k, shard), n in zip(shards, lengths):
+        with np.load(shard) as data:
+            shard_frames = data["frames"]
+            if frames is None:
+                frames = np.empty((sum(lengths), *shard_frames.shape[1:]), shard_frames.dtype)
+            frames[start:start + n] = shard_frames
+            del shard_frames
+            actions.append(data["actions"])
+            episode.append(data["episode"] + len(specs))
+            step.append(data["step"])
         with open(shard.with_suffix(".jsonl")) as f:
-            ep_specs = [EpisodeSpec.from_dict(json.loads(line)) for line in f]
-        frames.append(data["frames"])
-        actions.append(data["actions"])
-        episode.append(data["episode"] + len(specs))
-        step.append(data["step"])
-        source.append(np.full(len(data["step"]), k, np.int16))
-        specs += ep_specs
-    return ({"frames": np.concatenate(frames), "actions": np.concatenate(actions),
+            specs += [EpisodeSpec.from_dict(json.loads(line)) for line in f]
+        source.append(np.full(n, k, np.int16))
+        start += n
+    return ({"frames": frames, "actions": np.concatenate(actions),
              "episode": np.concatenate(episode), "step": np.concatenate(step),
              "folder": np.concatenate(source)}, specs)
 
