@@ -15,22 +15,25 @@ work). Input errors print ``prog: error: <one line>`` and exit 2, before any wor
   look at one scene at a time; :func:`with_default` gives a group's field another default.
 
 Outputs are checked before any work: :func:`check_out_dir`, :func:`check_out_file`; numeric
-minimums with :func:`check_minimums`.
+minimums with :func:`check_minimums`; the values other modules own (task lists, MiniVLA
+checkpoints, prior rules) with :func:`check_tasks`, :func:`check_minivla_checkpoint` and
+:func:`check_prior_rules`, in one wording whichever entry point takes them.
 """
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import sys
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, NoReturn, TypeVar
 
-# The task registry and the phrasing splits are plain data (no simulator); their names
-# are choices.
+# The task registry and the phrasing splits are plain data (no simulator): their names
+# are choices, and task lists resolve without loading anything.
 from grounder.envs.phrasing import EVAL_PHRASINGS
-from grounder.envs.tasks import SPLITS, STARTS
+from grounder.envs.tasks import SPLITS, STARTS, UnknownTaskError, resolve_tasks
 
 C = TypeVar("C")
 
@@ -67,7 +70,7 @@ class VLAArgs:
         Raises:
             ArgsError: one line.
         """
-        from grounder.vla.base import VLAError, available_backends
+        from grounder.vla.base import available_backends
 
         if self.vla not in available_backends():
             raise ArgsError(f"unknown VLA backend {self.vla!r}; choose one of "
@@ -76,12 +79,7 @@ class VLAArgs:
         if self.vla == "remote" or ckpt == "tiny":
             return
         if self.vla == "minivla":
-            from grounder.vla.minivla import resolve_checkpoint
-
-            try:
-                resolve_checkpoint(ckpt)
-            except VLAError as err:
-                raise ArgsError(str(err)) from None
+            check_minivla_checkpoint(ckpt)
         elif ckpt is not None and ckpt.startswith((".", "/", "~")) and not Path(
                 ckpt).expanduser().exists():
             raise ArgsError(f"no VLA checkpoint at {ckpt}")
@@ -113,12 +111,7 @@ class EpisodeArgs:
 
     def task_names(self) -> tuple[str, ...]:
         """The tasks, groups expanded (raises :class:`ArgsError`)."""
-        from grounder.envs.tasks import UnknownTaskError, resolve_tasks
-
-        try:
-            return resolve_tasks(self.tasks)
-        except UnknownTaskError as err:
-            raise ArgsError(str(err)) from None
+        return check_tasks(self.tasks)
 
     def seed_list(self) -> list[int]:
         """The evaluation seeds (raises :class:`ArgsError`)."""
@@ -263,6 +256,62 @@ def check_minimums(*bounds: tuple[str, float, float]) -> None:
     for flag, value, low in bounds:
         if value < low:
             raise ArgsError(f"{flag} must be >= {low}, got {value}")
+
+
+# ---- values other modules own ------------------------------------------------------------
+# Each entry point reports bad input through its own one-line error class (ArgsError or a
+# subclass, or one of its own); these checks take that class as ``error`` so that the same
+# mistake reads the same in every entry point, and the owner's traceback is not chained on.
+@contextlib.contextmanager
+def _reraised(caught: type[BaseException], error: type[Exception], flag: str = ""
+              ) -> Iterator[None]:
+    """Turn ``caught`` raised in the block into ``error`` with its one line (after
+    ``{flag}: `` when a flag is given)."""
+    try:
+        yield
+    except caught as err:
+        raise error(f"{flag}: {err}" if flag else str(err)) from None
+
+
+def check_tasks(tasks: str, flag: str = "", error: type[Exception] = ArgsError
+                ) -> tuple[str, ...]:
+    """Comma-separated tasks and groups, expanded in order
+    (:func:`grounder.envs.tasks.resolve_tasks`).
+
+    Raises:
+        error: one line naming the known tasks.
+    """
+    with _reraised(UnknownTaskError, error, flag):
+        return resolve_tasks(tasks)
+
+
+def check_minivla_checkpoint(checkpoint: str | None, flag: str = "",
+                             error: type[Exception] = ArgsError) -> Path:
+    """The folder of a MiniVLA checkpoint (a shipped version by name, or a folder; None: the
+    shipped weights), checked without loading it
+    (:func:`grounder.vla.minivla.resolve_checkpoint`).
+
+    Raises:
+        error: one line naming what is missing.
+    """
+    from grounder.vla.base import VLAError
+    from grounder.vla.minivla import resolve_checkpoint
+
+    with _reraised(VLAError, error, flag):
+        return resolve_checkpoint(checkpoint)
+
+
+def check_prior_rules(name: str | None, error: type[Exception] = ArgsError) -> str:
+    """The text of the prior rules ``name`` (:func:`grounder.policy.prompts.load_prior_rules`:
+    a shipped name, a file, or None / ``none``).
+
+    Raises:
+        error: one line, an unknown name or a missing file.
+    """
+    from grounder.policy.prompts import UnknownPromptError, load_prior_rules
+
+    with _reraised(UnknownPromptError, error):
+        return load_prior_rules(name)
 
 
 # ---- output folders ----------------------------------------------------------------------

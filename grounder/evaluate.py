@@ -50,7 +50,15 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
-from grounder.args import ArgsError, EpisodeArgs, VLAArgs, WorkerArgs, arg, check_out_dir
+from grounder.args import (
+    ArgsError,
+    EpisodeArgs,
+    VLAArgs,
+    WorkerArgs,
+    arg,
+    check_out_dir,
+    check_prior_rules,
+)
 from grounder.policy.sources import CommandSource  # its home (baselines subclass it too)
 
 PROG = "python -m grounder.evaluate"
@@ -287,12 +295,7 @@ def check_config(cfg: EvalConfig) -> dict[str, Any]:
         raise EvalInputError(f"no trained grounder adapter at {shipped_adapter()}; pass "
                              "--policy-adapter DIR (written by python -m grounder.train)")
     if needs_vlm or cfg.prior_rules:
-        from grounder.policy.prompts import UnknownPromptError, load_prior_rules
-
-        try:
-            load_prior_rules(cfg.prior_rules)
-        except UnknownPromptError as err:
-            raise EvalInputError(str(err)) from None
+        check_prior_rules(cfg.prior_rules, EvalInputError)
     baselines = [p for p in policies if p in ("textgrad", "gepa")]
     if baselines:
         from grounder.baselines.policy import BaselineFileError, check_baseline_commands

@@ -552,12 +552,9 @@ def build_dataset(cfg: GrounderOptions, engine: Any, policy: Any) -> Any:
 
 
 def _tasks(cfg: GrounderOptions) -> tuple[str, ...]:
-    from grounder.envs.tasks import UnknownTaskError, resolve_tasks
+    from grounder.args import check_tasks
 
-    try:
-        return resolve_tasks(cfg.tasks)
-    except UnknownTaskError as err:
-        raise TrainInputError(str(err)) from None
+    return check_tasks(cfg.tasks, error=TrainInputError)
 
 
 def run_identity(cfg: GrounderOptions) -> dict[str, Any]:
@@ -573,8 +570,15 @@ def check_config(cfg: GrounderOptions) -> str | None:
     Raises:
         TrainInputError: one line.
     """
-    from grounder.args import ArgsError, EpisodeArgs, VLAArgs, WorkerArgs, check_out_dir
-    from grounder.policy.prompts import PROMPT_SETS, UnknownPromptError, load_prior_rules
+    from grounder.args import (
+        ArgsError,
+        EpisodeArgs,
+        VLAArgs,
+        WorkerArgs,
+        check_out_dir,
+        check_prior_rules,
+    )
+    from grounder.policy.prompts import PROMPT_SETS
     from grounder.policy.vlm import default_thinking
 
     if cfg.thinking is None:
@@ -595,10 +599,7 @@ def check_config(cfg: GrounderOptions) -> str | None:
     if cfg.prompt_set not in PROMPT_SETS:
         raise TrainInputError(f"unknown prompt set {cfg.prompt_set!r}; choose "
                               f"{', '.join(PROMPT_SETS)}")
-    try:
-        load_prior_rules(cfg.prior_rules)
-    except UnknownPromptError as err:
-        raise TrainInputError(str(err)) from None
+    check_prior_rules(cfg.prior_rules, TrainInputError)
     if cfg.policy_model not in ("embedded", "tiny") and cfg.policy_model.startswith(
             (".", "/")) and not Path(cfg.policy_model).exists():
         raise TrainInputError(f"no policy model at {cfg.policy_model}")

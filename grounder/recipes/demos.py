@@ -33,8 +33,17 @@ from pathlib import Path
 
 import numpy as np
 
-from grounder.args import ArgsError, SceneArgs, arg, check_out_dir, parse_config, with_default
-from grounder.envs.tasks import SPLITS, STARTS, TASKS, UnknownTaskError, resolve_tasks
+from grounder.args import (
+    ArgsError,
+    SceneArgs,
+    arg,
+    check_minivla_checkpoint,
+    check_out_dir,
+    check_tasks,
+    parse_config,
+    with_default,
+)
+from grounder.envs.tasks import SPLITS, STARTS, TASKS
 
 PROG = "python -m grounder.recipes.demos"
 
@@ -69,10 +78,7 @@ class DemoConfig:
 
     def task_names(self) -> tuple[str, ...]:
         """The tasks, groups expanded (raises :class:`ArgsError`)."""
-        try:
-            return resolve_tasks(self.tasks)
-        except UnknownTaskError as err:
-            raise ArgsError(str(err)) from None
+        return check_tasks(self.tasks)
 
     def check(self) -> None:
         """Everything checkable before any work (raises :class:`ArgsError`, one line)."""
@@ -90,13 +96,7 @@ class DemoConfig:
         if not 0 <= self.policy_prob <= 1:
             raise ArgsError("--policy-prob must be in [0, 1]")
         if self.policy:
-            from grounder.vla.base import VLAError
-            from grounder.vla.minivla import resolve_checkpoint
-
-            try:
-                resolve_checkpoint(self.policy)
-            except VLAError as err:
-                raise ArgsError(f"--policy: {err}") from None
+            check_minivla_checkpoint(self.policy, "--policy")
         check_out_dir(self.out)
 
 

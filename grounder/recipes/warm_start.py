@@ -40,8 +40,8 @@ from typing import Any
 
 import numpy as np
 
-from grounder.args import ArgsError, arg, check_out_dir
-from grounder.envs.tasks import TASK_INFO, UnknownTaskError, resolve_tasks
+from grounder.args import ArgsError, arg, check_out_dir, check_prior_rules, check_tasks
+from grounder.envs.tasks import TASK_INFO, resolve_tasks
 from grounder.policy.prior_commands import PLACE_PHRASES
 from grounder.policy.tiny import TINY_KINDS
 from grounder.policy.vlm import CommandPolicy, warm_start_config
@@ -132,10 +132,7 @@ class WarmStartConfig:
 
     def check(self) -> None:
         """Everything checkable before any work (raises :class:`ArgsError`, one line)."""
-        try:
-            tasks = resolve_tasks(self.tasks)
-        except UnknownTaskError as err:
-            raise ArgsError(str(err)) from None
+        tasks = check_tasks(self.tasks)
         if self.steps < 1 or self.batch_size < 1 or self.scenes < 1:
             raise ArgsError("--steps, --batch-size and --scenes must be >= 1")
         if self.first_seed < 0:
@@ -169,12 +166,7 @@ class WarmStartConfig:
         if self.image_side < 56 or self.image_side % 28:
             raise ArgsError(f"--image-side must be a multiple of 28 (>= 56), got "
                             f"{self.image_side}")
-        from grounder.policy.prompts import UnknownPromptError, load_prior_rules
-
-        try:
-            load_prior_rules(self.prior_rules)
-        except UnknownPromptError as err:
-            raise ArgsError(str(err)) from None
+        check_prior_rules(self.prior_rules)
         check_out_dir(self.out)
         if self.export:
             check_out_dir(self.export, "--export")
