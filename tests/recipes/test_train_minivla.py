@@ -117,7 +117,7 @@ def _recipe_train_args() -> list[str]:
     script = script.replace("\\\n", " ")
     shared = re.search(r'-m grounder\.recipes\.train_minivla --out "\$out"(.*?)"\$@"', script).group(1)
     final = re.search(r"^bc runs/minivla_v2 (.*)$", script, re.M).group(1)
-    final = final.replace('"$STEPS"', "3000").replace('"$POLICY"', "init")
+    final = final.replace('"$STOP"', "0").replace('"$POLICY"', "init")
     return shlex.split(shared) + shlex.split(final)
 
 
