@@ -401,7 +401,7 @@ def main(argv: list[str] | None = None) -> int:
 
 def check(cfg: TrainMiniVLAConfig) -> None:
     """Validate before any data is read (raises :class:`grounder.args.ArgsError`)."""
-    from grounder.args import ArgsError, check_out_dir
+    from grounder.args import ArgsError, check_out_dir, check_tasks
 
     check_out_dir(cfg.out)
     if cfg.init_from and not (Path(cfg.init_from) / "config.json").is_file():
@@ -422,12 +422,7 @@ def check(cfg: TrainMiniVLAConfig) -> None:
     if cfg.grounding_weight < 0 or cfg.grounding_batch < 1:
         raise ArgsError("--grounding-weight must be >= 0 and --grounding-batch >= 1")
     if cfg.grounding_tasks:
-        from grounder.envs.tasks import UnknownTaskError, resolve_tasks
-
-        try:
-            resolve_tasks(cfg.grounding_tasks)
-        except UnknownTaskError as err:
-            raise ArgsError(f"--grounding-tasks: {err}") from None
+        check_tasks(cfg.grounding_tasks, "--grounding-tasks")
     if cfg.keep_after_release < 0:
         raise ArgsError("--keep-after-release must be >= 0")
     if cfg.early_steps < 0 or cfg.early_repeat < 1:
