@@ -24,7 +24,7 @@ from __future__ import annotations
 from collections.abc import Iterable, Sequence
 from dataclasses import asdict, dataclass
 
-from grounder.envs.language import POSITION_WORDS, _receptacle_noun, oracle_command
+from grounder.envs.language import PLACE_PHRASES, POSITION_WORDS, _receptacle_noun, oracle_command
 from grounder.envs.spec import EpisodeSpec, SceneItem
 
 FAMILIES = ("base", "shallow", "grounding", "grounder")
@@ -63,7 +63,7 @@ def _base_parts(spec: EpisodeSpec) -> tuple[str, str]:
     """(``put <source>``, ``<colour> <noun> on the <pos>``) of the oracle command."""
     cmd = oracle_command(spec)
     t = spec.target
-    tail = f"{t.colour} {_receptacle_noun(t)} on the {_pos_word(t)}"
+    tail = f"{t.colour} {_receptacle_noun(t)} {PLACE_PHRASES[t.position]}"
     head = cmd[: cmd.index(f" on the {tail}")]
     return head, tail
 
@@ -88,10 +88,10 @@ def shallow_paraphrases(spec: EpisodeSpec) -> list[Command]:
         ("filler", "please " + base),
     ]
     if pos == "left" or pos == "right":
-        out.append(("word_order", base.replace(f"the {t.colour} {noun} on the {pos}",
+        out.append(("word_order", base.replace(f"the {t.colour} {noun} {PLACE_PHRASES[t.position]}",
                                                f"the {pos} {t.colour} {noun}")))
     else:  # the training data says both 'middle' and 'center'
-        out.append(("synonym", base.replace(" on the middle", " in the center")))
+        out.append(("synonym", base.replace(" in the middle", " in the center")))
     unique = {text: kind for kind, text in reversed(out) if text != base}  # first kind wins
     return [Command(text, "shallow", kind, t.name) for text, kind in reversed(unique.items())]
 
@@ -125,11 +125,11 @@ def grounding_rewrites(spec: EpisodeSpec, dims: Sequence[str] = ("colour", "posi
             text = f"{head} on the " + tail.replace(f"{t.colour} ", f"{o.colour} ", 1)
             out.append(Command(text, "grounding", "colour", refers("colour", o.colour)))
         if "position" in dims and o.position != t.position:
-            text = f"{head} on the " + tail.replace(f"the {_pos_word(t)}", f"the {_pos_word(o)}")
+            text = f"{head} on the " + tail.replace(PLACE_PHRASES[t.position], PLACE_PHRASES[o.position])
             out.append(Command(text, "grounding", "position", refers("position", o.position)))
         if "shape" in dims and t.kind == "board" and o.shape != t.shape:
             # Shape-worded form of the target phrase: 'the <colour> <shape> on the <pos>'.
-            text = f"{head} on the {t.colour} {o.shape} on the {_pos_word(t)}"
+            text = f"{head} on the {t.colour} {o.shape} {PLACE_PHRASES[t.position]}"
             out.append(Command(text, "grounding", "shape", refers("shape", o.shape)))
         if "colour_only" in dims and o.colour != t.colour:
             # Another board by its colour alone (no position to fall back on).

@@ -27,9 +27,16 @@ TEMPLATES: tuple[str, ...] = (
 )
 
 
-def _position_phrase(position: str, rng: np.random.Generator | None) -> str:
+def _position_word(position: str, rng: np.random.Generator | None) -> str:
     words = POSITION_WORDS[position]
     return words[0] if rng is None else words[int(rng.integers(len(words)))]
+
+
+def place_phrase(position: str, word: str | None = None) -> str:
+    """'on the left', 'in the middle' (or 'in the center'), 'on the right': the centre
+    takes 'in', as in Bridge's instructions and the training language."""
+    word = word or POSITION_WORDS[position][0]
+    return f"{'in' if position == 'center' else 'on'} the {word}"
 
 
 def _unique(items: Sequence[SceneItem], item: SceneItem, key) -> bool:
@@ -49,8 +56,9 @@ def target_phrases(spec: EpisodeSpec, rng: np.random.Generator | None = None) ->
     t = spec.target
     peers = [i for i in spec.items if i.kind == t.kind]
     noun = _receptacle_noun(t)
-    pos = _position_phrase(t.position, rng)
-    out = [f"the {t.colour} {noun} on the {pos}", f"the {noun} on the {pos}"]
+    word = _position_word(t.position, rng)
+    place = place_phrase(t.position, word)
+    out = [f"the {t.colour} {noun} {place}", f"the {noun} {place}"]
     if len(peers) == 1:
         out += [f"the {noun}", f"the {t.colour} {noun}"]
     if _unique(peers, t, lambda i: i.colour):
@@ -58,9 +66,9 @@ def target_phrases(spec: EpisodeSpec, rng: np.random.Generator | None = None) ->
         if t.kind == "board":
             out += [f"the {t.colour} {t.shape}", f"the {t.colour} sign"]
     if t.kind == "board" and _unique(peers, t, lambda i: i.shape):
-        out += [f"the {t.shape} on the {pos}", f"the {t.colour} {t.shape} on the {pos}"]
+        out += [f"the {t.shape} {place}", f"the {t.colour} {t.shape} {place}"]
     if len(peers) > 1:
-        out += [f"the {pos} {noun}"]
+        out += [f"the {word} {noun}"]
     return list(dict.fromkeys(out))
 
 
@@ -72,7 +80,7 @@ def source_phrases(spec: EpisodeSpec, name_known: bool = True) -> list[str]:
     if _unique(objs, s, lambda i: i.colour):
         out.append(f"the {s.colour} object")
     if len(objs) > 1:
-        out.append(f"the {s.description} on the {_position_phrase(s.position, None)}")
+        out.append(f"the {s.description} {place_phrase(s.position)}")
     if name_known:
         out += [f"the {s.name}", s.name]
     return list(dict.fromkeys(out))
@@ -92,8 +100,8 @@ def oracle_command(spec: EpisodeSpec) -> str:
     objs = [i for i in spec.items if i.kind == "object"]
     src = "the carrot" if spec.family == "vl_think" else f"the {spec.source.description}"
     if len(objs) > 1:
-        src = f"{src} on the {_position_phrase(spec.source.position, None)}"
-    return f"put {src} on the {t.colour} {noun} on the {_position_phrase(t.position, None)}"
+        src = f"{src} {place_phrase(spec.source.position)}"
+    return f"put {src} on the {t.colour} {noun} {place_phrase(t.position)}"
 
 
 # ---- the language-following profile: commands that use only the asked dimensions --------
@@ -114,8 +122,7 @@ GEOMETRIC_SHAPES = frozenset("""
     """.split())
 # Object shape labels that read as adjectives ('the long object'); the others are nouns.
 _SHAPE_ADJECTIVES = frozenset({"round", "long", "oval", "curved"})
-PLACE_PHRASES: dict[str, str] = {"left": "on the left", "center": "in the middle",
-                                 "right": "on the right"}
+PLACE_PHRASES: dict[str, str] = {p: place_phrase(p) for p in POSITION_WORDS}
 
 
 class UnknownDimensionError(ValueError):

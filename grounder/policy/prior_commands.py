@@ -37,7 +37,12 @@ from collections.abc import Sequence
 import numpy as np
 
 from grounder.envs import icons, objects
-from grounder.envs.language import POSITION_WORDS, _receptacle_noun, _unique
+from grounder.envs.language import (
+    POSITION_WORDS,
+    _receptacle_noun,
+    _unique,
+    place_phrase,
+)
 from grounder.envs.spec import EpisodeSpec, SceneItem
 from grounder.envs.tasks import RL4VLA_TEMPLATES, task_info
 
@@ -153,16 +158,16 @@ def target_phrase(spec: EpisodeSpec, dimension: str, rng: np.random.Generator) -
             options.append(f"the {t.colour} sign")
         return _pick(rng, options)
     if dimension == "position":
-        return _pick(rng, [f"the {noun} on the {_pos(t.position, rng)}",
+        return _pick(rng, [f"the {noun} {place_phrase(t.position, _pos(t.position, rng))}",
                            f"the {_pos(t.position, rng)} {noun}"])
     if dimension == "colour_position":
-        return f"the {t.colour} {noun} on the {_pos(t.position, rng)}"
+        return f"the {t.colour} {noun} {place_phrase(t.position, _pos(t.position, rng))}"
     if dimension == "shape":
         if t.kind != "board":
             raise ValueError("shape is for boards only")
         if _unique(peers, t, lambda i: (i.colour, i.shape)):
             return f"the {t.colour} {t.shape}"
-        return f"the {t.shape} on the {_pos(t.position, rng)}"
+        return f"the {t.shape} {place_phrase(t.position, _pos(t.position, rng))}"
     if dimension == "description":
         desc = t.description
         if t.kind != "board" or desc.startswith("plain"):
@@ -183,17 +188,17 @@ def source_phrase(spec: EpisodeSpec, dimension: str, rng: np.random.Generator) -
     if dimension == "concept" or rng.random() < SOURCE_NAME_PROB:
         base = f"the {s.name}"
         if several and dimension in ("position", "colour_position"):
-            base += f" on the {_pos(s.position, rng)}"
+            base += f" {place_phrase(s.position, _pos(s.position, rng))}"
         return base
     if dimension == "description":
         return f"the {s.description}"
     if dimension in ("colour", "shape"):
         return f"the {s.colour} object" if colour_unique(spec, s) else f"the {s.colour} {s.name}"
     if dimension == "position":
-        return f"the {s.name} on the {_pos(s.position, rng)}" if several else f"the {s.name}"
+        return f"the {s.name} {place_phrase(s.position, _pos(s.position, rng))}" if several else f"the {s.name}"
     if dimension == "colour_position":
         if several:
-            return f"the {s.colour} object on the {_pos(s.position, rng)}"
+            return f"the {s.colour} object {place_phrase(s.position, _pos(s.position, rng))}"
         return f"the {s.colour} object" if colour_unique(spec, s) else f"the {s.name}"
     raise ValueError(f"unknown dimension {dimension!r}")
 
@@ -236,7 +241,6 @@ def sample_prior_command(spec: EpisodeSpec, rng: np.random.Generator,
 
 
 _LEFT_TO_RIGHT = {"left": 0, "center": 1, "right": 2}
-PLACE_PHRASES = {"left": "on the left", "center": "in the middle", "right": "on the right"}
 # One token per place in the think block's layout (see scene_layout).
 LAYOUT_PLACES = {"left": "left", "center": "middle", "right": "right"}
 

@@ -41,8 +41,8 @@ from typing import Any
 import numpy as np
 
 from grounder.args import ArgsError, arg, check_out_dir, check_prior_rules, check_tasks
+from grounder.envs.language import PLACE_PHRASES
 from grounder.envs.tasks import TASK_INFO, resolve_tasks
-from grounder.policy.prior_commands import PLACE_PHRASES
 from grounder.policy.tiny import TINY_KINDS
 from grounder.policy.vlm import CommandPolicy, warm_start_config
 

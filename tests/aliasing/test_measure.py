@@ -10,7 +10,7 @@ from aliasing.commands import build_command_set, grounding_rewrites, shallow_par
 from aliasing.divergence import token_divergence_test
 from aliasing.filter import AliasingCandidateFilter
 from grounder.envs import sample_spec
-from grounder.envs.language import oracle_command
+from grounder.envs.language import PLACE_PHRASES, oracle_command
 from grounder.vla.minivla import WEIGHTS_DIR
 
 needs_trained = pytest.mark.skipif(
@@ -99,9 +99,12 @@ def test_command_families_are_dimension_controlled(shape_spec):
         assert t.colour in low and "left" in low and c.refers_to == t.name, c
     base = oracle_command(shape_spec).split()
     for c in grounding_rewrites(shape_spec):
-        if c.kind in ("colour", "position"):
-            words = c.text.split()
+        words = c.text.split()
+        if c.kind == "colour":  # one word changed
             assert len(words) == len(base) and sum(a != b for a, b in zip(words, base)) == 1
+        if c.kind == "position":  # only the place phrase ('on the left' -> 'in the middle')
+            assert words[:-3] == base[:-3] and words[-3:] != base[-3:]
+            assert " ".join(words[-3:]) in PLACE_PHRASES.values()
         if c.kind == "board":
             assert c.refers_to != t.name
     cmds = build_command_set(shape_spec, samples=["go"])

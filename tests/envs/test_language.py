@@ -12,7 +12,9 @@ from grounder.envs.language import (
     TRUTH_DIMENSIONS,
     UnknownDimensionError,
     names_position,
+    oracle_command,
     parse_dimensions,
+    target_phrases,
     training_instruction,
     truth_command,
 )
@@ -34,6 +36,17 @@ def test_names_position_reads_whole_words() -> None:
     assert names_position("the left board")
     assert not names_position("the blue leftover board")
     assert not names_position("the blue arrow")
+
+
+def test_oracle_and_target_phrases_speak_the_training_language() -> None:
+    # The centre board is 'in the middle' / 'in the center', never 'on the middle': the
+    # embedded MiniVLA's demonstrations never say the latter, and a command in words the VLA
+    # never saw measures the wording, not the grounding.
+    rng = np.random.default_rng(0)
+    for spec in _specs(10):
+        phrases = [oracle_command(spec), *target_phrases(spec), *target_phrases(spec, rng)]
+        assert not any("on the middle" in p or "on the center" in p for p in phrases), spec
+        assert oracle_command(spec).endswith(PLACE_PHRASES[spec.target.position])
 
 
 def test_parse_dimensions_canonical_order_and_one_line_error() -> None:
