@@ -1,0 +1,130 @@
+"""Why does a VLA not pick from the table? Its closed-loop trace against the expert's labels.
+
+    python benchmarks/minivla_pick_trace.py --checkpoints v2=minivla --episodes 6
+
+On RL4VLA episodes from ``pick`` (``--split test``: the held-out objects; the oracle
+command), each checkpoint acts alone for the whole episode (greedy) while the scripted
+expert labels every state it visits (the action the expert would take there, as in a
+DAgger round). Per step it records the expert's phase, both actions, the hand's distance
+to the object and whether the object is held. Writes ``minivla_pick_trace.csv`` (every
+step), ``minivla_pick_trace_summary.csv`` (per checkpoint and expert phase: how often the
+policy's x / y / z moves have the expert's sign and its gripper command is the expert's,
+and the share of steps where it closes while the expert would keep the gripper open) and
+``minivla_pick_trace.png`` (the hand's distance to the object over the episode) under
+``--out``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from grounder.args import arg, parse_config
+
+PROG = "python benchmarks/minivla_pick_trace.py"
+
+
+@dataclass
+class Config:
+    """Arguments of ``python benchmarks/minivla_pick_trace.py`` (each field is a flag)."""
+
+    checkpoints: str = arg("v2=minivla", "NAME=CHECKPOINT pairs (a shipped name or a folder), "
+                           "comma-separated")
+    tasks: str = arg("multi_carrot,multi_plate,pepper", "RL4VLA tasks, comma-separated")
+    episodes: int = arg(6, "episodes per task (seeds 0..episodes-1)")
+    split: str = arg("test", "episode split: test (held-out objects) or train (seen objects)")
+    out: str = arg("benchmarks/results/minivla_pick_trace", "output folder")
+
+
+def trace(vla, task: str, seeds: Sequence[int], split: str = "test") -> pd.DataFrame:
+    """``vla`` acting alone on ``task``'s ``pick`` episodes of ``split`` under the oracle
+    command, each visited state labelled by the expert: one row per step."""
+    from grounder.envs import make_env, sample_spec
+    from grounder.envs.camera import camera_frame
+    from grounder.envs.expert import expert_steps
+    from grounder.envs.language import oracle_command
+
+    env = make_env(task, split=split, start="pick")
+    scene = env.unwrapped
+    rows, latest = [], {}
+
+    def policy_acts(expert_action: np.ndarray, expert) -> np.ndarray:
+        action = vla.act(latest["frame"][None], [latest["command"]])[0]
+        rows.append({"task": task, "seed": latest["seed"], "step": latest["step"],
+                     "phase": expert.phase_name, "distance": latest["distance"],
+                     "held": latest["held"],
+                     **{f"expert_{k}": float(expert_action[i]) for i, k in AXES},
+                     **{f"policy_{k}": float(action[i]) for i, k in AXES}})
+        return action
+
+    for seed in seeds:
+        spec = sample_spec(task, seed, split, "pick")
+        latest.update(seed=seed, command=oracle_command(spec))
+        for st in expert_steps(env, spec, perturb=policy_acts, until_done=False):
+            hand = scene.agent.tcp.pose.p[0].numpy()
+            obj = scene.source.pose.p[0].numpy()
+            latest.update(frame=camera_frame(st.obs), step=st.step,
+                          distance=float(np.linalg.norm(hand - obj)),
+                          held=bool(scene.agent.is_grasping(scene.source)[0]))
+    env.close()
+    return pd.DataFrame(rows)
+
+
+AXES = ((0, "x"), (1, "y"), (2, "z"), (6, "gripper"))
+
+
+def summarise(steps: pd.DataFrame) -> pd.DataFrame:
+    """Per checkpoint and expert phase: sign agreement of the moves, gripper agreement,
+    premature closing, steps and the share of steps with the object held."""
+    def agree(g: pd.DataFrame, k: str) -> float:
+        moving = g[f"expert_{k}"].abs() > 0.1  # the expert moves along this axis
+        return float((np.sign(g[f"expert_{k}"]) == np.sign(g[f"policy_{k}"]))[moving].mean())
+
+    return (steps.groupby(["checkpoint", "phase"])
+            .apply(lambda g: pd.Series({
+                "steps": len(g), "x_sign": agree(g, "x"), "y_sign": agree(g, "y"),
+                "z_sign": agree(g, "z"),
+                "gripper": float((np.sign(g.expert_gripper) == np.sign(g.policy_gripper)).mean()),
+                "closes_early": float(((g.expert_gripper > 0) & (g.policy_gripper < 0)).mean()),
+                "held": float(g.held.mean()), "distance": float(g.distance.mean())}),
+                include_groups=False)
+            .reset_index())
+
+
+def main(argv: Sequence[str] | None = None) -> None:
+    """Entry point."""
+    a = parse_config(Config, argv, PROG, __doc__)
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import seaborn as sns
+    import torch
+
+    from grounder.vla.minivla import load_minivla
+
+    torch.set_num_threads(1)
+    pairs = [p.split("=", 1) for p in a.checkpoints.split(",")]
+    parts = []
+    for name, path in pairs:
+        vla = load_minivla(path)
+        for task in a.tasks.split(","):
+            parts.append(trace(vla, task, range(a.episodes), a.split).assign(checkpoint=name))
+    steps = pd.concat(parts, ignore_index=True)
+    table = summarise(steps)
+    out = Path(a.out)
+    out.mkdir(parents=True, exist_ok=True)
+    steps.to_csv(out / "minivla_pick_trace.csv", index=False)
+    table.to_csv(out / "minivla_pick_trace_summary.csv", index=False)
+    print(table.round(2).to_string(index=False))
+    grid = sns.relplot(data=steps, x="step", y="distance", hue="checkpoint", col="task",
+                       units="seed", estimator=None, kind="line", height=3, alpha=0.6)
+    grid.set_axis_labels("step", "hand to object (m)")
+    grid.savefig(out / "minivla_pick_trace.png", dpi=110)
+
+
+if __name__ == "__main__":
+    main()
