@@ -107,7 +107,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     from grounder.vla.minivla import load_minivla
 
     torch.set_num_threads(1)
-    pairs = [p.split("=", 1) for p in a.checkpoints.split(",")]
+    pairs = [p.split("=", 1) if "=" in p else (p, p) for p in a.checkpoints.split(",")]
     parts = []
     for name, path in pairs:
         vla = load_minivla(path)
