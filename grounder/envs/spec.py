@@ -141,6 +141,20 @@ class EpisodeSpec:
         return replace(self, target=new, items=items,
                        instruction=f"put the {self.source.name} on the {item.description}")
 
+    def with_source(self, item: SceneItem) -> EpisodeSpec:
+        """The same scene with ``item`` (an object of it) as the one to move: roles swapped,
+        the instruction naming the new source (as :meth:`with_target`, a counterfactual
+        episode with the original's seed and ``episode_id``)."""
+        if item not in self.items or item.kind != "object":
+            raise ValueError(f"{item.name!r} is not an object of this scene")
+        if item == self.source:
+            return self
+        new = replace(item, role="source")
+        old = replace(self.source, role="distractor")
+        items = tuple(new if i == item else old if i == self.source else i for i in self.items)
+        return replace(self, source=new, items=items,
+                       instruction=f"put the {item.name} on the {self.target.description}")
+
     def fingerprint(self) -> str:
         """A content hash; two specs with equal fingerprints build identical scenes."""
         blob = json.dumps(self.to_dict(), sort_keys=True).encode()

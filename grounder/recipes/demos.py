@@ -74,6 +74,9 @@ class DemoConfig:
                             "board / receptacle, each as the target (EpisodeSpec.with_target), "
                             "so one first frame leads to different moves and only the "
                             "instruction tells them apart")
+    all_sources: bool = arg(False, "counterfactual demonstrations from pick: each seed's scene "
+                            "once per object, each as the one to move "
+                            "(EpisodeSpec.with_source); with all_targets, every pair")
     out: str = arg("data/demos", "output folder of the shards")
 
     def task_names(self) -> tuple[str, ...]:
@@ -143,12 +146,14 @@ def collect_task(task: str, cfg: DemoConfig) -> Path:
     def episode_specs():
         for seed in range(cfg.first_seed, cfg.first_seed + cfg.episodes):
             spec = sample_spec(task, seed, cfg.split, cfg.start)
-            if not cfg.all_targets:
-                yield spec
-                continue
-            for item in spec.items:
-                if item.kind != "object":
-                    yield spec.with_target(item)
+            sources = [i for i in spec.items if i.kind == "object"] if cfg.all_sources \
+                else [spec.source]
+            for source in sources:
+                moved = spec.with_source(source)
+                targets = [i for i in moved.items if i.kind != "object"] if cfg.all_targets \
+                    else [moved.target]
+                for target in targets:
+                    yield moved.with_target(target)
 
     attempted = 0
     for spec in episode_specs():

@@ -1,4 +1,5 @@
-"""Demonstration recipe: counterfactual targets (``--all-targets``)."""
+"""Demonstration recipe: counterfactual targets and sources (``--all-targets``,
+``--all-sources``)."""
 
 from __future__ import annotations
 
@@ -23,6 +24,32 @@ def test_with_target_swaps_roles_and_keeps_the_scene() -> None:
     assert spec.with_target(spec.target) is spec
     with pytest.raises(ValueError, match="not a board"):
         spec.with_target(spec.source)
+
+
+def test_with_source_swaps_roles_and_keeps_the_scene() -> None:
+    spec = sample_spec("multi_carrot", 3, "train", "pick")
+    other = next(i for i in spec.items if i.kind == "object" and i != spec.source)
+    moved = spec.with_source(other)
+    assert moved.source.name == other.name and moved.source.role == "source"
+    assert [i.role for i in moved.items].count("source") == 1
+    assert {(i.name, i.position, i.xy) for i in moved.items} == \
+        {(i.name, i.position, i.xy) for i in spec.items}
+    assert moved.target == spec.target and moved.seed == spec.seed
+    assert other.name in moved.instruction and moved.fingerprint() != spec.fingerprint()
+    assert spec.with_source(spec.source) is spec
+    with pytest.raises(ValueError, match="not an object"):
+        spec.with_source(spec.target)
+
+
+@pytest.mark.slow
+def test_all_sources_records_one_scene_once_per_object(tmp_path) -> None:
+    from grounder.recipes.demos import DemoConfig, run
+
+    run(DemoConfig(tasks="multi_carrot", start="pick", episodes=1, workers=1, camera_size=64,
+                   all_sources=True, out=str(tmp_path)))
+    specs = [json.loads(line) for line in (tmp_path / "multi_carrot_pick.jsonl").open()]
+    assert len({s["seed"] for s in specs}) == 1
+    assert len({s["source"]["name"] for s in specs}) == len(specs) == 2
 
 
 @pytest.mark.slow
