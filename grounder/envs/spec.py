@@ -133,13 +133,8 @@ class EpisodeSpec:
         its ``episode_id`` is the original's (its ``fingerprint`` differs)."""
         if item not in self.items or item.kind == "object":
             raise ValueError(f"{item.name!r} is not a board or receptacle of this scene")
-        if item == self.target:
-            return self
-        new = replace(item, role="target")
-        old = replace(self.target, role="distractor")
-        items = tuple(new if i == item else old if i == self.target else i for i in self.items)
-        return replace(self, target=new, items=items,
-                       instruction=f"put the {self.source.name} on the {item.description}")
+        return self._recast("target", item,
+                            f"put the {self.source.name} on the {item.description}")
 
     def with_source(self, item: SceneItem) -> EpisodeSpec:
         """The same scene with ``item`` (an object of it) as the one to move: roles swapped,
@@ -147,13 +142,18 @@ class EpisodeSpec:
         episode with the original's seed and ``episode_id``)."""
         if item not in self.items or item.kind != "object":
             raise ValueError(f"{item.name!r} is not an object of this scene")
-        if item == self.source:
+        return self._recast("source", item,
+                            f"put the {item.name} on the {self.target.description}")
+
+    def _recast(self, role: str, item: SceneItem, instruction: str) -> EpisodeSpec:
+        """``item`` takes ``role`` (``source`` / ``target``, also the field's name); the
+        item that had it becomes a distractor."""
+        current = getattr(self, role)
+        if item == current:
             return self
-        new = replace(item, role="source")
-        old = replace(self.source, role="distractor")
-        items = tuple(new if i == item else old if i == self.source else i for i in self.items)
-        return replace(self, source=new, items=items,
-                       instruction=f"put the {item.name} on the {self.target.description}")
+        new, old = replace(item, role=role), replace(current, role="distractor")
+        items = tuple(new if i == item else old if i == current else i for i in self.items)
+        return replace(self, **{role: new}, items=items, instruction=instruction)
 
     def fingerprint(self) -> str:
         """A content hash; two specs with equal fingerprints build identical scenes."""
