@@ -60,7 +60,7 @@ def _pos_word(item: SceneItem) -> str:
 
 
 def _base_parts(spec: EpisodeSpec) -> tuple[str, str]:
-    """(``put <source>``, ``<colour> <noun> on the <pos>``) of the oracle command."""
+    """(``put <source>``, ``<colour> <noun> <place phrase>``) of the oracle command."""
     cmd = oracle_command(spec)
     t = spec.target
     tail = f"{t.colour} {_receptacle_noun(t)} {PLACE_PHRASES[t.position]}"

@@ -40,6 +40,10 @@ class Config:
     out: str = arg("benchmarks/results/minivla_pick_trace", "output folder")
 
 
+# The action dimensions traced: the hand's move and the gripper command.
+AXES = ((0, "x"), (1, "y"), (2, "z"), (6, "gripper"))
+
+
 def trace(vla, task: str, seeds: Sequence[int], split: str = "test") -> pd.DataFrame:
     """``vla`` acting alone on ``task``'s ``pick`` episodes of ``split`` under the oracle
     command, each visited state labelled by the expert: one row per step."""
@@ -73,8 +77,6 @@ def trace(vla, task: str, seeds: Sequence[int], split: str = "test") -> pd.DataF
     env.close()
     return pd.DataFrame(rows)
 
-
-AXES = ((0, "x"), (1, "y"), (2, "z"), (6, "gripper"))
 
 
 def summarise(steps: pd.DataFrame) -> pd.DataFrame:

@@ -39,6 +39,7 @@ import numpy as np
 from grounder.envs import icons, objects
 from grounder.envs.language import (
     POSITION_WORDS,
+    _position_word,
     _receptacle_noun,
     _unique,
     place_phrase,
@@ -78,7 +79,12 @@ def _pick(rng: np.random.Generator, options: Sequence[str]) -> str:
 
 
 def _pos(position: str, rng: np.random.Generator) -> str:
-    return _pick(rng, POSITION_WORDS[position])
+    return _position_word(position, rng)
+
+
+def _place(position: str, rng: np.random.Generator) -> str:
+    """'on the left' / 'in the middle' / 'in the center' / 'on the right', drawn."""
+    return place_phrase(position, _pos(position, rng))
 
 
 def _article(phrase: str) -> str:
@@ -158,16 +164,16 @@ def target_phrase(spec: EpisodeSpec, dimension: str, rng: np.random.Generator) -
             options.append(f"the {t.colour} sign")
         return _pick(rng, options)
     if dimension == "position":
-        return _pick(rng, [f"the {noun} {place_phrase(t.position, _pos(t.position, rng))}",
+        return _pick(rng, [f"the {noun} {_place(t.position, rng)}",
                            f"the {_pos(t.position, rng)} {noun}"])
     if dimension == "colour_position":
-        return f"the {t.colour} {noun} {place_phrase(t.position, _pos(t.position, rng))}"
+        return f"the {t.colour} {noun} {_place(t.position, rng)}"
     if dimension == "shape":
         if t.kind != "board":
             raise ValueError("shape is for boards only")
         if _unique(peers, t, lambda i: (i.colour, i.shape)):
             return f"the {t.colour} {t.shape}"
-        return f"the {t.shape} {place_phrase(t.position, _pos(t.position, rng))}"
+        return f"the {t.shape} {_place(t.position, rng)}"
     if dimension == "description":
         desc = t.description
         if t.kind != "board" or desc.startswith("plain"):
@@ -188,17 +194,17 @@ def source_phrase(spec: EpisodeSpec, dimension: str, rng: np.random.Generator) -
     if dimension == "concept" or rng.random() < SOURCE_NAME_PROB:
         base = f"the {s.name}"
         if several and dimension in ("position", "colour_position"):
-            base += f" {place_phrase(s.position, _pos(s.position, rng))}"
+            base += f" {_place(s.position, rng)}"
         return base
     if dimension == "description":
         return f"the {s.description}"
     if dimension in ("colour", "shape"):
         return f"the {s.colour} object" if colour_unique(spec, s) else f"the {s.colour} {s.name}"
     if dimension == "position":
-        return f"the {s.name} {place_phrase(s.position, _pos(s.position, rng))}" if several else f"the {s.name}"
+        return f"the {s.name} {_place(s.position, rng)}" if several else f"the {s.name}"
     if dimension == "colour_position":
         if several:
-            return f"the {s.colour} object {place_phrase(s.position, _pos(s.position, rng))}"
+            return f"the {s.colour} object {_place(s.position, rng)}"
         return f"the {s.colour} object" if colour_unique(spec, s) else f"the {s.name}"
     raise ValueError(f"unknown dimension {dimension!r}")
 
