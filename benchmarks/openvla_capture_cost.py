@@ -35,18 +35,17 @@ import numpy as np
 import pandas as pd
 import torch
 
-from grounder.args import arg, parse_config
+from grounder.args import ThreadArgs, arg, parse_config
 
 PROG = "python benchmarks/openvla_capture_cost.py"
 
 
 @dataclass
-class Config:
+class Config(ThreadArgs):
     """Arguments of ``python benchmarks/openvla_capture_cost.py`` (each field is a flag)."""
 
     batch: int = arg(8, "observations per capture batch")
     repeats: int = arg(5, "timed batches per version (after one untimed)")
-    threads: int = arg(1, "torch CPU threads")
     out: str = arg("benchmarks/results", "folder of openvla_capture_cost.csv")
 
 COMMANDS = ["put the carrot on the red board", "put the carrot on the blue board on the left"]
@@ -141,7 +140,7 @@ def measure(vlas: dict, layers: list[str] | None, images: np.ndarray, commands: 
 
 def main(argv: Sequence[str] | None = None) -> None:
     args = parse_config(Config, argv, PROG, __doc__.splitlines()[0])
-    torch.set_num_threads(args.threads)
+    args.set_threads()
 
     rows = []
     for kind in ("tiny", "vision-heavy"):

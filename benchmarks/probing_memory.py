@@ -28,20 +28,19 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from grounder.args import VLAArgs, arg, parse_config
+from grounder.args import ThreadArgs, VLAArgs, arg, parse_config
 from grounder.memory import reset_peak, rss_mb
 
 PROG = "python benchmarks/probing_memory.py"
 
 
 @dataclass
-class Config(VLAArgs):
+class Config(VLAArgs, ThreadArgs):
     """Arguments of ``python benchmarks/probing_memory.py`` (each field is a flag): the VLA
     (:class:`grounder.args.VLAArgs`, as probing.run's) and the measurement."""
 
     examples: int = arg(512, "synthetic (image, command) rows per batch size")
     batches: str = arg("1,16,64", "comma-separated batch sizes")
-    threads: int = arg(1, "torch CPU threads")
     out: str = arg("benchmarks/results", "folder of probing_memory.csv")
 
     def check(self) -> None:
@@ -54,7 +53,7 @@ def main(argv: Sequence[str] | None = None) -> None:
 
     import torch
 
-    torch.set_num_threads(a.threads)
+    a.set_threads()
     from probing.hooks import extract_features
 
     vla = a.build_vla()

@@ -18,28 +18,25 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from grounder.args import arg, parse_config
+from grounder.args import ThreadArgs, arg, parse_config
 
 PROG = "python benchmarks/vla_throughput.py"
 
 
 @dataclass
-class Config:
+class Config(ThreadArgs):
     """Arguments of ``python benchmarks/vla_throughput.py`` (each field is a flag)."""
 
     vla: str = arg("minivla", "registered VLA backend to time (grounder.vla.base.make_vla)")
     tiny: bool = arg(False, "random-init model (no weights)")
     batches: str = arg("1,8,32", "comma-separated batch sizes B")
     repeats: int = arg(5, "interleaved timing rounds per batch size")
-    threads: int = arg(1, "torch CPU threads")
     out: str = arg("benchmarks/results", "folder of vla_throughput.csv and .png")
 
 
 def main(argv: Sequence[str] | None = None) -> None:
     a = parse_config(Config, argv, PROG, __doc__)
-    import torch
-
-    torch.set_num_threads(a.threads)
+    a.set_threads()
     from grounder.vla.base import TokenActionVLA, make_vla
 
     vla = make_vla(a.vla, **({"tiny": True} if a.tiny else {}))

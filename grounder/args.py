@@ -11,8 +11,11 @@ work). Input errors print ``prog: error: <one line>`` and exit 2, before any wor
 - :class:`EpisodeArgs` — which episodes, and in which words (``--phrasing``):
   ``episode_specs()`` decodes them;
 - :class:`WorkerArgs` — how rollouts run;
+- :class:`ThreadArgs` — torch's CPU threads (``set_threads()``);
 - :class:`SceneArgs` — one task's episodes (``scene_spec()``), for the entry points that
-  look at one scene at a time; :func:`with_default` gives a group's field another default.
+  look at one scene at a time; :func:`with_default` gives a group's field another default;
+- :class:`SceneVLAArgs` — scene, VLA and threads together, for those that look inside the
+  VLA on one scene (``check_scene_vla()``).
 
 Outputs are checked before any work: :func:`check_out_dir`, :func:`check_out_file`; numeric
 minimums with :func:`check_minimums`; the values other modules own (task lists, MiniVLA
@@ -192,6 +195,19 @@ class WorkerArgs:
         return backend, n
 
 
+@dataclass
+class ThreadArgs:
+    """How many CPU threads torch runs on."""
+
+    threads: int = arg(1, "torch CPU threads")
+
+    def set_threads(self) -> None:
+        """``torch.set_num_threads(threads)`` (``check()`` bounds it first where it runs)."""
+        import torch
+
+        torch.set_num_threads(self.threads)
+
+
 def with_default(group: type, name: str, default: Any) -> Any:
     """Field ``name`` of ``group`` (its help and choices) with another default, for an entry
     point whose config inherits the group but starts elsewhere::
@@ -243,6 +259,20 @@ class SceneArgs:
         from grounder.envs import sample_spec
 
         return sample_spec(self.task_name(), self.seed + offset, self.split, self.start_name())
+
+
+@dataclass
+class SceneVLAArgs(SceneArgs, VLAArgs, ThreadArgs):
+    """One task's episodes (:class:`SceneArgs`) through one frozen VLA (:class:`VLAArgs`) on
+    torch's CPU threads (:class:`ThreadArgs`): the groups of the entry points that look
+    inside the VLA on one scene (probing, patching, erasure)."""
+
+    def check_scene_vla(self, *bounds: tuple[str, float, float]) -> None:
+        """Validate the scene, then the VLA, then each ``(flag, value, low)`` of ``bounds``
+        and ``--threads >= 1`` (:func:`check_minimums`; raises :class:`ArgsError`)."""
+        self.check_scene()
+        self.check_vla()
+        check_minimums(*bounds, ("--threads", self.threads, 1))
 
 
 # ---- numbers -----------------------------------------------------------------------------

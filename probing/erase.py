@@ -70,7 +70,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from grounder.args import ArgsError, SceneArgs, VLAArgs, arg, check_minimums, check_out_dir
+from grounder.args import ArgsError, SceneVLAArgs, arg, check_out_dir
 from grounder.vla.base import ACTION_DIM
 from probing.hooks import EditedVLA, is_decode_step
 from probing.run import parse_frames
@@ -332,7 +332,7 @@ class EraseRunError(ValueError):
 
 
 @dataclass
-class EraseConfig(SceneArgs, VLAArgs):
+class EraseConfig(SceneVLAArgs):
     """Arguments of ``probing.erase``: the episodes (:class:`grounder.args.SceneArgs`), the
     VLA (:class:`grounder.args.VLAArgs`, OpenVLA-format) and the erasure."""
 
@@ -356,18 +356,14 @@ class EraseConfig(SceneArgs, VLAArgs):
     max_steps: int | None = arg(None, "cap on control steps per rollout (default: the "
                                 "task's limit)")
     bootstrap: int = arg(1000, "bootstrap resamples for the intervals")
-    threads: int = arg(1, "torch CPU threads")
     out: str = arg("outputs/erasure", "output folder")
 
     def check(self) -> None:
         """Everything checkable before the VLA loads (raises :class:`ArgsError`)."""
         from probing.data import LABELS, ProbeDataError, check_label, check_rewrite_source
 
-        self.check_scene()
-        self.check_vla()
-        check_minimums(("--episodes", self.episodes, 1), ("--folds", self.folds, 2),
-                       ("--rollouts", self.rollouts, 0), ("--bootstrap", self.bootstrap, 1),
-                       ("--threads", self.threads, 1))
+        self.check_scene_vla(("--episodes", self.episodes, 1), ("--folds", self.folds, 2),
+                             ("--rollouts", self.rollouts, 0), ("--bootstrap", self.bootstrap, 1))
         if self.label not in LABELS:
             raise ArgsError(f"unknown label {self.label!r}; choose one of {', '.join(LABELS)}")
         if self.method not in METHODS:
@@ -448,7 +444,7 @@ def run(cfg: EraseConfig) -> dict[str, Any]:
 
     cfg.check()
     t0 = time.perf_counter()
-    torch.set_num_threads(cfg.threads)
+    cfg.set_threads()
     try:
         vla = cfg.build_vla()
         _check_backend(vla)

@@ -73,7 +73,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from grounder.args import ArgsError, SceneArgs, VLAArgs, arg, check_minimums, check_out_dir
+from grounder.args import ArgsError, SceneVLAArgs, arg, check_out_dir
 from grounder.vla.base import ACTION_DIM, VLAError, check_batch, check_images
 from probing.hooks import (
     EditedVLA,
@@ -625,7 +625,7 @@ class PatchRunError(ValueError):
 
 
 @dataclass
-class PatchConfig(SceneArgs, VLAArgs):
+class PatchConfig(SceneVLAArgs):
     """Arguments of ``probing.patch``: the episodes (:class:`grounder.args.SceneArgs`), the
     VLA (:class:`grounder.args.VLAArgs`, OpenVLA-format: minivla, openvla) and the sweep."""
 
@@ -646,15 +646,12 @@ class PatchConfig(SceneArgs, VLAArgs):
                                 "task's limit)")
     batch_size: int = arg(32, "rows of one patched forward (position groups x frames): "
                           "bounds the sweep's peak memory, not its values")
-    threads: int = arg(1, "torch CPU threads")
     out: str = arg("outputs/patching", "output folder")
 
     def check(self) -> None:
         """Everything checkable before the VLA loads (raises :class:`ArgsError`)."""
-        self.check_scene()
-        self.check_vla()
-        check_minimums(("--episodes", self.episodes, 1), ("--rollouts", self.rollouts, 0),
-                       ("--batch-size", self.batch_size, 1), ("--threads", self.threads, 1))
+        self.check_scene_vla(("--episodes", self.episodes, 1), ("--rollouts", self.rollouts, 0),
+                             ("--batch-size", self.batch_size, 1))
         if self.max_steps is not None and self.max_steps < 1:
             raise ArgsError(f"--max-steps must be >= 1, got {self.max_steps}")
         if (self.command_a is None) != (self.command_b is None):
@@ -690,7 +687,7 @@ def run(cfg: PatchConfig) -> dict[str, Any]:
 
     cfg.check()
     t0 = time.perf_counter()
-    torch.set_num_threads(cfg.threads)
+    cfg.set_threads()
     groups = resolve_groups(cfg.groups)
     try:
         vla = cfg.build_vla()

@@ -73,7 +73,7 @@ from typing import Any
 
 import numpy as np
 
-from grounder.args import ArgsError, SceneArgs, VLAArgs, arg, check_minimums, check_out_dir
+from grounder.args import ArgsError, SceneVLAArgs, arg, check_out_dir
 from grounder.memory import peak_rss_mb, rss_mb
 
 PROG = "python -m probing.run"
@@ -88,7 +88,7 @@ MARGIN = 0.15
 
 
 @dataclass
-class ProbeRunConfig(SceneArgs, VLAArgs):
+class ProbeRunConfig(SceneVLAArgs):
     """Arguments of ``probing.run``: the episodes (:class:`grounder.args.SceneArgs`; seeds
     ``seed .. seed + episodes - 1``), the VLA (:class:`grounder.args.VLAArgs`, a white-box
     one: minivla, openvla, pi0) and the probes."""
@@ -122,7 +122,6 @@ class ProbeRunConfig(SceneArgs, VLAArgs):
     permutations: int = arg(100, "label permutations of the shuffled-labels null (at the "
                             "best layer; 0 skips it)")
     bootstrap: int = arg(1000, "bootstrap resamples for the intervals")
-    threads: int = arg(1, "torch CPU threads")
     out: str = arg("outputs/probing", "output folder")
 
     def check(self) -> None:
@@ -130,11 +129,10 @@ class ProbeRunConfig(SceneArgs, VLAArgs):
         from probing.data import ProbeDataError, check_label, check_rewrite_source
         from probing.hooks import LayerError, resolve_positions
 
-        self.check_scene()
-        self.check_vla()
-        check_minimums(("--episodes", self.episodes, 1), ("--folds", self.folds, 2),
-                       ("--batch-size", self.batch_size, 1), ("--bootstrap", self.bootstrap, 1),
-                       ("--permutations", self.permutations, 0), ("--threads", self.threads, 1))
+        self.check_scene_vla(("--episodes", self.episodes, 1), ("--folds", self.folds, 2),
+                             ("--batch-size", self.batch_size, 1),
+                             ("--bootstrap", self.bootstrap, 1),
+                             ("--permutations", self.permutations, 0))
         self.frame_steps()
         try:
             check_rewrite_source(self.rewrite_source)
@@ -422,7 +420,6 @@ def run(cfg: ProbeRunConfig) -> dict[str, Any]:
         ProbeRunError: one line, before anything is written.
     """
     import pandas as pd
-    import torch
 
     from grounder.envs import RenderBackendError, task_info
     from grounder.vla.base import VLAError, WhiteBoxVLA
@@ -454,7 +451,7 @@ def run(cfg: ProbeRunConfig) -> dict[str, Any]:
 
     cfg.check()
     t_start = time.perf_counter()
-    torch.set_num_threads(cfg.threads)
+    cfg.set_threads()
     task = cfg.task_name()
     specs, dropped = cfg.probe_specs()
     # ---- everything that can fail once the models load, before anything is written ----

@@ -49,6 +49,7 @@ import numpy as np
 from grounder.args import (
     ArgsError,
     SceneArgs,
+    ThreadArgs,
     VLAArgs,
     arg,
     check_minimums,
@@ -62,7 +63,7 @@ NUMERICAL_MARGIN = 10.0  # a consumption check must beat the numerical floor by 
 
 
 @dataclass
-class Config(SceneArgs, VLAArgs):
+class Config(SceneArgs, VLAArgs, ThreadArgs):
     """Arguments of ``python -m grounder.vla.check`` (each field is a flag; the VLA and the
     scene groups are :class:`grounder.args.VLAArgs` and :class:`grounder.args.SceneArgs`:
     the observations are the first frames of episodes ``seed .. seed + episodes - 1`` of
@@ -81,7 +82,6 @@ class Config(SceneArgs, VLAArgs):
                             "otherwise) that counts as consumed")
     batch_tolerance: float = arg(1e-4, "largest batched-vs-single difference (probabilities "
                                  "or action units)")
-    threads: int = arg(1, "torch CPU threads")
     out: str | None = arg("outputs/vla_check", "output folder for vla_check.csv and "
                           "vla_check.png (empty: write nothing)")
 
@@ -568,9 +568,7 @@ def run(cfg: Config, vla: Any = None) -> Any:
         CheckInputError: bad input (one line).
     """
     cfg.check()
-    import torch
-
-    torch.set_num_threads(cfg.threads)
+    cfg.set_threads()
     t0 = time.perf_counter()
     if cfg.observations is not None:
         images, commands = load_observations(cfg.observations)
