@@ -252,5 +252,17 @@ def load_backend(name: str, checkpoint: str | None) -> Any:
     return VLAArgs(vla=name, checkpoint=resolve_checkpoint(checkpoint)).build_vla()
 
 
+@dataclass
+class MiniVLAWeightsArgs:
+    """The ``--checkpoint`` of ``benchmarks/aliasing_*.py``: which MiniVLA weights."""
+
+    checkpoint: str = arg("auto", "MiniVLA weights: auto (the shipped ones) or a folder or "
+                          "version name")
+
+    def load_minivla(self) -> Any:
+        """The MiniVLA of those weights (:func:`load_backend`)."""
+        return load_backend("minivla", self.checkpoint)
+
+
 if __name__ == "__main__":
     sys.exit(main())

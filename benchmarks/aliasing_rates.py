@@ -16,21 +16,20 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
+from aliasing.run import MiniVLAWeightsArgs
 from grounder.args import arg, parse_config
 
 PROG = "python benchmarks/aliasing_rates.py"
 
 
 @dataclass
-class Config:
+class Config(MiniVLAWeightsArgs):
     """Arguments of ``python benchmarks/aliasing_rates.py`` (each field is a flag)."""
 
     tasks: str = arg("shape,color", "comma-separated tasks and/or groups")
     episodes: int = arg(5, "held-out (test split) episodes per task")
     frames: int = arg(2, "expert frames compared besides the first")
     samples: str = arg("64,256", "N values of the floor (comma-separated)")
-    checkpoint: str = arg("auto", "MiniVLA weights: auto (the shipped ones) or a folder or "
-                          "version name")
     out: str = arg("benchmarks/results", "folder of aliasing_rates.csv and .png")
 
 
@@ -47,11 +46,10 @@ def main(argv: Sequence[str] | None = None) -> None:
 
     from aliasing import measure as M
     from aliasing.commands import build_command_set
-    from aliasing.run import load_backend, resolve_checkpoint
     from grounder.envs import make_env, resolve_tasks, sample_spec, task_info
 
     torch.set_num_threads(1)
-    vla = load_backend("minivla", resolve_checkpoint(a.checkpoint))
+    vla = a.load_minivla()
     ckpt = str(vla.describe().get("checkpoint"))
     rows = []
     for task in resolve_tasks(a.tasks):

@@ -28,13 +28,14 @@ from pathlib import Path
 
 import numpy as np
 
+from aliasing.run import MiniVLAWeightsArgs
 from grounder.args import arg, parse_config
 
 PROG = "python benchmarks/aliasing_speed.py"
 
 
 @dataclass
-class Config:
+class Config(MiniVLAWeightsArgs):
     """Arguments of ``python benchmarks/aliasing_speed.py`` (each field is a flag)."""
 
     frames: int = arg(1, "K frames besides the first")
@@ -44,8 +45,6 @@ class Config:
     repeats: int = arg(3, "timing repeats of the exact path")
     tv_target: float = arg(0.05, "total variation (dimension 0) the headline speed-up's S "
                            "must reach")
-    checkpoint: str = arg("auto", "MiniVLA weights: auto (the shipped ones) or a folder or "
-                          "version name")
     out: str = arg("benchmarks/results", "folder of aliasing_speed.csv and .png")
 
 
@@ -62,12 +61,10 @@ def main(argv: Sequence[str] | None = None) -> None:
     from aliasing import divergence as dv
     from aliasing.commands import build_command_set
     from aliasing.measure import reference_observations, token_distributions
-    from aliasing.run import load_backend, resolve_checkpoint
     from grounder.envs import sample_spec
 
     torch.set_num_threads(1)
-    ckpt = resolve_checkpoint(a.checkpoint)
-    vla = load_backend("minivla", ckpt)
+    vla = a.load_minivla()
     spec = sample_spec("shape", 0, "test", "grasped")
     frames = reference_observations(spec, a.frames).frames
     cmds = [c.text for c in build_command_set(spec)][: a.commands]
