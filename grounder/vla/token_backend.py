@@ -151,6 +151,11 @@ class OpenVLAFormatVLA(TokenActionVLA, WhiteBoxVLA):
         # transformers 5 renamed the cache keyword (``cache``); 4.40 has ``past_key_values``.
         params = inspect.signature(self._core.language_model.forward).parameters
         self._cache_kwarg = "cache" if "cache" in params else "past_key_values"
+        # The prefill needs logits at each row's last prompt position only; computing the
+        # head on every position is ~15 % of a batched call's work (older transformers
+        # lack the argument: there the head runs on every position).
+        self._keep_kwarg = next((k for k in ("logits_to_keep", "num_logits_to_keep")
+                                 if k in params), None)
         self.use_cache = use_cache
 
     # ---- protocol ------------------------------------------------------------------------
@@ -307,9 +312,16 @@ class OpenVLAFormatVLA(TokenActionVLA, WhiteBoxVLA):
             mm = torch.cat([embeds[:, :1], projected.to(embeds.dtype), embeds[:, 1:]], dim=1)
             ones = mask.new_ones((len(rows), n_patches))
             mm_mask = torch.cat([mask[:, :1], ones, mask[:, 1:]], dim=1)
-            out = lm(inputs_embeds=mm, attention_mask=mm_mask, use_cache=True)
             last = lengths - 1 + n_patches
-            logits = out.logits[torch.arange(len(rows)), last]
+            keep = {}
+            if self._keep_kwarg == "logits_to_keep":  # a tensor of positions: only those
+                kept, row_pos = torch.unique(last, return_inverse=True)
+                keep = {"logits_to_keep": kept}
+            out = lm(inputs_embeds=mm, attention_mask=mm_mask, use_cache=True, **keep)
+            if keep:
+                logits = out.logits[torch.arange(len(rows)), row_pos]
+            else:
+                logits = out.logits[torch.arange(len(rows)), last]
             cache = getattr(out, "cache", None) or getattr(out, "past_key_values", None)
             chosen = np.zeros((len(rows), ACTION_DIM), dtype=np.int64)
             for d in range(ACTION_DIM):
