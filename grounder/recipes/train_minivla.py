@@ -104,6 +104,11 @@ class TrainMiniVLAConfig:
         "only the words can tell them apart. 0 = off.")
     grounding_batch: int = arg(
         32, "Reset frames per step for the grounding loss.")
+    grounding_sources: bool = arg(
+        False, "The grounding loss also asks, from ``pick``, which slot the object to move "
+        "is in (a second head), with extra questions naming each object of a scene with "
+        "several as the one to move: in RL4VLA the object word decides the first move, "
+        "and the board questions alone never make the policy read it.")
     grounding_tasks: str = arg(
         "", "Comma-separated tasks whose reset frames the grounding loss asks about; empty "
         "= every task. A first stage on ``color`` (plain coloured boards) is a curriculum: "
@@ -150,19 +155,34 @@ SLOTS = ("left", "center", "right")
 
 
 def counterfactual_questions(specs, rng: np.random.Generator, known: frozenset[str],
-                             variants: int) -> list[list[tuple[str, int]]]:
+                             variants: int, sources: bool = False
+                             ) -> list[list[tuple[str, int, int]]]:
     """For each episode, ``variants`` instructions per board of its scene, each naming that
     board as the target (drawn by :func:`grounder.envs.language.training_instruction`),
-    with the board's slot index in :data:`SLOTS`: ``[(instruction, slot), ...]``. Items
-    off the three slots (none in VL-Think) are left out."""
+    with the board's slot index in :data:`SLOTS` and the source's slot:
+    ``[(instruction, target_slot, source_slot), ...]``. Items off the three slots (none
+    in the suite) are left out.
+
+    ``source_slot`` is -1 (not asked) unless ``sources`` is set and the episode starts
+    from ``pick`` (the source is on the table at reset, where its slot can be seen);
+    then a scene with several objects also gets ``variants`` instructions per object,
+    each naming that object as the one to move.
+    """
     from grounder.envs.language import training_instruction
 
     questions = []
     for spec in specs:
         boards = [i for i in spec.items if i.kind != "object" and i.position in SLOTS]
-        questions.append([
-            (training_instruction(spec.with_target(b), rng, known), SLOTS.index(b.position))
-            for b in boards for _ in range(variants)])
+        asks_source = sources and spec.start == "pick" and spec.source.position in SLOTS
+        source_slot = SLOTS.index(spec.source.position) if asks_source else -1
+        target_slot = SLOTS.index(spec.target.position) if spec.target.position in SLOTS else -1
+        qs = [(training_instruction(spec.with_target(b), rng, known), SLOTS.index(b.position),
+               source_slot) for b in boards for _ in range(variants)]
+        objects = [i for i in spec.items if i.kind == "object" and i.position in SLOTS]
+        if asks_source and len(objects) > 1:
+            qs += [(training_instruction(spec.with_source(o), rng, known), target_slot,
+                    SLOTS.index(o.position)) for o in objects for _ in range(variants)]
+        questions.append(qs)
     return questions
 
 
@@ -269,8 +289,9 @@ def run(cfg: TrainMiniVLAConfig) -> Path:
         aux_head = torch.nn.Linear(model_cfg.text_config.hidden_size, 4)
         params += list(aux_head.parameters())
     if cfg.grounding_weight > 0:
-        questions = [[(tokenizer(openvla_prompt(q))["input_ids"], slot) for q, slot in qs]
-                     for qs in counterfactual_questions(specs, rng, known, cfg.variants)]
+        questions = [[(tokenizer(openvla_prompt(q))["input_ids"], slot, src) for q, slot, src in qs]
+                     for qs in counterfactual_questions(specs, rng, known, cfg.variants,
+                                                        sources=cfg.grounding_sources)]
         # groups (vl_think) expand as check() expands them
         asked_tasks = set(resolve_tasks(cfg.grounding_tasks)) if cfg.grounding_tasks else None
         resets = np.flatnonzero(data["step"] == 0)
@@ -282,6 +303,9 @@ def run(cfg: TrainMiniVLAConfig) -> Path:
                              "of those tasks in --demos")
         grounding_head = torch.nn.Linear(model_cfg.text_config.hidden_size, len(SLOTS))
         params += list(grounding_head.parameters())
+        if cfg.grounding_sources:  # made only when asked: its init draws from torch's RNG
+            source_head = torch.nn.Linear(model_cfg.text_config.hidden_size, len(SLOTS))
+            params += list(source_head.parameters())
     opt = torch.optim.AdamW(params, lr=cfg.lr, weight_decay=cfg.weight_decay)
     sched = get_cosine_schedule_with_warmup(opt, cfg.warmup, cfg.steps)
 
@@ -339,20 +363,28 @@ def run(cfg: TrainMiniVLAConfig) -> Path:
             g_idx = resets[rng.integers(0, len(resets), cfg.grounding_batch)]
             asked = [questions[int(data["episode"][i])] for i in g_idx]
             asked = [qs[int(rng.integers(len(qs)))] for qs in asked]
-            g_width = max(len(q) for q, _ in asked)
-            g_ids = right_pad([q for q, _ in asked], pad_id)
-            g_mask = right_pad([[1] * len(q) for q, _ in asked], 0)
+            g_width = max(len(q) for q, _, _ in asked)
+            g_ids = right_pad([q for q, _, _ in asked], pad_id)
+            g_mask = right_pad([[1] * len(q) for q, _, _ in asked], 0)
             g_pixels = (resized[g_idx].float() / 255.0 - mean) / std
             with torch.autocast("cpu", dtype=torch.bfloat16, enabled=cfg.bf16):
                 g_out = model(input_ids=g_ids, attention_mask=g_mask, pixel_values=g_pixels,
                               output_hidden_states=True)
             g_last = torch.tensor([g_out.logits.shape[1] - g_width + len(q) - 1
-                                   for q, _ in asked])
+                                   for q, _, _ in asked])
             g_state = g_out.hidden_states[-1][torch.arange(len(asked)), g_last].float()
             g_logits = grounding_head(g_state)
-            g_slots = torch.tensor([slot for _, slot in asked])
-            grounding_loss = torch.nn.functional.cross_entropy(g_logits, g_slots)
-            grounding_acc = float((g_logits.argmax(-1) == g_slots).float().mean())
+            g_slots = torch.tensor([slot for _, slot, _ in asked])
+            grounding_loss = torch.nn.functional.cross_entropy(g_logits, g_slots,
+                                                               ignore_index=-1)
+            grounding_acc = float((g_logits.argmax(-1) == g_slots)[g_slots >= 0].float().mean())
+            s_slots = torch.tensor([src for _, _, src in asked])
+            source_acc = None
+            if cfg.grounding_sources and (s_slots >= 0).any():
+                s_logits = source_head(g_state)
+                grounding_loss = grounding_loss + torch.nn.functional.cross_entropy(
+                    s_logits, s_slots, ignore_index=-1)
+                source_acc = float((s_logits.argmax(-1) == s_slots)[s_slots >= 0].float().mean())
             loss = loss + cfg.grounding_weight * grounding_loss
         loss.backward()
         torch.nn.utils.clip_grad_norm_(params, 1.0)
@@ -374,6 +406,8 @@ def run(cfg: TrainMiniVLAConfig) -> Path:
             if cfg.grounding_weight > 0:
                 rec["grounding_loss"] = grounding_loss.item()
                 rec["grounding_acc"] = grounding_acc
+                if source_acc is not None:
+                    rec["source_acc"] = source_acc
             log.write(json.dumps(rec) + "\n")
             log.flush()
             bar.set_postfix(loss=f"{rec['loss']:.3f}", acc=f"{acc:.2f}")

@@ -182,15 +182,44 @@ def test_counterfactual_questions_ask_about_every_board_with_its_slot() -> None:
     specs = [sample_spec("color", seed, "train", "grasped") for seed in range(6)]
     questions = counterfactual_questions(specs, np.random.default_rng(0), frozenset(), 20)
     for spec, asked in zip(specs, questions):
-        assert {slot for _, slot in asked} == {0, 1, 2}
+        assert {slot for _, slot, _ in asked} == {0, 1, 2}
+        assert {src for _, _, src in asked} == {-1}  # grasped: the source is not asked
         by_slot = {SLOTS.index(b.position): b for b in spec.items if b.kind == "board"}
-        for text, slot in asked:  # the target phrase names the asked board, not the others
+        for text, slot, _ in asked:  # the target phrase names the asked board, not the others
             target_phrase = re.split(r" (?:on|onto|to) the ", text, maxsplit=1)[-1].split()
             colour = by_slot[slot].colour
             assert not any(b.colour in target_phrase
                            for s, b in by_slot.items() if s != slot and b.colour != colour)
-        own = next(t for t, s in asked if s == SLOTS.index(spec.target.position))
+        own = next(t for t, s, _ in asked if s == SLOTS.index(spec.target.position))
         assert own and truth_command(spec, "colour")
+
+
+def test_source_questions_ask_which_object_to_move_from_pick() -> None:
+    """With ``sources``, a pick scene with several objects is asked about each object as
+    the one to move, answered by that object's slot (the target's slot kept); without it
+    the questions are the board questions alone."""
+    from grounder.envs import sample_spec
+    from grounder.recipes.train_minivla import SLOTS, counterfactual_questions
+
+    specs = [sample_spec("multi_carrot", seed, "train", "pick") for seed in range(6)]
+    plain = counterfactual_questions(specs, np.random.default_rng(0), frozenset(), 4)
+    asked = counterfactual_questions(specs, np.random.default_rng(0), frozenset(), 4,
+                                     sources=True)
+    for spec, without, with_src in zip(specs, plain, asked):
+        objects = [i for i in spec.items if i.kind == "object"]
+        assert len(objects) > 1
+        assert [q[1] for q in without] == [q[1] for q in with_src[:len(without)]]
+        assert {src for _, _, src in without} == {-1}
+        assert {src for _, _, src in with_src[:len(without)]} == {
+            SLOTS.index(spec.source.position)}
+        extra = with_src[len(without):]
+        assert len(extra) == 4 * len(objects)
+        assert {src for _, _, src in extra} == {SLOTS.index(o.position) for o in objects}
+        assert {slot for _, slot, _ in extra} == {SLOTS.index(spec.target.position)}
+        for text, _, src in extra:  # each names its object (by name or description)
+            obj = next(o for o in objects if SLOTS.index(o.position) == src)
+            others = [o for o in objects if o is not obj]
+            assert not any(o.name in text and o.name not in obj.name for o in others), text
 
 
 @pytest.mark.parametrize("tasks", ["color", "vl_think"])  # a task, or a group of them
