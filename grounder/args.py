@@ -12,6 +12,7 @@ work). Input errors print ``prog: error: <one line>`` and exit 2, before any wor
   ``episode_specs()`` decodes them;
 - :class:`WorkerArgs` — how rollouts run;
 - :class:`ThreadArgs` — torch's CPU threads (``set_threads()``);
+- :class:`CameraArgs` — the VLA camera's side (``check_camera()``);
 - :class:`SceneArgs` — one task's episodes (``scene_spec()``), for the entry points that
   look at one scene at a time; :func:`with_default` gives a group's field another default;
 - :class:`SceneVLAArgs` — scene, VLA and threads together, for those that look inside the
@@ -206,6 +207,18 @@ class ThreadArgs:
         import torch
 
         torch.set_num_threads(self.threads)
+
+
+@dataclass
+class CameraArgs:
+    """The side of the VLA's camera (the simulator renders 16 to 2048 px)."""
+
+    camera_size: int = arg(128, "VLA camera side in pixels (16 to 2048)")
+
+    def check_camera(self) -> None:
+        """Raises :class:`ArgsError` when ``camera_size`` is out of [16, 2048]."""
+        if not 16 <= self.camera_size <= 2048:
+            raise ArgsError(f"--camera-size must be in [16, 2048], got {self.camera_size}")
 
 
 def with_default(group: type, name: str, default: Any) -> Any:

@@ -15,13 +15,13 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from grounder.args import ArgsError, SceneArgs, arg, check_out_dir, with_default
+from grounder.args import CameraArgs, SceneArgs, arg, check_out_dir, with_default
 
 PROG = "python -m grounder.envs.show"
 
 
 @dataclass
-class ShowConfig(SceneArgs):
+class ShowConfig(SceneArgs, CameraArgs):
     """Arguments of ``grounder.envs.show``: one episode (:class:`grounder.args.SceneArgs`)
     and how to show it."""
 
@@ -29,13 +29,11 @@ class ShowConfig(SceneArgs):
     start: str = with_default(SceneArgs, "start", "pick")
     out: str = arg("outputs/show", "output folder (created)")
     video: str = arg("mp4", "format of the expert's video", choices=("mp4", "gif"))
-    camera_size: int = arg(128, "VLA camera side in pixels (16 to 2048)")
 
     def check(self) -> None:
         """Validate before any work (raises :class:`ArgsError`, one line)."""
         self.check_scene()
-        if not 16 <= self.camera_size <= 2048:
-            raise ArgsError(f"--camera-size must be in [16, 2048], got {self.camera_size}")
+        self.check_camera()
         check_out_dir(self.out)
 
 

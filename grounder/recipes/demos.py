@@ -35,6 +35,7 @@ import numpy as np
 
 from grounder.args import (
     ArgsError,
+    CameraArgs,
     SceneArgs,
     arg,
     check_minivla_checkpoint,
@@ -49,7 +50,7 @@ PROG = "python -m grounder.recipes.demos"
 
 
 @dataclass
-class DemoConfig:
+class DemoConfig(CameraArgs):
     """Arguments of ``python -m grounder.recipes.demos`` (each field is a flag; ``--first-seed``
     and ``--first_seed`` both work)."""
 
@@ -65,7 +66,6 @@ class DemoConfig:
     noise_seed: int = arg(0, "seed of the action-noise generator")
     workers: int = arg(2, "simulator processes (one task, one env each; a single task runs "
                        "in this process)")
-    camera_size: int = arg(128, "VLA camera side in pixels (16 to 2048)")
     policy: str = arg("", "DAgger: a MiniVLA / OpenVLA-format checkpoint (folder or shipped "
                       "name) whose actions are executed with probability policy_prob per "
                       "step; empty = the expert alone")
@@ -94,8 +94,7 @@ class DemoConfig:
             raise ArgsError("--episodes and --workers must be >= 1 and --first-seed >= 0")
         if self.noise < 0:
             raise ArgsError(f"--noise must be >= 0, got {self.noise}")
-        if not 16 <= self.camera_size <= 2048:
-            raise ArgsError(f"--camera-size must be in [16, 2048], got {self.camera_size}")
+        self.check_camera()
         if not 0 <= self.policy_prob <= 1:
             raise ArgsError("--policy-prob must be in [0, 1]")
         if self.policy:
