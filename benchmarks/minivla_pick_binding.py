@@ -1,0 +1,151 @@
+"""Does a VLA's first move from ``pick`` follow the object its command names?
+
+    python benchmarks/minivla_pick_binding.py --checkpoints v2=minivla --scenes 24
+
+On RL4VLA ``pick`` scenes with two objects (``--tasks``; ``multi_carrot``), one image per
+scene, the command names each object in turn as the one to move
+(:meth:`grounder.envs.spec.EpisodeSpec.with_source`: ``put the <object> on the <plate>``).
+The expert's first move goes sideways (y) toward the named object, so on this one image
+the only thing that can tell the two answers apart is the object word. Per checkpoint,
+scene and named object it records the VLA's exact distribution of the first action's y
+token (on its greedy prefix): the probability mass on the named object's side
+(``p_toward``; 0.5 is a VLA that ignores the word), and whether the expected y moves
+toward it. ``ordered`` per scene: the expected y under the left object's command is left
+of that under the right one's. Both objects' ``--split`` decides whether their names
+were seen in training (``train``) or never (``test``).
+
+Writes ``minivla_pick_binding.csv`` (every row), ``minivla_pick_binding_summary.csv`` and
+``minivla_pick_binding.png`` under ``--out``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from grounder.args import arg, parse_config
+
+PROG = "python benchmarks/minivla_pick_binding.py"
+
+
+@dataclass
+class Config:
+    """Arguments of ``python benchmarks/minivla_pick_binding.py`` (each field is a flag)."""
+
+    checkpoints: str = arg("v2=minivla", "NAME=CHECKPOINT pairs (a shipped name or a folder), "
+                           "comma-separated")
+    tasks: str = arg("multi_carrot", "RL4VLA tasks with two objects, comma-separated")
+    scenes: int = arg(24, "scenes per task and split (seeds 0..scenes-1)")
+    splits: str = arg("train,test", "object splits, comma-separated")
+    out: str = arg("benchmarks/results/minivla_pick_binding", "output folder")
+
+
+Y = 1  # the action dimension of the sideways move
+
+
+def scene_questions(env, task: str, seed: int, split: str) -> tuple[np.ndarray, list]:
+    """The first camera image of one ``pick`` scene (reset in ``env``, made for ``task``
+    and ``split``) and, for each of its objects off the middle, the counterfactual spec
+    naming it as the one to move."""
+    from grounder.envs import sample_spec
+    from grounder.envs.camera import camera_frame
+    from grounder.envs.expert import expert_steps
+
+    spec = sample_spec(task, seed, split, "pick")
+    frame = camera_frame(next(iter(expert_steps(env, spec, until_done=False))).obs)
+    objects = [i for i in spec.items if i.kind == "object" and i.position in ("left", "right")]
+    return frame, [spec.with_source(o) for o in objects]
+
+
+def binding_rows(vla, frame: np.ndarray, specs: list, **meta) -> list[dict]:
+    """One row per counterfactual spec: the y distribution's mass toward its object."""
+    commands = [s.instruction for s in specs]
+    images = np.repeat(frame[None], len(specs), axis=0)
+    from grounder.vla.action_tokens import unnormalize_actions
+
+    probs = vla.action_distributions(images, commands)[:, Y]  # (n, centres)
+    grid = np.zeros((len(vla.bin_centers()), 7))
+    grid[:, Y] = vla.bin_centers()
+    centres = unnormalize_actions(grid, vla.norm_stats, vla.unnorm_key)[:, Y]  # metres-ish
+    rows = []
+    for s, p in zip(specs, probs):
+        side = -1.0 if s.source.position == "left" else 1.0  # y < 0 is the robot's left
+        expected = float(p @ centres)
+        rows.append({**meta, "object": s.source.name, "side": s.source.position,
+                     "command": s.instruction, "expected_y": expected,
+                     "p_toward": float(p[np.sign(centres) == side].sum()),
+                     "moves_toward": bool(np.sign(expected) == side)})
+    return rows
+
+
+def summarise(rows: pd.DataFrame) -> pd.DataFrame:
+    """Per checkpoint and split: mean mass toward the named object, share of commands whose
+    expected y moves toward it, and share of scenes whose two commands are ordered."""
+    def ordered(g: pd.DataFrame) -> float:
+        per = g.pivot_table(index=["task", "seed"], columns="side", values="expected_y")
+        per = per.dropna()
+        return float((per["left"] < per["right"]).mean()) if len(per) else float("nan")
+
+    return (rows.groupby(["checkpoint", "split"])
+            .apply(lambda g: pd.Series({"commands": len(g), "p_toward": g.p_toward.mean(),
+                                        "moves_toward": g.moves_toward.mean(),
+                                        "ordered": ordered(g)}), include_groups=False)
+            .reset_index())
+
+
+def main(argv: Sequence[str] | None = None) -> None:
+    """Entry point."""
+    a = parse_config(Config, argv, PROG, __doc__)
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import seaborn as sns
+    import torch
+    from tqdm import tqdm
+
+    from grounder.vla.minivla import load_minivla
+
+    torch.set_num_threads(1)
+    pairs = [p.split("=", 1) if "=" in p else (p, p) for p in a.checkpoints.split(",")]
+    from grounder.envs import make_env
+
+    questions = []
+    bar = tqdm(total=len(a.tasks.split(",")) * len(a.splits.split(",")) * a.scenes,
+               desc="scenes", unit="scene")
+    for task in a.tasks.split(","):
+        for split in a.splits.split(","):
+            env = make_env(task, split=split, start="pick")
+            for seed in range(a.scenes):
+                questions.append(((task, seed, split),
+                                  *scene_questions(env, task, seed, split)))
+                bar.update()
+            env.close()
+    bar.close()
+    rows = []
+    for name, path in pairs:
+        vla = load_minivla(path)
+        for (task, seed, split), frame, specs in questions:
+            if len(specs) == 2:  # both objects off the middle: two sides to tell apart
+                rows += binding_rows(vla, frame, specs, checkpoint=name, task=task,
+                                     seed=seed, split=split)
+    df = pd.DataFrame(rows)
+    table = summarise(df)
+    out = Path(a.out)
+    out.mkdir(parents=True, exist_ok=True)
+    df.to_csv(out / "minivla_pick_binding.csv", index=False)
+    table.to_csv(out / "minivla_pick_binding_summary.csv", index=False)
+    print(table.round(3).to_string(index=False))
+    ax = sns.barplot(data=df, x="checkpoint", y="p_toward", hue="split")
+    ax.axhline(0.5, color="grey", ls="--", lw=1)
+    ax.set(ylabel="first-move mass toward the named object", ylim=(0, 1),
+           title="does the first move from pick follow the object word?")
+    ax.figure.tight_layout()
+    ax.figure.savefig(out / "minivla_pick_binding.png", dpi=110)
+
+
+if __name__ == "__main__":
+    main()
