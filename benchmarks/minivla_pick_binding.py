@@ -107,10 +107,9 @@ def main(argv: Sequence[str] | None = None) -> None:
     import torch
     from tqdm import tqdm
 
-    from grounder.vla.minivla import load_minivla
+    from grounder.vla.minivla import load_named_minivlas
 
     torch.set_num_threads(1)
-    pairs = [p.split("=", 1) if "=" in p else (p, p) for p in a.checkpoints.split(",")]
     from grounder.envs import make_env
 
     questions = []
@@ -126,8 +125,7 @@ def main(argv: Sequence[str] | None = None) -> None:
             env.close()
     bar.close()
     rows = []
-    for name, path in pairs:
-        vla = load_minivla(path)
+    for name, vla in load_named_minivlas(a.checkpoints):
         for (task, seed, split), frame, specs in questions:
             if len(specs) == 2:  # both objects off the middle: two sides to tell apart
                 rows += binding_rows(vla, frame, specs, checkpoint=name, task=task,

@@ -106,13 +106,11 @@ def main(argv: Sequence[str] | None = None) -> None:
     import seaborn as sns
     import torch
 
-    from grounder.vla.minivla import load_minivla
+    from grounder.vla.minivla import load_named_minivlas
 
     torch.set_num_threads(1)
-    pairs = [p.split("=", 1) if "=" in p else (p, p) for p in a.checkpoints.split(",")]
     parts = []
-    for name, path in pairs:
-        vla = load_minivla(path)
+    for name, vla in load_named_minivlas(a.checkpoints):
         for task in a.tasks.split(","):
             parts.append(trace(vla, task, range(a.episodes), a.split).assign(checkpoint=name))
     steps = pd.concat(parts, ignore_index=True)

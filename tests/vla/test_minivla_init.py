@@ -49,3 +49,19 @@ def test_fan_in_init_with_vision_rescales_the_vision_tower_too():
         MiniVLAForActionPrediction(tiny_config(vocab_size=300, image_size=64)), vision=True)
     fc1 = model.vision_backbone.featurizer.encoder.layers[0].mlp.fc1.weight
     assert abs(float(fc1.std()) - fc1.shape[1] ** -0.5) < 0.1 * fc1.shape[1] ** -0.5
+
+
+def test_named_minivlas_load_lazily_under_their_names(tmp_path) -> None:
+    """``NAME=CHECKPOINT`` pairs name their VLA; a bare checkpoint names itself; a bad
+    folder fails when it is reached, not before the earlier ones are used."""
+    import pytest
+
+    from grounder.vla.base import VLAError
+    from grounder.vla.minivla import load_named_minivlas
+
+    loaded = load_named_minivlas(f"v1=minivla-v1,minivla,bad={tmp_path}")
+    name, vla = next(loaded)
+    assert name == "v1" and vla.checkpoint == "minivla-v1"
+    assert next(loaded)[0] == "minivla"
+    with pytest.raises(VLAError):
+        next(loaded)

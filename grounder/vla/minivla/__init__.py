@@ -8,9 +8,14 @@ on the first weights) or ``tiny=True`` for a random-init model of the same class
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from grounder.vla.base import VLAError
+
+if TYPE_CHECKING:
+    from grounder.vla.token_backend import OpenVLAFormatVLA
 
 WEIGHTS_DIR = Path(__file__).parent / "weights"
 WEIGHTS_V1_DIR = Path(__file__).parent / "weights_v1"
@@ -111,6 +116,15 @@ def checkpoint_label(checkpoint: str | Path | None, path: Path) -> str:
         return str(checkpoint)
     shipped = {p.resolve(): name for name, p in NAMED_CHECKPOINTS.items()}
     return shipped.get(path.resolve(), str(checkpoint))
+
+
+def load_named_minivlas(pairs: str) -> Iterator[tuple[str, OpenVLAFormatVLA]]:
+    """``NAME=CHECKPOINT,...`` (a bare ``CHECKPOINT`` names itself; a checkpoint is a
+    shipped name or a folder) as ``[(name, vla), ...]``, each loaded when reached: the
+    comparisons of several checkpoints in ``benchmarks/`` hold one in memory at a time."""
+    for item in pairs.split(","):
+        name, path = item.split("=", 1) if "=" in item else (item, item)
+        yield name, load_minivla(path)
 
 
 def weights_sha256(folder: str | Path) -> str:
