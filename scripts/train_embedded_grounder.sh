@@ -1,9 +1,8 @@
 #!/usr/bin/env bash
 # Retrain the shipped embedded grounder: the warm start (supervised, on the command-space
-# prior) and then GRPO against the shipped MiniVLA on the VL-Think family, as the files in
-# grounder/policy/embedded and grounder/policy/adapters/embedded_vl_think were made (the
-# one difference is noted at the GRPO stage). CPU only; about 95 + 55 minutes on a 2-core
-# machine (a slow one took three times as long).
+# prior) and then GRPO against the shipped MiniVLA (v2) on the VL-Think family, as the
+# files in grounder/policy/embedded and grounder/policy/adapters/embedded_vl_think were
+# made. CPU only; about 95 + 90 minutes on a 2-core machine.
 #
 #   bash scripts/train_embedded_grounder.sh            # both stages
 #   bash scripts/train_embedded_grounder.sh grpo       # GRPO only (the warm start exists)
@@ -66,14 +65,14 @@ if [ "$STAGE" = "all" ] || [ "$STAGE" = "grpo" ]; then
   # LoRA on a 1 M-parameter model takes a far higher rate than the paper's 5e-6 on 9 B
   # parameters: at 2e-4 the policy hardly moved in 150 steps (per-token KL 0.002), at 1e-3
   # its think block's place got worse. One group of 8 per optimizer step (no accumulation).
-  # The shipped adapter ran 150 steps, then was resumed to 300 (its cosine schedule
-  # stretched from step 150 on); at 150 steps it gained +4.4 over the prior, at 300 +11.5
-  # (bf16 base, benchmarks/results/grpo_ws7b_lr5e-4*/), and +7.7 as shipped, in float32
-  # (benchmarks/results/eval_vl_think/). The two calls below repeat that schedule, and
-  # an interrupted run goes on from its last checkpoint. One difference: the shipped run
-  # loaded the stage-7 weights by path, which before 594e1d1 meant bf16; this one runs
-  # them in float32, as the evaluator does, so its samples differ from the shipped run's
-  # (on 6 of the first 27 steps, by one candidate's success).
+  # The shipped adapter (against MiniVLA v2, the default --vla minivla) ran 150 steps with
+  # --workers inline, then was resumed to 300 with --workers 2 (its cosine schedule
+  # stretched from step 150 on); the two calls below repeat that schedule with --workers 2
+  # throughout (rollouts are seeded per episode; the VLA's batch composition differs, which
+  # the batch-invariance check bounds but does not make bit-identical), and an interrupted
+  # run goes on from its last checkpoint. Log, timings and diagnostics: benchmarks/results/grpo_v2/. The adapter
+  # trained against v1 is grounder/policy/adapters/embedded_vl_think_v1
+  # (benchmarks/results/grpo_embedded/).
   GRPO=($PY -m grounder.train --tasks vl_think --policy_model embedded
     --num_generations 8 --per_device_train_batch_size 8 --gradient_accumulation_steps 1
     --learning_rate 5e-4 --save_steps 25 --logging_steps 1
