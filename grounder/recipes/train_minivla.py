@@ -154,6 +154,15 @@ def right_pad(rows: list[list[int]], fill: int) -> torch.Tensor:
 SLOTS = ("left", "center", "right")
 
 
+def slot_loss(logits: torch.Tensor, slots: torch.Tensor) -> tuple[torch.Tensor, float]:
+    """Cross-entropy of slot logits and the accuracy, over the questions that ask (slot
+    -1: not asked)."""
+    import torch
+
+    loss = torch.nn.functional.cross_entropy(logits, slots, ignore_index=-1)
+    return loss, float((logits.argmax(-1) == slots)[slots >= 0].float().mean())
+
+
 def counterfactual_questions(specs, rng: np.random.Generator, known: frozenset[str],
                              variants: int, sources: bool = False
                              ) -> list[list[tuple[str, int, int]]]:
@@ -375,16 +384,12 @@ def run(cfg: TrainMiniVLAConfig) -> Path:
             g_state = g_out.hidden_states[-1][torch.arange(len(asked)), g_last].float()
             g_logits = grounding_head(g_state)
             g_slots = torch.tensor([slot for _, slot, _ in asked])
-            grounding_loss = torch.nn.functional.cross_entropy(g_logits, g_slots,
-                                                               ignore_index=-1)
-            grounding_acc = float((g_logits.argmax(-1) == g_slots)[g_slots >= 0].float().mean())
+            grounding_loss, grounding_acc = slot_loss(g_logits, g_slots)
             s_slots = torch.tensor([src for _, _, src in asked])
             source_acc = None
             if cfg.grounding_sources and (s_slots >= 0).any():
-                s_logits = source_head(g_state)
-                grounding_loss = grounding_loss + torch.nn.functional.cross_entropy(
-                    s_logits, s_slots, ignore_index=-1)
-                source_acc = float((s_logits.argmax(-1) == s_slots)[s_slots >= 0].float().mean())
+                source_loss, source_acc = slot_loss(source_head(g_state), s_slots)
+                grounding_loss = grounding_loss + source_loss
             loss = loss + cfg.grounding_weight * grounding_loss
         loss.backward()
         torch.nn.utils.clip_grad_norm_(params, 1.0)
