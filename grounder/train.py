@@ -34,6 +34,7 @@ import json
 import re
 import sys
 import time
+from collections import Counter
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -649,23 +650,41 @@ ACCOUNTING_KEYS = ("requested", "filtered", "simulated")
 
 
 class AccountingSaver:
-    """Writes the reward's rollout counters into every checkpoint, so that a resumed run's
-    ``rollout_accounting.json`` counts the whole run, not only the part after the resume."""
+    """Writes the run's counters (rollouts requested / filtered / simulated, the parse
+    outcomes, the rollout engine's counters) into every checkpoint, so that a resumed
+    run's ``rollout_accounting.json`` counts the whole run, not only the part after the
+    resume."""
 
     def __init__(self, reward: RolloutReward, output_dir: Path,
-                 offset: dict[str, int] | None = None) -> None:
-        self.reward, self.output_dir = reward, output_dir
-        self.offset = {k: int((offset or {}).get(k, 0)) for k in ACCOUNTING_KEYS}
+                 offset: dict[str, Any] | None = None,
+                 engine_stats: Any | None = None) -> None:
+        self.reward, self.output_dir, self.engine_stats = reward, output_dir, engine_stats
+        offset = offset or {}
+        self.offset = {k: int(offset.get(k, 0)) for k in ACCOUNTING_KEYS}
+        self.offset_fallbacks = {k: int(v) for k, v in offset.get("fallbacks", {}).items()}
+        self.offset_engine = {k: v for k, v in offset.get("engine", {}).items()
+                              if k != "hit_rate"}
 
     @staticmethod
-    def read_offset(checkpoint: str | None) -> dict[str, int]:
-        """The counters saved in ``checkpoint`` (zeros when none were saved)."""
+    def read_offset(checkpoint: str | None) -> dict[str, Any]:
+        """The counters saved in ``checkpoint`` (empty when none were saved)."""
         path = Path(checkpoint) / ACCOUNTING_FILE if checkpoint else None
         return json.loads(path.read_text()) if path and path.is_file() else {}
 
-    def totals(self) -> dict[str, int]:
-        """Counters of the whole run so far."""
-        return {k: self.offset[k] + int(getattr(self.reward, k)) for k in ACCOUNTING_KEYS}
+    def totals(self) -> dict[str, Any]:
+        """Counters of the whole run so far (a resume adds the checkpoint's)."""
+        out: dict[str, Any] = {k: self.offset[k] + int(getattr(self.reward, k))
+                               for k in ACCOUNTING_KEYS}
+        fallbacks = Counter(self.offset_fallbacks)
+        fallbacks.update(self.reward.counter.as_dict())
+        out["fallbacks"] = dict(fallbacks)
+        if self.engine_stats is not None:
+            now = self.engine_stats.as_dict()
+            engine = {k: self.offset_engine.get(k, 0) + v for k, v in now.items()
+                      if k != "hit_rate"}
+            engine["hit_rate"] = engine["hits"] / engine["requested"] if engine["requested"] else 0.0
+            out["engine"] = engine
+        return out
 
     def as_callback(self) -> Any:
         """The ``TrainerCallback`` to pass to the trainer."""
@@ -803,7 +822,8 @@ def train(cfg: GrounderOptions, resume_from: str | None = None,
     if resume_step is None and (out / TIMINGS_FILE).exists():
         (out / TIMINGS_FILE).unlink()
     timer = StepTimer(reward, out / TIMINGS_FILE, cfg.seed)
-    accounting = AccountingSaver(reward, out, AccountingSaver.read_offset(resume_from))
+    accounting = AccountingSaver(reward, out, AccountingSaver.read_offset(resume_from),
+                                 engine.stats)
 
     # 5. TRL's trainer, unchanged
     trainer = GRPOTrainer(model=policy.model, reward_funcs=reward_funcs, args=cfg,
@@ -822,8 +842,7 @@ def train(cfg: GrounderOptions, resume_from: str | None = None,
     finally:
         log.close()
         engine.close()
-    summary = {**accounting.totals(), "groups": reward.groups,
-               "fallbacks": reward.counter.as_dict(), "engine": engine.stats.as_dict()}
+    summary = {**accounting.totals(), "groups": reward.groups}
     (out / ACCOUNTING_FILE).write_text(json.dumps(summary, indent=2))
     return {"trainer": trainer, "reward": reward, "adapter": out / "adapter", **summary}
 

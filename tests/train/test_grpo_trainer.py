@@ -97,6 +97,12 @@ def test_kill_and_resume_reproduce_logged_rewards(run_args, tmp_path):
     assert set(got) == {0, 1, 2, 3}
     for step in (2, 3):  # the steps after the checkpoint: redone identically
         assert got[step] == expected[step], step
+    # the resumed run's counters are the whole run's, as the uninterrupted run's are
+    for key in ("requested", "groups"):  # (simulated: a resume replays cached rollouts)
+        assert resumed[key] == full[key], key
+    assert resumed["fallbacks"]["total"] == full["fallbacks"]["total"] == len(
+        [r for r in RolloutLog.read(log) if r["role"] == "candidate"])
+    assert resumed["engine"]["requested"] == full["engine"]["requested"]
 
 
 def test_malformed_completions_fall_back_to_instruction_and_are_counted(run_args):
