@@ -423,19 +423,7 @@ def _tumble(pen: _Pen) -> None:
     pen.ring(0.5, 0.5, 0.24, _LW, _INK)
 
 
-@_icon("laundry", "wash", "black", "tub", "black bucket with a wavy water line")
-def _laundry_wash(pen: _Pen, fill: RGB) -> None:
-    _tub(pen)
-
-
-@_icon("laundry", "do not wash", "black", "tub", "black bucket crossed out with a red X")
-def _laundry_no_wash(pen: _Pen, fill: RGB) -> None:
-    _tub(pen)
-    _cross_out(pen, 0.14, 0.2, 0.86, 0.88)
-
-
-@_icon("laundry", "hand wash", "black", "tub", "black bucket with a hand dipped into it")
-def _laundry_hand_wash(pen: _Pen, fill: RGB) -> None:
+def _hand_in_tub(pen: _Pen) -> None:
     _tub(pen, wave=False)
     # Solid hand (palm + thumb + forearm) reaching into the tub: a big dark blob at 24 px.
     pen.poly([(0.62, 0.06), (0.8, 0.14), (0.66, 0.44), (0.5, 0.38)], _INK)  # forearm
@@ -443,47 +431,48 @@ def _laundry_hand_wash(pen: _Pen, fill: RGB) -> None:
     pen.line([(0.34, 0.42), (0.22, 0.3)], 0.08, _INK)  # thumb
 
 
-@_icon("laundry", "bleach", "black", "triangle", "empty black triangle")
-def _laundry_bleach(pen: _Pen, fill: RGB) -> None:
-    _triangle_outline(pen)
-
-
-@_icon("laundry", "do not bleach", "black", "triangle",
-       "solid black triangle crossed out with a red X")
-def _laundry_no_bleach(pen: _Pen, fill: RGB) -> None:
-    # Standard symbol is a black filled triangle crossed out; the fill also keeps it far from
-    # "do not wash" / "do not tumble dry" at low resolution.
+def _filled_triangle(pen: _Pen) -> None:
+    # Standard "do not bleach" is a black filled triangle crossed out; the fill also keeps it
+    # far from "do not wash" / "do not tumble dry" at low resolution.
     pen.poly(_regular(3, 0.5, 0.58, 0.5), _INK)
-    _cross_out(pen, 0.16, 0.3, 0.84, 0.9)
 
 
-@_icon("laundry", "iron", "black", "iron", "black flat-bottomed pressing tool with a handle")
-def _laundry_iron(pen: _Pen, fill: RGB) -> None:
-    _iron(pen)
-
-
-@_icon("laundry", "do not iron", "black", "iron",
-       "black flat-bottomed pressing tool crossed out with a red X")
-def _laundry_no_iron(pen: _Pen, fill: RGB) -> None:
-    _iron(pen)
-    _cross_out(pen, 0.14, 0.18, 0.86, 0.86)
-
-
-@_icon("laundry", "tumble dry", "black", "square", "black square with a circle inside")
-def _laundry_tumble(pen: _Pen, fill: RGB) -> None:
-    _tumble(pen)
-
-
-@_icon("laundry", "do not tumble dry", "black", "square",
-       "black square with a circle inside crossed out with a red X")
-def _laundry_no_tumble(pen: _Pen, fill: RGB) -> None:
-    _tumble(pen)
-    _cross_out(pen)
-
-
-@_icon("laundry", "dry clean", "black", "circle", "empty black circle")
-def _laundry_dry_clean(pen: _Pen, fill: RGB) -> None:
+def _dry_clean_circle(pen: _Pen) -> None:
     pen.ring(0.5, 0.5, 0.36, _LW * 1.2, _INK)
+
+
+def _care_symbol(base: Callable[[_Pen], None], cross: tuple[float, ...] | None) -> _Drawer:
+    """A laundry drawer: ``base``, then the red X over box ``cross`` (``None``: no X)."""
+
+    def draw(pen: _Pen, fill: RGB) -> None:
+        base(pen)
+        if cross is not None:
+            _cross_out(pen, *cross)
+
+    return draw
+
+
+# (name, shape, description, base symbol, box of the red X or None); table order is
+# vocabulary order.
+_LAUNDRY: tuple[tuple[str, str, str, Callable[[_Pen], None], tuple[float, ...] | None], ...] = (
+    ("wash", "tub", "black bucket with a wavy water line", _tub, None),
+    ("do not wash", "tub", "black bucket crossed out with a red X", _tub,
+     (0.14, 0.2, 0.86, 0.88)),
+    ("hand wash", "tub", "black bucket with a hand dipped into it", _hand_in_tub, None),
+    ("bleach", "triangle", "empty black triangle", _triangle_outline, None),
+    ("do not bleach", "triangle", "solid black triangle crossed out with a red X",
+     _filled_triangle, (0.16, 0.3, 0.84, 0.9)),
+    ("iron", "iron", "black flat-bottomed pressing tool with a handle", _iron, None),
+    ("do not iron", "iron", "black flat-bottomed pressing tool crossed out with a red X", _iron,
+     (0.14, 0.18, 0.86, 0.86)),
+    ("tumble dry", "square", "black square with a circle inside", _tumble, None),
+    ("do not tumble dry", "square", "black square with a circle inside crossed out with a red X",
+     _tumble, (0.14, 0.14, 0.86, 0.86)),
+    ("dry clean", "circle", "empty black circle", _dry_clean_circle, None),
+)
+for _name, _shape, _desc, _base, _cross in _LAUNDRY:
+    _icon("laundry", _name, "black", _shape, _desc)(_care_symbol(_base, _cross))
+del _name, _shape, _desc, _base, _cross  # registration loop variables
 
 
 # ---- traffic ------------------------------------------------------------------------
