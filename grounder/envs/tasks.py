@@ -10,8 +10,29 @@ from dataclasses import dataclass
 
 from grounder.names import expand_names
 
-VL_THINK = ("arrow", "color", "laundry", "public_info", "shape", "traffic", "weather")
-RL4VLA = ("multi_carrot", "multi_plate", "pepper")
+# One row per task, by family: (name, env id registered with ManiSkill, the original
+# benchmark's env id, the benchmark's instruction template); row order is task order.
+# fmt: off
+_TASK_ROWS: dict[str, tuple[tuple[str, str, str, str], ...]] = {
+    "vl_think": (
+        ("arrow", "VLG-PutOnArrow-v1", "PutOnArrowSignInSceneMulti-v1", "put carrot on arrow {target} sign"),
+        ("color", "VLG-PutOnColor-v1", "PutOnColorInSceneMulti-v1", "put carrot on {target}"),
+        ("laundry", "VLG-PutOnLaundry-v1", "PutOnLaundryIconInSceneMulti-v1", "put carrot on {target} icon"),
+        ("public_info", "VLG-PutOnPublicInfo-v1", "PutOnPublicInfoSignInSceneMulti-v1", "put carrot on {target} sign"),
+        ("shape", "VLG-PutOnShape-v1", "PutOnShapeInSceneMultiColor-v1", "put carrot on {target}"),
+        ("traffic", "VLG-PutOnTraffic-v1", "PutOnSignTrafficInSceneMulti-v1", "put carrot on {target} sign"),
+        ("weather", "VLG-PutOnWeather-v1", "PutOnWeatherIconInSceneMulti-v1", "put carrot on {target} icon"),
+    ),
+    "rl4vla": (
+        ("multi_carrot", "VLG-PutOnPlateMultiCarrot-v1", "PutOnPlateInScene25MultiCarrot-v1", "put {object} on {target}"),
+        ("multi_plate", "VLG-PutOnPlateMultiPlate-v1", "PutOnPlateInScene25MultiPlate-v1", "put {object} on {target}"),
+        ("pepper", "VLG-PutOnPlatePepper-v1", "PutOnPlateInScene25Main-v3", "put {object} on {target}"),
+    ),
+}
+# fmt: on
+
+VL_THINK: tuple[str, ...] = tuple(row[0] for row in _TASK_ROWS["vl_think"])
+RL4VLA: tuple[str, ...] = tuple(row[0] for row in _TASK_ROWS["rl4vla"])
 GROUPS: dict[str, tuple[str, ...]] = {"vl_think": VL_THINK, "rl4vla": RL4VLA}
 TASKS: tuple[str, ...] = VL_THINK + RL4VLA
 
@@ -49,29 +70,9 @@ class TaskInfo:
 
 
 TASK_INFO: dict[str, TaskInfo] = {
-    info.name: info
-    for info in (
-        TaskInfo("arrow", "vl_think", "VLG-PutOnArrow-v1", "PutOnArrowSignInSceneMulti-v1",
-                 "put carrot on arrow {target} sign"),
-        TaskInfo("color", "vl_think", "VLG-PutOnColor-v1", "PutOnColorInSceneMulti-v1",
-                 "put carrot on {target}"),
-        TaskInfo("laundry", "vl_think", "VLG-PutOnLaundry-v1", "PutOnLaundryIconInSceneMulti-v1",
-                 "put carrot on {target} icon"),
-        TaskInfo("public_info", "vl_think", "VLG-PutOnPublicInfo-v1",
-                 "PutOnPublicInfoSignInSceneMulti-v1", "put carrot on {target} sign"),
-        TaskInfo("shape", "vl_think", "VLG-PutOnShape-v1", "PutOnShapeInSceneMultiColor-v1",
-                 "put carrot on {target}"),
-        TaskInfo("traffic", "vl_think", "VLG-PutOnTraffic-v1", "PutOnSignTrafficInSceneMulti-v1",
-                 "put carrot on {target} sign"),
-        TaskInfo("weather", "vl_think", "VLG-PutOnWeather-v1", "PutOnWeatherIconInSceneMulti-v1",
-                 "put carrot on {target} icon"),
-        TaskInfo("multi_carrot", "rl4vla", "VLG-PutOnPlateMultiCarrot-v1",
-                 "PutOnPlateInScene25MultiCarrot-v1", "put {object} on {target}"),
-        TaskInfo("multi_plate", "rl4vla", "VLG-PutOnPlateMultiPlate-v1",
-                 "PutOnPlateInScene25MultiPlate-v1", "put {object} on {target}"),
-        TaskInfo("pepper", "rl4vla", "VLG-PutOnPlatePepper-v1",
-                 "PutOnPlateInScene25Main-v3", "put {object} on {target}"),
-    )
+    name: TaskInfo(name, family, env_id, benchmark_id, template)
+    for family, rows in _TASK_ROWS.items()
+    for name, env_id, benchmark_id, template in rows
 }
 
 # RL4VLA's Instruct variant evaluates unseen phrasings: template 0 trains, the rest test.
