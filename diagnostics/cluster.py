@@ -22,6 +22,7 @@ from __future__ import annotations
 import os
 import warnings
 from collections.abc import Sequence
+from dataclasses import KW_ONLY, dataclass
 from typing import Any
 
 import numpy as np
@@ -137,6 +138,7 @@ def tag_matrix(tags, dims: Sequence[str] = DIMENSIONS) -> np.ndarray:
         tags) else np.zeros((0, len(dims)))
 
 
+@dataclass(eq=False)  # identity equality, as an estimator that fit() fills in
 class RewriteClusterer:
     """Cluster distinct commands (scikit-learn-style estimator).
 
@@ -161,19 +163,18 @@ class RewriteClusterer:
         centrality_: each command's distance to its cluster's mean (lower: more typical).
     """
 
-    def __init__(self, n_clusters: int | str = "auto", embedder: str | Any = "minilm", *,
-                 delexicalise: bool = True, tag_weight: float = 1.0, method: str = "kmeans",
-                 k_range: tuple[int, int] = (2, 8), seed: int = 0,
-                 model_path: str | None = None, progress: bool = False) -> None:
-        self.n_clusters = n_clusters
-        self.embedder = embedder
-        self.delexicalise = delexicalise
-        self.tag_weight = tag_weight
-        self.method = method
-        self.k_range = k_range
-        self.seed = seed
-        self.model_path = model_path
-        self.progress = progress
+    # The constructor only stores its arguments (scikit-learn's convention), so the fields
+    # are the signature: ``RewriteClusterer(n_clusters, embedder, *, delexicalise=...)``.
+    n_clusters: int | str = "auto"
+    embedder: str | Any = "minilm"
+    _: KW_ONLY
+    delexicalise: bool = True
+    tag_weight: float = 1.0
+    method: str = "kmeans"
+    k_range: tuple[int, int] = (2, 8)
+    seed: int = 0
+    model_path: str | None = None
+    progress: bool = False
 
     def _embedder(self) -> tuple[Any, str]:
         if not isinstance(self.embedder, str):
