@@ -22,22 +22,21 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
-from grounder.args import arg, parse_config
+from grounder.args import MiniVLAsArgs, arg, parse_benchmark
+from grounder.results import save_csvs
 
 PROG = "python benchmarks/minivla_pick_binding.py"
 
 
 @dataclass
-class Config:
-    """Arguments of ``python benchmarks/minivla_pick_binding.py`` (each field is a flag)."""
+class Config(MiniVLAsArgs):
+    """Arguments of ``python benchmarks/minivla_pick_binding.py`` (each field is a flag; the
+    checkpoints: :class:`grounder.args.MiniVLAsArgs`)."""
 
-    checkpoints: str = arg("v2=minivla", "NAME=CHECKPOINT pairs (a shipped name or a folder), "
-                           "comma-separated")
     tasks: str = arg("multi_carrot", "RL4VLA tasks with two objects, comma-separated")
     scenes: int = arg(24, "scenes per task and split (seeds 0..scenes-1)")
     splits: str = arg("train,test", "object splits, comma-separated")
@@ -99,17 +98,10 @@ def summarise(rows: pd.DataFrame) -> pd.DataFrame:
 
 def main(argv: Sequence[str] | None = None) -> None:
     """Entry point."""
-    a = parse_config(Config, argv, PROG, __doc__)
-    import matplotlib
-
-    matplotlib.use("Agg")
+    a = parse_benchmark(Config, argv, PROG, __doc__)
     import seaborn as sns
-    import torch
     from tqdm import tqdm
 
-    from grounder.vla.minivla import load_named_minivlas
-
-    torch.set_num_threads(1)
     from grounder.envs import make_env
 
     questions = []
@@ -125,17 +117,15 @@ def main(argv: Sequence[str] | None = None) -> None:
             env.close()
     bar.close()
     rows = []
-    for name, vla in load_named_minivlas(a.checkpoints):
+    for name, vla in a.named_minivlas():
         for (task, seed, split), frame, specs in questions:
             if len(specs) == 2:  # both objects off the middle: two sides to tell apart
                 rows += binding_rows(vla, frame, specs, checkpoint=name, task=task,
                                      seed=seed, split=split)
     df = pd.DataFrame(rows)
     table = summarise(df)
-    out = Path(a.out)
-    out.mkdir(parents=True, exist_ok=True)
-    df.to_csv(out / "minivla_pick_binding.csv", index=False)
-    table.to_csv(out / "minivla_pick_binding_summary.csv", index=False)
+    out = save_csvs(a.out, {"minivla_pick_binding.csv": df,
+                            "minivla_pick_binding_summary.csv": table})
     print(table.round(3).to_string(index=False))
     ax = sns.barplot(data=df, x="checkpoint", y="p_toward", hue="split")
     ax.axhline(0.5, color="grey", ls="--", lw=1)

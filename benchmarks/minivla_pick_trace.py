@@ -18,22 +18,21 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
-from grounder.args import arg, parse_config
+from grounder.args import MiniVLAsArgs, arg, parse_benchmark
+from grounder.results import save_csvs
 
 PROG = "python benchmarks/minivla_pick_trace.py"
 
 
 @dataclass
-class Config:
-    """Arguments of ``python benchmarks/minivla_pick_trace.py`` (each field is a flag)."""
+class Config(MiniVLAsArgs):
+    """Arguments of ``python benchmarks/minivla_pick_trace.py`` (each field is a flag; the
+    checkpoints: :class:`grounder.args.MiniVLAsArgs`)."""
 
-    checkpoints: str = arg("v2=minivla", "NAME=CHECKPOINT pairs (a shipped name or a folder), "
-                           "comma-separated")
     tasks: str = arg("multi_carrot,multi_plate,pepper", "RL4VLA tasks, comma-separated")
     episodes: int = arg(6, "episodes per task (seeds 0..episodes-1)")
     split: str = arg("test", "episode split: test (held-out objects) or train (seen objects)")
@@ -99,26 +98,17 @@ def summarise(steps: pd.DataFrame) -> pd.DataFrame:
 
 def main(argv: Sequence[str] | None = None) -> None:
     """Entry point."""
-    a = parse_config(Config, argv, PROG, __doc__)
-    import matplotlib
-
-    matplotlib.use("Agg")
+    a = parse_benchmark(Config, argv, PROG, __doc__)
     import seaborn as sns
-    import torch
 
-    from grounder.vla.minivla import load_named_minivlas
-
-    torch.set_num_threads(1)
     parts = []
-    for name, vla in load_named_minivlas(a.checkpoints):
+    for name, vla in a.named_minivlas():
         for task in a.tasks.split(","):
             parts.append(trace(vla, task, range(a.episodes), a.split).assign(checkpoint=name))
     steps = pd.concat(parts, ignore_index=True)
     table = summarise(steps)
-    out = Path(a.out)
-    out.mkdir(parents=True, exist_ok=True)
-    steps.to_csv(out / "minivla_pick_trace.csv", index=False)
-    table.to_csv(out / "minivla_pick_trace_summary.csv", index=False)
+    out = save_csvs(a.out, {"minivla_pick_trace.csv": steps,
+                            "minivla_pick_trace_summary.csv": table})
     print(table.round(2).to_string(index=False))
     grid = sns.relplot(data=steps, x="step", y="distance", hue="checkpoint", col="task",
                        units="seed", estimator=None, kind="line", height=3, alpha=0.6)

@@ -16,7 +16,11 @@ work). Input errors print ``prog: error: <one line>`` and exit 2, before any wor
 - :class:`SceneArgs` — one task's episodes (``scene_spec()``), for the entry points that
   look at one scene at a time; :func:`with_default` gives a group's field another default;
 - :class:`SceneVLAArgs` — scene, VLA and threads together, for those that look inside the
-  VLA on one scene (``check_scene_vla()``).
+  VLA on one scene (``check_scene_vla()``);
+- :class:`MiniVLAsArgs` — several MiniVLA checkpoints side by side (``named_minivlas()``).
+
+A list flag that repeats is :func:`repeated`; the ``benchmarks/`` scripts parse with
+:func:`parse_benchmark` (headless matplotlib, torch's threads set).
 
 Outputs are checked before any work: :func:`check_out_dir`, :func:`check_out_file`; numeric
 minimums with :func:`check_minimums`; the values other modules own (task lists, MiniVLA
@@ -52,6 +56,14 @@ def arg(default: Any, help: str, **metadata: Any) -> Any:
         return field(default_factory=lambda: type(default)(default),
                      metadata={"help": help, **metadata})
     return field(default=default, metadata={"help": help, **metadata})
+
+
+def repeated(help: str, metavar: str | None = None) -> Any:
+    """A required list field whose flag repeats (each ``--flag VALUE`` adds to the list)."""
+    metadata = {"help": help, "action": "extend"}
+    if metavar is not None:
+        metadata["metavar"] = metavar
+    return field(metadata=metadata)
 
 
 # ---- the groups --------------------------------------------------------------------------
@@ -219,6 +231,22 @@ class CameraArgs:
         """Raises :class:`ArgsError` when ``camera_size`` is out of [16, 2048]."""
         if not 16 <= self.camera_size <= 2048:
             raise ArgsError(f"--camera-size must be in [16, 2048], got {self.camera_size}")
+
+
+@dataclass
+class MiniVLAsArgs:
+    """Several MiniVLA checkpoints compared one after the other (the ``benchmarks/`` that
+    set checkpoints side by side)."""
+
+    checkpoints: str = arg("v2=minivla", "NAME=CHECKPOINT pairs (a shipped name or a folder), "
+                           "comma-separated")
+
+    def named_minivlas(self) -> Iterator[tuple[str, Any]]:
+        """``(name, vla)`` per checkpoint, each loaded when reached
+        (:func:`grounder.vla.minivla.load_named_minivlas`)."""
+        from grounder.vla.minivla import load_named_minivlas
+
+        return load_named_minivlas(self.checkpoints)
 
 
 def with_default(group: type, name: str, default: Any) -> Any:
@@ -470,6 +498,22 @@ def parse_config(config_cls: type[C], argv: Sequence[str] | None, prog: str,
             check()
         except ArgsError as err:
             parser.error(str(err))
+    return cfg
+
+
+def parse_benchmark(config_cls: type[C], argv: Sequence[str] | None, prog: str,
+                    description: str | None = None, threads: int | None = 1) -> C:
+    """:func:`parse_config`, then what every ``benchmarks/`` script runs under: matplotlib
+    without a display (``Agg``) and torch on ``threads`` CPU threads (the machine is shared
+    with other runs; ``None`` leaves torch as it is)."""
+    cfg = parse_config(config_cls, argv, prog, description)
+    import matplotlib
+
+    matplotlib.use("Agg")
+    if threads is not None:
+        import torch
+
+        torch.set_num_threads(threads)
     return cfg
 
 
