@@ -20,7 +20,7 @@ and seed), ``grpo_heldout_summary.csv`` (mean ± std over seeds) and
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import matplotlib
@@ -30,7 +30,7 @@ import matplotlib.pyplot as plt
 import pandas as pd
 import seaborn as sns
 
-from grounder.args import arg, exit_with_error, parse_config
+from grounder.args import arg, exit_with_error, parse_config, repeated
 from grounder.evaluate import summarize
 
 PROG = "python benchmarks/grpo_heldout.py"
@@ -42,9 +42,8 @@ class Config:
     """Arguments of ``python benchmarks/grpo_heldout.py`` (each field is a flag; ``--eval``
     repeats)."""
 
-    eval: list[str] = field(metadata={
-        "help": "an evaluation of the run at STEP (0 = the prior); repeatable",
-        "action": "extend", "metavar": "LABEL:STEP=DIR"})
+    eval: list[str] = repeated("an evaluation of the run at STEP (0 = the prior); repeatable",
+                               "LABEL:STEP=DIR")
     out: str = arg(str(ROOT / "benchmarks" / "results"), "folder of grpo_heldout.csv, "
                    "grpo_heldout_summary.csv and grpo_heldout.png")
 

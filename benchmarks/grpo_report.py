@@ -43,7 +43,7 @@ from __future__ import annotations
 import json
 import shutil
 import sys
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import matplotlib
@@ -62,7 +62,7 @@ from diagnostics.grpo import (
     step_time_summary,
     training_curve,
 )
-from grounder.args import arg, exit_with_error, parse_config
+from grounder.args import arg, exit_with_error, parse_config, repeated
 
 PROG = "python benchmarks/grpo_report.py"
 ROOT = Path(__file__).resolve().parents[1]
@@ -73,9 +73,7 @@ class Config:
     """Arguments of ``python benchmarks/grpo_report.py`` (each field is a flag; ``--run``
     repeats)."""
 
-    run: list[str] = field(metadata={
-        "help": "output_dir of grounder.train, optionally label=DIR; repeatable",
-        "action": "extend"})
+    run: list[str] = repeated("output_dir of grounder.train, optionally label=DIR; repeatable")
     eval: str | None = arg(None, "output folder of grounder.evaluate")
     window: int = arg(20, "rolling-mean window (steps)")
     prefix: str = arg("grpo", "file-name prefix of the outputs")

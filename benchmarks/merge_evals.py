@@ -23,7 +23,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from grounder.args import arg, exit_with_error, parse_config
+from grounder.args import arg, exit_with_error, parse_config, repeated
 from grounder.evaluate import summarize, write_tables
 
 PROG = "python benchmarks/merge_evals.py"
@@ -36,9 +36,8 @@ class Config:
     """Arguments of ``python benchmarks/merge_evals.py`` (each field is a flag; ``--take``
     repeats)."""
 
-    take: list[str] = field(metadata={
-        "help": "policies to take from an evaluator folder; repeatable",
-        "action": "extend", "metavar": "POLICIES=DIR"})
+    take: list[str] = repeated("policies to take from an evaluator folder; repeatable",
+                               "POLICIES=DIR")
     out: str = field(metadata={"help": "folder of the merged tables, episodes.csv and "
                                        "merged.json"})
     metric: str = arg("final", "success metric of the table: final (final-step success) or "
