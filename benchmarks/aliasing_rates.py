@@ -17,7 +17,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from aliasing.run import MiniVLAWeightsArgs
-from grounder.args import arg, parse_config
+from grounder.args import arg, parse_benchmark
 
 PROG = "python benchmarks/aliasing_rates.py"
 
@@ -34,21 +34,16 @@ class Config(MiniVLAWeightsArgs):
 
 
 def main(argv: Sequence[str] | None = None) -> None:
-    a = parse_config(Config, argv, PROG, __doc__)
+    a = parse_benchmark(Config, argv, PROG, __doc__)
 
-    import matplotlib
-
-    matplotlib.use("Agg")
     import pandas as pd
     import seaborn as sns
-    import torch
     from tqdm import tqdm
 
     from aliasing import measure as M
     from aliasing.commands import build_command_set
     from grounder.envs import make_env, resolve_tasks, sample_spec, task_info
 
-    torch.set_num_threads(1)
     vla = a.load_minivla()
     ckpt = str(vla.describe().get("checkpoint"))
     rows = []

@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from aliasing.run import MiniVLAWeightsArgs
-from grounder.args import arg, parse_config
+from grounder.args import arg, parse_benchmark
 
 PROG = "python benchmarks/aliasing_speed.py"
 
@@ -49,11 +49,8 @@ class Config(MiniVLAWeightsArgs):
 
 
 def main(argv: Sequence[str] | None = None) -> None:
-    a = parse_config(Config, argv, PROG, __doc__)
+    a = parse_benchmark(Config, argv, PROG, __doc__)
 
-    import matplotlib
-
-    matplotlib.use("Agg")
     import pandas as pd
     import seaborn as sns
     import torch
@@ -63,7 +60,6 @@ def main(argv: Sequence[str] | None = None) -> None:
     from aliasing.measure import reference_observations, token_distributions
     from grounder.envs import sample_spec
 
-    torch.set_num_threads(1)
     vla = a.load_minivla()
     spec = sample_spec("shape", 0, "test", "grasped")
     frames = reference_observations(spec, a.frames).frames

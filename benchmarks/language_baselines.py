@@ -28,7 +28,16 @@ from pathlib import Path
 
 import pandas as pd
 
-from grounder.args import VLAArgs, WorkerArgs, arg, exit_with_error, group_values, parse_config
+from grounder.args import (
+    EpisodeArgs,
+    VLAArgs,
+    WorkerArgs,
+    arg,
+    exit_with_error,
+    group_values,
+    parse_config,
+    with_default,
+)
 from grounder.baselines.optimize import SearchArgs
 
 PROG = "python benchmarks/language_baselines.py"
@@ -43,9 +52,9 @@ class Config(SearchArgs, VLAArgs, WorkerArgs):
 
     methods: str = arg("textgrad,gepa", "comma-separated language-space optimisers "
                        "(textgrad, gepa)")
-    eval_seeds: str = arg("0,1,2", "evaluation seeds; seed s uses test episode seeds "
-                          "10000*s + i")
-    eval_episodes: int = arg(64, "test episodes per task per evaluation seed")
+    # The evaluator's --seeds and --episodes (on the test split), under eval_ names.
+    eval_seeds: str = with_default(EpisodeArgs, "seeds", "0,1,2")
+    eval_episodes: int = with_default(EpisodeArgs, "episodes", 64)
     run_dir: str = arg("runs/language_baselines", "folder of everything intermediate "
                        "(commands, histories, rollout logs, the evaluator's tables)")
     out: str = arg("benchmarks/results", "folder of language_baselines.csv and .png")

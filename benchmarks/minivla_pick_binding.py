@@ -34,8 +34,7 @@ PROG = "python benchmarks/minivla_pick_binding.py"
 
 @dataclass
 class Config(MiniVLAsArgs):
-    """Arguments of ``python benchmarks/minivla_pick_binding.py`` (each field is a flag; the
-    checkpoints: :class:`grounder.args.MiniVLAsArgs`)."""
+    """Arguments of ``python benchmarks/minivla_pick_binding.py`` (each field is a flag)."""
 
     tasks: str = arg("multi_carrot", "RL4VLA tasks with two objects, comma-separated")
     scenes: int = arg(24, "scenes per task and split (seeds 0..scenes-1)")

@@ -22,7 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 
-from grounder.args import MiniVLAsArgs, arg, parse_benchmark
+from grounder.args import MiniVLAsArgs, SceneArgs, arg, parse_benchmark, with_default
 from grounder.results import save_csvs
 
 PROG = "python benchmarks/minivla_pick_trace.py"
@@ -30,12 +30,11 @@ PROG = "python benchmarks/minivla_pick_trace.py"
 
 @dataclass
 class Config(MiniVLAsArgs):
-    """Arguments of ``python benchmarks/minivla_pick_trace.py`` (each field is a flag; the
-    checkpoints: :class:`grounder.args.MiniVLAsArgs`)."""
+    """Arguments of ``python benchmarks/minivla_pick_trace.py`` (each field is a flag)."""
 
     tasks: str = arg("multi_carrot,multi_plate,pepper", "RL4VLA tasks, comma-separated")
     episodes: int = arg(6, "episodes per task (seeds 0..episodes-1)")
-    split: str = arg("test", "episode split: test (held-out objects) or train (seen objects)")
+    split: str = with_default(SceneArgs, "split", "test")
     out: str = arg("benchmarks/results/minivla_pick_trace", "output folder")
 
 

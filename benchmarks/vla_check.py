@@ -20,18 +20,18 @@ from pathlib import Path
 
 import pandas as pd
 
-from grounder.args import arg, parse_config
+from grounder.args import ThreadArgs, arg, parse_config
 
 PROG = "python benchmarks/vla_check.py"
 
 
 @dataclass
-class Config:
-    """Arguments of ``python benchmarks/vla_check.py`` (each field is a flag)."""
+class Config(ThreadArgs):
+    """Arguments of ``python benchmarks/vla_check.py`` (each field is a flag; ``--threads``:
+    torch's CPU threads of each check)."""
 
     repeats: int = arg(2, "whole checks per model (shipped and image-blanked)")
     episodes: int = arg(6, "first frames rendered per check (grounder.vla.check --episodes)")
-    threads: int = arg(1, "torch CPU threads of each check")
     out: str = arg("benchmarks/results", "folder of vla_check.csv and of the last shipped "
                    "run's report (vla_check_minivla/)")
 
