@@ -34,7 +34,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from grounder.args import VLAArgs, arg, check_minimums, parse_config
+from grounder.args import VLAArgs, WorkerArgs, arg, check_minimums, parse_config, with_default
 
 PROG = "python benchmarks/rollout_throughput.py"
 
@@ -52,8 +52,7 @@ class Config(VLAArgs):
     vla_calls: int = arg(30, "calls, floor 2")
     groups: int = arg(2, "GRPO groups for the cache part")
     repeats: int = arg(5, "interleaved measurement rounds")
-    max_steps: int | None = arg(None, "cap on control steps per episode (default: the "
-                                "task's limit)")
+    max_steps: int | None = with_default(WorkerArgs, "max_steps", None)
     out: str = arg("benchmarks/results", "folder of rollout_throughput.json and .csv")
 
     def check(self) -> None:
