@@ -14,8 +14,14 @@ toward it. ``ordered`` per scene: the expected y under the left object's command
 of that under the right one's. Both objects' ``--split`` decides whether their names
 were seen in training (``train``) or never (``test``).
 
-Writes ``minivla_pick_binding.csv`` (every row), ``minivla_pick_binding_summary.csv`` and
-``minivla_pick_binding.png`` under ``--out``.
+Localization, on every scene of every ``--tasks`` task (one object or two): under the
+scene's own instruction, the correlation across scenes between the VLA's expected first
+y and the scripted expert's first y (``localization_r``; the expert's is a linear
+function of where the object lies, so 0 is a VLA that does not find it in the image).
+
+Writes ``minivla_pick_binding.csv`` (every binding row), ``minivla_pick_localization.csv``
+(every scene), ``minivla_pick_binding_summary.csv`` and ``minivla_pick_binding.png``
+under ``--out``.
 """
 
 from __future__ import annotations
@@ -36,7 +42,8 @@ PROG = "python benchmarks/minivla_pick_binding.py"
 class Config(MiniVLAsArgs):
     """Arguments of ``python benchmarks/minivla_pick_binding.py`` (each field is a flag)."""
 
-    tasks: str = arg("multi_carrot", "RL4VLA tasks with two objects, comma-separated")
+    tasks: str = arg("multi_carrot,multi_plate,pepper", "RL4VLA tasks, comma-separated "
+                     "(binding: the scenes with two objects off the middle; localization: all)")
     scenes: int = arg(24, "scenes per task and split (seeds 0..scenes-1)")
     splits: str = arg("train,test", "object splits, comma-separated")
     out: str = arg("benchmarks/results/minivla_pick_binding", "output folder")
@@ -45,30 +52,37 @@ class Config(MiniVLAsArgs):
 Y = 1  # the action dimension of the sideways move
 
 
-def scene_questions(env, task: str, seed: int, split: str) -> tuple[np.ndarray, list]:
+def scene_questions(env, task: str, seed: int, split: str) -> tuple[np.ndarray, object, float, list]:
     """The first camera image of one ``pick`` scene (reset in ``env``, made for ``task``
-    and ``split``) and, for each of its objects off the middle, the counterfactual spec
-    naming it as the one to move."""
+    and ``split``), its spec, the scripted expert's first y action and, for each of its
+    objects off the middle, the counterfactual spec naming it as the one to move."""
     from grounder.envs import sample_spec
     from grounder.envs.camera import camera_frame
     from grounder.envs.expert import expert_steps
 
     spec = sample_spec(task, seed, split, "pick")
-    frame = camera_frame(next(iter(expert_steps(env, spec, until_done=False))).obs)
+    reset = next(iter(expert_steps(env, spec, until_done=False)))
+    expert_y = float(np.asarray(reset.expert.act(reset.obs)).reshape(-1)[Y])
     objects = [i for i in spec.items if i.kind == "object" and i.position in ("left", "right")]
-    return frame, [spec.with_source(o) for o in objects]
+    return camera_frame(reset.obs), spec, expert_y, [spec.with_source(o) for o in objects]
 
 
-def binding_rows(vla, frame: np.ndarray, specs: list, **meta) -> list[dict]:
-    """One row per counterfactual spec: the y distribution's mass toward its object."""
-    commands = [s.instruction for s in specs]
-    images = np.repeat(frame[None], len(specs), axis=0)
+def expected_y(vla, images: np.ndarray, commands: list[str]) -> tuple[np.ndarray, np.ndarray]:
+    """The first action's y distribution (on the greedy prefix) and its expectation in
+    action units, one per row."""
     from grounder.vla.action_tokens import unnormalize_actions
 
     probs = vla.action_distributions(images, commands)[:, Y]  # (n, centres)
     grid = np.zeros((len(vla.bin_centers()), 7))
     grid[:, Y] = vla.bin_centers()
-    centres = unnormalize_actions(grid, vla.norm_stats, vla.unnorm_key)[:, Y]  # metres-ish
+    centres = unnormalize_actions(grid, vla.norm_stats, vla.unnorm_key)[:, Y]
+    return probs, centres
+
+
+def binding_rows(vla, frame: np.ndarray, specs: list, **meta) -> list[dict]:
+    """One row per counterfactual spec: the y distribution's mass toward its object."""
+    commands = [s.instruction for s in specs]
+    probs, centres = expected_y(vla, np.repeat(frame[None], len(specs), axis=0), commands)
     rows = []
     for s, p in zip(specs, probs):
         side = -1.0 if s.source.position == "left" else 1.0  # y < 0 is the robot's left
@@ -78,6 +92,18 @@ def binding_rows(vla, frame: np.ndarray, specs: list, **meta) -> list[dict]:
                      "p_toward": float(p[np.sign(centres) == side].sum()),
                      "moves_toward": bool(np.sign(expected) == side)})
     return rows
+
+
+def localization_table(rows: pd.DataFrame) -> pd.DataFrame:
+    """Per checkpoint, task and split: correlation of the VLA's expected first y with the
+    expert's across scenes, and the share of scenes whose signs agree."""
+    return (rows.groupby(["checkpoint", "task", "split"])
+            .apply(lambda g: pd.Series({
+                "scenes": len(g),
+                "localization_r": float(np.corrcoef(g.expected_y, g.expert_y)[0, 1]),
+                "sign_agrees": float((np.sign(g.expected_y) == np.sign(g.expert_y)).mean())}),
+                include_groups=False)
+            .reset_index())
 
 
 def summarise(rows: pd.DataFrame) -> pd.DataFrame:
@@ -115,24 +141,40 @@ def main(argv: Sequence[str] | None = None) -> None:
                 bar.update()
             env.close()
     bar.close()
-    rows = []
+    rows, located = [], []
     for name, vla in a.named_minivlas():
-        for (task, seed, split), frame, specs in questions:
+        frames = np.stack([q[1] for q in questions])
+        commands = [q[2].instruction for q in questions]
+        probs, centres = expected_y(vla, frames, commands)
+        for ((task, seed, split), _, spec, expert_y, _), p in zip(questions, probs):
+            located.append({"checkpoint": name, "task": task, "seed": seed, "split": split,
+                            "command": spec.instruction, "expert_y": expert_y,
+                            "expected_y": float(p @ centres)})
+        for (task, seed, split), frame, _, _, specs in questions:
             if len(specs) == 2:  # both objects off the middle: two sides to tell apart
                 rows += binding_rows(vla, frame, specs, checkpoint=name, task=task,
                                      seed=seed, split=split)
-    df = pd.DataFrame(rows)
-    table = summarise(df)
+    df, loc = pd.DataFrame(rows), pd.DataFrame(located)
+    table, loc_table = summarise(df), localization_table(loc)
     out = save_csvs(a.out, {"minivla_pick_binding.csv": df,
-                            "minivla_pick_binding_summary.csv": table})
+                            "minivla_pick_binding_summary.csv": table,
+                            "minivla_pick_localization.csv": loc,
+                            "minivla_pick_localization_summary.csv": loc_table})
     print(table.round(3).to_string(index=False))
-    ax = sns.barplot(data=df, x="checkpoint", y="p_toward", hue="split")
-    ax.axhline(0.5, color="grey", ls="--", lw=1)
-    ax.set(ylabel="first-move mass toward the named object", ylim=(0, 1),
-           title="does the first move from pick follow the object word?")
-    ax.figure.tight_layout()
-    ax.figure.savefig(out / "minivla_pick_binding.png", dpi=110)
+    print(loc_table.round(3).to_string(index=False))
+    import matplotlib.pyplot as plt
 
+    fig, (left, right) = plt.subplots(1, 2, figsize=(11, 4))
+    sns.barplot(data=df, x="checkpoint", y="p_toward", hue="split", ax=left)
+    left.axhline(0.5, color="grey", ls="--", lw=1)
+    left.set(ylabel="first-move mass toward the named object", ylim=(0, 1),
+             title="binding: does the first move follow the object word?")
+    sns.barplot(data=loc_table, x="checkpoint", y="localization_r", hue="task", ax=right)
+    right.axhline(0.0, color="grey", lw=1)
+    right.set(ylabel="r(expected first y, expert's first y)", ylim=(-0.2, 1),
+              title="localization: does the first move find the object?")
+    fig.tight_layout()
+    fig.savefig(out / "minivla_pick_binding.png", dpi=110)
 
 if __name__ == "__main__":
     main()

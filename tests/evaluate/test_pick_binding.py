@@ -46,3 +46,34 @@ def test_summary_orders_a_scene_by_its_two_commands(benchmark_script):
     assert table.loc[("c", "train"), "ordered"] == 0.5  # the first scene only
     assert table.loc[("c", "train"), "moves_toward"] == 0.5
     assert np.isclose(table.loc[("c", "train"), "p_toward"], 0.65)
+
+
+def test_localization_table_correlates_expected_with_expert_first_y(benchmark_script):
+    bench = benchmark_script("minivla_pick_binding")
+    expert = np.array([-0.8, -0.2, 0.3, 0.9])
+    rows = pd.DataFrame(
+        [{"checkpoint": "finds", "task": "pepper", "split": "test", "expert_y": e,
+          "expected_y": 0.5 * e + 0.01} for e in expert]
+        + [{"checkpoint": "blind", "task": "pepper", "split": "test", "expert_y": e,
+            "expected_y": y} for e, y in zip(expert, [0.1, -0.1, -0.1, 0.1])])
+    table = bench.localization_table(rows).set_index("checkpoint")
+    assert np.isclose(table.loc["finds", "localization_r"], 1.0)
+    assert table.loc["finds", "sign_agrees"] == 1.0
+    assert abs(table.loc["blind", "localization_r"]) < 0.5
+    assert table.loc["blind", "sign_agrees"] == 0.5
+
+
+def test_scene_questions_give_the_experts_first_sideways_move(benchmark_script):
+    from grounder.envs import make_env
+
+    bench = benchmark_script("minivla_pick_binding")
+    env = make_env("pepper", split="train", start="pick")
+    try:
+        frame, spec, expert_y, specs = bench.scene_questions(env, "pepper", 3, "train")
+    finally:
+        env.close()
+    assert frame.shape == (128, 128, 3)
+    # the expert heads sideways toward the object (the hand starts above y = 0)
+    assert abs(spec.source.xy[1]) > 0.02, "pick a seed whose object is off the middle"
+    assert np.sign(expert_y) == np.sign(spec.source.xy[1])
+    assert len(specs) <= 1 and spec.source.name in spec.instruction
