@@ -49,12 +49,25 @@ class TextLM(Protocol):
 
 @dataclass
 class LMStats:
-    """Calls of a reflection LM and the characters that went in and out."""
+    """Calls of a reflection LM and the characters that went in and out.
+
+    Attributes:
+        calls: completed calls (also the per-call sampling seed's offset).
+        chars_in: characters of the prompts and system prompts sent.
+        chars_out: characters of the replies.
+        truncated: prompts cut to the model's last ``max_prompt_tokens`` tokens.
+    """
 
     calls: int = 0
     chars_in: int = 0
     chars_out: int = 0
     truncated: int = 0
+
+    def count(self, prompt: str, system: str | None, reply: str) -> None:
+        """Count one completed call: its prompt and system prompt in, its reply out."""
+        self.calls += 1
+        self.chars_in += len(prompt) + len(system or "")
+        self.chars_out += len(reply)
 
 
 @contextlib.contextmanager
@@ -137,9 +150,7 @@ class LocalChatLM:
             out = self.model.generate(**enc, **kwargs)
         reply = self.tokenizer.decode(out[0, enc["input_ids"].shape[1]:],
                                       skip_special_tokens=True)
-        self.stats.calls += 1
-        self.stats.chars_in += len(text) + len(system or "")
-        self.stats.chars_out += len(reply)
+        self.stats.count(text, system, reply)
         return reply
 
     def describe(self) -> dict[str, Any]:
@@ -173,9 +184,7 @@ class OpenAICompatLM:
             model=self.model, messages=messages, max_tokens=self.max_new_tokens,
             temperature=self.temperature)
         reply = resp.choices[0].message.content or ""
-        self.stats.calls += 1
-        self.stats.chars_in += len(text) + len(system or "")
-        self.stats.chars_out += len(reply)
+        self.stats.count(text, system, reply)
         return reply
 
     def describe(self) -> dict[str, Any]:
