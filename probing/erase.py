@@ -73,6 +73,7 @@ import torch
 from grounder.args import ArgsError, SceneVLAArgs, arg, check_out_dir
 from grounder.vla.base import ACTION_DIM
 from probing.hooks import EditedVLA, is_decode_step
+from probing.patch import ClosedLoopArgs
 from probing.run import parse_frames
 
 PROG = "python -m probing.erase"
@@ -332,9 +333,10 @@ class EraseRunError(ValueError):
 
 
 @dataclass
-class EraseConfig(SceneVLAArgs):
+class EraseConfig(SceneVLAArgs, ClosedLoopArgs):
     """Arguments of ``probing.erase``: the episodes (:class:`grounder.args.SceneArgs`), the
-    VLA (:class:`grounder.args.VLAArgs`, OpenVLA-format) and the erasure."""
+    VLA (:class:`grounder.args.VLAArgs`, OpenVLA-format), the erasure and its closed loop
+    (:class:`probing.patch.ClosedLoopArgs`: unerased and erased)."""
 
     label: str = arg("position", "ground-truth label to erase: position, target, colour or "
                      "shape")
@@ -351,10 +353,6 @@ class EraseConfig(SceneVLAArgs):
     frames: str = arg("0,10,20", "frame steps per fitting episode along the scripted "
                       "expert's trajectory (the closed loop sees later frames too)")
     folds: int = arg(4, "outer cross-validation folds (by episode)")
-    rollouts: int = arg(12, "held-out episodes run closed loop, unerased and erased "
-                        "(0 skips the closed loop)")
-    max_steps: int | None = arg(None, "cap on control steps per rollout (default: the "
-                                "task's limit)")
     bootstrap: int = arg(1000, "bootstrap resamples for the intervals")
     out: str = arg("outputs/erasure", "output folder")
 
@@ -397,12 +395,7 @@ class EraseConfig(SceneVLAArgs):
     def rollout_specs(self) -> list[Any]:
         """``--rollouts`` held-out episodes (seeds after the fitting ones) the source names
         the target in."""
-        out: list[Any] = []
-        k = self.episodes
-        while len(out) < self.rollouts and k < self.episodes + 4 * self.rollouts + 8:
-            out += self._named([k])
-            k += 1
-        return out
+        return self.held_out(self.episodes, lambda k: self._named([k]))
 
     def commands(self, specs: Sequence[Any]) -> list[str]:
         """The command of each episode under ``--source``."""

@@ -68,7 +68,7 @@ import time
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 import torch
@@ -619,15 +619,42 @@ def plot_heatmap(table: Any, path: Path, title: str) -> None:
 
 
 # ---- CLI ------------------------------------------------------------------------------------
+T = TypeVar("T")
+
+
+@dataclass
+class ClosedLoopArgs:
+    """The closed loop of a probing run (:mod:`probing.patch`, :mod:`probing.erase`): up to
+    ``rollouts`` held-out episodes, from the seeds after the fitting ones, each variant run
+    for at most ``max_steps`` control steps (:func:`closed_loop`)."""
+
+    rollouts: int = arg(12, "held-out episodes run closed loop under each variant compared "
+                        "(0 skips the closed loop)")
+    max_steps: int | None = arg(None, "cap on control steps per rollout (default: the "
+                                "task's limit)")
+
+    def held_out(self, first: int, named: Callable[[int], list[T]]) -> list[T]:
+        """Up to ``rollouts`` items of ``named(offset)`` (an episode offset's items: none
+        where its command source names no target) for the offsets from ``first`` on,
+        trying at most ``4 * rollouts + 8`` of them."""
+        out: list[T] = []
+        offset = first
+        while len(out) < self.rollouts and offset < first + 4 * self.rollouts + 8:
+            out += named(offset)
+            offset += 1
+        return out
+
+
 class PatchRunError(ValueError):
     """What only shows once the VLA loads (a layer it lacks, a backend that cannot be
     patched, commands that do not align): one line, exit 2."""
 
 
 @dataclass
-class PatchConfig(SceneVLAArgs):
+class PatchConfig(SceneVLAArgs, ClosedLoopArgs):
     """Arguments of ``probing.patch``: the episodes (:class:`grounder.args.SceneArgs`), the
-    VLA (:class:`grounder.args.VLAArgs`, OpenVLA-format: minivla, openvla) and the sweep."""
+    VLA (:class:`grounder.args.VLAArgs`, OpenVLA-format: minivla, openvla), the sweep and its
+    closed loop (:class:`ClosedLoopArgs`: variants A, B and A + best patch)."""
 
     episodes: int = arg(24, "episodes whose first frames the sweep patches (seeds seed ..)")
     dims: str = arg("oracle", "how A and B name their board: oracle (colour + place) or "
@@ -640,10 +667,6 @@ class PatchConfig(SceneVLAArgs):
                       "short names or named_modules() paths of sequence modules")
     groups: str = arg(",".join(GROUPS), "position groups, comma list of instruction, "
                       "suffix, last_prompt, patches, all (every position: the upper bound)")
-    rollouts: int = arg(12, "held-out closed-loop episodes of A, B and A + best patch "
-                        "(0 skips the closed loop)")
-    max_steps: int | None = arg(None, "cap on control steps per rollout (default: the "
-                                "task's limit)")
     batch_size: int = arg(32, "rows of one patched forward (position groups x frames): "
                           "bounds the sweep's peak memory, not its values")
     out: str = arg("outputs/patching", "output folder")
@@ -743,18 +766,10 @@ def run(cfg: PatchConfig) -> dict[str, Any]:
     if cfg.rollouts and cfg.command_a is not None:
         note = "closed loop skipped: a fixed --command-a/--command-b pair names no episode's target"
     elif cfg.rollouts:
-        held: list[Any] = []
-        a_cmds: list[str] = []
-        b_cmds: list[str] = []
-        offset = cfg.episodes
-        while len(held) < cfg.rollouts and offset < cfg.episodes + 4 * cfg.rollouts + 8:
-            k, a, b = command_pairs(vla, [cfg.scene_spec(offset)], cfg.dims)
-            held += k
-            a_cmds += a
-            b_cmds += b
-            offset += 1
+        held = cfg.held_out(cfg.episodes, lambda k: list(zip(
+            *command_pairs(vla, [cfg.scene_spec(k)], cfg.dims))))
         jobs: list[Job] = []
-        for spec, a, b in zip(held, a_cmds, b_cmds):
+        for spec, a, b in held:
             jobs += [("A", spec, vla, a), ("B", spec, vla, b),
                      ("A + best patch", spec, patched_vla(vla, layer, group, b), a)]
         try:
