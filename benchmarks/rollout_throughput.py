@@ -46,13 +46,14 @@ class Config(VLAArgs):
 
     task: str = arg("color", "suite task")
     start: str = arg("grasped", "episode start: pick or grasped")
-    episodes: int = arg(4, "episodes through the rollout engine per repeat")
+    # the engine's set-up, then the size of each measured part in the order they run
     workers: int = arg(2, "simulator worker processes (and the VLA batch)")
+    max_steps: int | None = with_default(WorkerArgs, "max_steps", None)
     sim_steps: int = arg(60, "steps per worker, floor 1")
     vla_calls: int = arg(30, "calls, floor 2")
+    episodes: int = arg(4, "episodes through the rollout engine per repeat")
     groups: int = arg(2, "GRPO groups for the cache part")
     repeats: int = arg(5, "interleaved measurement rounds")
-    max_steps: int | None = with_default(WorkerArgs, "max_steps", None)
     out: str = arg("benchmarks/results", "folder of rollout_throughput.json and .csv")
 
     def check(self) -> None:
