@@ -338,11 +338,11 @@ class EraseConfig(SceneVLAArgs, ClosedLoopArgs):
     VLA (:class:`grounder.args.VLAArgs`, OpenVLA-format), the erasure and its closed loop
     (:class:`probing.patch.ClosedLoopArgs`: unerased and erased)."""
 
-    label: str = arg("position", "ground-truth label to erase: position, target, colour or "
-                     "shape")
     source: str = arg("oracle", "the command the VLA runs: oracle, default (the raw "
                       "instruction) or truth:<dims> (episodes it cannot name the target in "
                       "are dropped)")
+    label: str = arg("position", "ground-truth label to erase: position, target, colour or "
+                     "shape")
     layer: str = arg("best", "layer to erase: best (the LLM layer whose probe reads the "
                      "label best), a short name (llm.layer.2) or a named_modules() path")
     erase_at: str = arg("text", "positions erased: text (the command and everything after "

@@ -99,15 +99,17 @@ class WarmStartConfig:
                                               "among ~40).")
     prior_rules: str = arg("derived", "Prior rules of the guided prompt (as "
                                       "PolicyConfig.prior_rules).")
+    # optimisation: steps, batch, the learning rate and its schedule
     steps: int = arg(3000, "Optimiser steps.")
     batch_size: int = arg(8, "Rows per step (each: one scene, one freshly sampled command).")
     lr: float = arg(1.5e-3, "Peak learning rate (AdamW; linear warm-up, cosine to lr * "
                             "min_lr_ratio).")
     min_lr_ratio: float = arg(0.1, "Final learning rate as a fraction of lr.")
     warmup: int = arg(100, "Warm-up steps.")
-    weight_decay: float = arg(0.01, "AdamW weight decay.")
     vision_lr_ratio: float = arg(1.0, "Learning rate of the vision tower (and its mergers) as a "
                                       "fraction of lr.")
+    # regularisers
+    weight_decay: float = arg(0.01, "AdamW weight decay.")
     grad_clip: float = arg(1.0, "Gradient-norm clip.")
     feature_scale: float = arg(4.0, "Bound on the image features' mean norm, as a multiple of the "
                                     "mean norm of the text embeddings; above it a squared penalty "
