@@ -38,38 +38,25 @@ class TrainMiniVLAConfig:
     demos: str = arg(
         "data/demos", "Folder of demonstration shards (``grounder.recipes.demos``); several "
         "comma-separated.")
-    out: str = arg(
-        "runs/minivla", "Output folder: checkpoints ``step_*/`` and ``final/``.")
-    steps: int = arg(
-        6000, "Optimiser steps.")
-    batch_size: int = arg(
-        64, "Samples per step.")
-    lr: float = arg(
-        3e-4, "Peak learning rate (AdamW, linear warm-up then cosine).")
-    warmup: int = arg(
-        200, "Warm-up steps.")
-    weight_decay: float = arg(
-        0.01, "AdamW weight decay.")
+    out: str = arg("runs/minivla", "Output folder: checkpoints ``step_*/`` and ``final/``.")
+    save_every: int = arg(1000, "Checkpoint interval (steps).")
+    steps: int = arg(6000, "Optimiser steps.")
+    batch_size: int = arg(64, "Samples per step.")
+    lr: float = arg(3e-4, "Peak learning rate (AdamW, linear warm-up then cosine).")
+    warmup: int = arg(200, "Warm-up steps.")
+    weight_decay: float = arg(0.01, "AdamW weight decay.")
     image_size: int = arg(
         96, "Model input side (camera frames are resized). With ``init_from`` at another "
         "side the vision tower's position grid is resized to it.")
-    shift: int = arg(
-        4, "Random-shift augmentation in model pixels.")
-    variants: int = arg(
-        24, "Instruction variants drawn per episode.")
-    save_every: int = arg(
-        1000, "Checkpoint interval (steps).")
+    shift: int = arg(4, "Random-shift augmentation in model pixels.")
+    variants: int = arg(24, "Instruction variants drawn per episode.")
     stop_at: int = arg(
         0, "Stop (and save) after this many steps, keeping the ``--steps`` schedule; 0 = "
         "run all ``--steps``.")
-    max_minutes: float = arg(
-        0.0, "Stop (and save) after this many minutes; 0 = no limit.")
-    seed: int = arg(
-        0, "Seed of initialisation, batching, augmentation and instructions.")
-    threads: int = arg(
-        2, "torch threads.")
-    bf16: bool = arg(
-        True, "bf16 autocast on CPU (AMX/AVX512-BF16 machines train ~2x faster).")
+    max_minutes: float = arg(0.0, "Stop (and save) after this many minutes; 0 = no limit.")
+    seed: int = arg(0, "Seed of initialisation, batching, augmentation and instructions.")
+    threads: int = arg(2, "torch threads.")
+    bf16: bool = arg(True, "bf16 autocast on CPU (AMX/AVX512-BF16 machines train ~2x faster).")
     keep_after_release: int = arg(
         0, "Frames kept after the expert's release starts (its last close -> open switch); "
         "0 keeps every frame. The later retreat frames show the hand hovering over the "
@@ -102,8 +89,7 @@ class TrainMiniVLAConfig:
         "prompt state. Each demonstration frame has one target, so the action loss can be "
         "fitted from the frame alone; these questions have three answers per frame, so "
         "only the words can tell them apart. 0 = off.")
-    grounding_batch: int = arg(
-        32, "Reset frames per step for the grounding loss.")
+    grounding_batch: int = arg(32, "Reset frames per step for the grounding loss.")
     grounding_sources: bool = arg(
         False, "The grounding loss also asks, from ``pick``, which slot the object to move "
         "is in (a second head), with extra questions naming each object of a scene with "
