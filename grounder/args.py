@@ -33,6 +33,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import sys
+import time
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -307,6 +308,20 @@ class SceneVLAArgs(SceneArgs, VLAArgs, ThreadArgs):
     """One task's episodes (:class:`SceneArgs`) through one frozen VLA (:class:`VLAArgs`) on
     torch's CPU threads (:class:`ThreadArgs`): the groups of the entry points that look
     inside the VLA on one scene (probing, patching, erasure)."""
+
+    def check(self) -> None:
+        """Validate the scene, the VLA and ``--threads`` (entry points add their own fields'
+        checks; raises :class:`ArgsError`)."""
+        self.check_scene_vla()
+
+    def start_run(self) -> float:
+        """A run's first step: ``check()`` (raises :class:`ArgsError`), then torch's threads;
+        returns ``time.perf_counter()`` between the two, where the run's timings start (a
+        run may be called without the CLI, so it checks its config itself)."""
+        self.check()
+        t0 = time.perf_counter()
+        self.set_threads()
+        return t0
 
     def check_scene_vla(self, *bounds: tuple[str, float, float]) -> None:
         """Validate the scene, then the VLA, then each ``(flag, value, low)`` of ``bounds``

@@ -71,10 +71,27 @@ import numpy as np
 import torch
 
 from grounder.args import ArgsError, SceneVLAArgs, arg, check_out_dir
-from grounder.vla.base import ACTION_DIM
-from probing.hooks import EditedVLA, is_decode_step
-from probing.patch import ClosedLoopArgs
-from probing.run import parse_frames
+from grounder.envs import RenderBackendError
+from grounder.memory import peak_rss_mb
+from grounder.vla.base import ACTION_DIM, VLAError
+from probing.hooks import (
+    EditedVLA,
+    LayerError,
+    default_layers,
+    is_decode_step,
+    is_image_only,
+    resolve_layers,
+)
+from probing.patch import (
+    ClosedLoopArgs,
+    PatchError,
+    _check_backend,
+    capture_states,
+    closed_loop,
+    joint_kl,
+    success_table,
+)
+from probing.run import _bar, parse_frames
 
 PROG = "python -m probing.erase"
 METHODS: tuple[str, ...] = ("leace", "mean")
@@ -417,27 +434,14 @@ def run(cfg: EraseConfig) -> dict[str, Any]:
         ArgsError: bad config (one line), before any work.
         EraseRunError: one line, before anything is written.
     """
+    # pandas and the data and probe modules load here, when a run starts (the rest is
+    # imported with this module)
     import pandas as pd
 
-    from grounder.envs import RenderBackendError
-    from grounder.memory import peak_rss_mb
-    from grounder.vla.base import VLAError
     from probing.data import label_of, render_frames
-    from probing.hooks import LayerError, default_layers, is_image_only, resolve_layers
-    from probing.patch import (
-        PatchError,
-        _check_backend,
-        capture_states,
-        closed_loop,
-        joint_kl,
-        success_table,
-    )
     from probing.probes import bootstrap_ci, outer_folds, probe_features
-    from probing.run import _bar
 
-    cfg.check()
-    t0 = time.perf_counter()
-    cfg.set_threads()
+    t0 = cfg.start_run()
     try:
         vla = cfg.build_vla()
         _check_backend(vla)

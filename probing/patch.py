@@ -74,12 +74,15 @@ import numpy as np
 import torch
 
 from grounder.args import ArgsError, SceneVLAArgs, arg, check_out_dir
+from grounder.envs import RenderBackendError
 from grounder.vla.base import ACTION_DIM, VLAError, check_batch, check_images
 from probing.hooks import (
     EditedVLA,
+    LayerError,
     _lean_forward,
     edit_outputs,
     is_decode_step,
+    is_image_only,
     release_freed_memory,
     resolve_layers,
     resolve_module,
@@ -702,15 +705,11 @@ def run(cfg: PatchConfig) -> dict[str, Any]:
     """
     import pandas as pd
 
-    from grounder.envs import RenderBackendError
     from grounder.memory import peak_rss_mb, rss_mb
     from probing.data import render_frames
-    from probing.hooks import LayerError, is_image_only
     from probing.run import _bar
 
-    cfg.check()
-    t0 = time.perf_counter()
-    cfg.set_threads()
+    t0 = cfg.start_run()
     groups = resolve_groups(cfg.groups)
     try:
         vla = cfg.build_vla()

@@ -449,9 +449,7 @@ def run(cfg: ProbeRunConfig) -> dict[str, Any]:
         transfer_accuracy,
     )
 
-    cfg.check()
-    t_start = time.perf_counter()
-    cfg.set_threads()
+    t_start = cfg.start_run()
     task = cfg.task_name()
     specs, dropped = cfg.probe_specs()
     # ---- everything that can fail once the models load, before anything is written ----
