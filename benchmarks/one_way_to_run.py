@@ -27,6 +27,10 @@ Static counts (an ``ast`` scan of the package code: ``grounder/``, ``probing/``,
   module-level imports between the package modules (imports inside functions and under
   ``if TYPE_CHECKING:`` excluded) (target 0).
 
+Documentation and repeats: README.md's line count (target <= 250) and, where the
+``duplicates`` tool is on ``PATH`` (a code-review tool, not a dependency), the pairs of
+places it lists outside ``tests/`` (runs of 6+ lines of the same shape; target <= 5).
+
 Timed (subprocesses, a fresh temporary folder as the working directory, ``PYTHONPATH``
 the repository): for every runnable package module (``if __name__ == "__main__"``; an
 *entry point* when it has a public ``main``, a *module demo* when only a private one),
@@ -422,6 +426,31 @@ def static_rows(sources: list[Source], scripts: list[Source]) -> list[dict[str, 
     ]
 
 
+def readme_and_repeat_rows() -> list[dict[str, object]]:
+    """README.md's length and, when the ``duplicates`` tool is installed, its pairs
+    outside ``tests/`` (skipped, with a note, where it is not)."""
+    import re
+    import shutil
+
+    lines = len((ROOT / "README.md").read_text().splitlines())
+    rows = [{"figure": "README.md lines", "subject": "README.md", "kind": "count",
+             "value": lines, "target": "<= 250", "met": lines <= 250, "where": ""}]
+    tool = shutil.which("duplicates")
+    if tool is None:
+        return rows + [{"figure": "duplicates pairs outside tests", "subject": "tree",
+                        "kind": "count", "value": None, "target": "<= 5", "met": None,
+                        "where": "duplicates not on PATH"}]
+    listing = subprocess.run([tool, "--most", "200", "--seconds", "120"], cwd=ROOT,
+                             capture_output=True, text=True, timeout=300).stdout
+    outside = [line.split(" ", 1)[1] for line in listing.splitlines()
+               if re.match(r"^D\d+ ", line)
+               and not all(side.startswith("tests/") for side in
+                           re.findall(r"(\S+?):\d+-\d+", line))]
+    return rows + [{"figure": "duplicates pairs outside tests", "subject": "tree",
+                    "kind": "count", "value": len(outside), "target": "<= 5",
+                    "met": len(outside) <= 5, "where": "; ".join(outside)}]
+
+
 def plot(df: pd.DataFrame, path: Path) -> None:
     """Counts against their targets, and ``--help`` seconds per runnable module."""
     import matplotlib
@@ -460,7 +489,7 @@ def plot(df: pd.DataFrame, path: Path) -> None:
 def main() -> None:
     """Measure, print, write the CSV and the figure."""
     sources = package_sources()
-    rows = static_rows(sources, benchmark_sources())
+    rows = static_rows(sources, benchmark_sources()) + readme_and_repeat_rows()
     rows += timed_rows(runnable_modules(sources))
     df = pd.DataFrame(rows, columns=["figure", "subject", "kind", "value", "target", "met",
                                      "where"])
