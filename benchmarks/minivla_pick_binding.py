@@ -124,7 +124,6 @@ def summarise(rows: pd.DataFrame) -> pd.DataFrame:
 def main(argv: Sequence[str] | None = None) -> None:
     """Entry point."""
     a = parse_benchmark(Config, argv, PROG, __doc__)
-    import seaborn as sns
     from tqdm import tqdm
 
     from grounder.envs import make_env
@@ -141,8 +140,9 @@ def main(argv: Sequence[str] | None = None) -> None:
                 bar.update()
             env.close()
     bar.close()
-    rows, located = [], []
+    rows, located, order = [], [], []
     for name, vla in a.named_minivlas():
+        order.append(name)
         frames = np.stack([q[1] for q in questions])
         commands = [q[2].instruction for q in questions]
         probs, centres = expected_y(vla, frames, commands)
@@ -162,19 +162,30 @@ def main(argv: Sequence[str] | None = None) -> None:
                             "minivla_pick_localization_summary.csv": loc_table})
     print(table.round(3).to_string(index=False))
     print(loc_table.round(3).to_string(index=False))
-    import matplotlib.pyplot as plt
+    plot(df, loc_table, order, out / "minivla_pick_binding.png")
 
-    fig, (left, right) = plt.subplots(1, 2, figsize=(11, 4))
-    sns.barplot(data=df, x="checkpoint", y="p_toward", hue="split", ax=left)
+
+def plot(binding: pd.DataFrame, localization: pd.DataFrame, order: list[str],
+         path) -> None:
+    """Left: binding per checkpoint and split; right: localization per checkpoint and task
+    (checkpoints in ``order``)."""
+    import matplotlib.pyplot as plt
+    import seaborn as sns
+
+    fig, (left, right) = plt.subplots(1, 2, figsize=(12, 4.5))
+    sns.barplot(data=binding, x="checkpoint", y="p_toward", hue="split", order=order, ax=left)
     left.axhline(0.5, color="grey", ls="--", lw=1)
     left.set(ylabel="first-move mass toward the named object", ylim=(0, 1),
              title="binding: does the first move follow the object word?")
-    sns.barplot(data=loc_table, x="checkpoint", y="localization_r", hue="task", ax=right)
+    sns.barplot(data=localization, x="checkpoint", y="localization_r", hue="task",
+                order=order, ax=right)
     right.axhline(0.0, color="grey", lw=1)
-    right.set(ylabel="r(expected first y, expert's first y)", ylim=(-0.2, 1),
+    right.set(ylabel="r(expected first y, expert's first y)", ylim=(-0.6, 1),
               title="localization: does the first move find the object?")
+    for ax in (left, right):
+        ax.tick_params(axis="x", labelrotation=25)
     fig.tight_layout()
-    fig.savefig(out / "minivla_pick_binding.png", dpi=110)
+    fig.savefig(path, dpi=110)
 
 if __name__ == "__main__":
     main()
