@@ -433,21 +433,22 @@ def readme_and_repeat_rows() -> list[dict[str, object]]:
     import shutil
 
     lines = len((ROOT / "README.md").read_text().splitlines())
-    rows = [{"figure": "README.md lines", "subject": "README.md", "kind": "count",
-             "value": lines, "target": "<= 250", "met": lines <= 250, "where": ""}]
+    # kind "lines", not "count": the figure plots counts of a few against their targets
+    rows = [{"figure": "README.md lines (at most)", "subject": "README.md", "kind": "lines",
+             "value": lines, "target": "250", "met": lines <= 250, "where": ""}]
     tool = shutil.which("duplicates")
     if tool is None:
-        return rows + [{"figure": "duplicates pairs outside tests", "subject": "tree",
-                        "kind": "count", "value": None, "target": "<= 5", "met": None,
-                        "where": "duplicates not on PATH"}]
+        return rows + [{"figure": "duplicates pairs outside tests (at most)",
+                        "subject": "tree", "kind": "count", "value": None, "target": "-",
+                        "met": None, "where": "duplicates not on PATH"}]
     listing = subprocess.run([tool, "--most", "200", "--seconds", "120"], cwd=ROOT,
                              capture_output=True, text=True, timeout=300).stdout
     outside = [line.split(" ", 1)[1] for line in listing.splitlines()
                if re.match(r"^D\d+ ", line)
                and not all(side.startswith("tests/") for side in
                            re.findall(r"(\S+?):\d+-\d+", line))]
-    return rows + [{"figure": "duplicates pairs outside tests", "subject": "tree",
-                    "kind": "count", "value": len(outside), "target": "<= 5",
+    return rows + [{"figure": "duplicates pairs outside tests (at most)", "subject": "tree",
+                    "kind": "count", "value": len(outside), "target": "5",
                     "met": len(outside) <= 5, "where": "; ".join(outside)}]
 
 
@@ -500,7 +501,8 @@ def main() -> None:
     with pd.option_context("display.width", 200, "display.max_colwidth", 90,
                            "display.max_rows", 500):
         print(df[df.kind == "count"].drop(columns="kind").to_string(index=False))
-        timed = df[df.kind != "count"].pivot(index=["subject", "kind"], columns="figure",
+        print(df[df.kind == "lines"].drop(columns="kind").to_string(index=False))
+        timed = df[~df.kind.isin(["count", "lines"])].pivot(index=["subject", "kind"], columns="figure",
                                              values="value")
         print(timed.to_string())
     print(f"wrote {RESULTS / 'one_way_to_run.csv'} and {RESULTS / 'one_way_to_run.png'}")
