@@ -220,7 +220,7 @@ def derive(cfg: DeriveConfig) -> dict[str, Any]:
                   for i in range(cfg.episodes)]
     backend, workers = cfg.worker_backend()
     with RolloutEngine(vla, RolloutConfig(workers=workers, backend=backend,
-                                          max_steps=cfg.max_steps)) as engine:
+                                          max_steps=cfg.max_steps, progress=True)) as engine:
         results = engine.run(specs, [s.instruction for s in specs])
         oracle = engine.run(specs, [oracle_command(s) for s in specs]) if cfg.contrast else [
             None] * len(specs)
