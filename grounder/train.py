@@ -662,8 +662,7 @@ class AccountingSaver:
         offset = offset or {}
         self.offset = {k: int(offset.get(k, 0)) for k in ACCOUNTING_KEYS}
         self.offset_fallbacks = {k: int(v) for k, v in offset.get("fallbacks", {}).items()}
-        self.offset_engine = {k: v for k, v in offset.get("engine", {}).items()
-                              if k != "hit_rate"}
+        self.offset_engine = offset.get("engine", {})  # hit_rate in it is derived: not summed
 
     @staticmethod
     def read_offset(checkpoint: str | None) -> dict[str, Any]:
@@ -679,11 +678,10 @@ class AccountingSaver:
         fallbacks.update(self.reward.counter.as_dict())
         out["fallbacks"] = dict(fallbacks)
         if self.engine_stats is not None:
-            now = self.engine_stats.as_dict()
-            engine = {k: self.offset_engine.get(k, 0) + v for k, v in now.items()
-                      if k != "hit_rate"}
-            engine["hit_rate"] = engine["hits"] / engine["requested"] if engine["requested"] else 0.0
-            out["engine"] = engine
+            # summed into the stats' own class, so its derived fields (hit_rate) derive again
+            now = dataclasses.asdict(self.engine_stats)
+            out["engine"] = type(self.engine_stats)(
+                **{k: self.offset_engine.get(k, 0) + v for k, v in now.items()}).as_dict()
         return out
 
     def as_callback(self) -> Any:
