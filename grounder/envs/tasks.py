@@ -31,9 +31,10 @@ _TASK_ROWS: dict[str, tuple[tuple[str, str, str, str], ...]] = {
 }
 # fmt: on
 
-VL_THINK: tuple[str, ...] = tuple(row[0] for row in _TASK_ROWS["vl_think"])
-RL4VLA: tuple[str, ...] = tuple(row[0] for row in _TASK_ROWS["rl4vla"])
-GROUPS: dict[str, tuple[str, ...]] = {"vl_think": VL_THINK, "rl4vla": RL4VLA}
+GROUPS: dict[str, tuple[str, ...]] = {
+    family: tuple(row[0] for row in rows) for family, rows in _TASK_ROWS.items()}
+VL_THINK: tuple[str, ...] = GROUPS["vl_think"]
+RL4VLA: tuple[str, ...] = GROUPS["rl4vla"]
 TASKS: tuple[str, ...] = VL_THINK + RL4VLA
 
 POSITIONS = ("left", "center", "right")
