@@ -140,11 +140,12 @@ def main(argv: Sequence[str] | None = None) -> None:
                 bar.update()
             env.close()
     bar.close()
+    # every checkpoint sees the same first frames under the scenes' own instructions
+    frames = np.stack([frame for _, frame, _, _, _ in questions])
+    commands = [spec.instruction for _, _, spec, _, _ in questions]
     rows, located, order = [], [], []
     for name, vla in a.named_minivlas():
         order.append(name)
-        frames = np.stack([q[1] for q in questions])
-        commands = [q[2].instruction for q in questions]
         probs, centres = expected_y(vla, frames, commands)
         for ((task, seed, split), _, spec, expert_y, _), p in zip(questions, probs):
             located.append({"checkpoint": name, "task": task, "seed": seed, "split": split,

@@ -72,6 +72,8 @@ RESULTS = Path("benchmarks/results")
 REQUIRED = {"diagnostics.run": ["--log", "missing.jsonl"],
             "grounder.recipes.train_minivla": ["--demos", "."],
             "grounder.vla.serve": ["--vla", "minivla"]}
+README_MAX_LINES = 250
+DUPLICATES_MAX = 5
 HELP_REPEATS = 3
 TIMEOUT_S = 180
 
@@ -435,7 +437,8 @@ def readme_and_repeat_rows() -> list[dict[str, object]]:
     lines = len((ROOT / "README.md").read_text().splitlines())
     # kind "lines", not "count": the figure plots counts of a few against their targets
     rows = [{"figure": "README.md lines (at most)", "subject": "README.md", "kind": "lines",
-             "value": lines, "target": "250", "met": lines <= 250, "where": ""}]
+             "value": lines, "target": str(README_MAX_LINES), "met": lines <= README_MAX_LINES,
+             "where": ""}]
     tool = shutil.which("duplicates")
     if tool is None:
         return rows + [{"figure": "duplicates pairs outside tests (at most)",
@@ -448,8 +451,8 @@ def readme_and_repeat_rows() -> list[dict[str, object]]:
                and not all(side.startswith("tests/") for side in
                            re.findall(r"(\S+?):\d+-\d+", line))]
     return rows + [{"figure": "duplicates pairs outside tests (at most)", "subject": "tree",
-                    "kind": "count", "value": len(outside), "target": "5",
-                    "met": len(outside) <= 5, "where": "; ".join(outside)}]
+                    "kind": "count", "value": len(outside), "target": str(DUPLICATES_MAX),
+                    "met": len(outside) <= DUPLICATES_MAX, "where": "; ".join(outside)}]
 
 
 def plot(df: pd.DataFrame, path: Path) -> None:
