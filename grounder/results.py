@@ -15,3 +15,25 @@ def save_csvs(out: str | Path, tables: Mapping[str, Any]) -> Path:
     for name, table in tables.items():
         table.to_csv(folder / name, index=False)
     return folder
+
+
+def save_npz(path: str | Path, arrays: Mapping[str, Any]) -> Path:
+    """Write ``arrays`` as a compressed ``.npz`` atomically (a temporary file renamed into
+    place: a killed run never leaves half a file) and reproducibly: ``np.savez_compressed``
+    stamps each member with the wall-clock time, so the same arrays would hash differently
+    on every run; here every member carries one fixed timestamp, so equal arrays give equal
+    bytes and a data file's sha256 identifies its content. Returns ``path``."""
+    import zipfile
+
+    import numpy as np
+
+    path = Path(path)
+    tmp = path.with_name(path.name + ".tmp")
+    with zipfile.ZipFile(tmp, "w", compression=zipfile.ZIP_DEFLATED) as zf:
+        for name, value in arrays.items():
+            info = zipfile.ZipInfo(f"{name}.npy", date_time=(1980, 1, 1, 0, 0, 0))
+            info.compress_type = zipfile.ZIP_DEFLATED
+            with zf.open(info, "w", force_zip64=True) as f:
+                np.lib.format.write_array(f, np.asanyarray(value), allow_pickle=False)
+    tmp.replace(path)
+    return path

@@ -45,6 +45,7 @@ from grounder.args import (
     with_default,
 )
 from grounder.envs.tasks import SPLITS, STARTS, TASKS
+from grounder.results import save_npz
 
 PROG = "python -m grounder.recipes.demos"
 
@@ -154,8 +155,14 @@ def collect_task(task: str, cfg: DemoConfig) -> Path:
                 for target in targets:
                     yield moved.with_target(target)
 
+    from tqdm import tqdm
+
     attempted = 0
-    for spec in episode_specs():
+    # one bar per shard (a worker's task): the sources / targets expansion is not known
+    # ahead, so the bar counts seeds only when each seed is one episode
+    expanded = cfg.all_sources or cfg.all_targets
+    for spec in tqdm(episode_specs(), desc=f"{task} episodes", unit="ep",
+                     total=None if expanded else cfg.episodes, mininterval=10):
         attempted += 1
         if policy is not None:
             latest["command"] = training_instruction(spec, rng, known)
@@ -185,10 +192,9 @@ def collect_task(task: str, cfg: DemoConfig) -> Path:
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
     path = out / f"{task}_{cfg.start}.npz"
-    tmp = path.with_suffix(".tmp.npz")
-    np.savez_compressed(tmp, frames=np.stack(frames), actions=np.stack(actions).astype(np.float32),
-                        episode=np.asarray(episode, np.int32), step=np.asarray(step, np.int16))
-    tmp.rename(path)  # a shard is either complete or absent
+    save_npz(path, {"frames": np.stack(frames), "actions": np.stack(actions).astype(np.float32),
+                    "episode": np.asarray(episode, np.int32),
+                    "step": np.asarray(step, np.int16)})  # a shard is complete or absent
     with open(out / f"{task}_{cfg.start}.jsonl", "w") as f:
         for s in specs:
             f.write(json.dumps(s) + "\n")

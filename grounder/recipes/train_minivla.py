@@ -70,6 +70,12 @@ class TrainMiniVLAConfig:
         "depends on where the object is in the image, happens in the first two steps; "
         "drawn uniformly they are 1 in 8 of the samples and the policy learns the mean "
         "move per target place instead.")
+    pregrasp_repeat: int = arg(
+        1, "How many times each pre-grasp frame (from a ``pick`` reset through the "
+        "expert's first close command: the approach, the descent and the grasp) enters "
+        "the sampling pool. After the grasp the gripper stays shut for the rest of a "
+        "pick episode, so drawn uniformly the shut gripper is most frames' label and the "
+        "policy closes on its way to the object.")
     demo_repeat: str = arg(
         "", "How many times each ``--demos`` folder's frames enter the sampling pool, "
         "comma-separated in the same order (e.g. ``1,1,3`` to weight a DAgger round "
@@ -125,6 +131,19 @@ def training_frames(actions: np.ndarray, episode: np.ndarray,
         if len(opens):
             keep[idx[opens[-1] + keep_after_release:]] = False
     return np.flatnonzero(keep)
+
+
+def pregrasp_frames(actions: np.ndarray, episode: np.ndarray) -> np.ndarray:
+    """Indices of each episode's frames up to and including its first close command
+    (label gripper <= 0) when the episode starts open; none for an episode that starts
+    with the gripper shut (a ``grasped`` start) or never closes."""
+    picked = []
+    for ep in np.unique(episode):
+        idx = np.flatnonzero(episode == ep)
+        shut = np.flatnonzero(actions[idx, 6] <= 0)
+        if len(shut) and shut[0] > 0:
+            picked.append(idx[: shut[0] + 1])
+    return np.concatenate(picked) if picked else np.zeros(0, np.int64)
 
 
 def right_pad(rows: list[list[int]], fill: int) -> torch.Tensor:
@@ -318,7 +337,9 @@ def run(cfg: TrainMiniVLAConfig) -> Path:
     pool = np.concatenate([pool] + [pool[data["folder"][pool] == k]
                                     for k, r in enumerate(repeats) for _ in range(r - 1)])
     early = pool[data["step"][pool] < cfg.early_steps]
-    pool = np.concatenate([pool, *[early] * (cfg.early_repeat - 1)])
+    pregrasp = pool[np.isin(pool, pregrasp_frames(data["actions"], data["episode"]))]
+    pool = np.concatenate([pool, *[early] * (cfg.early_repeat - 1),
+                           *[pregrasp] * (cfg.pregrasp_repeat - 1)])
     pad_id = tokenizer.pad_token_id
     t0 = time.time()
     log = open(out / "train_log.jsonl", "a")
@@ -452,6 +473,8 @@ def check(cfg: TrainMiniVLAConfig) -> None:
         raise ArgsError("--keep-after-release must be >= 0")
     if cfg.early_steps < 0 or cfg.early_repeat < 1:
         raise ArgsError("--early-steps must be >= 0 and --early-repeat >= 1")
+    if cfg.pregrasp_repeat < 1:
+        raise ArgsError("--pregrasp-repeat must be >= 1")
     if cfg.stop_at < 0:
         raise ArgsError("--stop-at must be >= 0")
     if cfg.steps < 1 or cfg.batch_size < 1:

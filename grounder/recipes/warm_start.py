@@ -45,6 +45,7 @@ from grounder.envs.language import PLACE_PHRASES
 from grounder.envs.tasks import TASK_INFO, resolve_tasks
 from grounder.policy.tiny import TINY_KINDS
 from grounder.policy.vlm import CommandPolicy, warm_start_config
+from grounder.results import save_npz
 
 PROG = "python -m grounder.recipes.warm_start"
 
@@ -328,10 +329,9 @@ def first_frames(specs: list[Any], cache: str | Path, camera_size: int = 128,
                     have[spec.episode_id] = frame
                 bar.update(len(chunk))
         cache.parent.mkdir(parents=True, exist_ok=True)
-        tmp = cache.with_name(cache.stem + ".tmp.npz")
         ids = sorted(have)
-        np.savez_compressed(tmp, episode_ids=np.array(ids), frames=np.stack([have[i] for i in ids]))
-        tmp.replace(cache)  # atomic: a killed run never leaves half a cache
+        save_npz(cache, {"episode_ids": np.array(ids),
+                         "frames": np.stack([have[i] for i in ids])})
     return np.stack([have[s.episode_id] for s in specs])
 
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from grounder.recipes.train_minivla import main, training_frames
+from grounder.recipes.train_minivla import main, pregrasp_frames, training_frames
 
 OPEN, CLOSE = 1.0, -1.0
 
@@ -37,6 +37,18 @@ def test_training_frames_keeps_an_episode_that_never_releases() -> None:
     np.testing.assert_array_equal(training_frames(actions, np.zeros(3, int), 1), [0, 1, 2])
 
 
+def test_pregrasp_frames_run_from_a_pick_reset_through_the_first_close() -> None:
+    # Episode 0 starts grasped (shut): no pre-grasp frames. Episode 1 picks: open
+    # approach and descent (frames 0-2), closes at its frame 3, releases later.
+    grasped = [CLOSE, CLOSE, OPEN, OPEN]
+    pick = [OPEN, OPEN, OPEN, CLOSE, CLOSE, OPEN]
+    actions = np.concatenate([_episode(grasped), _episode(pick)])
+    episode = np.array([0] * len(grasped) + [1] * len(pick))
+    np.testing.assert_array_equal(pregrasp_frames(actions, episode), [4, 5, 6, 7])
+    # an episode that never closes is not a pick: nothing to weight
+    assert len(pregrasp_frames(_episode([OPEN, OPEN]), np.zeros(2, int))) == 0
+
+
 def test_cli_rejects_a_missing_folder_among_several(tmp_path, capsys) -> None:
     demos = tmp_path / "demos"
     demos.mkdir()
@@ -64,6 +76,7 @@ def test_demo_repeat_needs_one_count_per_folder(tmp_path, capsys) -> None:
     ["--demos", "/nonexistent/demos"],
     ["--steps", "0"],
     ["--early-repeat", "0"],
+    ["--pregrasp-repeat", "0"],
     ["--grounding-weight", "-1"],
     ["--grounding-tasks", "no_such_task"],
 ])
