@@ -70,6 +70,12 @@ class TrainMiniVLAConfig:
         "depends on where the object is in the image, happens in the first two steps; "
         "drawn uniformly they are 1 in 8 of the samples and the policy learns the mean "
         "move per target place instead.")
+    close_hold: int = arg(
+        0, "Frames kept of the expert's hold after its first close command from ``pick`` "
+        "(gripper shut, hand still for three steps); 0 keeps them all. The fingers shut "
+        "within a step, so the hold's later frames look like the first frame of the lift "
+        "yet are labelled 'stay': drawn as they are, a closed-loop policy that has closed "
+        "on the object keeps holding still until the episode ends.")
     pregrasp_repeat: int = arg(
         1, "How many times each pre-grasp frame (from a ``pick`` reset through the "
         "expert's first close command: the approach, the descent and the grasp) enters "
@@ -117,19 +123,29 @@ class TrainMiniVLAConfig:
         choices=["hf", "fan_in", "fan_in_all"])
 
 
+HOLD_MOVE = 0.05  # a label moving the hand less than this (5 mm) holds it still
+
+
 def training_frames(actions: np.ndarray, episode: np.ndarray,
-                    keep_after_release: int) -> np.ndarray:
+                    keep_after_release: int, close_hold: int = 0) -> np.ndarray:
     """Indices of the frames to train on: every frame, or with ``keep_after_release`` > 0
-    only those before the episode's last close -> open gripper switch plus that many."""
-    if keep_after_release <= 0:
-        return np.arange(len(actions))
+    only those before the episode's last close -> open gripper switch plus that many; with
+    ``close_hold`` > 0, of the expert's hold after its first close command (gripper shut,
+    hand still) only the first ``close_hold`` frames."""
     keep = np.ones(len(actions), bool)
     for ep in np.unique(episode):
         idx = np.flatnonzero(episode == ep)
         is_open = actions[idx, 6] > 0
         opens = np.flatnonzero(is_open[1:] & ~is_open[:-1]) + 1
-        if len(opens):
+        if keep_after_release > 0 and len(opens):
             keep[idx[opens[-1] + keep_after_release:]] = False
+        shuts = np.flatnonzero(~is_open[1:] & is_open[:-1]) + 1
+        if close_hold > 0 and len(shuts):
+            still = np.abs(actions[idx, :3]).max(1) < HOLD_MOVE
+            end = shuts[0]
+            while end < len(idx) and still[end] and not is_open[end]:
+                end += 1
+            keep[idx[shuts[0] + close_hold: end]] = False
     return np.flatnonzero(keep)
 
 
@@ -332,7 +348,8 @@ def run(cfg: TrainMiniVLAConfig) -> Path:
              "params": int(n_params)}, indent=2))
         return path
 
-    pool = training_frames(data["actions"], data["episode"], cfg.keep_after_release)
+    pool = training_frames(data["actions"], data["episode"], cfg.keep_after_release,
+                           cfg.close_hold)
     repeats = [int(r) for r in cfg.demo_repeat.split(",")] if cfg.demo_repeat else []
     pool = np.concatenate([pool] + [pool[data["folder"][pool] == k]
                                     for k, r in enumerate(repeats) for _ in range(r - 1)])
@@ -469,8 +486,8 @@ def check(cfg: TrainMiniVLAConfig) -> None:
         raise ArgsError("--grounding-weight must be >= 0 and --grounding-batch >= 1")
     if cfg.grounding_tasks:
         check_tasks(cfg.grounding_tasks, "--grounding-tasks")
-    if cfg.keep_after_release < 0:
-        raise ArgsError("--keep-after-release must be >= 0")
+    if cfg.keep_after_release < 0 or cfg.close_hold < 0:
+        raise ArgsError("--keep-after-release and --close-hold must be >= 0")
     if cfg.early_steps < 0 or cfg.early_repeat < 1:
         raise ArgsError("--early-steps must be >= 0 and --early-repeat >= 1")
     if cfg.pregrasp_repeat < 1:

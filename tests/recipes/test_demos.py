@@ -68,3 +68,19 @@ def test_all_targets_records_one_scene_once_per_board(tmp_path) -> None:
     # the sideways moves differ: each episode heads for its own board
     moves = [shard["actions"][(shard["episode"] == e)][:2, 1].sum() for e in range(3)]
     assert len({round(float(m), 2) for m in moves}) == 3
+
+
+@pytest.mark.slow
+def test_the_same_seeds_give_the_same_shard_bytes(tmp_path) -> None:
+    # DATA.md identifies each shard by its sha256: regenerating must reproduce it.
+    import hashlib
+
+    from grounder.recipes.demos import DemoConfig, run
+
+    digests = []
+    for name in ("first", "second"):
+        run(DemoConfig(tasks="pepper", start="pick", episodes=1, workers=1, camera_size=64,
+                       out=str(tmp_path / name)))
+        digests.append(hashlib.sha256(
+            (tmp_path / name / "pepper_pick.npz").read_bytes()).hexdigest())
+    assert digests[0] == digests[1]

@@ -37,6 +37,24 @@ def test_training_frames_keeps_an_episode_that_never_releases() -> None:
     np.testing.assert_array_equal(training_frames(actions, np.zeros(3, int), 1), [0, 1, 2])
 
 
+def test_close_hold_keeps_only_the_first_frames_of_the_expert_hold() -> None:
+    # A pick: approach (moving, open), the close command held still for three frames
+    # (3-5), the lift (6-7, moving, shut), a release (8, open). close_hold=1 drops 4-5.
+    actions = _episode([OPEN, OPEN, OPEN, CLOSE, CLOSE, CLOSE, CLOSE, CLOSE, OPEN])
+    actions[:3, 2] = -0.5
+    actions[6:8, 2] = 0.9
+    episode = np.zeros(len(actions), int)
+    np.testing.assert_array_equal(training_frames(actions, episode, 0, close_hold=1),
+                                  [0, 1, 2, 3, 6, 7, 8])
+    np.testing.assert_array_equal(training_frames(actions, episode, 0, close_hold=2),
+                                  [0, 1, 2, 3, 4, 6, 7, 8])
+    np.testing.assert_array_equal(training_frames(actions, episode, 0), np.arange(9))
+    # a grasped start (shut from its first frame) has no close command to thin
+    grasped = _episode([CLOSE, CLOSE, CLOSE, OPEN])
+    np.testing.assert_array_equal(training_frames(grasped, np.zeros(4, int), 0, 1),
+                                  np.arange(4))
+
+
 def test_pregrasp_frames_run_from_a_pick_reset_through_the_first_close() -> None:
     # Episode 0 starts grasped (shut): no pre-grasp frames. Episode 1 picks: open
     # approach and descent (frames 0-2), closes at its frame 3, releases later.
@@ -77,6 +95,7 @@ def test_demo_repeat_needs_one_count_per_folder(tmp_path, capsys) -> None:
     ["--steps", "0"],
     ["--early-repeat", "0"],
     ["--pregrasp-repeat", "0"],
+    ["--close-hold", "-1"],
     ["--grounding-weight", "-1"],
     ["--grounding-tasks", "no_such_task"],
 ])
