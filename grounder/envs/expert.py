@@ -86,6 +86,10 @@ class ScriptedExpert:
         """The current phase (``approach`` ... ``retreat``)."""
         return PHASES[min(self.phase, len(PHASES) - 1)].name
 
+    def holding(self) -> bool:
+        """True while the gripper holds the object to move (the simulator's grasp test)."""
+        return bool(self.env.agent.is_grasping(self.env.source)[0])
+
     def _tcp(self) -> tuple[np.ndarray, float]:
         pose = self.env.agent.tcp.pose
         return pose.p[0].cpu().numpy().astype(np.float64), _yaw(pose.q[0].cpu().numpy())
@@ -131,6 +135,12 @@ class ScriptedExpert:
     def act(self, obs: object = None) -> np.ndarray:
         """The next normalised action (``obs`` is ignored: the expert is privileged)."""
         tcp, tcp_yaw = self._tcp()
+        if self.phase_name in ("approach", "descend") and self.holding():
+            # Another controller (a DAgger policy) has closed on the object before the
+            # expert would have: label the state as the expert's own grasp, with the
+            # lift, not with "open and go back above it".
+            self.phase = [p.name for p in PHASES].index("lift")
+            self.steps_in_phase = 0
         for _ in range(len(PHASES)):  # advance through any phases already satisfied
             name = self.phase_name
             goal, grip = self._goal(name, tcp)

@@ -143,3 +143,25 @@ def test_grasped_start_holds_the_source_and_expert_finishes(task):
         assert r["success"]
     finally:
         env.close()
+
+
+def test_expert_lifts_an_object_another_controller_has_grasped() -> None:
+    # DAgger: a policy may close on the object while the expert is still approaching;
+    # the expert must label that state with its lift, not with "open and go back up".
+    from grounder.envs.expert import CLOSE, expert_steps
+
+    env = make_env("pepper", start="pick")
+    try:
+        spec = sample_spec("pepper", 0, "train", "pick")
+        for st in expert_steps(env, spec, until_done=False):
+            if st.expert.phase_name == "lift" and st.expert.holding():
+                break
+        else:
+            pytest.fail("the expert never lifted a held object")
+        expert = st.expert
+        expert.phase, expert.steps_in_phase = 0, 0  # as if it had never grasped
+        action = expert.act()
+        assert expert.phase_name == "lift"
+        assert action[2] > 0.1 and action[6] == CLOSE
+    finally:
+        env.close()
