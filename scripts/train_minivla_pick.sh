@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Picking from the table (RL4VLA `pick`): the experimental stages on top of the shipped
 # MiniVLA v2, exactly as they ran in the seventeenth session (not shipped: they train on
-# RL4VLA alone, so they do not keep VL-Think). CPU, 2 cores, about 95 minutes; every step
+# RL4VLA alone, so they do not keep VL-Think). CPU, 2 cores, about 125 minutes; every step
 # is skipped when its output exists, so an interrupted run resumes when run again. Two
 # lineages (a, b) train side by side, one thread each; both feed the DAgger rounds.
 #
@@ -15,6 +15,8 @@
 #   5. DAgger round 2 (dg2a / dg2b): each p2 acting in 70 % of steps (~12 min);
 #   6. p3a / p3b: both from p2a on everything, the expert's still hold after its close
 #      command cut to its first frame (--close-hold 1), 600 steps (~20 min).
+#   7. DAgger round 3 (dg3a, p3a acting, the expert now lifting an object the policy
+#      already holds) and p4a from p3a on everything (~30 min).
 #
 #   bash scripts/train_minivla_pick.sh
 set -euo pipefail
@@ -71,3 +73,11 @@ ROUND2="--demos data/v2_demos,data/dg1a,data/dg1b,data/dg2a,data/dg2b --demo-rep
 bc data/p3a $ROUND2 --pregrasp-repeat 1 --seed 45 &
 bc data/p3b $ROUND2 --pregrasp-repeat 2 --seed 46 &
 wait
+
+# 7. DAgger round 3 with the expert that lifts an object the policy already holds
+#    (dg3a: p3a acting 70 %, 60 seeds per task; ~10 min on one worker), then p4a.
+demos data/dg3a --episodes 60 --first-seed 10000 --noise-seed 13 --policy data/p3a/final \
+  --policy-prob 0.7 --all-sources --workers 1
+bc data/p4a --demos data/v2_demos,data/dg1a,data/dg1b,data/dg2a,data/dg2b,data/dg3a \
+  --demo-repeat 1,2,2,2,2,4 --steps 600 --lr 2e-4 --close-hold 1 --init-from data/p3a/final \
+  --early-steps 3 --early-repeat 10 --seed 47

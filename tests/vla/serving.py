@@ -68,6 +68,9 @@ def serve_process(cmd: list[str], vla: str, *, env: dict[str, str] | None = None
 @contextmanager
 def served(vla: str, *args: str) -> Iterator[Server]:
     """Start a server for ``vla`` on a free port; stop it on exit."""
+    # One torch thread, as the comparing test process (tests/vla/test_remote.py): float
+    # sums split over another thread count may differ in the last bit, and the round
+    # trips are compared exactly.
     with serve_process(_cmd("--vla", vla, "--port", "0", "--arg", f"seed={SEED}", *args),
-                       vla) as server:
+                       vla, env={"OMP_NUM_THREADS": "1"}) as server:
         yield server

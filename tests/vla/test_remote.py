@@ -33,6 +33,18 @@ COMMANDS = ["pick up the red cube", "push the blue block left", "open the drawer
             "pick up the red cube", "place it on the plate"]
 
 
+@pytest.fixture(scope="module", autouse=True)
+def one_torch_thread() -> Iterator[None]:
+    """This process computes with one torch thread, as the servers do (``served``), so the
+    exact comparisons do not depend on which tests ran before and set another count."""
+    import torch
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
 @pytest.fixture(scope="module")
 def token_server() -> Iterator[Server]:
     with served("test_token") as server:
