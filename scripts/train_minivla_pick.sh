@@ -40,6 +40,10 @@ bc() {  # bc OUT_DIR ARGS...: train unless OUT_DIR/final exists
       --save-every 100 "$@" > "$out.log" 2>&1
   fi
 }
+dagger() {  # dagger OUT_DIR POLICY PROB EPISODES FIRST_SEED NOISE_SEED: one DAgger shard set
+  demos "$1" --policy "$2" --policy-prob "$3" --episodes "$4" --first-seed "$5" \
+    --noise-seed "$6" --all-sources --workers 1
+}
 FIRST_A="--early-steps 3 --early-repeat 10 --pregrasp-repeat 1"
 FIRST_B="--early-steps 2 --early-repeat 6 --pregrasp-repeat 3"
 
@@ -51,10 +55,8 @@ bc data/p1b --demos data/v2_demos --init-from grounder/vla/minivla/weights --ste
   --lr 3e-4 $FIRST_B --seed 42 &
 wait
 
-demos data/dg1a --episodes 80 --first-seed 6000 --noise-seed 9 --policy data/p1a/final \
-  --policy-prob 0.6 --all-sources --workers 1 &
-demos data/dg1b --episodes 80 --first-seed 7000 --noise-seed 10 --policy data/p1b/final \
-  --policy-prob 0.6 --all-sources --workers 1 &
+dagger data/dg1a data/p1a/final 0.6 80 6000 9 &
+dagger data/dg1b data/p1b/final 0.6 80 7000 10 &
 wait
 
 ROUND1="--demos data/v2_demos,data/dg1a,data/dg1b --demo-repeat 1,3,3 --steps 600 --lr 2e-4"
@@ -62,10 +64,8 @@ bc data/p2a $ROUND1 --init-from data/p1a/final $FIRST_A --seed 43 &
 bc data/p2b $ROUND1 --init-from data/p1b/final $FIRST_B --seed 44 &
 wait
 
-demos data/dg2a --episodes 80 --first-seed 8000 --noise-seed 11 --policy data/p2a/final \
-  --policy-prob 0.7 --all-sources --workers 1 &
-demos data/dg2b --episodes 80 --first-seed 9000 --noise-seed 12 --policy data/p2b/final \
-  --policy-prob 0.7 --all-sources --workers 1 &
+dagger data/dg2a data/p2a/final 0.7 80 8000 11 &
+dagger data/dg2b data/p2b/final 0.7 80 9000 12 &
 wait
 
 ROUND2="--demos data/v2_demos,data/dg1a,data/dg1b,data/dg2a,data/dg2b --demo-repeat 1,2,2,3,3 \
@@ -76,8 +76,7 @@ wait
 
 # 7. DAgger round 3 with the expert that lifts an object the policy already holds
 #    (dg3a: p3a acting 70 %, 60 seeds per task; ~10 min on one worker), then p4a.
-demos data/dg3a --episodes 60 --first-seed 10000 --noise-seed 13 --policy data/p3a/final \
-  --policy-prob 0.7 --all-sources --workers 1
+dagger data/dg3a data/p3a/final 0.7 60 10000 13
 bc data/p4a --demos data/v2_demos,data/dg1a,data/dg1b,data/dg2a,data/dg2b,data/dg3a \
   --demo-repeat 1,2,2,2,2,4 --steps 600 --lr 2e-4 --close-hold 1 --init-from data/p3a/final \
   --early-steps 3 --early-repeat 10 --seed 47

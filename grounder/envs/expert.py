@@ -44,6 +44,9 @@ PHASES = (
 )
 
 
+LIFT = [p.name for p in PHASES].index("lift")  # where a grasped start (or grasp) goes on
+
+
 def _yaw(q: np.ndarray) -> float:
     w, x, y, z = q
     return float(np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))
@@ -73,7 +76,7 @@ class ScriptedExpert:
         self._hold: np.ndarray | None = None
         self._rest_yaw = _yaw(self.env.agent.tcp.pose.q[0].cpu().numpy())
         if getattr(self.env, "episode_spec", None) is not None and self.env.episode_spec.start == "grasped":
-            self.phase = [p.name for p in PHASES].index("lift")
+            self.phase = LIFT
 
     @property
     def done(self) -> bool:
@@ -139,7 +142,7 @@ class ScriptedExpert:
             # Another controller (a DAgger policy) has closed on the object before the
             # expert would have: label the state as the expert's own grasp, with the
             # lift, not with "open and go back above it".
-            self.phase = [p.name for p in PHASES].index("lift")
+            self.phase = LIFT
             self.steps_in_phase = 0
         for _ in range(len(PHASES)):  # advance through any phases already satisfied
             name = self.phase_name

@@ -126,6 +126,14 @@ class TrainMiniVLAConfig:
 HOLD_MOVE = 0.05  # a label moving the hand less than this (5 mm) holds it still
 
 
+def episode_indices(episode: np.ndarray) -> list[np.ndarray]:
+    """Each episode's frame indices (ascending), in the order of the episode ids: one
+    sort, where a mask per episode would cost episodes x frames."""
+    order = np.argsort(episode, kind="stable")
+    counts = np.unique(episode, return_counts=True)[1]
+    return np.split(order, np.cumsum(counts)[:-1])
+
+
 def training_frames(actions: np.ndarray, episode: np.ndarray,
                     keep_after_release: int, close_hold: int = 0) -> np.ndarray:
     """Indices of the frames to train on: every frame, or with ``keep_after_release`` > 0
@@ -133,8 +141,7 @@ def training_frames(actions: np.ndarray, episode: np.ndarray,
     ``close_hold`` > 0, of the expert's hold after its first close command (gripper shut,
     hand still) only the first ``close_hold`` frames."""
     keep = np.ones(len(actions), bool)
-    for ep in np.unique(episode):
-        idx = np.flatnonzero(episode == ep)
+    for idx in episode_indices(episode):
         is_open = actions[idx, 6] > 0
         opens = np.flatnonzero(is_open[1:] & ~is_open[:-1]) + 1
         if keep_after_release > 0 and len(opens):
@@ -154,8 +161,7 @@ def pregrasp_frames(actions: np.ndarray, episode: np.ndarray) -> np.ndarray:
     (label gripper <= 0) when the episode starts open; none for an episode that starts
     with the gripper shut (a ``grasped`` start) or never closes."""
     picked = []
-    for ep in np.unique(episode):
-        idx = np.flatnonzero(episode == ep)
+    for idx in episode_indices(episode):
         shut = np.flatnonzero(actions[idx, 6] <= 0)
         if len(shut) and shut[0] > 0:
             picked.append(idx[: shut[0] + 1])
