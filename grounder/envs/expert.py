@@ -2,7 +2,8 @@
 
 It reads the true poses of the source, the target and the TCP from the simulator and
 drives ``pd_ee_delta_pose`` through approach -> descend -> close -> lift -> transport
--> lower -> release -> retreat. It produces the demonstrations the embedded VLA learns
+-> lower -> release -> retreat; while the fingers close and open the hand rises a little
+(``GRIP_RISE``), so that no label asks to stand still. It produces the demonstrations the embedded VLA learns
 from and the upper bound of every table.
 """
 
@@ -24,6 +25,11 @@ OPEN, CLOSE = 1.0, -1.0
 CARRY_Z = 0.13
 APPROACH_DZ = 0.09
 RETREAT_STEPS = 3  # steps of retreat after release before an episode counts as finished
+# The hand rises this much (normalised; 0.2 = 2 cm a step) while the fingers close and
+# while they open. A still hold would be a label a memoryless policy cannot tell from
+# the first frame of the lift (or retreat) that follows, since the fingers move within
+# one step: a policy cloned from it learns to stay still with the object in its hand.
+GRIP_RISE = 0.2
 
 
 @dataclass
@@ -63,10 +69,16 @@ class ScriptedExpert:
 
     Call :meth:`reset` after each ``env.reset`` and :meth:`act` once per step; the action
     is a normalised 7-vector (delta xyz, delta axis-angle, gripper) for ``pd_ee_delta_pose``.
+
+    Args:
+        env: the env to control.
+        grip_rise: the normalised z move while the fingers close and open (``GRIP_RISE``;
+            0 holds the hand still, the expert behind MiniVLA v2's pick demonstrations).
     """
 
-    def __init__(self, env: Any) -> None:
+    def __init__(self, env: Any, grip_rise: float = GRIP_RISE) -> None:
         self.env = env.unwrapped if hasattr(env, "unwrapped") else env
+        self.grip_rise = grip_rise
         self.reset()
 
     def reset(self) -> None:
@@ -165,6 +177,8 @@ class ScriptedExpert:
         # world yaw.
         action[5] = np.clip(-yaw_err / ROT_SCALE, -1.0, 1.0)
         action[6] = grip
+        if name in ("close", "release") and self.grip_rise:
+            action[2] = self.grip_rise
         return action
 
     def settle_grasped(self) -> None:
@@ -226,7 +240,7 @@ class ExpertStep:
 def expert_steps(env: Any, spec: Any = None, *, seed: int | None = None,
                  max_steps: int | None = None, until_done: bool = True,
                  perturb: Callable[[np.ndarray, ScriptedExpert], np.ndarray] | None = None,
-                 ) -> Iterator[ExpertStep]:
+                 grip_rise: float = GRIP_RISE) -> Iterator[ExpertStep]:
     """Reset ``env`` (to ``spec``) and follow the scripted expert: yields the reset and
     every step after it.
 
@@ -239,9 +253,11 @@ def expert_steps(env: Any, spec: Any = None, *, seed: int | None = None,
         env: a gym env made by :func:`grounder.envs.make_env`.
         spec: the episode (default: the env's own reset with ``seed``).
         perturb: maps the expert's action to the executed one (demonstration noise).
+        grip_rise: the expert's z move while its fingers close and open
+            (:class:`ScriptedExpert`).
     """
     obs, info = env.reset(seed=seed, options={"spec": spec} if spec is not None else None)
-    expert = ScriptedExpert(env)
+    expert = ScriptedExpert(env, grip_rise)
     yield ExpertStep(0, obs, info, expert)
     start = spec.start if spec is not None else env.unwrapped.start
     for t in range(1, (max_steps or episode_limit(env, start)) + 1):

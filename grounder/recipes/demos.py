@@ -65,6 +65,9 @@ class DemoConfig(CameraArgs):
     noise: float = arg(0.15, "std of the Gaussian (DART) noise added to executed, not "
                        "recorded, actions while the arm travels")
     noise_seed: int = arg(0, "seed of the action-noise generator")
+    grip_rise: float = arg(0.2, "the expert's normalised z move while its fingers close and "
+                           "open (0.2 = 2 cm a step); 0 = the still hold of the pick "
+                           "demonstrations behind MiniVLA v2")
     workers: int = arg(2, "simulator processes (one task, one env each; a single task runs "
                        "in this process)")
     policy: str = arg("", "DAgger: a MiniVLA / OpenVLA-format checkpoint (folder or shipped "
@@ -95,6 +98,8 @@ class DemoConfig(CameraArgs):
             raise ArgsError("--episodes and --workers must be >= 1 and --first-seed >= 0")
         if self.noise < 0:
             raise ArgsError(f"--noise must be >= 0, got {self.noise}")
+        if not 0 <= self.grip_rise <= 1:
+            raise ArgsError(f"--grip-rise must be in [0, 1], got {self.grip_rise}")
         self.check_camera()
         if not 0 <= self.policy_prob <= 1:
             raise ArgsError("--policy-prob must be in [0, 1]")
@@ -167,7 +172,7 @@ def collect_task(task: str, cfg: DemoConfig) -> Path:
         if policy is not None:
             latest["command"] = training_instruction(spec, rng, known)
         trajectory, consistent = [], True
-        for st in expert_steps(env, spec, perturb=executed):
+        for st in expert_steps(env, spec, perturb=executed, grip_rise=cfg.grip_rise):
             latest["frame"] = camera_frame(st.obs)
             carrying = st.expert.phase_name in ("lift", "transport", "lower")
             if carrying and not bool(scene.agent.is_grasping(scene.source)[0]):

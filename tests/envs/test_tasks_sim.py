@@ -161,7 +161,29 @@ def test_expert_lifts_an_object_another_controller_has_grasped() -> None:
         expert = st.expert
         expert.phase, expert.steps_in_phase = 0, 0  # as if it had never grasped
         action = expert.act()
-        assert expert.phase_name == "lift"
-        assert action[2] > 0.1 and action[6] == CLOSE
+        # (the lift may already be done: then the transport goes on from it)
+        assert expert.phase_name in ("lift", "transport") and action[6] == CLOSE
+    finally:
+        env.close()
+
+
+@pytest.mark.parametrize("grip_rise", [0.0, 0.2])
+def test_the_expert_hand_rises_while_its_fingers_move_unless_told_to_hold(grip_rise) -> None:
+    # A still hold while the fingers close is a label a memoryless policy cannot tell from
+    # the lift's first frame, so the default expert rises; 0 is v2's still expert.
+    from grounder.envs.expert import expert_steps
+
+    env = make_env("pepper", start="pick")
+    try:
+        gripping, success = [], False
+        for st in expert_steps(env, sample_spec("pepper", 0, "train", "pick"),
+                               grip_rise=grip_rise):
+            # the phase now is the one the action was chosen in: 3 close, 3 release steps
+            if st.expert.phase_name in ("close", "release"):
+                gripping.append(st.action[2])
+            success = bool(st.info["success"][0])
+        assert success and len(gripping) == 6
+        # (the still hold corrects the hand's drift: a few mm, not exactly 0)
+        np.testing.assert_allclose(gripping, grip_rise, atol=0.05 if grip_rise == 0 else 0)
     finally:
         env.close()

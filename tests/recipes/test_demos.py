@@ -41,6 +41,18 @@ def test_with_source_swaps_roles_and_keeps_the_scene() -> None:
         spec.with_source(spec.target)
 
 
+def test_grip_rise_defaults_to_the_expert_and_refuses_out_of_range(capsys) -> None:
+    from grounder.envs.expert import GRIP_RISE
+    from grounder.recipes.demos import DemoConfig, main
+
+    assert DemoConfig().grip_rise == GRIP_RISE
+    with pytest.raises(SystemExit) as exc:
+        main(["--grip-rise", "1.5", "--out", "unused"])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--grip-rise must be in [0, 1]" in err[0]
+
+
 @pytest.mark.slow
 def test_all_sources_records_one_scene_once_per_object(tmp_path) -> None:
     from grounder.recipes.demos import DemoConfig, run
