@@ -14,7 +14,8 @@
 #      multi_carrot once per object, every visited state labelled by the expert (~10 min);
 #   4. r2a / r2b: each lineage continued on the demonstrations + round 1 (3x), 600 steps;
 #   5. DAgger round 2 (rd2a / rd2b), each r2 acting in 70 % of steps;
-#   6. r3a / r3b: continued on everything, 600 steps.
+#   6. r3a / r3b: continued on everything (stopped, below);
+#   7. the seventeenth session's lineage on demonstrations with a slower rise (below).
 #
 # The seventeenth session's stages (the still-hold expert) are
 # `git show 5a82772:scripts/train_minivla_pick.sh`, with `--grip-rise 0` on every demos call.
@@ -67,8 +68,17 @@ dagger data/rd2a data/r2a/final 0.7 80 8000 11 &
 dagger data/rd2b data/r2b/final 0.7 80 9000 12 &
 wait
 
-ROUND2="--demos data/pick_demos,data/rd1a,data/rd1b,data/rd2a,data/rd2b \
-  --demo-repeat 1,2,2,3,3 --steps 600 --lr 2e-4"
-bc data/r3a $ROUND2 --init-from data/r2a/final --seed 55 &
-bc data/r3b $ROUND2 --init-from data/r2b/final --seed 56 &
+# (r3a / r3b, on everything from r2, were stopped: round 2 had succeeded in 1 of 640
+# mixed-control episodes, and r2a grasped in 3 of 24 closed-loop episodes against the
+# seventeenth session's p3a's 12.)
+
+# 7. A slower rise, 1 cm a step (--grip-rise 0.1), on the seventeenth session's lineage,
+#    which grasps: its pick demonstrations regenerated with it (~16 min), then s1a / s1b
+#    from that session's p3a / p4a (data/p3a, data/p4a: the script at 5a82772) on them
+#    plus its DAgger rounds (the still hold cut to its first frame, --close-hold 1).
+demos data/pick_demos_r10 --episodes 600 --workers 2 --grip-rise 0.1
+OLD_DAGGER="--demos data/pick_demos_r10,data/dg1a,data/dg1b,data/dg2a,data/dg2b,data/dg3a \
+  --demo-repeat 1,2,2,2,2,4 --steps 600 --lr 2e-4 --close-hold 1"
+bc data/s1a $OLD_DAGGER --init-from data/p3a/final --seed 61 &
+bc data/s1b $OLD_DAGGER --init-from data/p4a/final --seed 62 &
 wait
