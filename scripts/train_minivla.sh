@@ -38,8 +38,7 @@ demos() {  # demos OUT_DIR SHARD_GLOB ARGS...: collect unless the shards exist
   local out=$1 glob=$2
   shift 2
   if ! compgen -G "$out/$glob" >/dev/null; then
-    # v2's expert held its hand still while the fingers closed and opened (--grip-rise 0)
-    $PY -m grounder.recipes.demos --grip-rise 0 --out "$out" "$@"
+    $PY -m grounder.recipes.demos --out "$out" "$@"
   fi
 }
 bc() {  # bc OUT_DIR ARGS...: train unless OUT_DIR/final exists

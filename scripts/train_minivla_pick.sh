@@ -1,13 +1,14 @@
 #!/usr/bin/env bash
-# Picking from the table (RL4VLA `pick`) with the expert that rises while its fingers close
-# and open (grounder.envs.expert.GRIP_RISE): experimental stages on top of the shipped
-# MiniVLA v2, as they ran in the eighteenth session (not shipped: they train on RL4VLA
-# alone, so they do not keep VL-Think). CPU, 2 cores; every step is skipped when its output
-# exists, so an interrupted run resumes when run again. Two lineages (a, b: the same
-# recipe, different seeds) train side by side, one thread each; both feed the DAgger rounds.
+# Picking from the table (RL4VLA `pick`) with an expert that rises while its fingers close
+# and open (grounder.recipes.demos --grip-rise; the default holds still): experimental
+# stages on top of the shipped MiniVLA v2, as they ran in the eighteenth session (not
+# shipped: they train on RL4VLA alone, so they do not keep VL-Think). CPU, 2 cores; every
+# step is skipped when its output exists, so an interrupted run resumes when run again.
+# Two lineages (a, b: the same recipe, different seeds) train side by side, one thread
+# each; both feed the DAgger rounds.
 #
-#   1. the expert's RL4VLA pick demonstrations (data/pick_demos, 600 train episodes per
-#      task; ~12 min);
+#   1. the expert's RL4VLA pick demonstrations, rising 2 cm a step while it grips
+#      (data/pick_demos, 600 train episodes per task, --grip-rise 0.2; ~16 min);
 #   2. r1a / r1b: from v2 on them, 700 steps, the first three steps of an episode 10x
 #      (~20 min);
 #   3. DAgger round 1 (rd1a / rd1b): each r1 acting in 60 % of steps, 80 seeds per task,
@@ -17,8 +18,8 @@
 #   6. r3a / r3b: continued on everything (stopped, below);
 #   7. the seventeenth session's lineage on demonstrations with a slower rise (below).
 #
-# The seventeenth session's stages (the still-hold expert) are
-# `git show 5a82772:scripts/train_minivla_pick.sh`, with `--grip-rise 0` on every demos call.
+# The seventeenth session's stages (the still-hold expert, today's default) are
+# `git show 5a82772:scripts/train_minivla_pick.sh`.
 #
 #   bash scripts/train_minivla_pick.sh
 set -euo pipefail
@@ -44,10 +45,10 @@ bc() {  # bc OUT_DIR ARGS...: train unless OUT_DIR/final exists
 }
 dagger() {  # dagger OUT_DIR POLICY PROB EPISODES FIRST_SEED NOISE_SEED: one DAgger shard set
   demos "$1" --policy "$2" --policy-prob "$3" --episodes "$4" --first-seed "$5" \
-    --noise-seed "$6" --all-sources --workers 1
+    --noise-seed "$6" --all-sources --workers 1 --grip-rise 0.2
 }
 
-demos data/pick_demos --episodes 600 --workers 2
+demos data/pick_demos --episodes 600 --workers 2 --grip-rise 0.2
 
 bc data/r1a --demos data/pick_demos --init-from grounder/vla/minivla/weights --steps 700 \
   --lr 3e-4 --seed 51 &

@@ -2,8 +2,8 @@
 
 It reads the true poses of the source, the target and the TCP from the simulator and
 drives ``pd_ee_delta_pose`` through approach -> descend -> close -> lift -> transport
--> lower -> release -> retreat; while the fingers close and open the hand rises a little
-(``GRIP_RISE``), so that no label asks to stand still. It produces the demonstrations the embedded VLA learns
+-> lower -> release -> retreat (while the fingers close and open the hand holds still, or
+rises by ``grip_rise``). It produces the demonstrations the embedded VLA learns
 from and the upper bound of every table.
 """
 
@@ -25,11 +25,13 @@ OPEN, CLOSE = 1.0, -1.0
 CARRY_Z = 0.13
 APPROACH_DZ = 0.09
 RETREAT_STEPS = 3  # steps of retreat after release before an episode counts as finished
-# The hand rises this much (normalised; 0.2 = 2 cm a step) while the fingers close and
-# while they open. A still hold would be a label a memoryless policy cannot tell from
-# the first frame of the lift (or retreat) that follows, since the fingers move within
-# one step: a policy cloned from it learns to stay still with the object in its hand.
-GRIP_RISE = 0.2
+# How far the hand rises (normalised; 0.1 = 1 cm a step) while the fingers close and while
+# they open. 0, a still hold, is a label a memoryless policy can hardly tell from the first
+# frame of the lift that follows (the fingers shut within one step), and cloned pick
+# policies freeze with the object in hand. A rise removes that label but, measured, made
+# pick policies worse (they close and rise high above the object, and mixed-control
+# DAgger grasps tear), so the default stays the still hold the shipped MiniVLA learned.
+GRIP_RISE = 0.0
 
 
 @dataclass
@@ -72,8 +74,8 @@ class ScriptedExpert:
 
     Args:
         env: the env to control.
-        grip_rise: the normalised z move while the fingers close and open (``GRIP_RISE``;
-            0 holds the hand still, the expert behind MiniVLA v2's pick demonstrations).
+        grip_rise: the normalised z move while the fingers close and open (``GRIP_RISE``:
+            0, the hand holds still, the expert behind MiniVLA v2's demonstrations).
     """
 
     def __init__(self, env: Any, grip_rise: float = GRIP_RISE) -> None:

@@ -65,9 +65,9 @@ class DemoConfig(CameraArgs):
     noise: float = arg(0.15, "std of the Gaussian (DART) noise added to executed, not "
                        "recorded, actions while the arm travels")
     noise_seed: int = arg(0, "seed of the action-noise generator")
-    grip_rise: float = arg(0.2, "the expert's normalised z move while its fingers close and "
-                           "open (0.2 = 2 cm a step); 0 = the still hold of the pick "
-                           "demonstrations behind MiniVLA v2")
+    grip_rise: float = arg(0.0, "the expert's normalised z move while its fingers close and "
+                           "open (0.1 = 1 cm a step); 0 = a still hold, the expert behind "
+                           "MiniVLA v2")
     workers: int = arg(2, "simulator processes (one task, one env each; a single task runs "
                        "in this process)")
     policy: str = arg("", "DAgger: a MiniVLA / OpenVLA-format checkpoint (folder or shipped "
