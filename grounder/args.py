@@ -242,6 +242,12 @@ class MiniVLAsArgs:
     checkpoints: str = arg("v2=minivla", "NAME=CHECKPOINT pairs (a shipped name or a folder), "
                            "comma-separated")
 
+    def check(self) -> None:
+        """Every checkpoint exists and is OpenVLA-format, checked before any work (raises
+        :class:`ArgsError`, one line)."""
+        for item in self.checkpoints.split(","):
+            check_minivla_checkpoint(item.split("=", 1)[-1], "--checkpoints")
+
     def named_minivlas(self) -> Iterator[tuple[str, Any]]:
         """``(name, vla)`` per checkpoint, each loaded when reached
         (:func:`grounder.vla.minivla.load_named_minivlas`)."""
