@@ -71,7 +71,7 @@ def trace(vla, task: str, seeds: Sequence[int], split: str = "test") -> pd.DataF
             obj = scene.source.pose.p[0].numpy()
             latest.update(frame=camera_frame(st.obs), step=st.step,
                           distance=float(np.linalg.norm(hand - obj)),
-                          held=bool(scene.agent.is_grasping(scene.source)[0]))
+                          held=st.expert.holding())
     env.close()
     return pd.DataFrame(rows)
 

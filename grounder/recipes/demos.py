@@ -130,7 +130,6 @@ def collect_task(task: str, cfg: DemoConfig) -> Path:
 
         policy = load_vla("minivla", cfg.policy)
         known = frozenset(o.name for o in objects_for_split("train"))
-    scene = env.unwrapped
     latest: dict = {}
 
     def dart(action: np.ndarray, expert) -> np.ndarray:
@@ -175,7 +174,7 @@ def collect_task(task: str, cfg: DemoConfig) -> Path:
         for st in expert_steps(env, spec, perturb=executed, grip_rise=cfg.grip_rise):
             latest["frame"] = camera_frame(st.obs)
             carrying = st.expert.phase_name in ("lift", "transport", "lower")
-            if carrying and not bool(scene.agent.is_grasping(scene.source)[0]):
+            if carrying and not st.expert.holding():
                 consistent = False  # the expert's next label assumes the object in hand
                 break
             trajectory.append(st)

@@ -169,8 +169,8 @@ def test_expert_lifts_an_object_another_controller_has_grasped() -> None:
 
 @pytest.mark.parametrize("grip_rise", [0.0, 0.2])
 def test_the_expert_hand_rises_while_its_fingers_move_unless_told_to_hold(grip_rise) -> None:
-    # A still hold while the fingers close is a label a memoryless policy cannot tell from
-    # the lift's first frame, so the default expert rises; 0 is v2's still expert.
+    # grip_rise > 0: the hand rises while the fingers close and open; 0 (the default, the
+    # expert behind v2) holds it still.
     from grounder.envs.expert import expert_steps
 
     env = make_env("pepper", start="pick")
