@@ -49,13 +49,15 @@ def trace(vla, task: str, seeds: Sequence[int], split: str = "test") -> pd.DataF
     from grounder.envs.camera import camera_frame
     from grounder.envs.expert import expert_steps
     from grounder.envs.language import oracle_command
+    from grounder.envs.proprio import robot_state
 
     env = make_env(task, split=split, start="pick")
     scene = env.unwrapped
     rows, latest = [], {}
 
     def policy_acts(expert_action: np.ndarray, expert) -> np.ndarray:
-        action = vla.act(latest["frame"][None], [latest["command"]])[0]
+        action = vla.act(latest["frame"][None], [latest["command"]],
+                         states=latest["state"][None] if vla.reads_states else None)[0]
         rows.append({"task": task, "seed": latest["seed"], "step": latest["step"],
                      "phase": expert.phase_name, "distance": latest["distance"],
                      "held": latest["held"],
@@ -69,7 +71,7 @@ def trace(vla, task: str, seeds: Sequence[int], split: str = "test") -> pd.DataF
         for st in expert_steps(env, spec, perturb=policy_acts, until_done=False):
             hand = scene.agent.tcp.pose.p[0].numpy()
             obj = scene.source.pose.p[0].numpy()
-            latest.update(frame=camera_frame(st.obs), step=st.step,
+            latest.update(frame=camera_frame(st.obs), state=robot_state(st.obs), step=st.step,
                           distance=float(np.linalg.norm(hand - obj)),
                           held=st.expert.holding())
     env.close()

@@ -139,6 +139,17 @@ class EpisodeStepper:
         rgb = obs["sensor_data"][CAMERA_NAME]["rgb"]
         return np.asarray(rgb.cpu().numpy() if hasattr(rgb, "cpu") else rgb)
 
+    def state(self) -> np.ndarray | None:
+        """The robot state of the latest observation (1, state_dim) float32
+        (:func:`grounder.envs.proprio.robot_state`), for VLAs that read it; None for an
+        env whose observations carry none."""
+        from grounder.envs.proprio import robot_state
+
+        try:
+            return robot_state(self._obs)[None]
+        except (KeyError, TypeError):
+            return None
+
     def reset(self) -> np.ndarray:
         """Reset the env to the spec; returns the first image (1, H, W, 3) uint8."""
         from grounder.envs.scene import episode_limit
@@ -201,8 +212,10 @@ def run_episode(env: Any, vla: Any, spec: EpisodeSpec, command: str, *,
     ep = EpisodeStepper(env, spec, command, sampling_seed=sampling_seed,
                         record_frames=record_frames, max_steps=max_steps)
     image = ep.reset()
+    reads_states = getattr(vla, "reads_states", False)
     while not ep.done:
-        actions = vla.act(image, [command], temperature=temperature, seed=ep.call_seed())
+        actions = vla.act(image, [command], states=ep.state() if reads_states else None,
+                          temperature=temperature, seed=ep.call_seed())
         image = ep.apply(actions[0])
     return ep.result(vla.describe())
 
@@ -269,8 +282,8 @@ def _import_callable(path: str) -> Callable[..., Any]:
 class SimWorker:
     """Holds one env (rebuilt when the task/split/start changes) and steps one episode.
 
-    Messages (tuples): ``("reset", spec, command, sampling_seed)`` -> ``("obs", image)``;
-    ``("act", actions)`` -> ``("obs", image)`` or ``("done", result)``;
+    Messages (tuples): ``("reset", spec, command, sampling_seed)`` -> ``("obs", image,
+    state)``; ``("act", actions)`` -> ``("obs", image, state)`` or ``("done", result)``;
     ``("frame", spec)`` -> ``("frame", image)``; ``("pid",)`` -> ``("pid", pid)``.
     """
 
@@ -306,11 +319,13 @@ class SimWorker:
                                           sampling_seed=seed, record_frames=self.record_frames,
                                           max_steps=self.max_steps)
             image = self.episode.reset()
-            return ("obs", image) if not self.episode.done else ("done", self.episode.result())
+            return (("obs", image, self.episode.state()) if not self.episode.done
+                    else ("done", self.episode.result()))
         if kind == "act":
             assert self.episode is not None, "act before reset"
             image = self.episode.apply(msg[1])
-            return ("obs", image) if image is not None else ("done", self.episode.result())
+            return (("obs", image, self.episode.state()) if image is not None
+                    else ("done", self.episode.result()))
         if kind == "frame":
             spec = msg[1]
             return ("frame", EpisodeStepper(self._env_for(spec), spec, "").reset())
@@ -771,18 +786,27 @@ class RolloutEngine:
             raise RolloutError(f"episode {spec.episode_id} crashed its worker "
                                f"{crashes[key]} times (last: {reply.why})")
 
-    def _act(self, jobs: list[_Job], images: list[np.ndarray],
-             steppers_calls: list[int]) -> np.ndarray | list[np.ndarray]:
-        """One batched VLA call (or per-row seeded calls when sampling, see config)."""
+    def _act(self, jobs: list[_Job], images: list[np.ndarray], steppers_calls: list[int],
+             states: list[np.ndarray]) -> np.ndarray | list[np.ndarray]:
+        """One batched VLA call (or per-row seeded calls when sampling, see config); the
+        robot states go to VLAs that read them."""
         t0 = time.perf_counter()
         temp = self.config.temperature
         batch = np.concatenate(images)
+        robot = None
+        if getattr(self.vla, "reads_states", False):
+            if any(s is None for s in states):
+                raise RolloutError("the VLA reads robot states but the env's observations "
+                                   "carry none (obs['extra']['tcp_pose'], obs['agent']['qpos'])")
+            robot = np.concatenate(states)
         cmds = [j.command for j in jobs]
         if temp > 0 and self.config.per_row_sampling:
             out = []
             for k, j in enumerate(jobs):
                 seed = None if j.seed is None else j.seed * 100_003 + steppers_calls[k]
-                out.append(self.vla.act(batch[k:k + 1], [cmds[k]], temperature=temp,
+                out.append(self.vla.act(batch[k:k + 1], [cmds[k]],
+                                        states=None if robot is None else robot[k:k + 1],
+                                        temperature=temp,
                                         seed=seed)[0])
             self.stats.vla_calls += len(jobs)
             actions: np.ndarray | list[np.ndarray] = out
@@ -790,7 +814,7 @@ class RolloutEngine:
             seed = None
             if temp > 0 and jobs[0].seed is not None:
                 seed = jobs[0].seed * 100_003 + steppers_calls[0]
-            actions = self.vla.act(batch, cmds, temperature=temp, seed=seed)
+            actions = self.vla.act(batch, cmds, states=robot, temperature=temp, seed=seed)
             self.stats.vla_calls += 1
         self.stats.vla_rows += len(jobs)
         self.stats.vla_seconds += time.perf_counter() - t0
@@ -830,6 +854,7 @@ class RolloutEngine:
             sent = []
             ready: list[int] = []
             images: list[np.ndarray] = []
+            states: list[np.ndarray] = []
             for w in sorted(replies):
                 reply, job = replies[w], slots[w]
                 assert job is not None
@@ -853,9 +878,11 @@ class RolloutEngine:
                 else:
                     ready.append(w)
                     images.append(reply[1])
+                    states.append(reply[2])
             if ready:
                 act_jobs = [slots[w] for w in ready]
-                actions = self._act(act_jobs, images, [calls[w] for w in ready])  # type: ignore[arg-type]
+                actions = self._act(act_jobs, images, [calls[w] for w in ready],  # type: ignore[arg-type]
+                                    states)
                 for k, w in enumerate(ready):
                     calls[w] += 1
                     pool.send(w, ("act", np.asarray(actions[k])))

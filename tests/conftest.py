@@ -27,6 +27,7 @@ def tiny_demos_and_init():
             np.savez(demos / f"{task}_{start}.npz",
                      frames=rng.integers(0, 255, (n, side, side, 3), dtype=np.uint8),
                      actions=rng.uniform(-1, 1, (n, 7)).astype(np.float32),
+                     states=rng.uniform(0, 0.3, (n, 4)).astype(np.float32),
                      episode=np.repeat([0, 1], frames_per_episode),
                      step=np.tile(np.arange(frames_per_episode), 2))
             specs = [sample_spec(task, s, "train", start) for s in (0, 1)]

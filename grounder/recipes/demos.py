@@ -4,8 +4,9 @@
     python -m grounder.recipes.demos --tasks rl4vla --start pick --episodes 200 --out data/demos
 
 One shard per (task, start): ``{task}_{start}.npz`` with ``frames`` (T, H, W, 3) uint8 as
-the VLA camera saw them, ``actions`` (T, 7) float32 (the expert's normalised
-``pd_ee_delta_pose`` labels), ``episode`` (T,) and ``step`` (T,), plus
+the VLA camera saw them, ``states`` (T, 4) float32 (the robot's proprioception at each
+frame, :func:`grounder.envs.proprio.robot_state`), ``actions`` (T, 7) float32 (the
+expert's normalised ``pd_ee_delta_pose`` labels), ``episode`` (T,) and ``step`` (T,), plus
 ``{task}_{start}.jsonl`` with one episode spec per line. Executed actions get DART-style
 noise (the label stays the expert's clean action at the visited state), so the cloned
 policy sees how to recover from its own small errors.
@@ -119,6 +120,7 @@ def collect_task(task: str, cfg: DemoConfig) -> Path:
     from grounder.envs import make_env, sample_spec
     from grounder.envs.camera import camera_frame
     from grounder.envs.expert import expert_steps
+    from grounder.envs.proprio import robot_state
 
     env = make_env(task, split=cfg.split, start=cfg.start, camera_size=cfg.camera_size)
     rng = np.random.default_rng([cfg.noise_seed, TASKS.index(task)])
@@ -142,10 +144,11 @@ def collect_task(task: str, cfg: DemoConfig) -> Path:
     def executed(action: np.ndarray, expert) -> np.ndarray:
         """The policy's action (DAgger) or the expert's with DART noise."""
         if policy is not None and rng.random() < cfg.policy_prob:
-            return policy.act(latest["frame"][None], [latest["command"]])[0]
+            return policy.act(latest["frame"][None], [latest["command"]],
+                              states=latest["state"][None] if policy.reads_states else None)[0]
         return dart(action, expert)
 
-    frames, actions, episode, step, specs = [], [], [], [], []
+    frames, states, actions, episode, step, specs = [], [], [], [], [], []
     kept = succeeded = 0
     def episode_specs():
         for seed in range(cfg.first_seed, cfg.first_seed + cfg.episodes):
@@ -173,6 +176,7 @@ def collect_task(task: str, cfg: DemoConfig) -> Path:
         trajectory, consistent = [], True
         for st in expert_steps(env, spec, perturb=executed, grip_rise=cfg.grip_rise):
             latest["frame"] = camera_frame(st.obs)
+            latest["state"] = robot_state(st.obs)
             carrying = st.expert.phase_name in ("lift", "transport", "lower")
             if carrying and not st.expert.holding():
                 consistent = False  # the expert's next label assumes the object in hand
@@ -180,6 +184,7 @@ def collect_task(task: str, cfg: DemoConfig) -> Path:
             trajectory.append(st)
         # each frame with the expert's label at it: the action of the step that follows
         ep_frames = [camera_frame(st.obs) for st in trajectory[:-1]]
+        ep_states = [robot_state(st.obs) for st in trajectory[:-1]]
         ep_actions = [st.action for st in trajectory[1:]]
         if policy is None and not (consistent and bool(trajectory[-1].info["success"][0])):
             continue  # the expert alone: clone successes only
@@ -187,6 +192,7 @@ def collect_task(task: str, cfg: DemoConfig) -> Path:
             continue
         succeeded += consistent and bool(trajectory[-1].info["success"][0])
         frames += ep_frames
+        states += ep_states
         actions += ep_actions
         episode += [kept] * len(ep_frames)
         step += list(range(len(ep_frames)))
@@ -196,7 +202,8 @@ def collect_task(task: str, cfg: DemoConfig) -> Path:
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
     path = out / f"{task}_{cfg.start}.npz"
-    save_npz(path, {"frames": np.stack(frames), "actions": np.stack(actions).astype(np.float32),
+    save_npz(path, {"frames": np.stack(frames), "states": np.stack(states),
+                    "actions": np.stack(actions).astype(np.float32),
                     "episode": np.asarray(episode, np.int32),
                     "step": np.asarray(step, np.int16)})  # a shard is complete or absent
     with open(out / f"{task}_{cfg.start}.jsonl", "w") as f:

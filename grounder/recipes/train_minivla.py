@@ -115,6 +115,17 @@ class TrainMiniVLAConfig:
     init_from: str = arg(
         "", "Continue from this checkpoint (its tokenizer and norm_stats are kept) with a "
         "fresh warm-up + cosine schedule; empty = train from scratch.")
+    proprio: bool = arg(
+        False, "The model reads the robot state (the shards' ``states``: hand position and "
+        "finger opening) as one token after the patches, as pi0 reads it. From one frame a "
+        "128 px camera tells a hand at the grasp height from one a few cm above it in ~92 % "
+        "of frames, and an early close gives a grasp that slips; the state says it "
+        "exactly. With ``init_from`` a checkpoint that reads none, a state projector is "
+        "added and every other weight kept.")
+    state_dropout: float = arg(
+        0.25, "With ``proprio``: the fraction of samples trained with the missing-state "
+        "token instead, so callers that pass no state (the analyses compare commands on "
+        "images) still get an image-and-language policy.")
     init_scale: str = arg(
         "hf", "From scratch: ``hf`` draws linear weights from N(0, 0.02) (transformers' "
         "default, how minivla-v1 was made); ``fan_in`` draws the projector's and the "
@@ -253,7 +264,9 @@ def run(cfg: TrainMiniVLAConfig) -> Path:
     from grounder.vla.action_tokens import (
         ActionTokenizer,
         compute_norm_stats,
+        compute_state_stats,
         normalize_actions,
+        normalize_states,
         openvla_prompt,
     )
     from grounder.vla.minivla.modeling import (
@@ -261,6 +274,7 @@ def run(cfg: TrainMiniVLAConfig) -> Path:
         scale_init_by_fan_in,
         tiny_config,
         with_image_size,
+        with_state_input,
     )
     from grounder.vla.minivla.tokenizer import train_tokenizer
     from grounder.vla.teacher_forcing import load_demos
@@ -292,6 +306,20 @@ def run(cfg: TrainMiniVLAConfig) -> Path:
         model = MiniVLAForActionPrediction(model_cfg)
         if cfg.init_scale != "hf":
             scale_init_by_fan_in(model, vision=cfg.init_scale == "fan_in_all")
+    if cfg.proprio and not model.config.state_dim:
+        model = with_state_input(model)
+        model_cfg = model.config
+        norm_stats = model_cfg.norm_stats
+    if cfg.proprio:
+        key = next(iter(norm_stats))
+        if "proprio" not in norm_stats[key]:
+            try:
+                norm_stats[key]["proprio"] = compute_state_stats(data["states"])
+            except ValueError:
+                raise ValueError(f"--proprio: no shard under {cfg.demos} has robot states; "
+                                 "record them with python -m grounder.recipes.demos") from None
+        states_normed = torch.from_numpy(
+            normalize_states(data["states"], norm_stats, key).astype(np.float32))
     tokens = ActionTokenizer(len(tokenizer)).encode(
         normalize_actions(data["actions"], norm_stats))
     n_params = sum(p.numel() for p in model.parameters())
@@ -376,6 +404,10 @@ def run(cfg: TrainMiniVLAConfig) -> Path:
             ox, oy = rng.integers(0, 2 * cfg.shift + 1, 2)
             x = x[:, :, oy: oy + cfg.image_size, ox: ox + cfg.image_size]
         pixel_values = (x / 255.0 - mean) / std
+        states = None
+        if cfg.proprio:
+            states = states_normed[idx].clone()
+            states[torch.from_numpy(rng.random(len(idx)) < cfg.state_dropout)] = float("nan")
         rows, labels = [], []
         for i in idx:
             ep = int(data["episode"][i])
@@ -388,7 +420,7 @@ def run(cfg: TrainMiniVLAConfig) -> Path:
         mask = right_pad([[1] * len(r) for r in rows], 0)
         with torch.autocast("cpu", dtype=torch.bfloat16, enabled=cfg.bf16):
             outp = model(input_ids=ids, attention_mask=mask, pixel_values=pixel_values,
-                         labels=lab, output_hidden_states=cfg.aux_weight > 0)
+                         labels=lab, output_hidden_states=cfg.aux_weight > 0, states=states)
         loss = outp.loss
         if cfg.aux_weight > 0:
             n_p = outp.logits.shape[1] - width
@@ -408,7 +440,8 @@ def run(cfg: TrainMiniVLAConfig) -> Path:
             g_pixels = (resized[g_idx].float() / 255.0 - mean) / std
             with torch.autocast("cpu", dtype=torch.bfloat16, enabled=cfg.bf16):
                 g_out = model(input_ids=g_ids, attention_mask=g_mask, pixel_values=g_pixels,
-                              output_hidden_states=True)
+                              output_hidden_states=True,
+                              states=states_normed[g_idx] if cfg.proprio else None)
             g_last = torch.tensor([g_out.logits.shape[1] - g_width + len(q) - 1
                                    for q, _, _ in asked])
             g_state = g_out.hidden_states[-1][torch.arange(len(asked)), g_last].float()
@@ -502,6 +535,8 @@ def check(cfg: TrainMiniVLAConfig) -> None:
         raise ArgsError("--stop-at must be >= 0")
     if cfg.steps < 1 or cfg.batch_size < 1:
         raise ArgsError("--steps and --batch-size must be >= 1")
+    if not 0 <= cfg.state_dropout <= 1:
+        raise ArgsError(f"--state-dropout must be in [0, 1], got {cfg.state_dropout}")
 
 
 def parse_args(argv: list[str] | None = None) -> TrainMiniVLAConfig:

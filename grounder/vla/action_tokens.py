@@ -76,20 +76,46 @@ class ActionTokenizer:
         return self.bin_to_token(np.arange(self.n_values))
 
 
+def _column_stats(a: np.ndarray) -> dict:
+    return {"mean": a.mean(0).tolist(), "std": a.std(0).tolist(),
+            "min": a.min(0).tolist(), "max": a.max(0).tolist(),
+            "q01": np.quantile(a, 0.01, axis=0).tolist(),
+            "q99": np.quantile(a, 0.99, axis=0).tolist()}
+
+
 def compute_norm_stats(actions: np.ndarray, normalize_mask: np.ndarray | None = None) -> dict:
     """OpenVLA-style statistics of raw actions (N, D): mean, std, min, max, q01, q99, mask."""
     a = np.asarray(actions, dtype=np.float64)
     mask = np.ones(a.shape[1], bool) if normalize_mask is None else np.asarray(normalize_mask)
     return {
-        "action": {
-            "mean": a.mean(0).tolist(), "std": a.std(0).tolist(),
-            "min": a.min(0).tolist(), "max": a.max(0).tolist(),
-            "q01": np.quantile(a, 0.01, axis=0).tolist(),
-            "q99": np.quantile(a, 0.99, axis=0).tolist(),
-            "mask": mask.astype(bool).tolist(),
-        },
+        "action": {**_column_stats(a), "mask": mask.astype(bool).tolist()},
         "num_transitions": int(a.shape[0]),
     }
+
+
+def compute_state_stats(states: np.ndarray) -> dict:
+    """Statistics of robot states (N, D) for ``norm_stats[key]["proprio"]`` (OpenVLA's
+    field name); rows with a NaN (no state recorded) are left out."""
+    s = np.asarray(states, dtype=np.float64)
+    s = s[~np.isnan(s).any(1)]
+    if not len(s):
+        raise ValueError("no robot states to compute statistics from")
+    return _column_stats(s)
+
+
+def normalize_states(states: np.ndarray, norm_stats: Mapping,
+                     unnorm_key: str | None = None) -> np.ndarray:
+    """Raw robot states -> [-1, 1] between the dataset's min and max (clipped; NaN rows
+    stay NaN, the model's missing state). Min and max, not q01 / q99: a rare state (the
+    fingers shut on nothing) must not be clipped onto a common one (shut on an object)."""
+    if unnorm_key is None:
+        unnorm_key = next(iter(norm_stats))
+    stats = norm_stats[unnorm_key].get("proprio")
+    if stats is None:
+        raise KeyError(f"norm_stats[{unnorm_key!r}] has no proprio statistics")
+    lo, hi = np.asarray(stats["min"]), np.asarray(stats["max"])
+    s = np.asarray(states, dtype=np.float64)
+    return np.clip(2.0 * (s - lo) / np.maximum(hi - lo, 1e-8) - 1.0, -1.0, 1.0)
 
 
 def _bounds(norm_stats: Mapping, unnorm_key: str | None

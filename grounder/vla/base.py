@@ -75,11 +75,15 @@ class VLA(ABC):
         name: registry name of the backend.
         action_dim: size of one action (7 for the suite's ``pd_ee_delta_pose``).
         chunk_size: actions returned per call (1 for OpenVLA-style, >1 for pi0 chunks).
+        reads_states: whether :meth:`act` uses the suite's robot state
+            (:func:`grounder.envs.proprio.robot_state`); the rollout engine passes
+            ``states`` only to backends that read them.
     """
 
     name: str = "vla"
     action_dim: int = ACTION_DIM
     chunk_size: int = 1
+    reads_states: bool = False
 
     @abstractmethod
     def act(

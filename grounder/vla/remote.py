@@ -170,6 +170,8 @@ class RemoteVLA(VLA):
         self.openpi = (meta.get("server") != SERVER_TAG) if openpi is None else bool(openpi)
         served = meta.get("describe", {}) if meta.get("server") == SERVER_TAG else {}
         self._served: dict[str, Any] = served
+        # a served backend that reads robot states gets them from the rollout engine
+        self.reads_states = bool(served.get("reads_states", False))
         self.methods: tuple[str, ...] = ("infer",) if self.openpi else tuple(meta["methods"])
         if self.openpi:
             self.action_dim = int(action_dim) if action_dim else 0  # 0: learn on first reply

@@ -35,8 +35,10 @@ def named_checkpoints(text: str) -> list[tuple[str, str | None]]:
 def load_demos(folder: str | Path, pattern: str = "*.npz"
                ) -> tuple[dict[str, np.ndarray], list[dict]]:
     """Concatenate every shard matching ``pattern`` (e.g. ``*_grasped.npz``) under
-    ``folder`` (or several, comma-separated); episode ids become global and ``folder``
-    holds each frame's folder index."""
+    ``folder`` (or several, comma-separated); episode ids become global, ``folder`` holds
+    each frame's folder index and ``states`` each frame's robot state (NaN rows for shards
+    recorded before the demonstrations kept it)."""
+    from grounder.envs.proprio import STATE_DIM
     from grounder.envs.spec import EpisodeSpec
 
     folders = [folder] if isinstance(folder, Path) else str(folder).split(",")
@@ -51,7 +53,7 @@ def load_demos(folder: str | Path, pattern: str = "*.npz"
         with np.load(shard) as data:
             lengths.append(len(data["step"]))
     frames = None
-    actions, episode, step, source, specs = [], [], [], [], []
+    actions, states, episode, step, source, specs = [], [], [], [], [], []
     start = 0
     for (k, shard), n in zip(shards, lengths):
         with np.load(shard) as data:
@@ -61,6 +63,8 @@ def load_demos(folder: str | Path, pattern: str = "*.npz"
             frames[start:start + n] = shard_frames
             del shard_frames
             actions.append(data["actions"])
+            states.append(data["states"] if "states" in data.files
+                          else np.full((n, STATE_DIM), np.nan, np.float32))
             episode.append(data["episode"] + len(specs))
             step.append(data["step"])
         with open(shard.with_suffix(".jsonl")) as f:
@@ -68,6 +72,7 @@ def load_demos(folder: str | Path, pattern: str = "*.npz"
         source.append(np.full(n, k, np.int16))
         start += n
     return ({"frames": frames, "actions": np.concatenate(actions),
+             "states": np.concatenate(states),
              "episode": np.concatenate(episode), "step": np.concatenate(step),
              "folder": np.concatenate(source)}, specs)
 

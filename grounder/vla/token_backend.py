@@ -8,7 +8,10 @@ vocabulary ids, ``norm_stats`` — is served by :class:`OpenVLAFormatVLA`:
   tokens appended right after its own prompt), never the batch-1 ``generate``;
 - exact per-dimension action-token distributions on a shared prefix, from one forward;
 - stable layer names for hooks: ``vision``, ``projector``, ``llm.layer.{i}`` (PEFT-wrapped
-  models, whose names gain ``base_model.model.``, resolve too).
+  models, whose names gain ``base_model.model.``, resolve too);
+- a model that reads the robot state (a MiniVLA with ``state_dim``: one token after the
+  patches) gets it from :meth:`OpenVLAFormatVLA.act`'s ``states``, normalised by
+  ``norm_stats[key]["proprio"]``; OpenVLA reads none, and ignores them.
 
 Decoding chooses among the action **tokens** as OpenVLA's ``predict_action`` does
 (``generate``'s greedy step is ``torch.argmax`` over token logits, ties going to the lowest
@@ -29,7 +32,12 @@ from typing import Any
 import numpy as np
 import torch
 
-from grounder.vla.action_tokens import ActionTokenizer, openvla_prompt, unnormalize_actions
+from grounder.vla.action_tokens import (
+    ActionTokenizer,
+    normalize_states,
+    openvla_prompt,
+    unnormalize_actions,
+)
 from grounder.vla.base import (
     ACTION_DIM,
     TokenActionVLA,
@@ -143,6 +151,13 @@ class OpenVLAFormatVLA(TokenActionVLA, WhiteBoxVLA):
         self.expected_image_hw = expected_image_hw
         self.max_batch = max_batch
         self._core = _unwrap(model)
+        # The robot-state token(s) a model inserts after the patches (MiniVLA with a
+        # state_dim: 1; OpenVLA: 0).
+        self.n_state_tokens = int(getattr(self._core, "n_state_tokens", 0))
+        self.reads_states = self.n_state_tokens > 0
+        if self.reads_states and "proprio" not in norm_stats[unnorm_key]:
+            raise VLAError(f"{checkpoint}: the model reads robot states but norm_stats"
+                           f"[{unnorm_key!r}] has no proprio statistics")
         self._centre_ids = torch.as_tensor(self.actions.centre_token_ids(), device=device)
         # Patches per image, without running the vision towers where the backbone says
         # (see patch_count); otherwise counted once per pixel shape and cached.
@@ -163,6 +178,7 @@ class OpenVLAFormatVLA(TokenActionVLA, WhiteBoxVLA):
         extra = ({"weights_sha256": self.weights_fingerprint}
                  if self.weights_fingerprint else {})
         return {**super().describe(), "checkpoint": self.checkpoint, **extra,
+                "reads_states": self.reads_states,
                 "unnorm_key": self.unnorm_key, "n_bins": self.n_bins,
                 "layers": list(self.layer_modules())}
 
@@ -175,7 +191,8 @@ class OpenVLAFormatVLA(TokenActionVLA, WhiteBoxVLA):
         images = check_images(images, self.expected_image_hw)
         commands = check_batch(images, commands)
         gen = torch.Generator().manual_seed(int(seed)) if seed is not None else None
-        tokens = self._decode_chunked(images, commands, temperature, gen)
+        tokens = self._decode_chunked(images, commands, temperature, gen,
+                                      self._state_tensor(states, len(images)))
         normalized = self.actions.decode(tokens)
         return unnormalize_actions(normalized, self.norm_stats, self.unnorm_key).astype(
             np.float32)
@@ -209,6 +226,28 @@ class OpenVLAFormatVLA(TokenActionVLA, WhiteBoxVLA):
         return self.actions.bin_to_token(bins)
 
     # ---- internals -----------------------------------------------------------------------
+    def _state_tensor(self, states: np.ndarray | None, batch: int) -> torch.Tensor | None:
+        """Normalised states (B, state_dim) for the model, or None: a model that reads
+        none ignores them, and a missing state is the model's missing-state token."""
+        if states is None or not self.reads_states:
+            return None
+        states = np.asarray(states, dtype=np.float64)
+        dim = self._core.config.state_dim
+        if states.ndim == 1:
+            states = states[None]
+        if states.shape != (batch, dim):
+            raise VLAError(f"states must be (B={batch}, {dim}), got {tuple(states.shape)}")
+        normed = normalize_states(states, self.norm_stats, self.unnorm_key)
+        return torch.as_tensor(normed, dtype=torch.float32, device=self.device)
+
+    def _visual_tokens(self, pixel_values: torch.Tensor,
+                       states: torch.Tensor | None = None) -> torch.Tensor:
+        """The tokens between BOS and the prompt: projected patches (then the state)."""
+        core = self._core
+        if self.reads_states:
+            return core.visual_tokens(pixel_values, states)
+        return core.projector(core.vision_backbone(pixel_values))
+
     def prompt_ids(self, commands: Sequence[str]) -> tuple[list[list[int]], list[tuple[int, int]]]:
         """Token ids of each OpenVLA prompt and the (start, end) token span of its
         instruction (from character offsets)."""
@@ -240,8 +279,10 @@ class OpenVLAFormatVLA(TokenActionVLA, WhiteBoxVLA):
 
     @torch.no_grad()
     def _forward(self, pixel_values: torch.Tensor, rows: list[list[int]],
-                 **kwargs: Any) -> tuple[Any, int]:
+                 states: torch.Tensor | None = None, **kwargs: Any) -> tuple[Any, int]:
         ids, mask = self._pad(rows)
+        if self.reads_states:
+            kwargs["states"] = states
         out = self.model(input_ids=ids, attention_mask=mask, pixel_values=pixel_values,
                          **kwargs)
         n_patches = out.logits.shape[1] - ids.shape[1]
@@ -285,20 +326,23 @@ class OpenVLAFormatVLA(TokenActionVLA, WhiteBoxVLA):
         return k.cpu().numpy().astype(np.int64) + first
 
     def _decode_chunked(self, images: np.ndarray, commands: list[str], temperature: float,
-                        gen: torch.Generator | None) -> np.ndarray:
+                        gen: torch.Generator | None,
+                        states: torch.Tensor | None = None) -> np.ndarray:
         """:meth:`_decode_tokens` in chunks of ``max_batch`` rows (bounds memory)."""
+        k = self.max_batch
         return np.concatenate([
-            self._decode_tokens(images[i:i + self.max_batch], commands[i:i + self.max_batch],
-                                temperature, gen)
-            for i in range(0, len(images), self.max_batch)])
+            self._decode_tokens(images[i:i + k], commands[i:i + k], temperature, gen,
+                                None if states is None else states[i:i + k])
+            for i in range(0, len(images), k)])
 
     def _decode_tokens(self, images: np.ndarray, commands: list[str], temperature: float,
-                       gen: torch.Generator | None) -> np.ndarray:
+                       gen: torch.Generator | None,
+                       states: torch.Tensor | None = None) -> np.ndarray:
         """Greedy / sampled action tokens: the image and prompt are encoded once, then the
         7 tokens are decoded with the language model's KV cache (rows right-padded, each
         row continuing at its own position)."""
         if not self.use_cache:
-            return self._decode_tokens_recompute(images, commands, temperature, gen)
+            return self._decode_tokens_recompute(images, commands, temperature, gen, states)
         core = self._core
         lm = core.language_model
         pixel_values = self.image_transform(images).to(self.device)
@@ -306,7 +350,7 @@ class OpenVLAFormatVLA(TokenActionVLA, WhiteBoxVLA):
         lengths = torch.tensor([len(r) for r in rows], device=self.device)
         ids, mask = self._pad(rows)
         with torch.no_grad():
-            projected = core.projector(core.vision_backbone(pixel_values))
+            projected = self._visual_tokens(pixel_values, states)
             n_patches = projected.shape[1]
             embeds = lm.get_input_embeddings()(ids)
             mm = torch.cat([embeds[:, :1], projected.to(embeds.dtype), embeds[:, 1:]], dim=1)
@@ -338,7 +382,8 @@ class OpenVLAFormatVLA(TokenActionVLA, WhiteBoxVLA):
         return chosen
 
     def _decode_tokens_recompute(self, images: np.ndarray, commands: list[str],
-                                 temperature: float, gen: torch.Generator | None) -> np.ndarray:
+                                 temperature: float, gen: torch.Generator | None,
+                                 states: torch.Tensor | None = None) -> np.ndarray:
         """Reference decoding: one full teacher-forced forward per action token."""
         pixel_values = self.image_transform(images).to(self.device)
         rows, _ = self.prompt_ids(commands)
@@ -346,7 +391,7 @@ class OpenVLAFormatVLA(TokenActionVLA, WhiteBoxVLA):
         chosen = np.zeros((len(rows), ACTION_DIM), dtype=np.int64)
         for d in range(ACTION_DIM):
             seqs = [r + chosen[i, :d].tolist() for i, r in enumerate(rows)]
-            out, n_patches = self._forward(pixel_values, seqs)
+            out, n_patches = self._forward(pixel_values, seqs, states)
             step_logits = self._logits_at(out.logits, n_patches, [n + d for n in lengths], 1)
             chosen[:, d] = self._sample(step_logits[:, 0], temperature, gen)
         return chosen
@@ -391,15 +436,16 @@ class OpenVLAFormatVLA(TokenActionVLA, WhiteBoxVLA):
         ids, mask = self._pad(rows)
         pixel_values = self.image_transform(images).to(self.device)
         n_patches = self.patches_per_image(pixel_values)
-        total = ids.shape[1] + n_patches
+        inserted = n_patches + self.n_state_tokens  # (the state token: missing here)
+        total = ids.shape[1] + inserted
         b = len(rows)
         instruction = torch.zeros((b, total), dtype=torch.bool)
         patches = torch.zeros((b, total), dtype=torch.bool)
         patches[:, 1: 1 + n_patches] = True
         last = torch.zeros(b, dtype=torch.long)
         for i, (r, (lo, hi)) in enumerate(zip(rows, spans)):
-            instruction[i, lo + n_patches: hi + n_patches] = True
-            last[i] = len(r) - 1 + n_patches
+            instruction[i, lo + inserted: hi + inserted] = True
+            last[i] = len(r) - 1 + inserted
         return {"input_ids": ids, "attention_mask": mask, "pixel_values": pixel_values,
                 "positions": {"last_prompt": last, "instruction": instruction,
                               "patches": patches}}

@@ -271,3 +271,52 @@ def test_counterfactual_grounding_loss_is_logged_and_not_saved(tmp_path, tiny_de
     assert 0.0 <= log[0]["grounding_acc"] <= 1.0
     trained = load_minivla(tmp_path / "out" / "final")
     assert set(trained.model.state_dict()) == set(model.state_dict())
+
+
+def test_proprio_adds_a_state_input_trained_from_the_shards_states(tmp_path,
+                                                                   tiny_demos_and_init) -> None:
+    """``--proprio`` from a checkpoint that reads no state: the saved model reads one, its
+    statistics come from the shards, its state projector and every old weight on the
+    action path moved; shards without states are refused with the remedy."""
+    import torch
+
+    from grounder.vla.minivla import load_minivla
+
+    demos, init, model = tiny_demos_and_init(tmp_path, frames_per_episode=3, side=96)
+    common = ["--init-from", str(init), "--image-size", "96", "--steps", "3",
+              "--batch-size", "4", "--warmup", "1", "--threads", "1", "--bf16", "false",
+              "--proprio", "true", "--state-dropout", "0.5"]
+    assert main(["--demos", str(demos), "--out", str(tmp_path / "out"), *common]) == 0
+    trained = load_minivla(tmp_path / "out" / "final")
+    assert trained.reads_states and trained.model.config.state_dim == 4
+    stats = trained.norm_stats["vlg_suite"]["proprio"]
+    assert 0 <= min(stats["min"]) and max(stats["max"]) <= 0.3
+    before = dict(model.named_parameters())
+    after = dict(trained.model.named_parameters())
+    assert not torch.equal(before["language_model.lm_head.weight"],
+                           after["language_model.lm_head.weight"])
+    # the projector's init is seeded: a run with no learning rate keeps it, so the
+    # trained run's differs from it only because the gradient reached the projector
+    assert main(["--demos", str(demos), "--out", str(tmp_path / "zero"), *common,
+                 "--stop-at", "1", "--lr", "0"]) == 0
+    untrained = dict(load_minivla(tmp_path / "zero" / "final").model.named_parameters())
+    assert not torch.equal(untrained["state_projector.fc1.weight"],
+                           after["state_projector.fc1.weight"])
+    bare = tmp_path / "bare"
+    bare.mkdir()
+    for f in demos.iterdir():
+        if f.suffix == ".npz":
+            with np.load(f) as d:
+                np.savez(bare / f.name, **{k: d[k] for k in d.files if k != "states"})
+        else:
+            (bare / f.name).write_text(f.read_text())
+    with pytest.raises(ValueError, match="no shard .* has robot states"):
+        main(["--demos", str(bare), "--out", str(tmp_path / "bare_out"), *common])
+
+
+def test_state_dropout_out_of_range_exits_2(tmp_path, capsys) -> None:
+    (tmp_path / "d").mkdir()
+    with pytest.raises(SystemExit) as err:
+        main(["--demos", str(tmp_path / "d"), "--out", str(tmp_path / "o"),
+              "--state-dropout", "1.5"])
+    assert err.value.code == 2 and "--state-dropout" in capsys.readouterr().err

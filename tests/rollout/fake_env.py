@@ -20,8 +20,10 @@ class FakeEnv:
     """Gym-like env: ``reset(options={'spec': spec})``, ``step(action)``."""
 
     def __init__(self, task: str, split: str = "train", start: str = "pick",
-                 camera_size: int = 32, limit: int = 6, **_: Any) -> None:
+                 camera_size: int = 32, limit: int = 6, proprio: bool = True,
+                 **_: Any) -> None:
         self.task, self.size, self._max_episode_steps = task, camera_size, limit
+        self.proprio = proprio
         self.spec = None
         self.t = 0
         self.total = 0.0
@@ -29,7 +31,13 @@ class FakeEnv:
     def _obs(self) -> dict:
         rng = np.random.default_rng([self.spec.seed, self.t])
         img = rng.integers(0, 256, (1, self.size, self.size, 3), dtype=np.uint8)
-        return {"sensor_data": {CAMERA_NAME: {"rgb": torch.from_numpy(img)}}}
+        # the suite's proprioception layout; the hand's x follows the summed actions
+        tcp = torch.tensor([[0.01 * self.total, 0.0, 0.2, 0.0, 1.0, 0.0, 0.0]])
+        qpos = torch.tensor([[0.0] * 7 + [0.04, 0.04]])
+        camera = {"sensor_data": {CAMERA_NAME: {"rgb": torch.from_numpy(img)}}}
+        if not self.proprio:
+            return camera
+        return {**camera, "extra": {"tcp_pose": tcp}, "agent": {"qpos": qpos}}
 
     def _info(self) -> dict:
         ok = int(abs(self.total) * 1000) % 2 == self.spec.seed % 2
@@ -62,3 +70,9 @@ def make_fake_env(task: str, *, split: str = "train", start: str = "pick",
                   camera_size: int = 32, **kwargs: Any) -> FakeEnv:
     """Factory with :func:`grounder.envs.make_env`'s signature."""
     return FakeEnv(task, split, start, camera_size=32, **kwargs)
+
+
+def make_fake_env_without_state(task: str, **kwargs: Any) -> FakeEnv:
+    """:func:`make_fake_env` whose observations carry no robot state."""
+    return FakeEnv(task, camera_size=32, proprio=False,
+                   **{k: v for k, v in kwargs.items() if k != "camera_size"})

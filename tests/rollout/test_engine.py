@@ -197,3 +197,31 @@ def test_cache_key_follows_the_weights_not_the_folder(tmp_path) -> None:
         keys.append(engine.cache_key(sample_spec("color", 0), "put it", None))
     assert keys[0] == keys[1]
     assert keys[1] != keys[2]
+
+
+def test_robot_states_reach_a_vla_that_reads_them(batch, monkeypatch):
+    """Each batched call gets its rows' robot states (the fake hand's x follows the summed
+    actions), the same as one episode at a time; an env without states is a clear error."""
+    from grounder.rollout import RolloutError
+    from grounder.vla.minivla import load_minivla
+
+    reader = load_minivla(tiny=True, tiny_state_dim=4)
+    seen = []
+    act = reader.act
+
+    def recording_act(images, commands, **kw):
+        seen.append(kw.get("states"))
+        return act(images, commands, **kw)
+
+    monkeypatch.setattr(reader, "act", recording_act)
+    specs, commands = batch
+    with RolloutEngine(reader, cfg(cache=False)) as eng:
+        got = eng.run(specs, commands)
+    assert seen and all(s is not None and s.shape[1] == 4 for s in seen)
+    assert len({float(x) for s in seen for x in s[:, 0]}) > 1  # the state follows the hand
+    calls = len(seen)
+    ref = [run_episode(FakeEnv(s.task), reader, s, c) for s, c in zip(specs, commands)]
+    assert outcome(got) == outcome(ref) and all(s is not None for s in seen[calls:])
+    blind = cfg(cache=False, env_factory=f"{make_fake_env.__module__}:make_fake_env_without_state")
+    with RolloutEngine(reader, blind) as eng, pytest.raises(RolloutError, match="robot states"):
+        eng.run(specs[:1], commands[:1])

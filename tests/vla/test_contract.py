@@ -22,6 +22,7 @@ from grounder.vla.base import (
 # output; ``remote`` serves a tiny MiniVLA from a real server subprocess.
 # The shipped MiniVLA versions run the same contract as the tiny random-init ones.
 OFFLINE = {"minivla": dict(tiny=True), "pi0": dict(tiny=True), "remote": None,
+           "minivla:state": dict(tiny=True, tiny_state_dim=4),
            "minivla:shipped": dict(), "minivla:minivla-v1": dict(checkpoint="minivla-v1")}
 
 

@@ -348,3 +348,20 @@ def test_cli_bad_input_exits_2_with_one_line(args, needle, busy_port):
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and needle in lines[0], proc.stderr
     assert proc.stdout == ""
+
+
+def test_a_served_vla_that_reads_states_gets_them_over_the_wire():
+    """A served MiniVLA with a state input says so, and a state sent over the wire acts
+    exactly as in process (the rollout engine then sends states to it)."""
+    from grounder.vla.minivla import load_minivla
+
+    local = load_minivla(tiny=True, tiny_state_dim=4)
+    images = RNG.integers(0, 256, (2, 96, 96, 3), dtype=np.uint8)
+    states = RNG.uniform(0, 0.3, (2, 4)).astype(np.float32)
+    with served("minivla", "--arg", "tiny=true", "--arg", "tiny_state_dim=4") as server:
+        with server.client() as remote:
+            assert remote.reads_states
+            np.testing.assert_array_equal(remote.act(images, COMMANDS[:2], states=states),
+                                          local.act(images, COMMANDS[:2], states=states))
+    with served("minivla", "--arg", "tiny=true") as server, server.client() as remote:
+        assert not remote.reads_states

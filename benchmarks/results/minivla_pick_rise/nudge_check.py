@@ -22,6 +22,7 @@ import torch
 from grounder.envs import make_env, sample_spec
 from grounder.envs.camera import camera_frame
 from grounder.envs.language import oracle_command
+from grounder.envs.proprio import robot_state
 from grounder.vla.base import load_vla
 
 STILL = 0.05
@@ -39,7 +40,8 @@ def main(checkpoint: str, nudge: float) -> None:
         obs, info = env.reset(options={"spec": spec})
         command = oracle_command(spec)
         for step in range(60):
-            action = vla.act(camera_frame(obs)[None], [command])[0].copy()
+            state = robot_state(obs)[None] if vla.reads_states else None
+            action = vla.act(camera_frame(obs)[None], [command], states=state)[0].copy()
             held = bool(scene.agent.is_grasping(scene.source)[0])
             nudged = held and np.abs(action[:3]).max() < STILL
             if nudged:

@@ -45,12 +45,13 @@ def resolve_checkpoint(checkpoint: str | Path | None) -> Path:
     return path
 
 
-def build_tiny_minivla(seed: int = 0, image_size: int = 96):
-    """A random-init MiniVLA and its tokenizer (no training data needed), for tests."""
+def build_tiny_minivla(seed: int = 0, image_size: int = 96, state_dim: int = 0):
+    """A random-init MiniVLA and its tokenizer (no training data needed), for tests;
+    ``state_dim`` > 0 makes one that reads robot states (statistics of random ones)."""
     import numpy as np
     import torch
 
-    from grounder.vla.action_tokens import compute_norm_stats
+    from grounder.vla.action_tokens import compute_norm_stats, compute_state_stats
     from grounder.vla.minivla.modeling import MiniVLAForActionPrediction, tiny_config
     from grounder.vla.minivla.tokenizer import train_tokenizer
 
@@ -60,18 +61,22 @@ def build_tiny_minivla(seed: int = 0, image_size: int = 96):
     rng = np.random.default_rng(seed)
     stats = {"vlg_suite": compute_norm_stats(rng.uniform(-1, 1, (256, 7)),
                                              np.array([True] * 6 + [False]))}
+    if state_dim:
+        stats["vlg_suite"]["proprio"] = compute_state_stats(rng.uniform(0, 0.3, (256, state_dim)))
     torch.manual_seed(seed)
     cfg = tiny_config(vocab_size=len(tokenizer), image_size=image_size, vision_dim=32,
                       vision_layers=1, llm_dim=32, llm_layers=2, heads=2,
                       bos_token_id=tokenizer.bos_token_id, eos_token_id=tokenizer.eos_token_id,
                       pad_token_id=tokenizer.pad_token_id, norm_stats=stats)
+    cfg.state_dim = state_dim
     return MiniVLAForActionPrediction(cfg).eval(), tokenizer
 
 
 def load_minivla(checkpoint: str | Path | None = None, *, tiny: bool = False,
                  unnorm_key: str | None = None, device: str = "cpu", seed: int = 0,
-                 threads: int | None = None):
-    """The MiniVLA backend (an :class:`~grounder.vla.token_backend.OpenVLAFormatVLA`).
+                 threads: int | None = None, tiny_state_dim: int = 0):
+    """The MiniVLA backend (an :class:`~grounder.vla.token_backend.OpenVLAFormatVLA`);
+    ``tiny_state_dim`` > 0 makes the tiny model one that reads robot states.
 
     Raises:
         VLAError: the checkpoint folder does not exist or lacks weights.
@@ -85,7 +90,7 @@ def load_minivla(checkpoint: str | Path | None = None, *, tiny: bool = False,
     if threads:
         torch.set_num_threads(threads)
     if tiny:
-        model, tokenizer = build_tiny_minivla(seed)
+        model, tokenizer = build_tiny_minivla(seed, state_dim=tiny_state_dim)
         checkpoint = "tiny-random"
         fingerprint = None
     else:

@@ -5,6 +5,12 @@ OpenVLA's featurisers) -> ``projector`` (3-layer MLP, OpenVLA's fused-backbone p
 -> ``language_model`` (``LlamaForCausalLM``). The sequence is ``[BOS] + patch embeddings
 + prompt tokens``; actions are the last ``n_action_bins`` ids of the vocabulary, so the
 model is an OpenVLA-format checkpoint: the same backend code drives MiniVLA and OpenVLA.
+
+A MiniVLA with ``state_dim > 0`` also reads the robot's state, as pi0 does: a
+``state_projector`` turns it into one more input token after the patches
+(``[BOS] + patches + state + prompt``). A missing state (``states=None``, or a NaN row) is
+a learned token, so the same weights serve callers that have no state (the analyses,
+which compare commands on images) and the closed loop, which passes it.
 """
 
 from __future__ import annotations
@@ -35,6 +41,8 @@ class MiniVLAConfig(PretrainedConfig):
         n_action_bins: action discretisation (OpenVLA: 256).
         norm_stats: ``{dataset_key: {"action": {q01, q99, mask, ...}}}`` as OpenVLA.
         image_mean, image_std: per-channel normalisation of [0, 1] pixels.
+        state_dim: size of the robot state the model reads (0: none, as OpenVLA); states
+            arrive normalised to [-1, 1] by ``norm_stats[key]["proprio"]``.
     """
 
     model_type = "minivla"
@@ -42,7 +50,7 @@ class MiniVLAConfig(PretrainedConfig):
     def __init__(self, vision_config: dict | None = None, text_config: dict | None = None,
                  n_action_bins: int = 256, norm_stats: dict | None = None,
                  image_mean: tuple = (0.5, 0.5, 0.5), image_std: tuple = (0.5, 0.5, 0.5),
-                 **kwargs) -> None:
+                 state_dim: int = 0, **kwargs) -> None:
         if isinstance(vision_config, PretrainedConfig):
             vision_config = vision_config.to_dict()
         if isinstance(text_config, PretrainedConfig):
@@ -53,6 +61,7 @@ class MiniVLAConfig(PretrainedConfig):
         self.norm_stats = norm_stats or {}
         self.image_mean = list(image_mean)
         self.image_std = list(image_std)
+        self.state_dim = state_dim
         super().__init__(**kwargs)
 
     def to_dict(self) -> dict:
@@ -75,6 +84,28 @@ class MiniVLAProjector(nn.Module):
 
     def forward(self, patches: torch.Tensor) -> torch.Tensor:
         return self.fc3(self.act(self.fc2(self.act(self.fc1(patches)))))
+
+
+class MiniVLAStateProjector(nn.Module):
+    """The robot state as one input token: Linear -> GELU -> Linear; a learned token
+    (``missing``) stands in for an absent state."""
+
+    def __init__(self, state_dim: int, llm_dim: int) -> None:
+        super().__init__()
+        self.fc1 = nn.Linear(state_dim, llm_dim)
+        self.fc2 = nn.Linear(llm_dim, llm_dim)
+        self.act = nn.GELU()
+        self.missing = nn.Parameter(torch.zeros(llm_dim))
+
+    def forward(self, states: torch.Tensor | None, batch: int) -> torch.Tensor:
+        """(B, 1, llm_dim) tokens of normalised ``states`` (B, state_dim); rows with a NaN,
+        or every row when ``states`` is None, get the missing-state token."""
+        if states is None:
+            return self.missing.expand(batch, 1, -1)
+        states = states.to(self.fc1.weight.dtype)
+        known = ~torch.isnan(states).any(-1, keepdim=True)
+        tokens = self.fc2(self.act(self.fc1(torch.nan_to_num(states))))
+        return torch.where(known, tokens, self.missing.to(tokens.dtype)).unsqueeze(1)
 
 
 class MiniVLAVisionBackbone(nn.Module):
@@ -116,6 +147,9 @@ class MiniVLAForActionPrediction(PreTrainedModel):
         self.projector = MiniVLAProjector(config.vision_config.hidden_size,
                                           config.text_config.hidden_size)
         self.language_model = LlamaForCausalLM(config.text_config)
+        if config.state_dim:
+            self.state_projector = MiniVLAStateProjector(config.state_dim,
+                                                         config.text_config.hidden_size)
         self.post_init()
 
     @property
@@ -128,8 +162,23 @@ class MiniVLAForActionPrediction(PreTrainedModel):
         """Text vocabulary size; the last ``n_action_bins`` ids are action tokens."""
         return self.config.text_config.vocab_size
 
+    @property
+    def n_state_tokens(self) -> int:
+        """Input tokens the robot state takes after the patches (0 or 1)."""
+        return 1 if self.config.state_dim else 0
+
     def get_input_embeddings(self) -> nn.Module:
         return self.language_model.get_input_embeddings()
+
+    def visual_tokens(self, pixel_values: torch.Tensor,
+                      states: torch.Tensor | None = None) -> torch.Tensor:
+        """The tokens between BOS and the prompt: projected patches, then (a model with
+        ``state_dim``) the state token."""
+        projected = self.projector(self.vision_backbone(pixel_values))
+        if not self.config.state_dim:
+            return projected
+        state = self.state_projector(states, projected.shape[0]).to(projected.dtype)
+        return torch.cat([projected, state], dim=1)
 
     def forward(
         self,
@@ -142,11 +191,13 @@ class MiniVLAForActionPrediction(PreTrainedModel):
         output_hidden_states: bool = False,
         output_projector_features: bool = False,
         position_ids: torch.Tensor | None = None,
+        states: torch.Tensor | None = None,
         **kwargs,
     ) -> MiniVLAOutput:
-        """OpenVLA's forward: ``[BOS] + projected patches + input_ids[:, 1:]``.
+        """OpenVLA's forward: ``[BOS] + projected patches (+ state) + input_ids[:, 1:]``.
 
         With ``pixel_values=None`` the language model runs alone (cached decoding).
+        ``states``: normalised robot states (B, state_dim), read when ``state_dim`` > 0.
         """
         # Only forward a cache when there is one (transformers 5 deprecates the keyword).
         cache = {"past_key_values": past_key_values} if past_key_values is not None else {}
@@ -158,8 +209,7 @@ class MiniVLAForActionPrediction(PreTrainedModel):
             return MiniVLAOutput(loss=out.loss, logits=out.logits,
                                  past_key_values=out.past_key_values,
                                  hidden_states=out.hidden_states)
-        patches = self.vision_backbone(pixel_values)
-        projected = self.projector(patches)
+        projected = self.visual_tokens(pixel_values, states)
         embeds = self.get_input_embeddings()(input_ids)
         mm = torch.cat([embeds[:, :1], projected, embeds[:, 1:]], dim=1)
         n_patches = projected.shape[1]
@@ -177,7 +227,8 @@ class MiniVLAForActionPrediction(PreTrainedModel):
         return MiniVLAOutput(
             loss=out.loss, logits=out.logits, past_key_values=out.past_key_values,
             hidden_states=out.hidden_states,
-            projector_features=projected if output_projector_features else None,
+            projector_features=(projected[:, :projected.shape[1] - self.n_state_tokens]
+                                if output_projector_features else None),
         )
 
 
@@ -221,6 +272,24 @@ def with_image_size(model: MiniVLAForActionPrediction,
     state[key] = grid.reshape(-1, new_side * new_side).T.contiguous()
     resized.load_state_dict(state)
     return resized
+
+
+def with_state_input(model: MiniVLAForActionPrediction,
+                     state_dim: int | None = None) -> MiniVLAForActionPrediction:
+    """A copy of ``model`` that also reads the robot state (``state_dim``: the suite's,
+    :data:`grounder.envs.proprio.STATE_DIM`, by default): a fresh state projector, every
+    other weight kept."""
+    if state_dim is None:
+        from grounder.envs.proprio import STATE_DIM
+
+        state_dim = STATE_DIM
+    config = copy.deepcopy(model.config)
+    config.state_dim = state_dim
+    extended = MiniVLAForActionPrediction(config)
+    missing, unexpected = extended.load_state_dict(model.state_dict(), strict=False)
+    if unexpected or any(not k.startswith("state_projector.") for k in missing):
+        raise ValueError(f"cannot extend the model: missing {missing}, unexpected {unexpected}")
+    return extended
 
 
 def tiny_config(vocab_size: int, image_size: int = 128, patch_size: int = 16,
