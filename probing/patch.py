@@ -144,7 +144,8 @@ def group_positions(vla: Any, images: np.ndarray, commands_a: Sequence[str],
     """
     pa = vla.prepare_inputs(images, list(commands_a))["positions"]
     pb = vla.prepare_inputs(images, list(commands_b))["positions"]
-    n_patches = int(pa["patches"][0].sum())
+    # patches, then the state token of a model that reads one (missing here)
+    n_patches = int(pa["patches"][0].sum()) + getattr(vla, "n_state_tokens", 0)
     out = []
     for i, (a, b) in enumerate(zip(commands_a, commands_b)):
         if group == "last_prompt":
