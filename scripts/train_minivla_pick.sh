@@ -16,7 +16,15 @@
 #      data/p4a, made by `git show 5a82772:scripts/train_minivla_pick.sh`), a state
 #      projector added (--proprio), 600 steps, the hold cut to its first frame;
 #      q1a also on that session's DAgger rounds (recorded without states: they train the
-#      missing-state token), q1b on the new demonstrations only (~20 min).
+#      missing-state token), q1b on the new demonstrations only (~20 min). These ran with
+#      the state projector of commit cd0f60d (transformers' N(0, 0.02) init), whose token
+#      the policies learned to ignore; they are kept for the record and skipped when done;
+#   3. q2a / q2b: the same from p4a on the new demonstrations, with a projector of
+#      Fourier features at N(0, 1/fan_in) but no text shift (never committed alone); q2b draws the
+#      pre-grasp frames 3x. Stopped at step ~500: a sensitivity test at step 200 (and a
+#      focused fine-tune) showed the state still unread;
+#   4. q3a / q3b: the same with today's projector, whose state also shifts every text
+#      token's embedding (zero at init) (~20 min).
 #
 # The eighteenth session's stages (an expert that rises while it grips) are
 # `git show 3db6308:scripts/train_minivla_pick.sh`.
@@ -54,4 +62,11 @@ PROPRIO="--init-from data/p4a/final --proprio true --state-dropout 0.25 --steps 
 bc data/q1a $PROPRIO --demos data/pp_demos,data/dg1a,data/dg1b,data/dg2a,data/dg2b,data/dg3a \
   --demo-repeat 2,1,1,1,1,2 --seed 71 &
 bc data/q1b $PROPRIO --demos data/pp_demos --seed 72 &
+wait
+
+# (q2a / q2b: bc data/q2{a,b} $PROPRIO --demos data/pp_demos --seed 73 / 74, q2b with
+#  --pregrasp-repeat 3, on that projector; stopped.)
+
+bc data/q3a $PROPRIO --demos data/pp_demos --seed 75 &
+bc data/q3b $PROPRIO --demos data/pp_demos --pregrasp-repeat 3 --seed 76 &
 wait

@@ -248,6 +248,12 @@ class OpenVLAFormatVLA(TokenActionVLA, WhiteBoxVLA):
             return core.visual_tokens(pixel_values, states)
         return core.projector(core.vision_backbone(pixel_values))
 
+    def _embed_text(self, ids: torch.Tensor, states: torch.Tensor | None) -> torch.Tensor:
+        """Token embeddings (a model that reads states shifts them by the state)."""
+        if self.reads_states:
+            return self._core.embed_text(ids, states)
+        return self._core.language_model.get_input_embeddings()(ids)
+
     def prompt_ids(self, commands: Sequence[str]) -> tuple[list[list[int]], list[tuple[int, int]]]:
         """Token ids of each OpenVLA prompt and the (start, end) token span of its
         instruction (from character offsets)."""
@@ -352,7 +358,7 @@ class OpenVLAFormatVLA(TokenActionVLA, WhiteBoxVLA):
         with torch.no_grad():
             projected = self._visual_tokens(pixel_values, states)
             n_patches = projected.shape[1]
-            embeds = lm.get_input_embeddings()(ids)
+            embeds = self._embed_text(ids, states)
             mm = torch.cat([embeds[:, :1], projected.to(embeds.dtype), embeds[:, 1:]], dim=1)
             ones = mask.new_ones((len(rows), n_patches))
             mm_mask = torch.cat([mask[:, :1], ones, mask[:, 1:]], dim=1)
@@ -375,8 +381,10 @@ class OpenVLAFormatVLA(TokenActionVLA, WhiteBoxVLA):
                 tok = torch.as_tensor(chosen[:, d: d + 1], device=self.device)
                 mm_mask = torch.cat([mm_mask, mm_mask.new_ones((len(rows), 1))], dim=1)
                 pos = (last + 1 + d)[:, None]
-                out = lm(input_ids=tok, attention_mask=mm_mask, position_ids=pos,
-                         use_cache=True, **{self._cache_kwarg: cache})
+                text = ({"inputs_embeds": self._embed_text(tok, states)} if self.reads_states
+                        else {"input_ids": tok})
+                out = lm(**text, attention_mask=mm_mask, position_ids=pos, use_cache=True,
+                         **{self._cache_kwarg: cache})
                 cache = getattr(out, "cache", None) or getattr(out, "past_key_values", None)
                 logits = out.logits[:, -1]
         return chosen

@@ -87,15 +87,57 @@ class MiniVLAProjector(nn.Module):
 
 
 class MiniVLAStateProjector(nn.Module):
-    """The robot state as one input token: Linear -> GELU -> Linear; a learned token
-    (``missing``) stands in for an absent state."""
+    """The robot state as one input token: Fourier features of each normalised dimension
+    -> Linear -> GELU -> Linear; a learned token (``missing``) stands in for an absent state.
+
+    The features resolve a few millimetres of hand height (the highest frequency's period
+    is 1/128 of the normalised range), which a linear layer on the raw scalar would have to
+    learn from scratch. Weights are drawn from N(0, 1/fan_in) (:meth:`reset_parameters`):
+    at transformers' N(0, 0.02) the token is ~400x smaller than a patch token, and a model
+    continued from one that reads no state learns to ignore it.
+
+    The token also conditions every text token: ``to_text`` (zero at init, so a model
+    continued from one without a state starts unchanged) maps it to a shift of each prompt
+    and action-token embedding. Measured, a policy continued from one that reads no state
+    fits its decisions from the image and leaves a token it must learn to attend to unread;
+    the shift puts the state on the path of every action token.
+    """
+
+    n_frequencies = 8
 
     def __init__(self, state_dim: int, llm_dim: int) -> None:
         super().__init__()
-        self.fc1 = nn.Linear(state_dim, llm_dim)
+        self.fc1 = nn.Linear(state_dim * (1 + 2 * self.n_frequencies), llm_dim)
         self.fc2 = nn.Linear(llm_dim, llm_dim)
         self.act = nn.GELU()
         self.missing = nn.Parameter(torch.zeros(llm_dim))
+        self.to_text = nn.Linear(llm_dim, llm_dim)
+        self.reset_parameters()
+
+    def reset_parameters(self) -> None:
+        """Linear weights from N(0, 1/fan_in), biases 0; ``missing`` from N(0, 1);
+        ``to_text`` zero."""
+        for layer in (self.fc1, self.fc2):
+            nn.init.normal_(layer.weight, std=layer.in_features ** -0.5)
+            nn.init.zeros_(layer.bias)
+        nn.init.normal_(self.missing)
+        nn.init.zeros_(self.to_text.weight)
+        nn.init.zeros_(self.to_text.bias)
+
+    def text_shift(self, states: torch.Tensor | None, batch: int) -> torch.Tensor:
+        """(B, 1, llm_dim) shift of the text embeddings: 0 for a missing state."""
+        if states is None:
+            return self.to_text.bias.new_zeros((batch, 1, self.to_text.out_features))
+        known = ~torch.isnan(states.to(self.fc1.weight.dtype)).any(-1)[:, None, None]
+        return self.to_text(self(states, batch)) * known
+
+    def features(self, states: torch.Tensor) -> torch.Tensor:
+        """(B, state_dim) -> (B, state_dim * (1 + 2 * n_frequencies))."""
+        # computed, not a buffer: a from_pretrained model does not restore unsaved buffers
+        freqs = torch.pi * 2.0 ** torch.arange(self.n_frequencies, dtype=states.dtype,
+                                                device=states.device)
+        angles = states[..., None] * freqs
+        return torch.cat([states, angles.sin().flatten(-2), angles.cos().flatten(-2)], -1)
 
     def forward(self, states: torch.Tensor | None, batch: int) -> torch.Tensor:
         """(B, 1, llm_dim) tokens of normalised ``states`` (B, state_dim); rows with a NaN,
@@ -104,7 +146,7 @@ class MiniVLAStateProjector(nn.Module):
             return self.missing.expand(batch, 1, -1)
         states = states.to(self.fc1.weight.dtype)
         known = ~torch.isnan(states).any(-1, keepdim=True)
-        tokens = self.fc2(self.act(self.fc1(torch.nan_to_num(states))))
+        tokens = self.fc2(self.act(self.fc1(self.features(torch.nan_to_num(states)))))
         return torch.where(known, tokens, self.missing.to(tokens.dtype)).unsqueeze(1)
 
 
@@ -170,6 +212,15 @@ class MiniVLAForActionPrediction(PreTrainedModel):
     def get_input_embeddings(self) -> nn.Module:
         return self.language_model.get_input_embeddings()
 
+    def embed_text(self, input_ids: torch.Tensor,
+                   states: torch.Tensor | None = None) -> torch.Tensor:
+        """Token embeddings of ``input_ids``, shifted by the state (a model with
+        ``state_dim``; :meth:`MiniVLAStateProjector.text_shift`)."""
+        embeds = self.get_input_embeddings()(input_ids)
+        if not self.config.state_dim:
+            return embeds
+        return embeds + self.state_projector.text_shift(states, len(input_ids)).to(embeds.dtype)
+
     def visual_tokens(self, pixel_values: torch.Tensor,
                       states: torch.Tensor | None = None) -> torch.Tensor:
         """The tokens between BOS and the prompt: projected patches, then (a model with
@@ -202,7 +253,9 @@ class MiniVLAForActionPrediction(PreTrainedModel):
         # Only forward a cache when there is one (transformers 5 deprecates the keyword).
         cache = {"past_key_values": past_key_values} if past_key_values is not None else {}
         if pixel_values is None:
-            out = self.language_model(input_ids=input_ids, attention_mask=attention_mask,
+            text = ({"inputs_embeds": self.embed_text(input_ids, states)}
+                    if self.config.state_dim else {"input_ids": input_ids})
+            out = self.language_model(**text, attention_mask=attention_mask,
                                       use_cache=use_cache, position_ids=position_ids,
                                       labels=labels, output_hidden_states=output_hidden_states,
                                       **cache)
@@ -210,7 +263,7 @@ class MiniVLAForActionPrediction(PreTrainedModel):
                                  past_key_values=out.past_key_values,
                                  hidden_states=out.hidden_states)
         projected = self.visual_tokens(pixel_values, states)
-        embeds = self.get_input_embeddings()(input_ids)
+        embeds = self.embed_text(input_ids, states)
         mm = torch.cat([embeds[:, :1], projected, embeds[:, 1:]], dim=1)
         n_patches = projected.shape[1]
         mm_mask = None
@@ -286,6 +339,7 @@ def with_state_input(model: MiniVLAForActionPrediction,
     config = copy.deepcopy(model.config)
     config.state_dim = state_dim
     extended = MiniVLAForActionPrediction(config)
+    extended.state_projector.reset_parameters()  # post_init drew it from N(0, 0.02)
     missing, unexpected = extended.load_state_dict(model.state_dict(), strict=False)
     if unexpected or any(not k.startswith("state_projector.") for k in missing):
         raise ValueError(f"cannot extend the model: missing {missing}, unexpected {unexpected}")
