@@ -198,17 +198,21 @@ class OpenVLAFormatVLA(TokenActionVLA, WhiteBoxVLA):
             np.float32)
 
     def action_distributions(self, images: np.ndarray, commands: Sequence[str],
-                             prefix_tokens: np.ndarray | None = None) -> np.ndarray:
+                             prefix_tokens: np.ndarray | None = None, *,
+                             states: np.ndarray | None = None) -> np.ndarray:
+        """See :meth:`TokenActionVLA.action_distributions`; ``states`` (B, state_dim)
+        condition a model that reads them (None: its missing-state token)."""
         images = check_images(images, self.expected_image_hw)
         commands = check_batch(images, commands)
+        state = self._state_tensor(states, len(images))
         if prefix_tokens is None:
-            prefix_tokens = self._decode_tokens(images, commands, 0.0, None)
+            prefix_tokens = self._decode_tokens(images, commands, 0.0, None, state)
         else:
             prefix_tokens = np.asarray(prefix_tokens)
             if prefix_tokens.shape != (len(images), ACTION_DIM):
                 raise VLAError(f"prefix_tokens must be ({len(images)}, {ACTION_DIM}), got "
                                f"{prefix_tokens.shape}")
-        logits = self._teacher_forced_logits(images, commands, prefix_tokens)  # (B,7,V)
+        logits = self._teacher_forced_logits(images, commands, prefix_tokens, state)  # (B,7,V)
         return self._centre_probs(logits).double().cpu().numpy()
 
     def greedy_prefix(self, images: np.ndarray, commands: Sequence[str]) -> np.ndarray:
@@ -405,12 +409,13 @@ class OpenVLAFormatVLA(TokenActionVLA, WhiteBoxVLA):
         return chosen
 
     def _teacher_forced_logits(self, images: np.ndarray, commands: list[str],
-                               prefix_tokens: np.ndarray) -> torch.Tensor:
+                               prefix_tokens: np.ndarray,
+                               states: torch.Tensor | None = None) -> torch.Tensor:
         pixel_values = self.image_transform(images).to(self.device)
         rows, _ = self.prompt_ids(commands)
         lengths = [len(r) for r in rows]
         seqs = [r + prefix_tokens[i, : ACTION_DIM - 1].tolist() for i, r in enumerate(rows)]
-        out, n_patches = self._forward(pixel_values, seqs)
+        out, n_patches = self._forward(pixel_values, seqs, states)
         return self._logits_at(out.logits, n_patches, lengths, ACTION_DIM)
 
     # ---- white box -----------------------------------------------------------------------
