@@ -142,7 +142,8 @@ def main(argv: Sequence[str] | None = None) -> None:
         parts.append(state_use(vla, data).assign(checkpoint=name))
     steps = pd.concat(parts, ignore_index=True)
     table = (steps.groupby(["checkpoint", "token", "phase", "condition"], sort=False)
-             .p_expert.mean().unstack("condition").reset_index())
+             .p_expert.mean().unstack("condition"))
+    table = table[[c for c in ("true", "swapped", "missing") if c in table]].reset_index()
     out = save_csvs(a.out, {"minivla_state_use.csv": table})
     print(table.round(3).to_string(index=False))
     grid = sns.catplot(data=steps, x="phase", y="p_expert", hue="condition", row="token",

@@ -24,7 +24,11 @@
 #      pre-grasp frames 3x. Stopped at step ~500: a sensitivity test at step 200 (and a
 #      focused fine-tune) showed the state still unread;
 #   4. q3a / q3b: the same with today's projector, whose state also shifts every text
-#      token's embedding (zero at init) (~20 min).
+#      token's embedding (zero at init) (~20 min);
+#   5. DAgger round 1 with states (qd1a / qd1b): q3a / q3b acting in 60 % of steps, 80
+#      seeds per task, multi_carrot once per object (~10 min);
+#   6. q4a / q4b: from q3b on the demonstrations + round 1 (3x), 600 steps; q4b draws the
+#      pre-grasp frames 3x (~20 min).
 #
 # The eighteenth session's stages (an expert that rises while it grips) are
 # `git show 3db6308:scripts/train_minivla_pick.sh`.
@@ -58,15 +62,25 @@ dagger() {  # dagger OUT_DIR POLICY PROB EPISODES FIRST_SEED NOISE_SEED: one DAg
 
 demos data/pp_demos --episodes 600 --workers 2
 
-PROPRIO="--init-from data/p4a/final --proprio true --state-dropout 0.25 --steps 600 --lr 2e-4"
-bc data/q1a $PROPRIO --demos data/pp_demos,data/dg1a,data/dg1b,data/dg2a,data/dg2b,data/dg3a \
+PROPRIO="--proprio true --state-dropout 0.25 --steps 600 --lr 2e-4"
+P4A="--init-from data/p4a/final"
+bc data/q1a $PROPRIO $P4A --demos data/pp_demos,data/dg1a,data/dg1b,data/dg2a,data/dg2b,data/dg3a \
   --demo-repeat 2,1,1,1,1,2 --seed 71 &
-bc data/q1b $PROPRIO --demos data/pp_demos --seed 72 &
+bc data/q1b $PROPRIO $P4A --demos data/pp_demos --seed 72 &
 wait
 
-# (q2a / q2b: bc data/q2{a,b} $PROPRIO --demos data/pp_demos --seed 73 / 74, q2b with
+# (q2a / q2b: bc data/q2{a,b} $PROPRIO $P4A --demos data/pp_demos --seed 73 / 74, q2b with
 #  --pregrasp-repeat 3, on that projector; stopped.)
 
-bc data/q3a $PROPRIO --demos data/pp_demos --seed 75 &
-bc data/q3b $PROPRIO --demos data/pp_demos --pregrasp-repeat 3 --seed 76 &
+bc data/q3a $PROPRIO $P4A --demos data/pp_demos --seed 75 &
+bc data/q3b $PROPRIO $P4A --demos data/pp_demos --pregrasp-repeat 3 --seed 76 &
+wait
+
+dagger data/qd1a data/q3a/final 0.6 80 10000 21 &
+dagger data/qd1b data/q3b/final 0.6 80 11000 22 &
+wait
+
+ROUND1="--demos data/pp_demos,data/qd1a,data/qd1b --demo-repeat 1,3,3"
+bc data/q4a $PROPRIO $ROUND1 --init-from data/q3b/final --seed 77 &
+bc data/q4b $PROPRIO $ROUND1 --init-from data/q3b/final --pregrasp-repeat 3 --seed 78 &
 wait
