@@ -96,3 +96,20 @@ def test_the_same_seeds_give_the_same_shard_bytes(tmp_path) -> None:
         digests.append(hashlib.sha256(
             (tmp_path / name / "pepper_pick.npz").read_bytes()).hexdigest())
     assert digests[0] == digests[1]
+
+
+@pytest.mark.slow
+def test_pick_shards_record_the_robot_state_of_each_frame(tmp_path) -> None:
+    """Each frame's state: the hand descends to the object with the fingers open, and the
+    fingers close on it after the first close label."""
+    from grounder.recipes.demos import DemoConfig, run
+
+    run(DemoConfig(tasks="pepper", start="pick", episodes=1, workers=1, camera_size=64,
+                   out=str(tmp_path)))
+    shard = np.load(tmp_path / "pepper_pick.npz")
+    states, actions = shard["states"], shard["actions"]
+    assert states.shape == (len(actions), 4) and states.dtype == np.float32
+    close = int(np.argmax(actions[:, 6] < 0))  # the frame whose label first closes
+    assert np.allclose(states[: close + 1, 3], states[0, 3], atol=1e-4) and states[0, 3] > 0.07
+    assert states[close + 1, 3] < states[0, 3] - 0.005  # the fingers shut on the object
+    assert states[close, 2] < states[0, 2] - 0.1  # the hand came down to it
