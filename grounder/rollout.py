@@ -214,8 +214,11 @@ def run_episode(env: Any, vla: Any, spec: EpisodeSpec, command: str, *,
     image = ep.reset()
     reads_states = getattr(vla, "reads_states", False)
     while not ep.done:
-        actions = vla.act(image, [command], states=ep.state() if reads_states else None,
-                          temperature=temperature, seed=ep.call_seed())
+        state = ep.state() if reads_states else None
+        if reads_states and state is None:
+            raise RolloutError(NO_STATE)
+        actions = vla.act(image, [command], states=state, temperature=temperature,
+                          seed=ep.call_seed())
         image = ep.apply(actions[0])
     return ep.result(vla.describe())
 
@@ -530,6 +533,10 @@ class _RayPool(_Pool):
 
 
 # ---- the engine --------------------------------------------------------------------------
+NO_STATE = ("the VLA reads robot states but the env's observations carry none "
+            "(obs['extra']['tcp_pose'], obs['agent']['qpos'])")
+
+
 class RolloutError(RuntimeError):
     """An episode could not be completed (its worker kept crashing)."""
 
@@ -796,8 +803,7 @@ class RolloutEngine:
         robot = None
         if getattr(self.vla, "reads_states", False):
             if any(s is None for s in states):
-                raise RolloutError("the VLA reads robot states but the env's observations "
-                                   "carry none (obs['extra']['tcp_pose'], obs['agent']['qpos'])")
+                raise RolloutError(NO_STATE)
             robot = np.concatenate(states)
         cmds = [j.command for j in jobs]
         if temp > 0 and self.config.per_row_sampling:

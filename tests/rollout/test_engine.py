@@ -225,3 +225,5 @@ def test_robot_states_reach_a_vla_that_reads_them(batch, monkeypatch):
     blind = cfg(cache=False, env_factory=f"{make_fake_env.__module__}:make_fake_env_without_state")
     with RolloutEngine(reader, blind) as eng, pytest.raises(RolloutError, match="robot states"):
         eng.run(specs[:1], commands[:1])
+    with pytest.raises(RolloutError, match="robot states"):
+        run_episode(FakeEnv(specs[0].task, proprio=False), reader, specs[0], commands[0])
