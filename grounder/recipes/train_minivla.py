@@ -118,8 +118,8 @@ class TrainMiniVLAConfig:
     proprio: bool = arg(
         False, "The model reads the robot state (the shards' ``states``: hand position and "
         "finger opening) as one token after the patches, as pi0 reads it. From one frame a "
-        "128 px camera tells a hand at the grasp height from one a few cm above it in ~92 % "
-        "of frames, and an early close gives a grasp that slips; the state says it "
+        "128 px camera tells a hand at the grasp height from one a few cm above it in about "
+        "92 frames of 100, and an early close gives a grasp that slips; the state says it "
         "exactly. With ``init_from`` a checkpoint that reads none, a state projector is "
         "added and every other weight kept.")
     state_dropout: float = arg(
