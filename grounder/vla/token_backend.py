@@ -244,18 +244,18 @@ class OpenVLAFormatVLA(TokenActionVLA, WhiteBoxVLA):
         normed = normalize_states(states, self.norm_stats, self.unnorm_key)
         return torch.as_tensor(normed, dtype=torch.float32, device=self.device)
 
-    def _visual_tokens(self, pixel_values: torch.Tensor,
-                       states: torch.Tensor | None = None) -> torch.Tensor:
-        """The tokens between BOS and the prompt: projected patches (then the state)."""
+    def _visual_tokens(self, pixel_values: torch.Tensor, state: Any = None) -> torch.Tensor:
+        """The tokens between BOS and the prompt: projected patches (then the state token
+        of ``state``, the model's ``state_inputs``)."""
         core = self._core
         if self.reads_states:
-            return core.visual_tokens(pixel_values, states)
+            return core.visual_tokens(pixel_values, state)
         return core.projector(core.vision_backbone(pixel_values))
 
-    def _embed_text(self, ids: torch.Tensor, states: torch.Tensor | None) -> torch.Tensor:
-        """Token embeddings (a model that reads states shifts them by the state)."""
+    def _embed_text(self, ids: torch.Tensor, state: Any = None) -> torch.Tensor:
+        """Token embeddings (shifted by ``state``, the model's ``state_inputs``)."""
         if self.reads_states:
-            return self._core.embed_text(ids, states)
+            return self._core.embed_text(ids, state)
         return self._core.language_model.get_input_embeddings()(ids)
 
     def prompt_ids(self, commands: Sequence[str]) -> tuple[list[list[int]], list[tuple[int, int]]]:
@@ -360,9 +360,11 @@ class OpenVLAFormatVLA(TokenActionVLA, WhiteBoxVLA):
         lengths = torch.tensor([len(r) for r in rows], device=self.device)
         ids, mask = self._pad(rows)
         with torch.no_grad():
-            projected = self._visual_tokens(pixel_values, states)
+            # the state's token and text shift, once for the prefill and every decode step
+            state = core.state_inputs(states, len(rows)) if self.reads_states else None
+            projected = self._visual_tokens(pixel_values, state)
             n_patches = projected.shape[1]
-            embeds = self._embed_text(ids, states)
+            embeds = self._embed_text(ids, state)
             mm = torch.cat([embeds[:, :1], projected.to(embeds.dtype), embeds[:, 1:]], dim=1)
             ones = mask.new_ones((len(rows), n_patches))
             mm_mask = torch.cat([mask[:, :1], ones, mask[:, 1:]], dim=1)
@@ -385,7 +387,7 @@ class OpenVLAFormatVLA(TokenActionVLA, WhiteBoxVLA):
                 tok = torch.as_tensor(chosen[:, d: d + 1], device=self.device)
                 mm_mask = torch.cat([mm_mask, mm_mask.new_ones((len(rows), 1))], dim=1)
                 pos = (last + 1 + d)[:, None]
-                text = ({"inputs_embeds": self._embed_text(tok, states)} if self.reads_states
+                text = ({"inputs_embeds": self._embed_text(tok, state)} if self.reads_states
                         else {"input_ids": tok})
                 out = lm(**text, attention_mask=mm_mask, position_ids=pos, use_cache=True,
                          **{self._cache_kwarg: cache})

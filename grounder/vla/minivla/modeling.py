@@ -124,13 +124,6 @@ class MiniVLAStateProjector(nn.Module):
         nn.init.zeros_(self.to_text.weight)
         nn.init.zeros_(self.to_text.bias)
 
-    def text_shift(self, states: torch.Tensor | None, batch: int) -> torch.Tensor:
-        """(B, 1, llm_dim) shift of the text embeddings: 0 for a missing state."""
-        if states is None:
-            return self.to_text.bias.new_zeros((batch, 1, self.to_text.out_features))
-        known = ~torch.isnan(states.to(self.fc1.weight.dtype)).any(-1)[:, None, None]
-        return self.to_text(self(states, batch)) * known
-
     def features(self, states: torch.Tensor) -> torch.Tensor:
         """(B, state_dim) -> (B, state_dim * (1 + 2 * n_frequencies))."""
         # computed, not a buffer: a from_pretrained model does not restore unsaved buffers
@@ -139,15 +132,20 @@ class MiniVLAStateProjector(nn.Module):
         angles = states[..., None] * freqs
         return torch.cat([states, angles.sin().flatten(-2), angles.cos().flatten(-2)], -1)
 
-    def forward(self, states: torch.Tensor | None, batch: int) -> torch.Tensor:
-        """(B, 1, llm_dim) tokens of normalised ``states`` (B, state_dim); rows with a NaN,
-        or every row when ``states`` is None, get the missing-state token."""
+    def forward(self, states: torch.Tensor | None, batch: int
+                ) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(token, shift)``, each (B, 1, llm_dim), of normalised ``states``
+        (B, state_dim), from one pass of the MLP: the input token after the patches and
+        the shift of the text embeddings. Rows with a NaN, or every row when ``states``
+        is None, get the missing-state token and no shift."""
         if states is None:
-            return self.missing.expand(batch, 1, -1)
+            token = self.missing.expand(batch, 1, -1)
+            return token, token.new_zeros(token.shape)
         states = states.to(self.fc1.weight.dtype)
         known = ~torch.isnan(states).any(-1, keepdim=True)
         tokens = self.fc2(self.act(self.fc1(self.features(torch.nan_to_num(states)))))
-        return torch.where(known, tokens, self.missing.to(tokens.dtype)).unsqueeze(1)
+        token = torch.where(known, tokens, self.missing.to(tokens.dtype)).unsqueeze(1)
+        return token, (self.to_text(token) * known[:, None]).to(token.dtype)
 
 
 class MiniVLAVisionBackbone(nn.Module):
@@ -212,24 +210,34 @@ class MiniVLAForActionPrediction(PreTrainedModel):
     def get_input_embeddings(self) -> nn.Module:
         return self.language_model.get_input_embeddings()
 
-    def embed_text(self, input_ids: torch.Tensor,
-                   states: torch.Tensor | None = None) -> torch.Tensor:
-        """Token embeddings of ``input_ids``, shifted by the state (a model with
-        ``state_dim``; :meth:`MiniVLAStateProjector.text_shift`)."""
-        embeds = self.get_input_embeddings()(input_ids)
+    def state_inputs(self, states: torch.Tensor | None, batch: int
+                     ) -> tuple[torch.Tensor, torch.Tensor] | None:
+        """The state's ``(token, text shift)`` (:class:`MiniVLAStateProjector`), computed
+        once per batch and shared by :meth:`visual_tokens` and :meth:`embed_text`; None
+        for a model that reads no state."""
         if not self.config.state_dim:
+            return None
+        return self.state_projector(states, batch)
+
+    def embed_text(self, input_ids: torch.Tensor,
+                   state: tuple[torch.Tensor, torch.Tensor] | None = None) -> torch.Tensor:
+        """Token embeddings of ``input_ids``, shifted by ``state``'s text shift
+        (:meth:`state_inputs`; None: no shift, as for a missing state)."""
+        embeds = self.get_input_embeddings()(input_ids)
+        if state is None:
             return embeds
-        return embeds + self.state_projector.text_shift(states, len(input_ids)).to(embeds.dtype)
+        return embeds + state[1].to(embeds.dtype)
 
     def visual_tokens(self, pixel_values: torch.Tensor,
-                      states: torch.Tensor | None = None) -> torch.Tensor:
+                      state: tuple[torch.Tensor, torch.Tensor] | None = None) -> torch.Tensor:
         """The tokens between BOS and the prompt: projected patches, then (a model with
-        ``state_dim``) the state token."""
+        ``state_dim``) ``state``'s token (:meth:`state_inputs`; None: the missing one)."""
         projected = self.projector(self.vision_backbone(pixel_values))
         if not self.config.state_dim:
             return projected
-        state = self.state_projector(states, projected.shape[0]).to(projected.dtype)
-        return torch.cat([projected, state], dim=1)
+        if state is None:
+            state = self.state_inputs(None, projected.shape[0])
+        return torch.cat([projected, state[0].to(projected.dtype)], dim=1)
 
     def forward(
         self,
@@ -252,9 +260,10 @@ class MiniVLAForActionPrediction(PreTrainedModel):
         """
         # Only forward a cache when there is one (transformers 5 deprecates the keyword).
         cache = {"past_key_values": past_key_values} if past_key_values is not None else {}
+        state = self.state_inputs(states, len(input_ids))
         if pixel_values is None:
-            text = ({"inputs_embeds": self.embed_text(input_ids, states)}
-                    if self.config.state_dim else {"input_ids": input_ids})
+            text = ({"inputs_embeds": self.embed_text(input_ids, state)}
+                    if state is not None else {"input_ids": input_ids})
             out = self.language_model(**text, attention_mask=attention_mask,
                                       use_cache=use_cache, position_ids=position_ids,
                                       labels=labels, output_hidden_states=output_hidden_states,
@@ -262,8 +271,8 @@ class MiniVLAForActionPrediction(PreTrainedModel):
             return MiniVLAOutput(loss=out.loss, logits=out.logits,
                                  past_key_values=out.past_key_values,
                                  hidden_states=out.hidden_states)
-        projected = self.visual_tokens(pixel_values, states)
-        embeds = self.embed_text(input_ids, states)
+        projected = self.visual_tokens(pixel_values, state)
+        embeds = self.embed_text(input_ids, state)
         mm = torch.cat([embeds[:, :1], projected, embeds[:, 1:]], dim=1)
         n_patches = projected.shape[1]
         mm_mask = None
