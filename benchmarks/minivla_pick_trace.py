@@ -56,8 +56,9 @@ def trace(vla, task: str, seeds: Sequence[int], split: str = "test") -> pd.DataF
     rows, latest = [], {}
 
     def policy_acts(expert_action: np.ndarray, expert) -> np.ndarray:
+        # (a MiniVLA that reads no state ignores it)
         action = vla.act(latest["frame"][None], [latest["command"]],
-                         states=latest["state"][None] if vla.reads_states else None)[0]
+                         states=latest["state"][None])[0]
         rows.append({"task": task, "seed": latest["seed"], "step": latest["step"],
                      "phase": expert.phase_name, "distance": latest["distance"],
                      "held": latest["held"],

@@ -144,8 +144,9 @@ def collect_task(task: str, cfg: DemoConfig) -> Path:
     def executed(action: np.ndarray, expert) -> np.ndarray:
         """The policy's action (DAgger) or the expert's with DART noise."""
         if policy is not None and rng.random() < cfg.policy_prob:
+            # a MiniVLA that reads no state ignores it
             return policy.act(latest["frame"][None], [latest["command"]],
-                              states=latest["state"][None] if policy.reads_states else None)[0]
+                              states=latest["state"][None])[0]
         return dart(action, expert)
 
     frames, states, actions, episode, step, specs = [], [], [], [], [], []

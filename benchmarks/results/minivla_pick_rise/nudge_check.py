@@ -40,8 +40,9 @@ def main(checkpoint: str, nudge: float) -> None:
         obs, info = env.reset(options={"spec": spec})
         command = oracle_command(spec)
         for step in range(60):
-            state = robot_state(obs)[None] if vla.reads_states else None
-            action = vla.act(camera_frame(obs)[None], [command], states=state)[0].copy()
+            # (a MiniVLA that reads no state ignores it)
+            action = vla.act(camera_frame(obs)[None], [command],
+                             states=robot_state(obs)[None])[0].copy()
             held = bool(scene.agent.is_grasping(scene.source)[0])
             nudged = held and np.abs(action[:3]).max() < STILL
             if nudged:
