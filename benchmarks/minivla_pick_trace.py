@@ -8,8 +8,10 @@ expert labels every state it visits (the action the expert would take there, as 
 DAgger round). Per step it records the expert's phase, both actions, the hand's distance
 to the object and whether the object is held. Writes ``minivla_pick_trace.csv`` (every
 step), ``minivla_pick_trace_summary.csv`` (per checkpoint and expert phase: how often the
-policy's x / y / z moves have the expert's sign and its gripper command is the expert's,
-and the share of steps where it closes while the expert would keep the gripper open) and
+policy moves along x / y / z as the expert does (the same sign, and more than 0.1), how
+often its gripper command is the expert's, the share of steps where it closes while the
+expert would keep the gripper open, and ``still_held``: the share where it holds the
+object and keeps still while the expert would move it) and
 ``minivla_pick_trace.png`` (the hand's distance to the object over the episode) under
 ``--out``.
 """
@@ -80,12 +82,28 @@ def trace(vla, task: str, seeds: Sequence[int], split: str = "test") -> pd.DataF
 
 
 
+# A move along an axis larger than this counts as moving (actions are in [-1, 1]).
+MOVING = 0.1
+
+
 def summarise(steps: pd.DataFrame) -> pd.DataFrame:
-    """Per checkpoint and expert phase: sign agreement of the moves, gripper agreement,
-    premature closing, steps and the share of steps with the object held."""
+    """Per checkpoint and expert phase: how often the policy moves the way the expert does
+    on each axis, gripper agreement, premature closing, the share of steps where it holds
+    the object and keeps still while the expert would move (the freeze), steps and the
+    share of steps with the object held."""
+    moves = [f"{who}_{k}" for who in ("expert", "policy") for k in ("x", "y", "z")]
+
     def agree(g: pd.DataFrame, k: str) -> float:
-        moving = g[f"expert_{k}"].abs() > 0.1  # the expert moves along this axis
-        return float((np.sign(g[f"expert_{k}"]) == np.sign(g[f"policy_{k}"]))[moving].mean())
+        # A near-zero policy move is no agreement, whatever its sign.
+        expert, policy = g[f"expert_{k}"], g[f"policy_{k}"]
+        moving = expert.abs() > MOVING
+        same = (np.sign(expert) == np.sign(policy)) & (policy.abs() > MOVING)
+        return float(same[moving].mean())
+
+    def freezes(g: pd.DataFrame) -> float:
+        expert_moves = g[moves[:3]].abs().max(axis=1) > MOVING
+        policy_still = g[moves[3:]].abs().max(axis=1) <= MOVING
+        return float((g.held & expert_moves & policy_still).mean())
 
     return (steps.groupby(["checkpoint", "phase"])
             .apply(lambda g: pd.Series({
@@ -93,6 +111,7 @@ def summarise(steps: pd.DataFrame) -> pd.DataFrame:
                 "z_sign": agree(g, "z"),
                 "gripper": float((np.sign(g.expert_gripper) == np.sign(g.policy_gripper)).mean()),
                 "closes_early": float(((g.expert_gripper > 0) & (g.policy_gripper < 0)).mean()),
+                "still_held": freezes(g),
                 "held": float(g.held.mean()), "distance": float(g.distance.mean())}),
                 include_groups=False)
             .reset_index())

@@ -32,6 +32,9 @@ RETREAT_STEPS = 3  # steps of retreat after release before an episode counts as 
 # pick policies worse (they close and rise high above the object, and mixed-control
 # DAgger grasps tear), so the default stays the still hold the shipped MiniVLA learned.
 GRIP_RISE = 0.0
+# With ``regrasp``: the object counts as lost when it is out of the grasp and its centre
+# this far from the TCP (in a held object's grasp test flickers at 3-4 cm).
+LOST_DISTANCE = 0.06
 
 
 @dataclass
@@ -76,11 +79,17 @@ class ScriptedExpert:
         env: the env to control.
         grip_rise: the normalised z move while the fingers close and open (``GRIP_RISE``:
             0, the hand holds still, the expert behind MiniVLA v2's demonstrations).
+        regrasp: when the object is lost after the grasp (out of the fingers and
+            ``LOST_DISTANCE`` from the hand during the lift, transport or lowering), go
+            back to the approach and grasp it again. Without it the expert carries on with
+            an empty hand, which is right for its own demonstrations (it does not drop)
+            but labels a DAgger policy's drops with "carry nothing to the target".
     """
 
-    def __init__(self, env: Any, grip_rise: float = GRIP_RISE) -> None:
+    def __init__(self, env: Any, grip_rise: float = GRIP_RISE, regrasp: bool = False) -> None:
         self.env = env.unwrapped if hasattr(env, "unwrapped") else env
         self.grip_rise = grip_rise
+        self.regrasp = regrasp
         self.reset()
 
     def reset(self) -> None:
@@ -106,6 +115,12 @@ class ScriptedExpert:
     def holding(self) -> bool:
         """True while the gripper holds the object to move (the simulator's grasp test)."""
         return bool(self.env.agent.is_grasping(self.env.source)[0])
+
+    def lost(self) -> bool:
+        """True when the object is out of the grasp and ``LOST_DISTANCE`` from the hand."""
+        tcp = self.env.agent.tcp.pose.p[0].cpu().numpy()
+        obj = self.env.source.pose.p[0].cpu().numpy()
+        return not self.holding() and float(np.linalg.norm(tcp - obj)) > LOST_DISTANCE
 
     def _tcp(self) -> tuple[np.ndarray, float]:
         pose = self.env.agent.tcp.pose
@@ -158,6 +173,11 @@ class ScriptedExpert:
             # lift, not with "open and go back above it".
             self.phase = LIFT
             self.steps_in_phase = 0
+        elif self.regrasp and self.phase_name in ("lift", "transport", "lower") and self.lost():
+            # Another controller has dropped the object: label the state with a new grasp.
+            self.phase = 0
+            self.steps_in_phase = 0
+            self._hold = None
         for _ in range(len(PHASES)):  # advance through any phases already satisfied
             name = self.phase_name
             goal, grip = self._goal(name, tcp)
@@ -242,7 +262,7 @@ class ExpertStep:
 def expert_steps(env: Any, spec: Any = None, *, seed: int | None = None,
                  max_steps: int | None = None, until_done: bool = True,
                  perturb: Callable[[np.ndarray, ScriptedExpert], np.ndarray] | None = None,
-                 grip_rise: float = GRIP_RISE) -> Iterator[ExpertStep]:
+                 grip_rise: float = GRIP_RISE, regrasp: bool = False) -> Iterator[ExpertStep]:
     """Reset ``env`` (to ``spec``) and follow the scripted expert: yields the reset and
     every step after it.
 
@@ -257,9 +277,10 @@ def expert_steps(env: Any, spec: Any = None, *, seed: int | None = None,
         perturb: maps the expert's action to the executed one (demonstration noise).
         grip_rise: the expert's z move while its fingers close and open
             (:class:`ScriptedExpert`).
+        regrasp: grasp a lost object again (:class:`ScriptedExpert`).
     """
     obs, info = env.reset(seed=seed, options={"spec": spec} if spec is not None else None)
-    expert = ScriptedExpert(env, grip_rise)
+    expert = ScriptedExpert(env, grip_rise, regrasp)
     yield ExpertStep(0, obs, info, expert)
     start = spec.start if spec is not None else env.unwrapped.start
     for t in range(1, (max_steps or episode_limit(env, start)) + 1):

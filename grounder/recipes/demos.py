@@ -75,6 +75,10 @@ class DemoConfig(CameraArgs):
                       "name) whose actions are executed with probability policy_prob per "
                       "step; empty = the expert alone")
     policy_prob: float = arg(0.6, "DAgger: probability that a step executes the policy's action")
+    regrasp: bool = arg(False, "DAgger: when the object slips out of the fingers after the "
+                        "grasp, the expert labels what follows (it carries on while the object "
+                        "stays in the hand, and grasps it again once it is lost) instead of "
+                        "the episode ending there")
     all_targets: bool = arg(False, "counterfactual demonstrations: each seed's scene once per "
                             "board / receptacle, each as the target (EpisodeSpec.with_target), "
                             "so one first frame leads to different moves and only the "
@@ -175,11 +179,12 @@ def collect_task(task: str, cfg: DemoConfig) -> Path:
         if policy is not None:
             latest["command"] = training_instruction(spec, rng, known)
         trajectory, consistent = [], True
-        for st in expert_steps(env, spec, perturb=executed, grip_rise=cfg.grip_rise):
+        for st in expert_steps(env, spec, perturb=executed, grip_rise=cfg.grip_rise,
+                               regrasp=cfg.regrasp):
             latest["frame"] = camera_frame(st.obs)
             latest["state"] = robot_state(st.obs)
             carrying = st.expert.phase_name in ("lift", "transport", "lower")
-            if carrying and not st.expert.holding():
+            if carrying and not st.expert.holding() and not cfg.regrasp:
                 consistent = False  # the expert's next label assumes the object in hand
                 break
             trajectory.append(st)

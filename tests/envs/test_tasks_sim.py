@@ -167,6 +167,35 @@ def test_expert_lifts_an_object_another_controller_has_grasped() -> None:
         env.close()
 
 
+@pytest.mark.parametrize("regrasp", [False, True])
+def test_an_expert_told_to_regrasp_goes_back_for_a_dropped_object(regrasp) -> None:
+    # DAgger: a policy may drop the object on the way; with regrasp the expert labels the
+    # states after it with a new grasp, without it carries its empty hand on.
+    from grounder.envs.expert import CLOSE, OPEN, expert_steps
+
+    env = make_env("pepper", start="pick")
+    try:
+        spec = sample_spec("pepper", 0, "train", "pick")
+        for st in expert_steps(env, spec, until_done=False, regrasp=regrasp):
+            if st.expert.phase_name == "transport":
+                break
+        else:
+            pytest.fail("the expert never reached the transport")
+        expert, scene = st.expert, env.unwrapped
+        assert not expert.lost()
+        back = torch.tensor([[*spec.source.xy, 0.03]], dtype=torch.float32)  # on the table
+        scene.source.set_pose(Pose.create_from_pq(back, scene.source.pose.q))
+        env.step(np.r_[np.zeros(6), OPEN].astype(np.float32))  # let it fall out
+        assert expert.lost()
+        action = expert.act()
+        if regrasp:
+            assert expert.phase_name == "approach" and action[6] == OPEN
+        else:
+            assert expert.phase_name in ("transport", "lower") and action[6] == CLOSE
+    finally:
+        env.close()
+
+
 @pytest.mark.parametrize("grip_rise", [0.0, 0.2])
 def test_the_expert_hand_rises_while_its_fingers_move_unless_told_to_hold(grip_rise) -> None:
     # grip_rise > 0: the hand rises while the fingers close and open; 0 (the default, the
