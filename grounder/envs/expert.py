@@ -32,7 +32,7 @@ RETREAT_STEPS = 3  # steps of retreat after release before an episode counts as 
 # pick policies worse (they close and rise high above the object, and mixed-control
 # DAgger grasps tear), so the default stays the still hold the shipped MiniVLA learned.
 GRIP_RISE = 0.0
-# With ``regrasp``: the object counts as lost when it is out of the grasp and its centre
+# With ``recover``: the object counts as lost when it is out of the grasp and its centre
 # this far from the TCP (in a held object's grasp test flickers at 3-4 cm).
 LOST_DISTANCE = 0.06
 
@@ -55,7 +55,9 @@ PHASES = (
 )
 
 
-LIFT = [p.name for p in PHASES].index("lift")  # where a grasped start (or grasp) goes on
+LIFT = [p.name for p in PHASES].index("lift")
+# The phases that end on reaching a goal (the others last a number of steps).
+GOAL_PHASES = ("approach", "descend", "transport", "lower")  # where a grasped start (or grasp) goes on
 
 
 def _yaw(q: np.ndarray) -> float:
@@ -79,17 +81,21 @@ class ScriptedExpert:
         env: the env to control.
         grip_rise: the normalised z move while the fingers close and open (``GRIP_RISE``:
             0, the hand holds still, the expert behind MiniVLA v2's demonstrations).
-        regrasp: when the object is lost after the grasp (out of the fingers and
-            ``LOST_DISTANCE`` from the hand during the lift, transport or lowering), go
-            back to the approach and grasp it again. Without it the expert carries on with
-            an empty hand, which is right for its own demonstrations (it does not drop)
-            but labels a DAgger policy's drops with "carry nothing to the target".
+        recover: label the states another controller (a DAgger policy) leads to. When
+            the object is lost after the grasp (out of the fingers and ``LOST_DISTANCE``
+            from the hand during the lift, transport or lowering), go back to the approach
+            and grasp it again; and leave the approach, descent, transport and lowering
+            only on reaching their goals. Without it the expert carries on with an empty
+            hand and its phases' step limits move it on wherever the hand is (it closes
+            off the object, lowers and lets go away from the target): harmless in its own
+            demonstrations, which reach every goal in time, but wrong labels for a
+            policy's detours.
     """
 
-    def __init__(self, env: Any, grip_rise: float = GRIP_RISE, regrasp: bool = False) -> None:
+    def __init__(self, env: Any, grip_rise: float = GRIP_RISE, recover: bool = False) -> None:
         self.env = env.unwrapped if hasattr(env, "unwrapped") else env
         self.grip_rise = grip_rise
-        self.regrasp = regrasp
+        self.recover = recover
         self.reset()
 
     def reset(self) -> None:
@@ -173,7 +179,7 @@ class ScriptedExpert:
             # lift, not with "open and go back above it".
             self.phase = LIFT
             self.steps_in_phase = 0
-        elif self.regrasp and self.phase_name in ("lift", "transport", "lower") and self.lost():
+        elif self.recover and self.phase_name in ("lift", "transport", "lower") and self.lost():
             # Another controller has dropped the object: label the state with a new grasp.
             self.phase = 0
             self.steps_in_phase = 0
@@ -186,7 +192,8 @@ class ScriptedExpert:
             if name in ("approach", "descend"):
                 src_yaw = _yaw(self.env.source.pose.q[0].cpu().numpy())
                 yaw_err = _wrap_half_pi(self._rest_yaw + src_yaw - tcp_yaw)
-            over = self.steps_in_phase >= PHASES[self.phase].max_steps
+            over = self.steps_in_phase >= PHASES[self.phase].max_steps and not (
+                self.recover and name in GOAL_PHASES)
             if self.phase < len(PHASES) - 1 and (self._done(name, err, yaw_err) or over):
                 self.phase += 1
                 self.steps_in_phase = 0
@@ -262,7 +269,7 @@ class ExpertStep:
 def expert_steps(env: Any, spec: Any = None, *, seed: int | None = None,
                  max_steps: int | None = None, until_done: bool = True,
                  perturb: Callable[[np.ndarray, ScriptedExpert], np.ndarray] | None = None,
-                 grip_rise: float = GRIP_RISE, regrasp: bool = False) -> Iterator[ExpertStep]:
+                 grip_rise: float = GRIP_RISE, recover: bool = False) -> Iterator[ExpertStep]:
     """Reset ``env`` (to ``spec``) and follow the scripted expert: yields the reset and
     every step after it.
 
@@ -277,10 +284,10 @@ def expert_steps(env: Any, spec: Any = None, *, seed: int | None = None,
         perturb: maps the expert's action to the executed one (demonstration noise).
         grip_rise: the expert's z move while its fingers close and open
             (:class:`ScriptedExpert`).
-        regrasp: grasp a lost object again (:class:`ScriptedExpert`).
+        recover: label another controller's detours (:class:`ScriptedExpert`).
     """
     obs, info = env.reset(seed=seed, options={"spec": spec} if spec is not None else None)
-    expert = ScriptedExpert(env, grip_rise, regrasp)
+    expert = ScriptedExpert(env, grip_rise, recover)
     yield ExpertStep(0, obs, info, expert)
     start = spec.start if spec is not None else env.unwrapped.start
     for t in range(1, (max_steps or episode_limit(env, start)) + 1):

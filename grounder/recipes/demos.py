@@ -75,10 +75,11 @@ class DemoConfig(CameraArgs):
                       "name) whose actions are executed with probability policy_prob per "
                       "step; empty = the expert alone")
     policy_prob: float = arg(0.6, "DAgger: probability that a step executes the policy's action")
-    regrasp: bool = arg(False, "DAgger: when the object slips out of the fingers after the "
-                        "grasp, the expert labels what follows (it carries on while the object "
-                        "stays in the hand, and grasps it again once it is lost) instead of "
-                        "the episode ending there")
+    recover: bool = arg(False, "DAgger: the expert labels the policy's detours (a dropped "
+                        "object is grasped again; a grasp that flickers no longer ends the "
+                        "episode; the approach, descent, transport and lowering end at their "
+                        "goals, not after a step limit that makes the expert close, lower or "
+                        "let go wherever the hand is)")
     all_targets: bool = arg(False, "counterfactual demonstrations: each seed's scene once per "
                             "board / receptacle, each as the target (EpisodeSpec.with_target), "
                             "so one first frame leads to different moves and only the "
@@ -180,11 +181,11 @@ def collect_task(task: str, cfg: DemoConfig) -> Path:
             latest["command"] = training_instruction(spec, rng, known)
         trajectory, consistent = [], True
         for st in expert_steps(env, spec, perturb=executed, grip_rise=cfg.grip_rise,
-                               regrasp=cfg.regrasp):
+                               recover=cfg.recover):
             latest["frame"] = camera_frame(st.obs)
             latest["state"] = robot_state(st.obs)
             carrying = st.expert.phase_name in ("lift", "transport", "lower")
-            if carrying and not st.expert.holding() and not cfg.regrasp:
+            if carrying and not st.expert.holding() and not cfg.recover:
                 consistent = False  # the expert's next label assumes the object in hand
                 break
             trajectory.append(st)

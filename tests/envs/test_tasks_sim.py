@@ -167,16 +167,16 @@ def test_expert_lifts_an_object_another_controller_has_grasped() -> None:
         env.close()
 
 
-@pytest.mark.parametrize("regrasp", [False, True])
-def test_an_expert_told_to_regrasp_goes_back_for_a_dropped_object(regrasp) -> None:
-    # DAgger: a policy may drop the object on the way; with regrasp the expert labels the
+@pytest.mark.parametrize("recover", [False, True])
+def test_a_recovering_expert_goes_back_for_a_dropped_object(recover) -> None:
+    # DAgger: a policy may drop the object on the way; with recover the expert labels the
     # states after it with a new grasp, without it carries its empty hand on.
     from grounder.envs.expert import CLOSE, OPEN, expert_steps
 
     env = make_env("pepper", start="pick")
     try:
         spec = sample_spec("pepper", 0, "train", "pick")
-        for st in expert_steps(env, spec, until_done=False, regrasp=regrasp):
+        for st in expert_steps(env, spec, until_done=False, recover=recover):
             if st.expert.phase_name == "transport":
                 break
         else:
@@ -188,10 +188,39 @@ def test_an_expert_told_to_regrasp_goes_back_for_a_dropped_object(regrasp) -> No
         env.step(np.r_[np.zeros(6), OPEN].astype(np.float32))  # let it fall out
         assert expert.lost()
         action = expert.act()
-        if regrasp:
+        if recover:
             assert expert.phase_name == "approach" and action[6] == OPEN
         else:
             assert expert.phase_name in ("transport", "lower") and action[6] == CLOSE
+    finally:
+        env.close()
+
+
+@pytest.mark.parametrize("recover", [False, True])
+def test_a_recovering_expert_lowers_only_over_the_target(recover) -> None:
+    # DAgger: a policy may stop mid-transport; the expert's step limit would then label
+    # "lower and let go" wherever the hand is, unless it is told to recover.
+    from grounder.envs.expert import PHASES, expert_steps
+
+    limit = {p.name: p.max_steps for p in PHASES}["transport"]
+    env = make_env("pepper", start="pick")
+    still = np.r_[np.zeros(6), -1.0].astype(np.float32)  # hold the object, do not move
+    try:
+        spec = sample_spec("pepper", 0, "train", "pick")
+        stalled = []
+
+        def stall(action, expert):
+            if expert.phase_name == "transport" or stalled:
+                stalled.append(expert.phase_name)
+                return still
+            return action
+
+        for _ in zip(range(limit + 20), expert_steps(env, spec, until_done=False,
+                                                     perturb=stall, recover=recover)):
+            if len(stalled) > limit + 2:
+                break
+        assert len(stalled) > limit + 2
+        assert (stalled[-1] == "transport") == recover
     finally:
         env.close()
 
