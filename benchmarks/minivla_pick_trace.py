@@ -5,7 +5,8 @@
 On RL4VLA episodes from ``pick`` (``--split test``: the held-out objects; the oracle
 command), each checkpoint acts alone for the whole episode (greedy) while the scripted
 expert labels every state it visits (the action the expert would take there, as in a
-DAgger round). Per step it records the expert's phase, both actions, the hand's distance
+DAgger round with ``recover``: a dropped object is labelled with a new grasp). Per step
+it records the expert's phase, both actions, the hand's distance
 to the object and whether the object is held. Writes ``minivla_pick_trace.csv`` (every
 step), ``minivla_pick_trace_summary.csv`` (per checkpoint and expert phase: how often the
 policy moves along x / y / z as the expert does (the same sign, and more than 0.1), how
@@ -71,7 +72,8 @@ def trace(vla, task: str, seeds: Sequence[int], split: str = "test") -> pd.DataF
     for seed in seeds:
         spec = sample_spec(task, seed, split, "pick")
         latest.update(seed=seed, command=oracle_command(spec))
-        for st in expert_steps(env, spec, perturb=policy_acts, until_done=False):
+        for st in expert_steps(env, spec, perturb=policy_acts, until_done=False,
+                               recover=True):
             hand = scene.agent.tcp.pose.p[0].numpy()
             obj = scene.source.pose.p[0].numpy()
             latest.update(frame=camera_frame(st.obs), state=robot_state(st.obs), step=st.step,

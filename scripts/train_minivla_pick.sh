@@ -30,6 +30,15 @@
 #   6. q4a / q4b: from q3b on the demonstrations + round 1 (3x), 600 steps; q4b draws the
 #      pre-grasp frames 3x (~20 min).
 #
+# The twentieth session's stages (the expert labelling the policy's detours, --recover):
+#
+#   7. DAgger round 2 (qd2b): q3b acting in 80 % of steps, 80 seeds per task, the expert
+#      with --recover (a dropped object is grasped again; the approach, descent, transport
+#      and lowering end at their goals, where the step limits of rounds before made it
+#      close, lower and let go wherever the policy had left the hand) (~18 min);
+#   8. q5a / q5b: from q3b; q5a on the demonstrations alone, 1200 steps (does more of
+#      the same help?), q5b on the demonstrations + round 2 (2x), 1000 steps (~35 min).
+#
 # The eighteenth session's stages (an expert that rises while it grips) are
 # `git show 3db6308:scripts/train_minivla_pick.sh`.
 #
@@ -55,9 +64,11 @@ bc() {  # bc OUT_DIR ARGS...: train unless OUT_DIR/final exists
       --save-every 100 --early-steps 3 --early-repeat 10 --close-hold 1 "$@" > "$out.log" 2>&1
   fi
 }
-dagger() {  # dagger OUT_DIR POLICY PROB EPISODES FIRST_SEED NOISE_SEED: one DAgger shard set
-  demos "$1" --policy "$2" --policy-prob "$3" --episodes "$4" --first-seed "$5" \
-    --noise-seed "$6" --all-sources --workers 1
+dagger() {  # dagger OUT_DIR POLICY PROB EPISODES FIRST_SEED NOISE_SEED [ARGS...]: one DAgger round
+  local out=$1 policy=$2 prob=$3 episodes=$4 first=$5 noise=$6
+  shift 6
+  demos "$out" --policy "$policy" --policy-prob "$prob" --episodes "$episodes" \
+    --first-seed "$first" --noise-seed "$noise" --all-sources --workers 1 "$@"
 }
 
 demos data/pp_demos --episodes 600 --workers 2
@@ -83,4 +94,12 @@ wait
 ROUND1="--demos data/pp_demos,data/qd1a,data/qd1b --demo-repeat 1,3,3"
 bc data/q4a $PROPRIO $ROUND1 --init-from data/q3b/final --seed 77 &
 bc data/q4b $PROPRIO $ROUND1 --init-from data/q3b/final --pregrasp-repeat 3 --seed 78 &
+wait
+
+dagger data/qd2b data/q3b/final 0.8 80 13000 24 --recover true
+
+bc data/q5a --proprio true --state-dropout 0.25 --steps 1200 --lr 2e-4 --init-from data/q3b/final \
+  --demos data/pp_demos --pregrasp-repeat 3 --seed 79 &
+bc data/q5b --proprio true --state-dropout 0.25 --steps 1000 --lr 2e-4 --init-from data/q3b/final \
+  --demos data/pp_demos,data/qd2b --demo-repeat 1,2 --pregrasp-repeat 3 --seed 80 &
 wait
