@@ -24,6 +24,9 @@ ROT_SCALE = 0.1  # ... and to 0.1 rad
 OPEN, CLOSE = 1.0, -1.0
 CARRY_Z = 0.13
 APPROACH_DZ = 0.09
+# With ``recover``: the lowest height above the grasp point at which the approach moves
+# sideways (a hand between it and APPROACH_DZ keeps its height while it aligns).
+CLEAR_DZ = 0.04
 RETREAT_STEPS = 3  # steps of retreat after release before an episode counts as finished
 # How far the hand rises (normalised; 0.1 = 1 cm a step) while the fingers close and while
 # they open. 0, a still hold, is a label a memoryless policy can hardly tell from the first
@@ -84,8 +87,9 @@ class ScriptedExpert:
         recover: label the states another controller (a DAgger policy) leads to. When
             the object is lost after the grasp (out of the fingers and ``LOST_DISTANCE``
             from the hand during the lift, transport or lowering), go back to the approach
-            and grasp it again; and leave the approach, descent, transport and lowering
-            only on reaching their goals. Without it the expert carries on with an empty
+            and grasp it again; leave the approach, descent, transport and lowering only
+            on reaching their goals; and approach a hand already lower than the approach
+            height (down to ``CLEAR_DZ``) at its own height, without sending it up. Without it the expert carries on with an empty
             hand and its phases' step limits move it on wherever the hand is (it closes
             off the object, lowers and lets go away from the target): harmless in its own
             demonstrations, which reach every goal in time, but wrong labels for a
@@ -143,6 +147,12 @@ class ScriptedExpert:
     def _goal(self, name: str, tcp: np.ndarray) -> tuple[np.ndarray, float]:
         grasp = self._grasp_point()
         if name == "approach":
+            if self.recover:
+                # A policy that has come down early is aligned at its height, not sent
+                # back up: the expert's own demonstrations never rise before the grasp,
+                # and a label to rise there meets a label to descend in the same picture.
+                height = float(np.clip(tcp[2], grasp[2] + CLEAR_DZ, grasp[2] + APPROACH_DZ))
+                return np.array([grasp[0], grasp[1], height]), OPEN
             return grasp + [0, 0, APPROACH_DZ], OPEN
         if name == "descend":
             return grasp, OPEN

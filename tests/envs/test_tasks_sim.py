@@ -197,6 +197,36 @@ def test_a_recovering_expert_goes_back_for_a_dropped_object(recover) -> None:
 
 
 @pytest.mark.parametrize("recover", [False, True])
+def test_a_recovering_expert_does_not_send_an_early_descent_back_up(recover) -> None:
+    # DAgger: a policy often comes down before it is over the object; the expert's own
+    # approach would label "rise to the approach height" there, a label its
+    # demonstrations never show before a grasp.
+    from grounder.envs.expert import APPROACH_DZ, CLEAR_DZ, OPEN, POS_SCALE, expert_steps
+
+    env = make_env("pepper", start="pick")
+    try:
+        spec = sample_spec("pepper", 0, "train", "pick")
+        down = np.r_[0, 0, -0.3, 0, 0, 0, OPEN].astype(np.float32)  # straight down
+        for st in expert_steps(env, spec, until_done=False, recover=recover,
+                               perturb=lambda a, e: down):
+            tcp = env.unwrapped.agent.tcp.pose.p[0].numpy()
+            low = st.expert._grasp_point()[2]
+            if low + CLEAR_DZ + 0.005 < tcp[2] < low + APPROACH_DZ - 0.01:
+                break
+        else:
+            pytest.fail("the hand never came between the clearance and the approach height")
+        expert = st.expert
+        assert expert.phase_name == "approach"
+        rise = expert.act()[2] * POS_SCALE
+        if recover:
+            assert abs(rise) < 0.005
+        else:
+            assert rise > 0.01
+    finally:
+        env.close()
+
+
+@pytest.mark.parametrize("recover", [False, True])
 def test_a_recovering_expert_lowers_only_over_the_target(recover) -> None:
     # DAgger: a policy may stop mid-transport; the expert's step limit would then label
     # "lower and let go" wherever the hand is, unless it is told to recover.
