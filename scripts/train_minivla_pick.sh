@@ -37,7 +37,12 @@
 #      and lowering end at their goals, where the step limits of rounds before made it
 #      close, lower and let go wherever the policy had left the hand) (~18 min);
 #   8. q5a / q5b: from q3b; q5a on the demonstrations alone, 1200 steps (does more of
-#      the same help?), q5b on the demonstrations + round 2 (2x), 1000 steps (~35 min).
+#      the same help?), q5b on the demonstrations + round 2 (2x), 1000 steps (~35 min);
+#   9. q6a: from q5a, 1200 more steps on the demonstrations; DAgger round 3 (qd3a): q5a
+#      acting in 80 % of steps, the expert with --recover, which now also approaches a
+#      hand that came down early at its own height instead of sending it up (~35 min);
+#  10. q7a / q7b: from q6a, 600 steps; q7a on the demonstrations + round 3 (2x), q7b on
+#      the demonstrations alone (~22 min).
 #
 # The eighteenth session's stages (an expert that rises while it grips) are
 # `git show 3db6308:scripts/train_minivla_pick.sh`.
@@ -102,4 +107,15 @@ bc data/q5a --proprio true --state-dropout 0.25 --steps 1200 --lr 2e-4 --init-fr
   --demos data/pp_demos --pregrasp-repeat 3 --seed 79 &
 bc data/q5b --proprio true --state-dropout 0.25 --steps 1000 --lr 2e-4 --init-from data/q3b/final \
   --demos data/pp_demos,data/qd2b --demo-repeat 1,2 --pregrasp-repeat 3 --seed 80 &
+wait
+
+bc data/q6a --proprio true --state-dropout 0.25 --steps 1200 --lr 2e-4 --init-from data/q5a/final \
+  --demos data/pp_demos --pregrasp-repeat 3 --seed 81 &
+dagger data/qd3a data/q5a/final 0.8 80 14000 25 --recover true &
+wait
+
+bc data/q7a --proprio true --state-dropout 0.25 --steps 600 --lr 2e-4 --init-from data/q6a/final \
+  --demos data/pp_demos,data/qd3a --demo-repeat 1,2 --pregrasp-repeat 3 --seed 83 &
+bc data/q7b --proprio true --state-dropout 0.25 --steps 600 --lr 2e-4 --init-from data/q6a/final \
+  --demos data/pp_demos --pregrasp-repeat 3 --seed 84 &
 wait
