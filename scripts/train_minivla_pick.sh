@@ -42,7 +42,9 @@
 #      acting in 80 % of steps, the expert with --recover, which now also approaches a
 #      hand that came down early at its own height instead of sending it up (~35 min);
 #  10. q7a / q7b: from q6a, 600 steps; q7a on the demonstrations + round 3 (2x), q7b on
-#      the demonstrations alone (~22 min).
+#      the demonstrations alone (~22 min);
+#  11. q8a: from q6a, 600 steps at lr 1e-4 on the demonstrations, the board-slot grounding
+#      loss also on multi_plate's reset frames (~20 min).
 #
 # The eighteenth session's stages (an expert that rises while it grips) are
 # `git show 3db6308:scripts/train_minivla_pick.sh`.
@@ -119,3 +121,6 @@ bc data/q7a --proprio true --state-dropout 0.25 --steps 600 --lr 2e-4 --init-fro
 bc data/q7b --proprio true --state-dropout 0.25 --steps 600 --lr 2e-4 --init-from data/q6a/final \
   --demos data/pp_demos --pregrasp-repeat 3 --seed 84 &
 wait
+
+bc data/q8a --proprio true --state-dropout 0.25 --steps 600 --lr 1e-4 --init-from data/q6a/final \
+  --demos data/pp_demos --pregrasp-repeat 3 --grounding-tasks multi_carrot,multi_plate --seed 85
