@@ -58,9 +58,11 @@ PHASES = (
 )
 
 
-LIFT = [p.name for p in PHASES].index("lift")
+LIFT = [p.name for p in PHASES].index("lift")  # where a grasped start (or grasp) goes on
 # The phases that end on reaching a goal (the others last a number of steps).
-GOAL_PHASES = ("approach", "descend", "transport", "lower")  # where a grasped start (or grasp) goes on
+GOAL_PHASES = ("approach", "descend", "transport", "lower")
+# The phases whose labels assume the object in the hand.
+CARRY_PHASES = ("lift", "transport", "lower")
 
 
 def _yaw(q: np.ndarray) -> float:
@@ -89,11 +91,11 @@ class ScriptedExpert:
             from the hand during the lift, transport or lowering), go back to the approach
             and grasp it again; leave the approach, descent, transport and lowering only
             on reaching their goals; and approach a hand already lower than the approach
-            height (down to ``CLEAR_DZ``) at its own height, without sending it up. Without it the expert carries on with an empty
-            hand and its phases' step limits move it on wherever the hand is (it closes
-            off the object, lowers and lets go away from the target): harmless in its own
-            demonstrations, which reach every goal in time, but wrong labels for a
-            policy's detours.
+            height (down to ``CLEAR_DZ``) at its own height, without sending it up.
+            Without it the expert carries on with an empty hand and its phases' step
+            limits move it on wherever the hand is (it closes off the object, lowers and
+            lets go away from the target): harmless in its own demonstrations, which
+            reach every goal in time, but wrong labels for a policy's detours.
     """
 
     def __init__(self, env: Any, grip_rise: float = GRIP_RISE, recover: bool = False) -> None:
@@ -126,11 +128,15 @@ class ScriptedExpert:
         """True while the gripper holds the object to move (the simulator's grasp test)."""
         return bool(self.env.agent.is_grasping(self.env.source)[0])
 
+    @property
+    def carrying(self) -> bool:
+        """True in a phase whose labels assume the object in the hand (``CARRY_PHASES``)."""
+        return self.phase_name in CARRY_PHASES
+
     def lost(self) -> bool:
         """True when the object is out of the grasp and ``LOST_DISTANCE`` from the hand."""
-        tcp = self.env.agent.tcp.pose.p[0].cpu().numpy()
         obj = self.env.source.pose.p[0].cpu().numpy()
-        return not self.holding() and float(np.linalg.norm(tcp - obj)) > LOST_DISTANCE
+        return not self.holding() and float(np.linalg.norm(self._tcp()[0] - obj)) > LOST_DISTANCE
 
     def _tcp(self) -> tuple[np.ndarray, float]:
         pose = self.env.agent.tcp.pose
@@ -189,7 +195,7 @@ class ScriptedExpert:
             # lift, not with "open and go back above it".
             self.phase = LIFT
             self.steps_in_phase = 0
-        elif self.recover and self.phase_name in ("lift", "transport", "lower") and self.lost():
+        elif self.recover and self.carrying and self.lost():
             # Another controller has dropped the object: label the state with a new grasp.
             self.phase = 0
             self.steps_in_phase = 0

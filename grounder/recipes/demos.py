@@ -184,8 +184,7 @@ def collect_task(task: str, cfg: DemoConfig) -> Path:
                                recover=cfg.recover):
             latest["frame"] = camera_frame(st.obs)
             latest["state"] = robot_state(st.obs)
-            carrying = st.expert.phase_name in ("lift", "transport", "lower")
-            if carrying and not st.expert.holding() and not cfg.recover:
+            if not cfg.recover and st.expert.carrying and not st.expert.holding():
                 consistent = False  # the expert's next label assumes the object in hand
                 break
             trajectory.append(st)

@@ -145,133 +145,124 @@ def test_grasped_start_holds_the_source_and_expert_finishes(task):
         env.close()
 
 
-def test_expert_lifts_an_object_another_controller_has_grasped() -> None:
+@pytest.fixture
+def pepper_pick():
+    """A fresh pepper env from ``pick`` and its first train episode (a fresh one per test:
+    a reset does not undo every change these tests make to the scene)."""
+    env = make_env("pepper", start="pick")
+    yield env, sample_spec("pepper", 0, "train", "pick")
+    env.close()
+
+
+def test_expert_lifts_an_object_another_controller_has_grasped(pepper_pick) -> None:
     # DAgger: a policy may close on the object while the expert is still approaching;
     # the expert must label that state with its lift, not with "open and go back up".
     from grounder.envs.expert import CLOSE, expert_steps
 
-    env = make_env("pepper", start="pick")
-    try:
-        spec = sample_spec("pepper", 0, "train", "pick")
-        for st in expert_steps(env, spec, until_done=False):
-            if st.expert.phase_name == "lift" and st.expert.holding():
-                break
-        else:
-            pytest.fail("the expert never lifted a held object")
-        expert = st.expert
-        expert.phase, expert.steps_in_phase = 0, 0  # as if it had never grasped
-        action = expert.act()
-        # (the lift may already be done: then the transport goes on from it)
-        assert expert.phase_name in ("lift", "transport") and action[6] == CLOSE
-    finally:
-        env.close()
+    env, spec = pepper_pick
+    for st in expert_steps(env, spec, until_done=False):
+        if st.expert.phase_name == "lift" and st.expert.holding():
+            break
+    else:
+        pytest.fail("the expert never lifted a held object")
+    expert = st.expert
+    expert.phase, expert.steps_in_phase = 0, 0  # as if it had never grasped
+    action = expert.act()
+    # (the lift may already be done: then the transport goes on from it)
+    assert expert.phase_name in ("lift", "transport") and action[6] == CLOSE
 
 
 @pytest.mark.parametrize("recover", [False, True])
-def test_a_recovering_expert_goes_back_for_a_dropped_object(recover) -> None:
+def test_a_recovering_expert_goes_back_for_a_dropped_object(pepper_pick, recover) -> None:
     # DAgger: a policy may drop the object on the way; with recover the expert labels the
     # states after it with a new grasp, without it carries its empty hand on.
     from grounder.envs.expert import CLOSE, OPEN, expert_steps
 
-    env = make_env("pepper", start="pick")
-    try:
-        spec = sample_spec("pepper", 0, "train", "pick")
-        for st in expert_steps(env, spec, until_done=False, recover=recover):
-            if st.expert.phase_name == "transport":
-                break
-        else:
-            pytest.fail("the expert never reached the transport")
-        expert, scene = st.expert, env.unwrapped
-        assert not expert.lost()
-        back = torch.tensor([[*spec.source.xy, 0.03]], dtype=torch.float32)  # on the table
-        scene.source.set_pose(Pose.create_from_pq(back, scene.source.pose.q))
-        env.step(np.r_[np.zeros(6), OPEN].astype(np.float32))  # let it fall out
-        assert expert.lost()
-        action = expert.act()
-        if recover:
-            assert expert.phase_name == "approach" and action[6] == OPEN
-        else:
-            assert expert.phase_name in ("transport", "lower") and action[6] == CLOSE
-    finally:
-        env.close()
+    env, spec = pepper_pick
+    for st in expert_steps(env, spec, until_done=False, recover=recover):
+        if st.expert.phase_name == "transport":
+            break
+    else:
+        pytest.fail("the expert never reached the transport")
+    expert, scene = st.expert, env.unwrapped
+    assert not expert.lost()
+    back = torch.tensor([[*spec.source.xy, 0.03]], dtype=torch.float32)  # on the table
+    scene.source.set_pose(Pose.create_from_pq(back, scene.source.pose.q))
+    env.step(np.r_[np.zeros(6), OPEN].astype(np.float32))  # let it fall out
+    assert expert.lost()
+    action = expert.act()
+    if recover:
+        assert expert.phase_name == "approach" and action[6] == OPEN
+    else:
+        assert expert.phase_name in ("transport", "lower") and action[6] == CLOSE
 
 
 @pytest.mark.parametrize("recover", [False, True])
-def test_a_recovering_expert_does_not_send_an_early_descent_back_up(recover) -> None:
+def test_a_recovering_expert_does_not_send_an_early_descent_back_up(pepper_pick,
+                                                                     recover) -> None:
     # DAgger: a policy often comes down before it is over the object; the expert's own
     # approach would label "rise to the approach height" there, a label its
     # demonstrations never show before a grasp.
     from grounder.envs.expert import APPROACH_DZ, CLEAR_DZ, OPEN, POS_SCALE, expert_steps
 
-    env = make_env("pepper", start="pick")
-    try:
-        spec = sample_spec("pepper", 0, "train", "pick")
-        down = np.r_[0, 0, -0.3, 0, 0, 0, OPEN].astype(np.float32)  # straight down
-        for st in expert_steps(env, spec, until_done=False, recover=recover,
-                               perturb=lambda a, e: down):
-            tcp = env.unwrapped.agent.tcp.pose.p[0].numpy()
-            low = st.expert._grasp_point()[2]
-            if low + CLEAR_DZ + 0.005 < tcp[2] < low + APPROACH_DZ - 0.01:
-                break
-        else:
-            pytest.fail("the hand never came between the clearance and the approach height")
-        expert = st.expert
-        assert expert.phase_name == "approach"
-        rise = expert.act()[2] * POS_SCALE
-        if recover:
-            assert abs(rise) < 0.005
-        else:
-            assert rise > 0.01
-    finally:
-        env.close()
+    env, spec = pepper_pick
+    down = np.r_[0, 0, -0.3, 0, 0, 0, OPEN].astype(np.float32)  # straight down
+    for st in expert_steps(env, spec, until_done=False, recover=recover,
+                           perturb=lambda a, e: down):
+        tcp = env.unwrapped.agent.tcp.pose.p[0].numpy()
+        low = st.expert._grasp_point()[2]
+        if low + CLEAR_DZ + 0.005 < tcp[2] < low + APPROACH_DZ - 0.01:
+            break
+    else:
+        pytest.fail("the hand never came between the clearance and the approach height")
+    expert = st.expert
+    assert expert.phase_name == "approach"
+    rise = expert.act()[2] * POS_SCALE
+    if recover:
+        assert abs(rise) < 0.005
+    else:
+        assert rise > 0.01
 
 
 @pytest.mark.parametrize("recover", [False, True])
-def test_a_recovering_expert_lowers_only_over_the_target(recover) -> None:
+def test_a_recovering_expert_lowers_only_over_the_target(pepper_pick, recover) -> None:
     # DAgger: a policy may stop mid-transport; the expert's step limit would then label
     # "lower and let go" wherever the hand is, unless it is told to recover.
     from grounder.envs.expert import PHASES, expert_steps
 
+    env, spec = pepper_pick
     limit = {p.name: p.max_steps for p in PHASES}["transport"]
-    env = make_env("pepper", start="pick")
     still = np.r_[np.zeros(6), -1.0].astype(np.float32)  # hold the object, do not move
-    try:
-        spec = sample_spec("pepper", 0, "train", "pick")
-        stalled = []
+    stalled = []
 
-        def stall(action, expert):
-            if expert.phase_name == "transport" or stalled:
-                stalled.append(expert.phase_name)
-                return still
-            return action
+    def stall(action, expert):
+        if expert.phase_name == "transport" or stalled:
+            stalled.append(expert.phase_name)
+            return still
+        return action
 
-        for _ in zip(range(limit + 20), expert_steps(env, spec, until_done=False,
-                                                     perturb=stall, recover=recover)):
-            if len(stalled) > limit + 2:
-                break
-        assert len(stalled) > limit + 2
-        assert (stalled[-1] == "transport") == recover
-    finally:
-        env.close()
+    for _ in zip(range(limit + 20), expert_steps(env, spec, until_done=False,
+                                                 perturb=stall, recover=recover)):
+        if len(stalled) > limit + 2:
+            break
+    assert len(stalled) > limit + 2
+    assert (stalled[-1] == "transport") == recover
 
 
 @pytest.mark.parametrize("grip_rise", [0.0, 0.2])
-def test_the_expert_hand_rises_while_its_fingers_move_unless_told_to_hold(grip_rise) -> None:
+def test_the_expert_hand_rises_while_its_fingers_move_unless_told_to_hold(pepper_pick,
+                                                                           grip_rise) -> None:
     # grip_rise > 0: the hand rises while the fingers close and open; 0 (the default, the
     # expert behind v2) holds it still.
     from grounder.envs.expert import expert_steps
 
-    env = make_env("pepper", start="pick")
-    try:
-        gripping, success = [], False
-        for st in expert_steps(env, sample_spec("pepper", 0, "train", "pick"),
-                               grip_rise=grip_rise):
-            # the phase now is the one the action was chosen in: 3 close, 3 release steps
-            if st.expert.phase_name in ("close", "release"):
-                gripping.append(st.action[2])
-            success = bool(st.info["success"][0])
-        assert success and len(gripping) == 6
-        # (the still hold corrects the hand's drift: a few mm, not exactly 0)
-        np.testing.assert_allclose(gripping, grip_rise, atol=0.05 if grip_rise == 0 else 0)
-    finally:
-        env.close()
+    env, spec = pepper_pick
+    gripping, success = [], False
+    for st in expert_steps(env, spec, grip_rise=grip_rise):
+        # the phase now is the one the action was chosen in: 3 close, 3 release steps
+        if st.expert.phase_name in ("close", "release"):
+            gripping.append(st.action[2])
+        success = bool(st.info["success"][0])
+    assert success and len(gripping) == 6
+    # (the still hold corrects the hand's drift: a few mm, not exactly 0)
+    np.testing.assert_allclose(gripping, grip_rise, atol=0.05 if grip_rise == 0 else 0)
