@@ -46,6 +46,14 @@
 #  11. q8a: from q6a, 600 steps at lr 1e-4 on the demonstrations, the board-slot grounding
 #      loss also on multi_plate's reset frames (~20 min).
 #
+# The twenty-first session's stages (more demonstrations; multi_plate's transport):
+#
+#  12. 600 more pick demonstrations per task on new seeds (data/pp_demos2, seeds 600-1199,
+#      ~9 min);
+#  13. q9a / q9b: from q6a, 1500 steps on both sets; q9b draws multi_plate's frames 3x
+#      (offline, q6a's sideways move while carrying follows the target plate's side in
+#      56 % of multi_plate frames, chance being 50 %) (~50 min).
+#
 # The eighteenth session's stages (an expert that rises while it grips) are
 # `git show 3db6308:scripts/train_minivla_pick.sh`.
 #
@@ -123,4 +131,14 @@ bc data/q7b --proprio true --state-dropout 0.25 --steps 600 --lr 2e-4 --init-fro
 wait
 
 bc data/q8a --proprio true --state-dropout 0.25 --steps 600 --lr 1e-4 --init-from data/q6a/final \
-  --demos data/pp_demos --pregrasp-repeat 3 --grounding-tasks multi_carrot,multi_plate --seed 85
+  --demos data/pp_demos --pregrasp-repeat 3 --grounding-tasks multi_carrot,multi_plate --seed 85 &
+wait
+
+demos data/pp_demos2 --episodes 600 --first-seed 600 --workers 2
+
+BOTH="--demos data/pp_demos,data/pp_demos2 --init-from data/q6a/final"
+bc data/q9a --proprio true --state-dropout 0.25 --steps 1500 --lr 2e-4 $BOTH --pregrasp-repeat 3 \
+  --seed 86 &
+bc data/q9b --proprio true --state-dropout 0.25 --steps 1500 --lr 2e-4 $BOTH --pregrasp-repeat 3 \
+  --task-repeat multi_plate=3 --seed 87 &
+wait

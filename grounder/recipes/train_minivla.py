@@ -86,6 +86,12 @@ class TrainMiniVLAConfig:
         "", "How many times each ``--demos`` folder's frames enter the sampling pool, "
         "comma-separated in the same order (e.g. ``1,1,3`` to weight a DAgger round "
         "3x); empty = once each.")
+    task_repeat: str = arg(
+        "", "How many times the frames of the named tasks' episodes enter the sampling "
+        "pool, e.g. ``multi_plate=2``; comma-separated ``task=count`` pairs, other tasks "
+        "once. In multi_plate alone the words decide where the object is carried (the "
+        "other RL4VLA tasks have one plate), so its transport frames are the only ones "
+        "whose label the image and robot state cannot give.")
     aux_weight: float = arg(
         0.0, "Weight of an auxiliary grounding loss: a linear head (training only, not "
         "saved) regresses the target's table position (and, from ``pick``, the source "
@@ -177,6 +183,18 @@ def pregrasp_frames(actions: np.ndarray, episode: np.ndarray) -> np.ndarray:
         if len(shut) and shut[0] > 0:
             picked.append(idx[: shut[0] + 1])
     return np.concatenate(picked) if picked else np.zeros(0, np.int64)
+
+
+def task_repeats(text: str) -> dict[str, int]:
+    """``"multi_plate=2"`` -> ``{"multi_plate": 2}`` (``--task-repeat``; raises
+    ValueError with a one-line reason)."""
+    out: dict[str, int] = {}
+    for pair in filter(None, (p.strip() for p in text.split(","))):
+        task, _, count = pair.partition("=")
+        if not count.isdigit() or int(count) < 1:
+            raise ValueError(f"{pair!r} is not task=count with a count >= 1")
+        out[task.strip()] = int(count)
+    return out
 
 
 def right_pad(rows: list[list[int]], fill: int) -> torch.Tensor:
@@ -387,6 +405,10 @@ def run(cfg: TrainMiniVLAConfig) -> Path:
     repeats = [int(r) for r in cfg.demo_repeat.split(",")] if cfg.demo_repeat else []
     pool = np.concatenate([pool] + [pool[data["folder"][pool] == k]
                                     for k, r in enumerate(repeats) for _ in range(r - 1)])
+    for tasks, count in task_repeats(cfg.task_repeat).items():
+        tasks = set(resolve_tasks(tasks))  # a group (``vl_think``) names several
+        in_task = np.array([specs[int(e)].task in tasks for e in data["episode"][pool]], bool)
+        pool = np.concatenate([pool, *[pool[in_task]] * (count - 1)])
     early = pool[data["step"][pool] < cfg.early_steps]
     pregrasp = pool[np.isin(pool, pregrasp_frames(data["actions"], data["episode"]))]
     pool = np.concatenate([pool, *[early] * (cfg.early_repeat - 1),
@@ -519,6 +541,12 @@ def check(cfg: TrainMiniVLAConfig) -> None:
                 r.isdigit() and int(r) >= 1 for r in repeats):
             raise ArgsError(f"--demo-repeat {cfg.demo_repeat!r}: one integer >= 1 per "
                             f"--demos folder ({len(cfg.demos.split(','))})")
+    try:
+        repeated = task_repeats(cfg.task_repeat)
+    except ValueError as err:
+        raise ArgsError(f"--task-repeat: {err}") from None
+    if repeated:
+        check_tasks(",".join(repeated), "--task-repeat")
     if cfg.aux_weight < 0:
         raise ArgsError("--aux-weight must be >= 0")
     if cfg.grounding_weight < 0 or cfg.grounding_batch < 1:

@@ -88,6 +88,23 @@ def test_demo_repeat_needs_one_count_per_folder(tmp_path, capsys) -> None:
     assert not (tmp_path / "out").exists()
 
 
+def test_task_repeat_is_task_count_pairs(tmp_path, capsys) -> None:
+    from grounder.recipes.train_minivla import task_repeats
+
+    assert task_repeats("multi_plate=2, pepper=3") == {"multi_plate": 2, "pepper": 3}
+    assert task_repeats("") == {}
+    (tmp_path / "demos").mkdir()
+    for bad, word in (("multi_plate", "task=count"), ("multi_plate=0", "task=count"),
+                      ("no_such_task=2", "no_such_task")):
+        with pytest.raises(SystemExit) as exc:
+            main(["--demos", str(tmp_path / "demos"), "--task-repeat", bad,
+                  "--out", str(tmp_path / "out")])
+        assert exc.value.code == 2
+        last = capsys.readouterr().err.strip().splitlines()[-1]
+        assert "--task-repeat" in last and word in last
+    assert not (tmp_path / "out").exists()
+
+
 @pytest.mark.parametrize("argv", [
     ["--keep-after-release", "-1"],
     ["--stop-at", "-1"],
