@@ -51,8 +51,11 @@
 #  12. 600 more pick demonstrations per task on new seeds (data/pp_demos2, seeds 600-1199,
 #      ~9 min);
 #  13. q9a / q9b: from q6a, 1500 steps on both sets; q9b draws multi_plate's frames 3x
-#      (offline, q6a's sideways move while carrying follows the target plate's side in
-#      56 % of multi_plate frames, chance being 50 %) (~50 min).
+#      (offline, q6a's sideways move while carrying heads to the plate the command names
+#      in 52 % of multi_plate frames, and to the other one's in 47 %) (~50 min);
+#  14. VL-Think demonstrations with the robot state, for a stage that mixes them with the
+#      pick demonstrations (v2's stage-1 VL-Think episodes and seeds, recorded again at
+#      128 px with states; ~40 min).
 #
 # The eighteenth session's stages (an expert that rises while it grips) are
 # `git show 3db6308:scripts/train_minivla_pick.sh`.
@@ -77,6 +80,13 @@ bc() {  # bc OUT_DIR ARGS...: train unless OUT_DIR/final exists
       --bf16 false --keep-after-release 4 --grounding-weight 1 --grounding-sources true \
       --grounding-tasks multi_carrot --grounding-batch 32 --batch-size 32 --warmup 30 \
       --save-every 100 --early-steps 3 --early-repeat 10 --close-hold 1 "$@" > "$out.log" 2>&1
+  fi
+}
+vl_think_demos() {  # vl_think_demos OUT_DIR ARGS...: VL-Think shards from grasped unless they exist
+  local out=$1
+  shift
+  if ! compgen -G "$out/*_grasped.npz" >/dev/null; then
+    $PY -m grounder.recipes.demos --out "$out" --start grasped "$@"
   fi
 }
 dagger() {  # dagger OUT_DIR POLICY PROB EPISODES FIRST_SEED NOISE_SEED [ARGS...]: one DAgger round
@@ -142,3 +152,10 @@ bc data/q9a --proprio true --state-dropout 0.25 --steps 1500 --lr 2e-4 $BOTH --p
 bc data/q9b --proprio true --state-dropout 0.25 --steps 1500 --lr 2e-4 $BOTH --pregrasp-repeat 3 \
   --task-repeat multi_plate=3 --seed 87 &
 wait
+
+vl_think_demos data/vt_demos --tasks vl_think --episodes 300
+vl_think_demos data/vt_demos_b --tasks vl_think --episodes 300 --first-seed 300 --noise-seed 1
+vl_think_demos data/vt_cf --tasks vl_think --episodes 100 --first-seed 2000 --noise-seed 4 \
+  --all-targets
+vl_think_demos data/vt_cf_shape --tasks shape --episodes 300 --first-seed 4000 --noise-seed 6 \
+  --all-targets
