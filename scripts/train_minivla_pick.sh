@@ -55,7 +55,10 @@
 #      in 52 % of multi_plate frames, and to the other one's in 47 %) (~50 min);
 #  14. VL-Think demonstrations with the robot state, for a stage that mixes them with the
 #      pick demonstrations (v2's stage-1 VL-Think episodes and seeds, recorded again at
-#      128 px with states; ~40 min).
+#      128 px with states; ~30 min);
+#  15. m1a: from q9a, the pick and the VL-Think demonstrations together, the grounding loss
+#      on the colour, shape and multi_carrot reset frames, 1600 steps: does VL-Think's
+#      language following come back beside the pick (~55 min)?
 #
 # The eighteenth session's stages (an expert that rises while it grips) are
 # `git show 3db6308:scripts/train_minivla_pick.sh`.
@@ -82,11 +85,14 @@ bc() {  # bc OUT_DIR ARGS...: train unless OUT_DIR/final exists
       --save-every 100 --early-steps 3 --early-repeat 10 --close-hold 1 "$@" > "$out.log" 2>&1
   fi
 }
-vl_think_demos() {  # vl_think_demos OUT_DIR ARGS...: VL-Think shards from grasped unless they exist
-  local out=$1
-  shift
-  if ! compgen -G "$out/*_grasped.npz" >/dev/null; then
-    $PY -m grounder.recipes.demos --out "$out" --start grasped "$@"
+vl_think_demos() {  # vl_think_demos OUT_DIR TASKS ARGS...: the VL-Think shards from grasped not yet in OUT_DIR
+  local out=$1 tasks=$2
+  shift 2
+  local missing
+  missing=$($PY -c "import sys, pathlib; from grounder.envs.tasks import resolve_tasks
+print(','.join(t for t in resolve_tasks(sys.argv[2]) if not pathlib.Path(sys.argv[1], t + '_grasped.npz').exists()))" "$out" "$tasks")
+  if [ -n "$missing" ]; then
+    $PY -m grounder.recipes.demos --out "$out" --start grasped --tasks "$missing" "$@"
   fi
 }
 dagger() {  # dagger OUT_DIR POLICY PROB EPISODES FIRST_SEED NOISE_SEED [ARGS...]: one DAgger round
@@ -153,9 +159,11 @@ bc data/q9b --proprio true --state-dropout 0.25 --steps 1500 --lr 2e-4 $BOTH --p
   --task-repeat multi_plate=3 --seed 87 &
 wait
 
-vl_think_demos data/vt_demos --tasks vl_think --episodes 300
-vl_think_demos data/vt_demos_b --tasks vl_think --episodes 300 --first-seed 300 --noise-seed 1
-vl_think_demos data/vt_cf --tasks vl_think --episodes 100 --first-seed 2000 --noise-seed 4 \
-  --all-targets
-vl_think_demos data/vt_cf_shape --tasks shape --episodes 300 --first-seed 4000 --noise-seed 6 \
-  --all-targets
+vl_think_demos data/vt_demos vl_think --episodes 300
+vl_think_demos data/vt_demos_b vl_think --episodes 300 --first-seed 300 --noise-seed 1
+vl_think_demos data/vt_cf vl_think --episodes 100 --first-seed 2000 --noise-seed 4 --all-targets
+vl_think_demos data/vt_cf_shape shape --episodes 300 --first-seed 4000 --noise-seed 6 --all-targets
+
+bc data/m1a --proprio true --state-dropout 0.25 --steps 1600 --lr 2e-4 --init-from data/q9a/final \
+  --demos data/pp_demos,data/pp_demos2,data/vt_demos,data/vt_demos_b,data/vt_cf,data/vt_cf_shape \
+  --pregrasp-repeat 3 --grounding-tasks color,shape,multi_carrot --grounding-batch 48 --seed 88
