@@ -197,6 +197,27 @@ def task_repeats(text: str) -> dict[str, int]:
     return out
 
 
+def sampling_pool(cfg: TrainMiniVLAConfig, data: dict[str, np.ndarray], specs) -> np.ndarray:
+    """Indices of the frames each step draws from (:func:`training_frames`), each entered
+    as many times as ``--demo-repeat``, ``--task-repeat``, ``--early-repeat`` and
+    ``--pregrasp-repeat`` say, in that order."""
+    from grounder.envs.tasks import resolve_tasks
+
+    pool = training_frames(data["actions"], data["episode"], cfg.keep_after_release,
+                           cfg.close_hold)
+    repeats = [int(r) for r in cfg.demo_repeat.split(",")] if cfg.demo_repeat else []
+    pool = np.concatenate([pool] + [pool[data["folder"][pool] == k]
+                                    for k, r in enumerate(repeats) for _ in range(r - 1)])
+    for name, count in task_repeats(cfg.task_repeat).items():
+        named = set(resolve_tasks(name))  # a group (``vl_think``) names several
+        in_task = np.array([specs[int(e)].task in named for e in data["episode"][pool]], bool)
+        pool = np.concatenate([pool, *[pool[in_task]] * (count - 1)])
+    early = pool[data["step"][pool] < cfg.early_steps]
+    pregrasp = pool[np.isin(pool, pregrasp_frames(data["actions"], data["episode"]))]
+    return np.concatenate([pool, *[early] * (cfg.early_repeat - 1),
+                           *[pregrasp] * (cfg.pregrasp_repeat - 1)])
+
+
 def right_pad(rows: list[list[int]], fill: int) -> torch.Tensor:
     """``rows`` as one ``long`` tensor, each padded on the right with ``fill``."""
     import torch
@@ -400,19 +421,7 @@ def run(cfg: TrainMiniVLAConfig) -> Path:
              "params": int(n_params)}, indent=2))
         return path
 
-    pool = training_frames(data["actions"], data["episode"], cfg.keep_after_release,
-                           cfg.close_hold)
-    repeats = [int(r) for r in cfg.demo_repeat.split(",")] if cfg.demo_repeat else []
-    pool = np.concatenate([pool] + [pool[data["folder"][pool] == k]
-                                    for k, r in enumerate(repeats) for _ in range(r - 1)])
-    for tasks, count in task_repeats(cfg.task_repeat).items():
-        tasks = set(resolve_tasks(tasks))  # a group (``vl_think``) names several
-        in_task = np.array([specs[int(e)].task in tasks for e in data["episode"][pool]], bool)
-        pool = np.concatenate([pool, *[pool[in_task]] * (count - 1)])
-    early = pool[data["step"][pool] < cfg.early_steps]
-    pregrasp = pool[np.isin(pool, pregrasp_frames(data["actions"], data["episode"]))]
-    pool = np.concatenate([pool, *[early] * (cfg.early_repeat - 1),
-                           *[pregrasp] * (cfg.pregrasp_repeat - 1)])
+    pool = sampling_pool(cfg, data, specs)
     pad_id = tokenizer.pad_token_id
     t0 = time.time()
     log = open(out / "train_log.jsonl", "a")

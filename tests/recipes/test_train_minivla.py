@@ -88,6 +88,24 @@ def test_demo_repeat_needs_one_count_per_folder(tmp_path, capsys) -> None:
     assert not (tmp_path / "out").exists()
 
 
+def test_task_repeat_enters_the_named_tasks_frames_that_many_times() -> None:
+    from types import SimpleNamespace
+
+    from grounder.recipes.train_minivla import TrainMiniVLAConfig, sampling_pool
+
+    data = {"actions": _episode([OPEN] * 6), "episode": np.array([0, 0, 0, 1, 1, 2]),
+            "step": np.array([0, 1, 2, 0, 1, 0]), "folder": np.zeros(6, int)}
+    specs = [SimpleNamespace(task=t) for t in ("multi_plate", "pepper", "color")]
+
+    def counts(task_repeat: str) -> list[int]:
+        pool = sampling_pool(TrainMiniVLAConfig(task_repeat=task_repeat), data, specs)
+        return np.bincount(pool, minlength=6).tolist()
+
+    assert counts("") == [1] * 6
+    assert counts("multi_plate=3") == [3, 3, 3, 1, 1, 1]
+    assert counts("vl_think=2, pepper=4") == [1, 1, 1, 4, 4, 2]  # a group names its tasks
+
+
 def test_task_repeat_is_task_count_pairs(tmp_path, capsys) -> None:
     from grounder.recipes.train_minivla import task_repeats
 
