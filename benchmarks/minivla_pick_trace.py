@@ -26,6 +26,7 @@ import numpy as np
 import pandas as pd
 
 from grounder.args import MiniVLAsArgs, SceneArgs, arg, parse_benchmark, with_default
+from grounder.envs.expert import MOVING
 from grounder.results import save_csvs
 
 PROG = "python benchmarks/minivla_pick_trace.py"
@@ -74,18 +75,14 @@ def trace(vla, task: str, seeds: Sequence[int], split: str = "test") -> pd.DataF
         latest.update(seed=seed, command=oracle_command(spec))
         for st in expert_steps(env, spec, perturb=policy_acts, until_done=False,
                                recover=True):
-            hand = scene.agent.tcp.pose.p[0].numpy()
-            obj = scene.source.pose.p[0].numpy()
-            latest.update(frame=camera_frame(st.obs), state=robot_state(st.obs), step=st.step,
+            state = robot_state(st.obs)
+            hand, obj = state[:3], scene.source.pose.p[0].numpy()
+            latest.update(frame=camera_frame(st.obs), state=state, step=st.step,
                           distance=float(np.linalg.norm(hand - obj)),
                           held=st.expert.holding())
     env.close()
     return pd.DataFrame(rows)
 
-
-
-# A move along an axis larger than this counts as moving (actions are in [-1, 1]).
-MOVING = 0.1
 
 
 def summarise(steps: pd.DataFrame) -> pd.DataFrame:

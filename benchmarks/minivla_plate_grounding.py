@@ -24,6 +24,7 @@ import numpy as np
 import pandas as pd
 
 from grounder.args import MiniVLAsArgs, SceneArgs, arg, parse_benchmark, with_default
+from grounder.envs.expert import MOVING
 from grounder.results import save_csvs
 
 PROG = "python benchmarks/minivla_plate_grounding.py"
@@ -38,9 +39,6 @@ class Config(MiniVLAsArgs):
     out: str = arg("benchmarks/results/minivla_plate_grounding", "output folder")
 
 
-# A move along an axis larger than this counts as moving (actions are in [-1, 1]), as in
-# benchmarks/minivla_pick_trace.py.
-MOVING = 0.1
 SIDES = {"left": "on the left", "right": "on the right"}
 
 
@@ -61,8 +59,8 @@ def carried_frames(episodes: int, split: str) -> pd.DataFrame:
             if before is not None:  # the frame and the move made from it
                 rows.append({**before, "seed": seed, "spec": spec,
                              "expert_y": float(st.action[1]), "carrying": st.expert.carrying})
-            before = {"frame": camera_frame(st.obs), "state": robot_state(st.obs),
-                      "hand_y": float(env.unwrapped.agent.tcp.pose.p[0, 1])}
+            state = robot_state(st.obs)
+            before = {"frame": camera_frame(st.obs), "state": state, "hand_y": float(state[1])}
     env.close()
     frames = pd.DataFrame(rows)
     big = frames.expert_y.abs() > 0.5 * frames.expert_y.abs().max()

@@ -38,6 +38,9 @@ GRIP_RISE = 0.0
 # With ``recover``: the object counts as lost when it is out of the grasp and its centre
 # this far from the TCP (in a held object's grasp test flickers at 3-4 cm).
 LOST_DISTANCE = 0.06
+# A normalised action axis beyond this (1 cm a step) counts as a move when a policy's
+# actions are compared with the expert's (the offline traces under benchmarks/).
+MOVING = 0.1
 
 
 @dataclass

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pandas as pd
+import pytest
 
 from grounder.envs import sample_spec
 
@@ -55,3 +56,15 @@ def test_a_move_follows_the_named_plate_only_when_it_heads_there(benchmark_scrip
     beyond = _frames(spec, expert_y=toward, hand_y=-1.5 * target_y)
     scored = bench.follows(_ConstantY(0.6 * toward), beyond).set_index("command").follows
     assert scored["oracle"] and scored["side swapped"]
+
+
+@pytest.mark.slow
+def test_carried_frames_head_for_the_target_plate(benchmark_script):
+    # The expert's own sideways carrying frames: the hand (read from the robot state) is
+    # carried towards the target's y, the way the expert's move points.
+    bench = benchmark_script("minivla_plate_grounding")
+    frames = bench.carried_frames(episodes=2, split="test")
+    assert len(frames) > 0
+    assert np.allclose(frames.hand_y, [s[1] for s in frames.state])
+    for _, f in frames.iterrows():
+        assert np.sign(f.expert_y) == np.sign(f.spec.target.xy[1] - f.hand_y)
