@@ -14,10 +14,13 @@
 #      (data/pp_demos, 600 train episodes per task, seeds 0-599; ~16 min);
 #   2. VL-Think demonstrations from the gripper with the robot state: v2's stage-1 episodes
 #      and seeds (data/vt_demos, 300 per task) and its counterfactual scenes, each recorded
-#      once per board (data/vt_cf, 100 per task) (~15 min);
-#   3. v3a: from v2 with a state projector, 2600 steps on all of them, the pick episodes
-#      drawn 3x and their pre-grasp frames 3x again, the board-slot grounding loss on the
-#      colour, shape and multi_carrot reset frames (48 a step), two threads (~70 min).
+#      once per board (data/vt_cf, 100 per task; data/vt_cf_shape, 300 Shape scenes)
+#      (~20 min);
+#   3. v3a / v3b, side by side at one thread each: from v2 with a state projector, 2600
+#      steps on all of them, the pre-grasp frames of the pick episodes drawn 3x, the
+#      board-slot grounding loss on the colour, shape and multi_carrot reset frames (48 a
+#      step). v3a draws the pick episodes 3x, v3b 2x: how much pick can VL-Think take?
+#      (~80 min)
 #
 #   bash scripts/train_minivla_v3.sh
 set -euo pipefail
@@ -30,9 +33,11 @@ demos data/pp_demos --episodes 600 --workers 2
 
 vl_think_demos data/vt_demos vl_think --episodes 300
 vl_think_demos data/vt_cf vl_think --episodes 100 --first-seed 2000 --noise-seed 4 --all-targets
+vl_think_demos data/vt_cf_shape shape --episodes 300 --first-seed 4000 --noise-seed 6 --all-targets
 
-bc data/v3a --proprio true --state-dropout 0.25 --steps 2600 --lr 2e-4 --threads 2 \
-  --init-from grounder/vla/minivla/weights \
-  --demos data/pp_demos,data/vt_demos,data/vt_cf --demo-repeat 3,1,1 \
-  --pregrasp-repeat 3 --grounding-tasks color,shape,multi_carrot --grounding-batch 48 \
-  --save-every 200 --max-minutes 70 --seed 90
+V3="--proprio true --state-dropout 0.25 --steps 2600 --lr 2e-4 --init-from grounder/vla/minivla/weights
+  --demos data/pp_demos,data/vt_demos,data/vt_cf,data/vt_cf_shape --pregrasp-repeat 3
+  --grounding-tasks color,shape,multi_carrot --grounding-batch 48 --save-every 200 --max-minutes 85"
+bc data/v3a $V3 --demo-repeat 3,1,1,1 --seed 90 &
+bc data/v3b $V3 --demo-repeat 2,1,1,1 --seed 91 &
+wait
