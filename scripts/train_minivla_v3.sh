@@ -20,7 +20,9 @@
 #      steps on all of them, the pre-grasp frames of the pick episodes drawn 3x, the
 #      board-slot grounding loss on the colour, shape and multi_carrot reset frames (48 a
 #      step). v3a draws the pick episodes 3x, v3b 2x: how much pick can VL-Think take?
-#      (~80 min)
+#      (~85 min). As run in the twenty-second session, v3a stopped at its 85-minute budget
+#      at step 1925; v3b was stopped by hand at step 1060 (at step 1000 it picked no better
+#      than v3a) to free a core for the checks.
 #
 #   bash scripts/train_minivla_v3.sh
 set -euo pipefail
