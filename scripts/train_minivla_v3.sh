@@ -23,6 +23,10 @@
 #      (~85 min). As run in the twenty-second session, v3a stopped at its 85-minute budget
 #      at step 1925; v3b was stopped by hand at step 1060 (at step 1000 it picked no better
 #      than v3a) to free a core for the checks.
+#   4. for the next stage (started at the end of the twenty-second session): 600 more pick
+#      demonstrations per task (data/pp_demos2, seeds 600-1199, ~16 min) and a DAgger round
+#      with v3a acting in 80 % of steps, the expert with --recover labelling the drift
+#      away from the object that v3a's trace shows (data/qdv3a, 80 seeds per task, ~12 min).
 #
 #   bash scripts/train_minivla_v3.sh
 set -euo pipefail
@@ -43,3 +47,6 @@ V3="--proprio true --state-dropout 0.25 --steps 2600 --lr 2e-4 --init-from groun
 bc data/v3a $V3 --demo-repeat 3,1,1,1 --seed 90 &
 bc data/v3b $V3 --demo-repeat 2,1,1,1 --seed 91 &
 wait
+
+demos data/pp_demos2 --episodes 600 --first-seed 600 --workers 2
+dagger data/qdv3a benchmarks/results/minivla_v3_from_v2/v3a_final 0.8 80 15000 26 --recover true
