@@ -84,7 +84,6 @@ def trace(vla, task: str, seeds: Sequence[int], split: str = "test") -> pd.DataF
     return pd.DataFrame(rows)
 
 
-
 def summarise(steps: pd.DataFrame) -> pd.DataFrame:
     """Per checkpoint and expert phase: how often the policy moves the way the expert does
     on each axis, gripper agreement, premature closing, the share of steps where it holds
