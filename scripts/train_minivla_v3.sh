@@ -54,6 +54,7 @@ dagger data/qdv3a benchmarks/results/minivla_v3_from_v2/v3a_final 0.8 80 15000 2
 # 5. (twenty-third session) DAgger from v3a_final: go on from the kept checkpoint on both
 #    pick sets, the DAgger round and the VL-Think sets drawn 2x (about half the pool, up
 #    from 30 %, so VL-Think keeps its place while the pick is learned), at a lower lr.
+#    As run in the twenty-third session: VL-Think oracle 88.6 %, the pick 2.2 % (v3a: 5.6).
 S5="--proprio true --state-dropout 0.25 --lr 1e-4 --pregrasp-repeat 3 --save-every 200
   --grounding-tasks color,shape,multi_carrot --grounding-batch 48"
 bc data/v3c $S5 --steps 1400 --max-minutes 62 --init-from benchmarks/results/minivla_v3_from_v2/v3a_final \
@@ -66,7 +67,12 @@ dagger data/qdv3a2 benchmarks/results/minivla_v3_from_v2/v3a_final 0.8 80 16000 
 # 6. a DAgger round with v3c's step 600 acting (on the other core while v3c trained), then
 #    v3d: from v3c, pick-heavy again (v3c's half-VL-Think pool kept VL-Think but stalled
 #    the pick): the three DAgger rounds 3x, the VL-Think sets 1x (about 30 % of the pool).
+#    As run in the twenty-third session: the pick 0 % (grasps 5 of 90), VL-Think 82.9 %.
 dagger data/qdv3c data/v3c/step_600 0.8 80 17000 28 --recover true
 bc data/v3d $S5 --steps 1000 --max-minutes 50 --init-from data/v3c/final \
   --demos data/pp_demos,data/pp_demos2,data/qdv3a,data/qdv3a2,data/qdv3c,data/vt_demos,data/vt_cf,data/vt_cf_shape \
   --demo-repeat 1,1,3,3,3,1,1,1 --seed 93
+
+# 7. for the next stage (collected at the end of the twenty-third session, not yet trained
+#    on): a DAgger round with v3c acting, which labels the hand running off once it misses
+dagger data/qdv3c2 data/v3c/final 0.8 80 18000 29 --recover true --workers 2
