@@ -128,6 +128,11 @@ class TrainMiniVLAConfig:
         "92 frames of 100, and an early close gives a grasp that slips; the state says it "
         "exactly. With ``init_from`` a checkpoint that reads none, a state projector is "
         "added and every other weight kept.")
+    grow_layers: int = arg(
+        0, "With ``init_from``: add this many language-model decoder layers after the "
+        "checkpoint's, each the identity at init (zero output projections), so the grown "
+        "model acts exactly as the checkpoint did and the new layers give a second skill "
+        "room without overwriting the first.")
     state_dropout: float = arg(
         0.25, "With ``proprio``: the fraction of samples trained with the missing-state "
         "token instead, so callers that pass no state (the analyses compare commands on "
@@ -312,6 +317,7 @@ def run(cfg: TrainMiniVLAConfig) -> Path:
         MiniVLAForActionPrediction,
         scale_init_by_fan_in,
         tiny_config,
+        with_extra_layers,
         with_image_size,
         with_state_input,
     )
@@ -345,6 +351,9 @@ def run(cfg: TrainMiniVLAConfig) -> Path:
         model = MiniVLAForActionPrediction(model_cfg)
         if cfg.init_scale != "hf":
             scale_init_by_fan_in(model, vision=cfg.init_scale == "fan_in_all")
+    if cfg.grow_layers:
+        model = with_extra_layers(model, cfg.grow_layers)
+        model_cfg = model.config
     if cfg.proprio and not model.config.state_dim:
         model = with_state_input(model)
         model_cfg = model.config
@@ -540,6 +549,9 @@ def check(cfg: TrainMiniVLAConfig) -> None:
     if cfg.init_from and not (Path(cfg.init_from) / "config.json").is_file():
         raise ArgsError(f"--init-from {cfg.init_from!r} is not a MiniVLA checkpoint "
                         "(no config.json)")
+    if cfg.grow_layers < 0 or (cfg.grow_layers and not cfg.init_from):
+        raise ArgsError(f"--grow-layers {cfg.grow_layers}: a count >= 0, and it grows an "
+                        "--init-from checkpoint")
     for folder in cfg.demos.split(","):
         if not Path(folder).is_dir():
             raise ArgsError(f"--demos folder {folder!r} does not exist; run "

@@ -355,3 +355,30 @@ def test_state_dropout_out_of_range_exits_2(tmp_path, capsys) -> None:
         main(["--demos", str(tmp_path / "d"), "--out", str(tmp_path / "o"),
               "--state-dropout", "1.5"])
     assert err.value.code == 2 and "--state-dropout" in capsys.readouterr().err
+
+
+def test_grow_layers_trains_the_new_layers_and_saves_a_loadable_deeper_model(
+        tmp_path, tiny_demos_and_init) -> None:
+    """``--grow-layers`` on an ``--init-from`` checkpoint: the saved model has the extra
+    decoder layers and their zero-initialised output projections moved; a negative count
+    or a count without a checkpoint is one line and exit 2."""
+    import torch
+
+    from grounder.vla.minivla import load_minivla
+
+    demos, init, model = tiny_demos_and_init(tmp_path, frames_per_episode=2, side=96)
+    layers = model.config.text_config.num_hidden_layers
+    common = ["--demos", str(demos), "--image-size", "96", "--steps", "2", "--batch-size", "4",
+              "--warmup", "1", "--threads", "1", "--bf16", "false"]
+    assert main([*common, "--out", str(tmp_path / "out"), "--init-from", str(init),
+                 "--grow-layers", "1"]) == 0
+    trained = load_minivla(tmp_path / "out" / "final").model
+    assert trained.config.text_config.num_hidden_layers == layers + 1
+    o_proj = trained.language_model.model.layers[layers].self_attn.o_proj.weight
+    assert o_proj.abs().sum() > 0  # zero at init, moved by training
+    assert torch.isfinite(o_proj).all()
+    for bad in (["--init-from", str(init), "--grow-layers", "-1"], ["--grow-layers", "1"]):
+        with pytest.raises(SystemExit) as exc:
+            main([*common, "--out", str(tmp_path / "bad"), *bad])
+        assert exc.value.code == 2
+    assert not (tmp_path / "bad").exists()

@@ -121,3 +121,32 @@ def test_states_are_scaled_between_the_data_min_and_max_and_nan_stays_missing() 
     assert out[2, 0] == 1.0 and np.isnan(out[2, 1])
     with pytest.raises(ValueError, match="no robot states"):
         compute_state_stats(np.full((3, 2), np.nan))
+
+
+def test_with_extra_layers_acts_exactly_as_before_and_keeps_every_weight(tmp_path) -> None:
+    """The grown model's new decoder layers are the identity at init: the logits equal the
+    original's, every old weight is kept, and the grown checkpoint reloads as saved."""
+    from grounder.vla.minivla.modeling import MiniVLAForActionPrediction, with_extra_layers
+
+    model, _ = build_tiny_minivla(0)
+    grown = with_extra_layers(model, 2)
+    layers = model.config.text_config.num_hidden_layers
+    assert grown.config.text_config.num_hidden_layers == layers + 2
+    old, new = dict(model.named_parameters()), dict(grown.named_parameters())
+    assert all(torch.equal(old[k], new[k]) for k in old)
+    added = set(new) - set(old)
+    assert added and all(k.startswith("language_model.model.layers.") for k in added)
+    assert any(new[k].abs().sum() > 0 for k in added)  # not all zero: the layers can learn
+    rng = np.random.default_rng(0)
+    pixels = torch.from_numpy(rng.normal(size=(2, 3, 96, 96)).astype(np.float32))
+    ids = torch.from_numpy(rng.integers(3, 50, (2, 7)))
+    with torch.no_grad():
+        before = model(input_ids=ids, pixel_values=pixels).logits
+        after = grown(input_ids=ids, pixel_values=pixels).logits
+    torch.testing.assert_close(after, before, rtol=0, atol=1e-6)
+    grown.save_pretrained(tmp_path)
+    reloaded = MiniVLAForActionPrediction.from_pretrained(tmp_path)
+    with torch.no_grad():
+        torch.testing.assert_close(reloaded(input_ids=ids, pixel_values=pixels).logits, after)
+    with pytest.raises(ValueError, match="n_layers"):
+        with_extra_layers(model, 0)

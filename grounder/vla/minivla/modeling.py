@@ -355,6 +355,33 @@ def with_state_input(model: MiniVLAForActionPrediction,
     return extended
 
 
+def with_extra_layers(model: MiniVLAForActionPrediction,
+                      n_layers: int) -> MiniVLAForActionPrediction:
+    """A copy of ``model`` with ``n_layers`` more language-model decoder layers after its
+    own, each the identity at init: their attention and MLP output projections are zero,
+    so the residual stream passes through them unchanged (block expansion, as in LLaMA
+    Pro). New capacity that leaves every action the model takes as it was until training
+    moves it. The new layers' other weights are drawn from N(0, 1/fan_in)
+    (:func:`scale_init_by_fan_in`); every other weight is kept."""
+    if n_layers < 1:
+        raise ValueError(f"n_layers must be >= 1, got {n_layers}")
+    config = copy.deepcopy(model.config)
+    old = config.text_config.num_hidden_layers
+    config.text_config.num_hidden_layers = old + n_layers
+    grown = MiniVLAForActionPrediction(config)
+    missing, unexpected = grown.load_state_dict(model.state_dict(), strict=False)
+    new_prefixes = tuple(f"language_model.model.layers.{i}." for i in range(old, old + n_layers))
+    if unexpected or any(not k.startswith(new_prefixes) for k in missing):
+        raise ValueError(f"cannot grow the model: missing {missing}, unexpected {unexpected}")
+    for layer in grown.language_model.model.layers[old:]:
+        for module in layer.modules():
+            if isinstance(module, nn.Linear):
+                nn.init.normal_(module.weight, std=module.in_features ** -0.5)
+        nn.init.zeros_(layer.self_attn.o_proj.weight)
+        nn.init.zeros_(layer.mlp.down_proj.weight)
+    return grown
+
+
 def tiny_config(vocab_size: int, image_size: int = 128, patch_size: int = 16,
                 vision_dim: int = 128, vision_layers: int = 3, llm_dim: int = 192,
                 llm_layers: int = 4, heads: int = 4, bos_token_id: int = 1,
