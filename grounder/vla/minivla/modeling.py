@@ -307,9 +307,15 @@ def scale_init_by_fan_in(model: MiniVLAForActionPrediction,
     """
     parts = ("projector", "language_model") + (("vision_backbone",) if vision else ())
     for name, module in model.named_modules():
-        if isinstance(module, nn.Linear) and name.startswith(parts):
-            nn.init.normal_(module.weight, std=module.in_features ** -0.5)
+        if name.startswith(parts):
+            _fan_in_normal_(module)
     return model
+
+
+def _fan_in_normal_(module: nn.Module) -> None:
+    """Draw ``module``'s weight from N(0, 1/fan_in) in place if it is a linear layer."""
+    if isinstance(module, nn.Linear):
+        nn.init.normal_(module.weight, std=module.in_features ** -0.5)
 
 
 def with_image_size(model: MiniVLAForActionPrediction,
@@ -347,10 +353,18 @@ def with_state_input(model: MiniVLAForActionPrediction,
         state_dim = STATE_DIM
     config = copy.deepcopy(model.config)
     config.state_dim = state_dim
-    extended = MiniVLAForActionPrediction(config)
+    extended = _rebuilt(model, config, ("state_projector.",))
     extended.state_projector.reset_parameters()  # post_init drew it from N(0, 0.02)
+    return extended
+
+
+def _rebuilt(model: MiniVLAForActionPrediction, config: MiniVLAConfig,
+             new_prefixes: tuple[str, ...]) -> MiniVLAForActionPrediction:
+    """A model built from ``config`` holding every weight of ``model``; only parameters
+    under ``new_prefixes`` may be new (raises ``ValueError`` otherwise)."""
+    extended = MiniVLAForActionPrediction(config)
     missing, unexpected = extended.load_state_dict(model.state_dict(), strict=False)
-    if unexpected or any(not k.startswith("state_projector.") for k in missing):
+    if unexpected or any(not k.startswith(new_prefixes) for k in missing):
         raise ValueError(f"cannot extend the model: missing {missing}, unexpected {unexpected}")
     return extended
 
@@ -368,15 +382,10 @@ def with_extra_layers(model: MiniVLAForActionPrediction,
     config = copy.deepcopy(model.config)
     old = config.text_config.num_hidden_layers
     config.text_config.num_hidden_layers = old + n_layers
-    grown = MiniVLAForActionPrediction(config)
-    missing, unexpected = grown.load_state_dict(model.state_dict(), strict=False)
-    new_prefixes = tuple(f"language_model.model.layers.{i}." for i in range(old, old + n_layers))
-    if unexpected or any(not k.startswith(new_prefixes) for k in missing):
-        raise ValueError(f"cannot grow the model: missing {missing}, unexpected {unexpected}")
+    grown = _rebuilt(model, config, tuple(f"language_model.model.layers.{i}."
+                                          for i in range(old, old + n_layers)))
     for layer in grown.language_model.model.layers[old:]:
-        for module in layer.modules():
-            if isinstance(module, nn.Linear):
-                nn.init.normal_(module.weight, std=module.in_features ** -0.5)
+        layer.apply(_fan_in_normal_)
         nn.init.zeros_(layer.self_attn.o_proj.weight)
         nn.init.zeros_(layer.mlp.down_proj.weight)
     return grown
