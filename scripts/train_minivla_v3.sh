@@ -76,3 +76,15 @@ bc data/v3d $S5 --steps 1000 --max-minutes 50 --init-from data/v3c/final \
 # 7. for the next stage (collected at the end of the twenty-third session, not yet trained
 #    on): a DAgger round with v3c acting, which labels the hand running off once it misses
 dagger data/qdv3c2 data/v3c/final 0.8 80 18000 29 --recover true --workers 2
+
+# 8. v3e: more capacity instead of another mix. From v3a final with two decoder layers
+#    added that are the identity at init (--grow-layers 2: 4 -> 6, it starts as v3a
+#    final), on the demonstrations alone (DAgger rounds hurt the pick chain, and v3c/v3d
+#    did not pick better for them): both pick sets and the VL-Think sets 1x each, at
+#    lr 2e-4 (VL-Think 41 % of the frames; v3a: 32 %), two threads (~2 s a step; one
+#    thread ran 3.7 s with six layers).
+S8="--proprio true --state-dropout 0.25 --lr 2e-4 --pregrasp-repeat 3 --save-every 200
+  --grounding-tasks color,shape,multi_carrot --grounding-batch 48"
+bc data/v3e $S8 --steps 2600 --max-minutes 105 --threads 2 --grow-layers 2 \
+  --init-from benchmarks/results/minivla_v3_from_v2/v3a_final \
+  --demos data/pp_demos,data/pp_demos2,data/vt_demos,data/vt_cf,data/vt_cf_shape --seed 94

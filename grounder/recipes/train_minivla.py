@@ -133,6 +133,12 @@ class TrainMiniVLAConfig:
         "checkpoint's, each the identity at init (zero output projections), so the grown "
         "model acts exactly as the checkpoint did and the new layers give a second skill "
         "room without overwriting the first.")
+    freeze_init: bool = arg(
+        False, "With ``init_from``: train only the weights this run adds (the layers of "
+        "``grow_layers``, the state projector ``proprio`` adds to a checkpoint that reads "
+        "no state) and keep every weight of the checkpoint fixed, as block expansion "
+        "trains only its new blocks, so the checkpoint's skills cannot be overwritten, "
+        "only added to.")
     state_dropout: float = arg(
         0.25, "With ``proprio``: the fraction of samples trained with the missing-state "
         "token instead, so callers that pass no state (the analyses compare commands on "
@@ -390,7 +396,11 @@ def run(cfg: TrainMiniVLAConfig) -> Path:
     ]
     mean = torch.tensor(model_cfg.image_mean).view(1, 3, 1, 1)
     std = torch.tensor(model_cfg.image_std).view(1, 3, 1, 1)
-    params = list(model.parameters())
+    if cfg.freeze_init:
+        kept = set(MiniVLAForActionPrediction.from_pretrained(cfg.init_from).state_dict())
+        for name, p in model.named_parameters():
+            p.requires_grad_(name not in kept)
+    params = [p for p in model.parameters() if p.requires_grad]
     if cfg.aux_weight > 0:
         # per-episode targets: target xy, source xy (masked unless the source is on the
         # table, i.e. visible where it was at reset), standardised over the episodes
@@ -427,7 +437,9 @@ def run(cfg: TrainMiniVLAConfig) -> Path:
         tokenizer.save_pretrained(path)
         (path / "train_config.json").write_text(json.dumps(
             {**asdict(cfg), "frames": int(len(pool)), "episodes": len(specs),
-             "params": int(n_params)}, indent=2))
+             "params": int(n_params),
+             "trained_params": int(sum(p.numel() for p in model.parameters()
+                                       if p.requires_grad))}, indent=2))
         return path
 
     pool = sampling_pool(cfg, data, specs)
@@ -552,6 +564,11 @@ def check(cfg: TrainMiniVLAConfig) -> None:
     if cfg.grow_layers < 0 or (cfg.grow_layers and not cfg.init_from):
         raise ArgsError(f"--grow-layers {cfg.grow_layers}: a count >= 0, and it grows an "
                         "--init-from checkpoint")
+    if cfg.freeze_init and not (cfg.init_from and (cfg.grow_layers or (
+            cfg.proprio and not json.loads((Path(cfg.init_from) / "config.json")
+                                           .read_text()).get("state_dim")))):
+        raise ArgsError("--freeze-init trains only what --grow-layers or --proprio adds "
+                        "to the --init-from checkpoint, and this run adds nothing")
     for folder in cfg.demos.split(","):
         if not Path(folder).is_dir():
             raise ArgsError(f"--demos folder {folder!r} does not exist; run "

@@ -382,3 +382,33 @@ def test_grow_layers_trains_the_new_layers_and_saves_a_loadable_deeper_model(
             main([*common, "--out", str(tmp_path / "bad"), *bad])
         assert exc.value.code == 2
     assert not (tmp_path / "bad").exists()
+
+
+def test_freeze_init_trains_only_the_grown_layers(tmp_path, tiny_demos_and_init) -> None:
+    """``--freeze-init`` with ``--grow-layers``: every weight the checkpoint had is
+    bit-for-bit unchanged and the new layer moved; with nothing added it is one line and
+    exit 2."""
+    import json
+
+    import torch
+
+    from grounder.vla.minivla import load_minivla
+
+    demos, init, model = tiny_demos_and_init(tmp_path, frames_per_episode=2, side=96)
+    common = ["--demos", str(demos), "--image-size", "96", "--steps", "3", "--batch-size", "4",
+              "--warmup", "1", "--threads", "1", "--bf16", "false", "--init-from", str(init)]
+    assert main([*common, "--out", str(tmp_path / "out"), "--grow-layers", "1",
+                 "--freeze-init", "true"]) == 0
+    before = load_minivla(init).model.state_dict()
+    after = load_minivla(tmp_path / "out" / "final").model.state_dict()
+    assert set(before) < set(after)
+    assert all(torch.equal(before[k], after[k]) for k in before)
+    grown = [k for k in after if k not in before]
+    assert grown and all(k.startswith("language_model.model.layers.") for k in grown)
+    assert any(after[k].abs().sum() > 0 for k in grown if k.endswith("o_proj.weight"))
+    saved = json.loads((tmp_path / "out" / "final" / "train_config.json").read_text())
+    assert saved["trained_params"] == sum(after[k].numel() for k in grown)
+    with pytest.raises(SystemExit) as exc:
+        main([*common, "--out", str(tmp_path / "bad"), "--freeze-init", "true"])
+    assert exc.value.code == 2
+    assert not (tmp_path / "bad").exists()
