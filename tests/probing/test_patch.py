@@ -66,8 +66,10 @@ def test_sweep_heat_map_values(vla, images):
     assert list(table.index) == LAYERS
     assert list(table.columns) == ["instruction", "last_prompt", "patches", "all"]
     np.testing.assert_allclose(table["all"], 1.0, atol=1e-9)  # the upper bound, every layer
-    # patches precede the prompt: in a causal model B's states there are A's
-    np.testing.assert_array_equal(table["patches"], 0.0)
+    # patches precede the prompt: in a causal model B's states there are A's (up to
+    # float32 rounding: the patched forward has more rows than A's, and the BLAS may block
+    # another batch size differently)
+    np.testing.assert_allclose(table["patches"], 0.0, atol=1e-5)
     # the last layer's instruction states reach no later position's logits
     assert table.loc["llm.layer.1", "instruction"] == 0.0
     assert table.loc["llm.layer.0", "instruction"] > 0.05
@@ -277,7 +279,7 @@ def test_cli_writes_the_heat_map(tmp_path, capsys, monkeypatch):
     assert list(table.index) == LAYERS
     assert list(table.columns) == ["instruction", "suffix", "last_prompt", "patches", "all"]
     np.testing.assert_allclose(table["all"], 1.0, atol=1e-9)
-    np.testing.assert_array_equal(table["patches"], 0.0)
+    np.testing.assert_allclose(table["patches"], 0.0, atol=1e-5)  # as in the sweep test
     assert (out / "patch_heatmap.png").stat().st_size > 5_000
     res = json.loads((out / "patch_results.json").read_text())
     assert res["best"]["group"] != "all" and res["n_frames"] + res["dropped_episodes"] == 6
