@@ -82,21 +82,27 @@ dagger data/qdv3c2 data/v3c/final 0.8 80 18000 29 --recover true --workers 2
 #    final), on the demonstrations alone (DAgger rounds hurt the pick chain, and v3c/v3d
 #    did not pick better for them): both pick sets and the VL-Think sets 1x each, at
 #    lr 2e-4 (VL-Think 41 % of the frames; v3a: 32 %), two threads (~2 s a step; one
-#    thread ran 3.7 s with six layers). As run in the twenty-fourth session it was
-#    stopped by hand at step 1060 (for stage 9, before step 1000 had been measured;
-#    --stop-at 1000 keeps its schedule and saves the same step 1000):
-#    step 800 picks 8.9 % (grasps 31 of 90), VL-Think oracle 62.9; step 1000 15.6 %
-#    (grasps 45), VL-Think 71.4. v3e2 goes on from step 1000 with a fresh schedule.
+#    thread ran 3.7 s with six layers). In the twenty-fourth session it was stopped by
+#    hand at step 1060 (step 800 picked 8.9 %, grasps 31 of 90, VL-Think oracle 62.9;
+#    step 1000 15.6 %, grasps 45, VL-Think 71.4), and a continuation from step 1000 was
+#    lost with the machine before it was measured; the twenty-fifth session regenerated
+#    the demonstrations and ran the whole schedule as one run (the VL-Think shards hash
+#    as before; the pick shards do not: shards_sha256_v3e.txt). As run then: step 1000
+#    picks 14.4 % (grasps 37), step 1800 27.8 % (44), final 21.1 % (51) with VL-Think
+#    oracle 75.7; the final checkpoint is kept as minivla_v3_from_v2/v3e_final.
 S8="--proprio true --state-dropout 0.25 --pregrasp-repeat 3 --save-every 200
   --grounding-tasks color,shape,multi_carrot --grounding-batch 48"
 V3E_DEMOS=data/pp_demos,data/pp_demos2,data/vt_demos,data/vt_cf,data/vt_cf_shape
-bc data/v3e $S8 --lr 2e-4 --steps 2600 --stop-at 1000 --threads 2 --grow-layers 2 \
+bc data/v3e $S8 --lr 2e-4 --steps 2600 --max-minutes 82 --threads 2 --grow-layers 2 \
   --init-from benchmarks/results/minivla_v3_from_v2/v3a_final --demos $V3E_DEMOS --seed 94
-bc data/v3e2 $S8 --lr 1.5e-4 --steps 1700 --max-minutes 55 --threads 2 \
-  --init-from data/v3e/step_1000 --demos $V3E_DEMOS --seed 96
 
-# 9. (not yet run past step 180; stopped for v3e2) the block-expansion test: v2 frozen,
+# 9. (not yet run past step 180) the block-expansion test: v2 frozen,
 #    only the two grown layers and the new state projector trained (--freeze-init), so
 #    VL-Think can only be added to, at lr 3e-4 (~1.7 s a step alone).
 bc data/v3f $S8 --lr 3e-4 --steps 3000 --max-minutes 75 --threads 2 --grow-layers 2 \
   --freeze-init true --init-from grounder/vla/minivla/weights --demos $V3E_DEMOS --seed 95
+
+# 10. v3g: v3e final on the same demonstrations for a fresh schedule (lr 1.5e-4), the
+#     pick having risen from 14 to 21-28 % over v3e's last 1600 steps.
+bc data/v3g $S8 --lr 1.5e-4 --steps 2800 --max-minutes 45 --threads 2 \
+  --init-from benchmarks/results/minivla_v3_from_v2/v3e_final --demos $V3E_DEMOS --seed 97
