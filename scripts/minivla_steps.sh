@@ -1,6 +1,7 @@
 # Shared steps of the MiniVLA pick scripts (scripts/train_minivla_pick.sh,
 # scripts/train_minivla_v3.sh): each step is skipped when its output exists, so an
-# interrupted script resumes when run again. Source it after setting PY.
+# interrupted script resumes when run again; quick_eval runs the checks every stage is
+# judged by. Source it after setting PY.
 
 demos() {  # demos OUT_DIR ARGS...: collect the RL4VLA pick shards unless they exist
   local out=$1
@@ -34,4 +35,17 @@ dagger() {  # dagger OUT_DIR POLICY PROB EPISODES FIRST_SEED NOISE_SEED [ARGS...
   shift 6
   demos "$out" --policy "$policy" --policy-prob "$prob" --episodes "$episodes" \
     --first-seed "$first" --noise-seed "$noise" --all-sources --workers 1 "$@"
+}
+quick_eval() {  # quick_eval CHECKPOINT NAME: the stage checks, side by side at one thread each
+  # 30 held-out oracle episodes per RL4VLA task from pick (data/eval30_NAME) and 10 per
+  # VL-Think task under truth:colour and oracle (data/evalvt10_NAME), seed 0, greedy;
+  # ~5-8 min on 2 cores. Grasps: the grasped_any column of episodes.csv.
+  local ck=$1 name=$2
+  OMP_NUM_THREADS=1 $PY -m grounder.evaluate --tasks rl4vla --policies oracle --seeds 0 \
+    --episodes 30 --workers inline --vla minivla --checkpoint "$ck" \
+    --out "data/eval30_$name" > "data/eval30_$name.log" 2>&1 &
+  OMP_NUM_THREADS=1 $PY -m grounder.evaluate --tasks vl_think --policies truth:colour,oracle \
+    --seeds 0 --episodes 10 --workers inline --vla minivla --checkpoint "$ck" \
+    --out "data/evalvt10_$name" > "data/evalvt10_$name.log" 2>&1 &
+  wait
 }
