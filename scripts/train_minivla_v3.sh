@@ -103,6 +103,8 @@ bc data/v3f $S8 --lr 3e-4 --steps 3000 --max-minutes 75 --threads 2 --grow-layer
   --freeze-init true --init-from grounder/vla/minivla/weights --demos $V3E_DEMOS --seed 95
 
 # 10. v3g: v3e final on the same demonstrations for a fresh schedule (lr 1.5e-4), the
-#     pick having risen from 14 to 21-28 % over v3e's last 1600 steps.
+#     pick having risen from 14 to 21-28 % over v3e's last 1600 steps. As run in the
+#     twenty-fifth session (stopped at its budget at step 2340): from pick 34.4 % (grasps
+#     54 of 90), VL-Think oracle 72.9, truth:colour 50.9; kept as v3g_final, the head.
 bc data/v3g $S8 --lr 1.5e-4 --steps 2800 --max-minutes 45 --threads 2 \
   --init-from benchmarks/results/minivla_v3_from_v2/v3e_final --demos $V3E_DEMOS --seed 97
