@@ -111,7 +111,9 @@ bc data/v3g $S8 --lr 1.5e-4 --steps 2800 --max-minutes 45 --threads 2 \
 
 # 11. v3h: does VL-Think come back in the 6-layer model while the pick holds? From v3g
 #     final with the VL-Think sets 2x (as v3c did from v3a, which brought VL-Think back in
-#     400 steps and lost the pick), lr 1e-4 over 1100 steps.
+#     400 steps and lost the pick), lr 1e-4 over 1100 steps. As run in the twenty-fifth
+#     session: from pick 37.8 %, VL-Think oracle 61.4 (v3g final: 72.9), truth:colour
+#     60.2; not kept.
 bc data/v3h $S8 --lr 1e-4 --steps 1100 --max-minutes 19 --threads 2 \
   --init-from benchmarks/results/minivla_v3_from_v2/v3g_final --demos $V3E_DEMOS \
   --demo-repeat 1,1,2,2,2 --seed 98
