@@ -40,12 +40,15 @@ quick_eval() {  # quick_eval CHECKPOINT NAME: the stage checks, side by side at 
   # 30 held-out oracle episodes per RL4VLA task from pick (data/eval30_NAME) and 10 per
   # VL-Think task under truth:colour and oracle (data/evalvt10_NAME), seed 0, greedy;
   # ~5-8 min on 2 cores. Grasps: the grasped_any column of episodes.csv.
-  local ck=$1 name=$2
+  # waits for its own two evaluations only, not for a training the caller runs beside them
+  local ck=$1 name=$2 pick vl_think
   OMP_NUM_THREADS=1 $PY -m grounder.evaluate --tasks rl4vla --policies oracle --seeds 0 \
     --episodes 30 --workers inline --vla minivla --checkpoint "$ck" \
     --out "data/eval30_$name" > "data/eval30_$name.log" 2>&1 &
+  pick=$!
   OMP_NUM_THREADS=1 $PY -m grounder.evaluate --tasks vl_think --policies truth:colour,oracle \
     --seeds 0 --episodes 10 --workers inline --vla minivla --checkpoint "$ck" \
     --out "data/evalvt10_$name" > "data/evalvt10_$name.log" 2>&1 &
-  wait
+  vl_think=$!
+  wait "$pick" "$vl_think"
 }

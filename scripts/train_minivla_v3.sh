@@ -96,9 +96,9 @@ V3E_DEMOS=data/pp_demos,data/pp_demos2,data/vt_demos,data/vt_cf,data/vt_cf_shape
 bc data/v3e $S8 --lr 2e-4 --steps 2600 --max-minutes 82 --threads 2 --grow-layers 2 \
   --init-from benchmarks/results/minivla_v3_from_v2/v3a_final --demos $V3E_DEMOS --seed 94
 
-# 9. (not yet run past step 180) the block-expansion test: v2 frozen,
-#    only the two grown layers and the new state projector trained (--freeze-init), so
-#    VL-Think can only be added to, at lr 3e-4 (~1.7 s a step alone).
+# 9. (not yet run past step 180) the block-expansion test: v2 frozen, only the two grown
+#    layers and the new state projector trained (--freeze-init), so VL-Think can only be
+#    added to, at lr 3e-4 (~1.7 s a step alone). Independent of stages 10-11.
 bc data/v3f $S8 --lr 3e-4 --steps 3000 --max-minutes 75 --threads 2 --grow-layers 2 \
   --freeze-init true --init-from grounder/vla/minivla/weights --demos $V3E_DEMOS --seed 95
 
