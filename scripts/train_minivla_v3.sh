@@ -117,3 +117,13 @@ bc data/v3g $S8 --lr 1.5e-4 --steps 2800 --max-minutes 45 --threads 2 \
 bc data/v3h $S8 --lr 1e-4 --steps 1100 --max-minutes 19 --threads 2 \
   --init-from benchmarks/results/minivla_v3_from_v2/v3g_final --demos $V3E_DEMOS \
   --demo-repeat 1,1,2,2,2 --seed 98
+
+# 12. v3i: v3g final (the head) on the same demonstrations, 1x each, for a longer fresh
+#     schedule (lr 1.5e-4 over 5000 steps, planned at ~90 min on 2 threads) to end inside
+#     the budget: the pick rose 5-7 points per ~1400 steps through v3e and v3g while
+#     VL-Think held at 73-87. As run in the twenty-sixth session (stopped at its budget
+#     at step 4815, ~1.25 s a step): step 3800 picks 52.2 % from pick at seed 0 with
+#     VL-Think oracle 74.3, kept as v3i_step3800, the head; the final checkpoint picks
+#     44.4 % with VL-Think oracle 58.6, not kept.
+bc data/v3i $S8 --lr 1.5e-4 --steps 5000 --max-minutes 100 --threads 2 \
+  --init-from benchmarks/results/minivla_v3_from_v2/v3g_final --demos $V3E_DEMOS --seed 99
