@@ -129,8 +129,10 @@ bc data/v3i $S8 --lr 1.5e-4 --steps 5000 --max-minutes 100 --threads 2 \
   --init-from benchmarks/results/minivla_v3_from_v2/v3g_final --demos $V3E_DEMOS --seed 99
 
 # 13. v3j: VL-Think back while the pick holds? v3i step 3800 with the VL-Think sets 2x at
-#     a lower lr than v3h's (5e-5 over 900 steps, ~19 min). Started at the end of the
-#     twenty-sixth session.
+#     a lower lr than v3h's (5e-5 over 900 steps, ~19 min). As run at the end of the
+#     twenty-sixth session (stopped at its budget at step 705, ~1.6 s a step): from pick
+#     48.9 %, VL-Think oracle 72.9, truth:colour 59.2, all within noise of v3i step 3800
+#     (seed 0); not kept.
 bc data/v3j $S8 --lr 5e-5 --steps 900 --max-minutes 19 --threads 2 \
   --init-from benchmarks/results/minivla_v3_from_v2/v3i_step3800 --demos $V3E_DEMOS \
   --demo-repeat 1,1,2,2,2 --seed 100
