@@ -136,3 +136,18 @@ bc data/v3i $S8 --lr 1.5e-4 --steps 5000 --max-minutes 100 --threads 2 \
 bc data/v3j $S8 --lr 5e-5 --steps 900 --max-minutes 19 --threads 2 \
   --init-from benchmarks/results/minivla_v3_from_v2/v3i_step3800 --demos $V3E_DEMOS \
   --demo-repeat 1,1,2,2,2 --seed 100
+
+# 14. v3k: after it places, v3i step 3800 goes back for the object (it rises, comes down,
+#     closes on nothing and opens again until the episode ends) and often pushes it off
+#     the board: in VL-Think it was on the target at some step in 100 % of oracle episodes
+#     and at the end in 74 %. The demonstrations stop 3 steps after the release, so the
+#     rest of an episode was never shown. New VL-Think demonstrations that go on for 10
+#     steps after the expert is done (it rises and hovers, gripper open), kept whole
+#     (--keep-after-release 0 for that folder), in place of data/vt_demos (the same
+#     scenes' distribution on new seeds), from v3i step 3800 at lr 1e-4.
+vl_think_demos data/vt_hover vl_think --episodes 300 --first-seed 6000 --noise-seed 8 \
+  --hover-steps 10 --workers 2
+bc data/v3k $S8 --lr 1e-4 --steps 1800 --max-minutes 45 --threads 2 \
+  --init-from benchmarks/results/minivla_v3_from_v2/v3i_step3800 \
+  --demos data/pp_demos,data/pp_demos2,data/vt_hover,data/vt_cf,data/vt_cf_shape \
+  --keep-after-release 4,4,0,4,4 --seed 101

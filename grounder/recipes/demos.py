@@ -87,6 +87,10 @@ class DemoConfig(CameraArgs):
     all_sources: bool = arg(False, "counterfactual demonstrations from pick: each seed's scene "
                             "once per object, each as the one to move "
                             "(EpisodeSpec.with_source); with all_targets, every pair")
+    hover_steps: int = arg(0, "steps recorded after the expert is done (released and "
+                           "retreated): it rises to its carry height and hovers there, "
+                           "gripper open, so a cloned policy learns to stay off an object "
+                           "it has placed for the rest of an episode; 0 = stop when done")
     out: str = arg("data/demos", "output folder of the shards")
 
     def task_names(self) -> tuple[str, ...]:
@@ -102,6 +106,8 @@ class DemoConfig(CameraArgs):
             raise ArgsError(f"unknown split {self.split!r}; choose {', '.join(SPLITS)}")
         if self.episodes < 1 or self.first_seed < 0 or self.workers < 1:
             raise ArgsError("--episodes and --workers must be >= 1 and --first-seed >= 0")
+        if self.hover_steps < 0:
+            raise ArgsError(f"--hover-steps must be >= 0, got {self.hover_steps}")
         if self.noise < 0:
             raise ArgsError(f"--noise must be >= 0, got {self.noise}")
         if not 0 <= self.grip_rise <= 1:
@@ -179,15 +185,19 @@ def collect_task(task: str, cfg: DemoConfig) -> Path:
         attempted += 1
         if policy is not None:
             latest["command"] = training_instruction(spec, rng, known)
-        trajectory, consistent = [], True
+        trajectory, consistent, hover_left = [], True, cfg.hover_steps
         for st in expert_steps(env, spec, perturb=executed, grip_rise=cfg.grip_rise,
-                               recover=cfg.recover):
+                               recover=cfg.recover, until_done=False):
             latest["frame"] = camera_frame(st.obs)
             latest["state"] = robot_state(st.obs)
             if not cfg.recover and st.expert.carrying and not st.expert.holding():
                 consistent = False  # the expert's next label assumes the object in hand
                 break
             trajectory.append(st)
+            if st.expert.done:
+                if hover_left == 0:
+                    break
+                hover_left -= 1
         # each frame with the expert's label at it: the action of the step that follows
         ep_frames = [camera_frame(st.obs) for st in trajectory[:-1]]
         ep_states = [robot_state(st.obs) for st in trajectory[:-1]]

@@ -57,11 +57,14 @@ class TrainMiniVLAConfig:
     seed: int = arg(0, "Seed of initialisation, batching, augmentation and instructions.")
     threads: int = arg(2, "torch threads.")
     bf16: bool = arg(True, "bf16 autocast on CPU (AMX/AVX512-BF16 machines train ~2x faster).")
-    keep_after_release: int = arg(
-        0, "Frames kept after the expert's release starts (its last close -> open switch); "
-        "0 keeps every frame. The later retreat frames show the hand hovering over the "
-        "target with the gripper open, which at 96 px looks like the pre-release hover "
-        "with the object still held, and teaches the policy to let go early.")
+    keep_after_release: str = arg(
+        "0", "Frames kept after the expert's release starts (its last close -> open switch); "
+        "0 keeps every frame. One count for every ``--demos`` folder, or one per folder, "
+        "comma-separated in the same order (e.g. ``4,4,0``: a folder recorded with "
+        "``--hover-steps`` keeps its hover). The later retreat frames show the hand "
+        "hovering over the target with the gripper open, which at 96 px looks like the "
+        "pre-release hover with the object still held, and teaches the policy to let go "
+        "early.")
     early_steps: int = arg(
         0, "With ``early_repeat`` > 1: frames at episode steps below this are oversampled.")
     early_repeat: int = arg(
@@ -208,14 +211,27 @@ def task_repeats(text: str) -> dict[str, int]:
     return out
 
 
+def release_counts(text: str, folders: int) -> list[int]:
+    """``--keep-after-release`` as one count per ``--demos`` folder (raises ValueError
+    with a one-line reason)."""
+    parts = [p.strip() for p in str(text).split(",")]
+    if not all(p.isdigit() for p in parts) or len(parts) not in (1, folders):
+        raise ValueError(f"{text!r}: one integer >= 0, or one per --demos folder ({folders})")
+    return [int(p) for p in parts] * (folders if len(parts) == 1 else 1)
+
+
 def sampling_pool(cfg: TrainMiniVLAConfig, data: dict[str, np.ndarray], specs) -> np.ndarray:
     """Indices of the frames each step draws from (:func:`training_frames`), each entered
     as many times as ``--demo-repeat``, ``--task-repeat``, ``--early-repeat`` and
     ``--pregrasp-repeat`` say, in that order."""
     from grounder.envs.tasks import resolve_tasks
 
-    pool = training_frames(data["actions"], data["episode"], cfg.keep_after_release,
-                           cfg.close_hold)
+    counts = release_counts(cfg.keep_after_release, len(cfg.demos.split(",")))
+    pool = np.sort(np.concatenate([
+        kept[np.isin(data["folder"][kept], [k for k, c in enumerate(counts) if c == count])]
+        for count in sorted(set(counts))
+        for kept in [training_frames(data["actions"], data["episode"], count,
+                                     cfg.close_hold)]]))
     repeats = [int(r) for r in cfg.demo_repeat.split(",")] if cfg.demo_repeat else []
     pool = np.concatenate([pool] + [pool[data["folder"][pool] == k]
                                     for k, r in enumerate(repeats) for _ in range(r - 1)])
@@ -591,8 +607,12 @@ def check(cfg: TrainMiniVLAConfig) -> None:
         raise ArgsError("--grounding-weight must be >= 0 and --grounding-batch >= 1")
     if cfg.grounding_tasks:
         check_tasks(cfg.grounding_tasks, "--grounding-tasks")
-    if cfg.keep_after_release < 0 or cfg.close_hold < 0:
-        raise ArgsError("--keep-after-release and --close-hold must be >= 0")
+    try:
+        release_counts(cfg.keep_after_release, len(cfg.demos.split(",")))
+    except ValueError as err:
+        raise ArgsError(f"--keep-after-release {err}") from None
+    if cfg.close_hold < 0:
+        raise ArgsError("--close-hold must be >= 0")
     if cfg.early_steps < 0 or cfg.early_repeat < 1:
         raise ArgsError("--early-steps must be >= 0 and --early-repeat >= 1")
     if cfg.pregrasp_repeat < 1:

@@ -113,3 +113,30 @@ def test_pick_shards_record_the_robot_state_of_each_frame(tmp_path) -> None:
     assert np.allclose(states[: close + 1, 3], states[0, 3], atol=1e-4) and states[0, 3] > 0.07
     assert states[close + 1, 3] < states[0, 3] - 0.005  # the fingers shut on the object
     assert states[close, 2] < states[0, 2] - 0.1  # the hand came down to it
+
+
+@pytest.mark.slow
+def test_hover_steps_record_the_hand_holding_still_over_the_placed_object(tmp_path) -> None:
+    from grounder.recipes.demos import DemoConfig, run
+
+    shards = {}
+    for hover in (0, 6):
+        run(DemoConfig(tasks="color", episodes=1, workers=1, camera_size=64,
+                       hover_steps=hover, out=str(tmp_path / str(hover))))
+        shards[hover] = np.load(tmp_path / str(hover) / "color_grasped.npz")
+    plain, hovered = shards[0], shards[6]
+    n = len(plain["actions"])
+    # the same episode, six more frames: gripper open, the hand still
+    assert len(hovered["actions"]) == n + 6
+    np.testing.assert_array_equal(hovered["actions"][:n], plain["actions"][:n])
+    tail = hovered["actions"][n:]
+    assert (tail[:, 6] > 0).all() and np.abs(tail[:, :3]).max() < 0.1
+
+
+def test_hover_steps_must_not_be_negative(capsys) -> None:
+    from grounder.recipes.demos import main
+
+    with pytest.raises(SystemExit) as exc:
+        main(["--hover-steps", "-1", "--out", "unused"])
+    assert exc.value.code == 2
+    assert "--hover-steps must be >= 0" in capsys.readouterr().err.strip().splitlines()[-1]

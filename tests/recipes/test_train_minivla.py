@@ -5,7 +5,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from grounder.recipes.train_minivla import main, pregrasp_frames, training_frames
+from grounder.recipes.train_minivla import (
+    main,
+    pregrasp_frames,
+    release_counts,
+    sampling_pool,
+    training_frames,
+)
 
 OPEN, CLOSE = 1.0, -1.0
 
@@ -30,6 +36,27 @@ def test_training_frames_cuts_each_episode_after_its_release() -> None:
     episode = np.array([0] * len(grasped) + [1] * len(pick))
     kept = training_frames(actions, episode, 2)
     np.testing.assert_array_equal(kept, [0, 1, 2, 3, 6, 7, 8, 9, 10, 11])
+
+
+def test_release_counts_take_one_count_or_one_per_folder() -> None:
+    assert release_counts("4", 3) == [4, 4, 4]
+    assert release_counts("4,4,0", 3) == [4, 4, 0]
+    for bad in ("4,0", "-1", "a"):
+        with pytest.raises(ValueError, match="one per --demos folder"):
+            release_counts(bad, 3)
+
+
+def test_the_pool_cuts_after_release_per_folder() -> None:
+    # Two folders with one grasped episode each; folder 1 keeps its hover (count 0).
+    from grounder.recipes.train_minivla import TrainMiniVLAConfig
+
+    grasped = [CLOSE, CLOSE, OPEN, OPEN, OPEN, OPEN]
+    data = {"actions": np.concatenate([_episode(grasped)] * 2),
+            "episode": np.repeat([0, 1], 6), "folder": np.repeat([0, 1], 6),
+            "step": np.tile(np.arange(6), 2)}
+    cfg = TrainMiniVLAConfig(demos="a,b", keep_after_release="1,0")
+    np.testing.assert_array_equal(sampling_pool(cfg, data, specs=[]),
+                                  [0, 1, 2, 6, 7, 8, 9, 10, 11])
 
 
 def test_training_frames_keeps_an_episode_that_never_releases() -> None:
@@ -125,6 +152,7 @@ def test_task_repeat_is_task_count_pairs(tmp_path, capsys) -> None:
 
 @pytest.mark.parametrize("argv", [
     ["--keep-after-release", "-1"],
+    ["--keep-after-release", "4,4,4"],
     ["--stop-at", "-1"],
     ["--demos", "/nonexistent/demos"],
     ["--steps", "0"],
