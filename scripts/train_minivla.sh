@@ -1,5 +1,6 @@
 #!/usr/bin/env bash
-# The MiniVLA v2 recipe. CPU only, 2 cores; every stage is skipped when its output exists,
+# The MiniVLA v2 recipe (grounder/vla/minivla/weights_v2; v3, the default, goes on from it:
+# scripts/remake_minivla_v3.sh). CPU only, 2 cores; every stage is skipped when its output exists,
 # so an interrupted run is resumed by running the script again.
 #
 #   1. the scripted expert's demonstrations (~40 min): RL4VLA from the table (pick), 600
@@ -90,5 +91,5 @@ bc runs/minivla_v2 \
 
 if [ "$COPY" = true ]; then
   cp runs/minivla_v2/final/{config.json,model.safetensors,tokenizer.json,tokenizer_config.json,train_config.json} \
-     grounder/vla/minivla/weights/
+     grounder/vla/minivla/weights_v2/
 fi

@@ -41,7 +41,7 @@ vl_think_demos data/vt_demos vl_think --episodes 300
 vl_think_demos data/vt_cf vl_think --episodes 100 --first-seed 2000 --noise-seed 4 --all-targets
 vl_think_demos data/vt_cf_shape shape --episodes 300 --first-seed 4000 --noise-seed 6 --all-targets
 
-V3="--proprio true --state-dropout 0.25 --steps 2600 --lr 2e-4 --init-from grounder/vla/minivla/weights
+V3="--proprio true --state-dropout 0.25 --steps 2600 --lr 2e-4 --init-from grounder/vla/minivla/weights_v2
   --demos data/pp_demos,data/vt_demos,data/vt_cf,data/vt_cf_shape --pregrasp-repeat 3
   --grounding-tasks color,shape,multi_carrot --grounding-batch 48 --save-every 200 --max-minutes 85"
 bc data/v3a $V3 --demo-repeat 3,1,1,1 --seed 90 &
@@ -100,7 +100,7 @@ bc data/v3e $S8 --lr 2e-4 --steps 2600 --max-minutes 82 --threads 2 --grow-layer
 #    layers and the new state projector trained (--freeze-init), so VL-Think can only be
 #    added to, at lr 3e-4 (~1.7 s a step alone). Independent of stages 10-11.
 bc data/v3f $S8 --lr 3e-4 --steps 3000 --max-minutes 75 --threads 2 --grow-layers 2 \
-  --freeze-init true --init-from grounder/vla/minivla/weights --demos $V3E_DEMOS --seed 95
+  --freeze-init true --init-from grounder/vla/minivla/weights_v2 --demos $V3E_DEMOS --seed 95
 
 # 10. v3g: v3e final on the same demonstrations for a fresh schedule (lr 1.5e-4), the
 #     pick having risen from 14 to 21-28 % over v3e's last 1600 steps. As run in the

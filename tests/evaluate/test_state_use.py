@@ -50,7 +50,7 @@ def test_a_state_reader_is_scored_under_three_states(benchmark_script, shard_and
     bench = benchmark_script("minivla_state_use")
     demos, ckpt = shard_and_model
     out = tmp_path / "out"
-    bench.main(["--checkpoints", f"tiny={ckpt},v2=minivla", "--demos", str(demos),
+    bench.main(["--checkpoints", f"tiny={ckpt},v2=minivla-v2", "--demos", str(demos),
                 "--tasks", "pepper", "--out", str(out)])
     table = pd.read_csv(out / "minivla_state_use.csv")
     tiny, v2 = table[table.checkpoint == "tiny"], table[table.checkpoint == "v2"]

@@ -201,32 +201,45 @@ def test_with_image_size_resizes_the_position_grid_and_keeps_the_rest() -> None:
         with_image_size(model, 100)
 
 
-def _recipe_train_args() -> list[str]:
-    """The ``train_minivla`` flags of the shipped recipe's last stage (scripts/train_minivla.sh):
-    the shared flags of its ``bc`` helper plus those of the final ``bc runs/minivla_v2`` call."""
+def _recipe_train_args(version: str) -> list[str]:
+    """The ``train_minivla`` flags of a shipped version's last stage: for v2
+    (scripts/train_minivla.sh) the shared flags of its ``bc`` helper plus those of the final
+    ``bc runs/minivla_v2`` call; for v3 (scripts/remake_minivla_v3.sh) those of the shared
+    ``bc`` step (scripts/minivla_steps.sh), its ``S8`` flags and the final ``bc data/v3k``."""
     import re
     import shlex
     from pathlib import Path
 
-    script = (Path(__file__).resolve().parents[2] / "scripts" / "train_minivla.sh").read_text()
-    script = script.replace("\\\n", " ")
-    shared = re.search(r'-m grounder\.recipes\.train_minivla --out "\$out"(.*?)"\$@"', script).group(1)
-    final = re.search(r"^bc runs/minivla_v2 (.*)$", script, re.M).group(1)
-    final = final.replace('"$STOP"', "0").replace('"$POLICY"', "init")
+    scripts = Path(__file__).resolve().parents[2] / "scripts"
+    if version == "v2":
+        script = (scripts / "train_minivla.sh").read_text().replace("\\\n", " ")
+        shared = re.search(r'-m grounder\.recipes\.train_minivla --out "\$out"(.*?)"\$@"',
+                           script).group(1)
+        final = re.search(r"^bc runs/minivla_v2 (.*)$", script, re.M).group(1)
+        final = final.replace('"$STOP"', "0").replace('"$POLICY"', "init")
+        return shlex.split(shared) + shlex.split(final)
+    steps = (scripts / "minivla_steps.sh").read_text().replace("\\\n", " ")
+    shared = re.search(r'-m grounder\.recipes\.train_minivla --out "\$out"(.*?)"\$@"',
+                       steps).group(1)
+    script = (scripts / "remake_minivla_v3.sh").read_text().replace("\\\n", " ")
+    s8 = re.search(r'^S8="(.*?)"', script, re.M | re.S).group(1)
+    final = re.search(r"^bc data/v3k (.*)$", script, re.M).group(1).replace("$S8", s8)
     return shlex.split(shared) + shlex.split(final)
 
 
 @pytest.mark.slow
-def test_a_tiny_run_of_the_recipe_changes_the_weights(tmp_path, tiny_demos_and_init) -> None:
-    """The recipe's own flags on a two-episode subset (real specs, synthetic frames), from
-    a tiny random-init MiniVLA: the run writes a loadable OpenVLA-format checkpoint whose
-    weights moved."""
+@pytest.mark.parametrize("version", ["v2", "v3"])
+def test_a_tiny_run_of_the_recipe_changes_the_weights(tmp_path, tiny_demos_and_init,
+                                                      version: str) -> None:
+    """A shipped version's recipe, its last stage's own flags, on a two-episode subset (real
+    specs, synthetic frames), from a tiny random-init MiniVLA: the run writes a loadable
+    OpenVLA-format checkpoint whose weights moved."""
     import torch
 
     from grounder.vla.minivla import load_minivla
 
     demos, init, model = tiny_demos_and_init(tmp_path, frames_per_episode=3, side=128)
-    args = _recipe_train_args()
+    args = _recipe_train_args(version)
     n_folders = len(args[args.index("--demos") + 1].split(","))
     overrides = {"--demos": ",".join([str(demos)] * n_folders), "--init-from": str(init),
                  "--steps": "3", "--save-every": "2", "--threads": "1"}
@@ -234,7 +247,7 @@ def test_a_tiny_run_of_the_recipe_changes_the_weights(tmp_path, tiny_demos_and_i
         if flag in overrides:
             args[i + 1] = overrides[flag]
     assert "--image-size" in args and args[args.index("--image-size") + 1] == "128"
-    assert "--demo-repeat" in args
+    assert "--demo-repeat" in args or "--keep-after-release" in args
     assert main([*args, "--out", str(tmp_path / "out"), "--batch-size", "4", "--warmup", "1"]) == 0
     trained = load_minivla(tmp_path / "out" / "final")
     assert trained.model.config.vision_config.image_size == 128

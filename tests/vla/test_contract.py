@@ -23,7 +23,8 @@ from grounder.vla.base import (
 # The shipped MiniVLA versions run the same contract as the tiny random-init ones.
 OFFLINE = {"minivla": dict(tiny=True), "pi0": dict(tiny=True), "remote": None,
            "minivla:state": dict(tiny=True, tiny_state_dim=4),
-           "minivla:shipped": dict(), "minivla:minivla-v1": dict(checkpoint="minivla-v1")}
+           "minivla:shipped": dict(), "minivla:minivla-v1": dict(checkpoint="minivla-v1"),
+           "minivla:minivla-v2": dict(checkpoint="minivla-v2")}
 
 
 @pytest.fixture(scope="module", params=sorted(OFFLINE))

@@ -2,8 +2,8 @@
 
 ``load_minivla()`` loads the shipped weights (``grounder/vla/minivla/weights``); pass
 ``checkpoint=`` for a retrained one (``python -m grounder.recipes.train_minivla``), a shipped
-version by name (:data:`NAMED_CHECKPOINTS`: ``minivla-v1`` reproduces the tables measured
-on the first weights) or ``tiny=True`` for a random-init model of the same classes (tests).
+version by name (:data:`NAMED_CHECKPOINTS`: ``minivla-v1`` and ``minivla-v2`` reproduce the
+tables measured on earlier weights) or ``tiny=True`` for a random-init model of the same classes (tests).
 """
 
 from __future__ import annotations
@@ -19,9 +19,12 @@ if TYPE_CHECKING:
 
 WEIGHTS_DIR = Path(__file__).parent / "weights"
 WEIGHTS_V1_DIR = Path(__file__).parent / "weights_v1"
-# Shipped versions by name; the default (no checkpoint) is ``weights``. v1 acts on the
-# place word only and cannot pick; it stays loadable so its tables can be reproduced.
-NAMED_CHECKPOINTS: dict[str, Path] = {"minivla": WEIGHTS_DIR, "minivla-v1": WEIGHTS_V1_DIR}
+WEIGHTS_V2_DIR = Path(__file__).parent / "weights_v2"
+# Shipped versions by name; the default (no checkpoint) is ``weights`` (v3). v1 acts on
+# the place word only; v2 follows colour and place from the gripper but cannot pick from
+# the table. Both stay loadable so their tables can be reproduced.
+NAMED_CHECKPOINTS: dict[str, Path] = {"minivla": WEIGHTS_DIR, "minivla-v1": WEIGHTS_V1_DIR,
+                                      "minivla-v2": WEIGHTS_V2_DIR}
 # What an OpenVLA-format checkpoint folder must hold.
 REQUIRED_FILES = ("config.json", "model.safetensors", "tokenizer.json")
 
