@@ -1,8 +1,8 @@
 #!/usr/bin/env bash
 # Retrain the shipped embedded grounder: the warm start (supervised, on the command-space
-# prior) and then GRPO against the shipped MiniVLA (v2) on the VL-Think family, as the
-# files in grounder/policy/embedded and grounder/policy/adapters/embedded_vl_think were
-# made. CPU only; about 95 + 90 minutes on a 2-core machine.
+# prior) and then GRPO against MiniVLA v2 (--checkpoint minivla-v2; the default VLA is now
+# v3) on the VL-Think family, as the files in grounder/policy/embedded and
+# grounder/policy/adapters/embedded_vl_think were made. CPU only; about 95 + 90 minutes on a 2-core machine.
 #
 #   bash scripts/train_embedded_grounder.sh            # both stages
 #   bash scripts/train_embedded_grounder.sh grpo       # GRPO only (the warm start exists)
@@ -65,7 +65,7 @@ if [ "$STAGE" = "all" ] || [ "$STAGE" = "grpo" ]; then
   # LoRA on a 1 M-parameter model takes a far higher rate than the paper's 5e-6 on 9 B
   # parameters: at 2e-4 the policy hardly moved in 150 steps (per-token KL 0.002), at 1e-3
   # its think block's place got worse. One group of 8 per optimizer step (no accumulation).
-  # The shipped adapter (against MiniVLA v2, the default --vla minivla) ran 150 steps with
+  # The shipped adapter (against MiniVLA v2, pinned below; a later --checkpoint overrides it) ran 150 steps with
   # --workers inline, then was resumed to 300 with --workers 2 (its cosine schedule
   # stretched from step 150 on); the two calls below repeat that schedule with --workers 2
   # throughout (rollouts are seeded per episode; the VLA's batch composition differs, which
@@ -78,7 +78,7 @@ if [ "$STAGE" = "all" ] || [ "$STAGE" = "grpo" ]; then
     --learning_rate 5e-4 --save_steps 25 --logging_steps 1
     --reward relative --rollout_value success --baseline_rollouts 1
     --thinking true --max_completion_length 64
-    --workers 2 --seed 0 --output_dir runs/grpo_embedded)
+    --vla minivla --checkpoint minivla-v2 --workers 2 --seed 0 --output_dir runs/grpo_embedded)
   last_checkpoint() {
     # (none yet: an empty answer, not an error under pipefail)
     { ls -d "$OUT"/checkpoint-* 2>/dev/null || true; } | sed 's/.*checkpoint-//' | sort -n | tail -1

@@ -65,3 +65,12 @@ def test_named_minivlas_load_lazily_under_their_names(tmp_path) -> None:
     assert next(loaded)[0] == "minivla"
     with pytest.raises(VLAError):
         next(loaded)
+
+
+def test_every_shipped_version_resolves_by_name_and_the_default_by_its_version() -> None:
+    from grounder.vla.minivla import NAMED_CHECKPOINTS, WEIGHTS_DIR, resolve_checkpoint
+
+    assert {"minivla-v1", "minivla-v2", "minivla-v3"} <= set(NAMED_CHECKPOINTS)
+    assert resolve_checkpoint(None) == resolve_checkpoint("minivla") == WEIGHTS_DIR
+    folders = {resolve_checkpoint(f"minivla-v{v}") for v in (1, 2, 3)}
+    assert len(folders) == 3 and resolve_checkpoint("minivla-v3") == WEIGHTS_DIR

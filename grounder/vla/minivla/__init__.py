@@ -20,11 +20,13 @@ if TYPE_CHECKING:
 WEIGHTS_DIR = Path(__file__).parent / "weights"
 WEIGHTS_V1_DIR = Path(__file__).parent / "weights_v1"
 WEIGHTS_V2_DIR = Path(__file__).parent / "weights_v2"
-# Shipped versions by name; the default (no checkpoint) is ``weights`` (v3). v1 acts on
-# the place word only; v2 follows colour and place from the gripper but cannot pick from
-# the table. Both stay loadable so their tables can be reproduced.
+# Shipped versions by name; the default (no checkpoint, or ``minivla``) is ``weights``,
+# also named by its version (``minivla-v3``) so that a run pinned to it keeps its VLA when
+# a later version ships. v1 acts on the place word only; v2 follows colour and place from
+# the gripper but cannot pick from the table. Both stay loadable so their tables can be
+# reproduced.
 NAMED_CHECKPOINTS: dict[str, Path] = {"minivla": WEIGHTS_DIR, "minivla-v1": WEIGHTS_V1_DIR,
-                                      "minivla-v2": WEIGHTS_V2_DIR}
+                                      "minivla-v2": WEIGHTS_V2_DIR, "minivla-v3": WEIGHTS_DIR}
 # What an OpenVLA-format checkpoint folder must hold.
 REQUIRED_FILES = ("config.json", "model.safetensors", "tokenizer.json")
 
