@@ -558,6 +558,19 @@ def _tasks(cfg: GrounderOptions) -> tuple[str, ...]:
     return check_tasks(cfg.tasks, error=TrainInputError)
 
 
+def name_base_model(adapter: Path, policy_model: str) -> None:
+    """Record the base model in a saved LoRA adapter by its ``--policy_model`` name, not by
+    the folder it was loaded from (PEFT writes that path, a machine's absolute one for the
+    embedded grounder, into ``adapter_config.json`` and a generated model card). The
+    adapter loads onto the base the grounder builds itself, so the name is what a clone
+    on another machine can use; the model card, which only repeats the path, is dropped."""
+    config_path = adapter / "adapter_config.json"
+    config = json.loads(config_path.read_text())
+    config["base_model_name_or_path"] = policy_model
+    config_path.write_text(json.dumps(config, indent=2) + "\n")
+    (adapter / "README.md").unlink(missing_ok=True)
+
+
 def run_identity(cfg: GrounderOptions) -> dict[str, Any]:
     """What a checkpoint depends on; a resume with a different identity is refused."""
     return {"policy_model": cfg.policy_model, "vla": cfg.vla, "checkpoint": cfg.checkpoint,
@@ -833,6 +846,7 @@ def train(cfg: GrounderOptions, resume_from: str | None = None,
         trainer.train(resume_from_checkpoint=resume_from)
         adapter = out / "adapter"
         trainer.save_model(str(adapter))
+        name_base_model(adapter, cfg.policy_model)
         (adapter / "grounder_policy.json").write_text(json.dumps(
             {"policy_model": cfg.policy_model, "prompt_set": cfg.prompt_set,
              "thinking": cfg.thinking, "prior_rules": cfg.prior_rules, "vla": cfg.vla,

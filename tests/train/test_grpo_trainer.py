@@ -220,6 +220,10 @@ def test_saved_adapter_carries_its_base_model_and_prompt(run_args):
     policy = load_policy(PolicyConfig(adapter=str(result["adapter"])))
     assert policy.config.tiny and policy.config.prompt_set == "simple"
     assert any("lora_" in n for n, _ in policy.model.named_parameters())
+    # no machine's path in the saved files: the base is named as --policy_model named it
+    config = json.loads((result["adapter"] / "adapter_config.json").read_text())
+    assert config["base_model_name_or_path"] == "tiny"
+    assert not (result["adapter"] / "README.md").exists()
 
 
 @pytest.mark.slow
