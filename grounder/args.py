@@ -76,8 +76,8 @@ class VLAArgs:
                    "pi0, pi05 or remote (a grounder.vla.serve server)")
     checkpoint: str | None = arg(
         None, "weights: a folder or hub name; minivla: a shipped version by name "
-        "(minivla, minivla-v1, minivla-v2, minivla-v3) or a folder; 'tiny' = a random-init tiny model of the "
-        "backend's class (asked for by name only); remote: ws://host:port or host:port; "
+        "(minivla, minivla-v1, minivla-v2, minivla-v3) or a folder; 'tiny' = a random-init "
+        "tiny model of the backend's class (asked for by name only); remote: ws://host:port or host:port; "
         "default: the backend's own (minivla: the shipped weights)")
     device: str = arg("cpu", "torch device of the VLA (cpu, cuda, cuda:1)")
 

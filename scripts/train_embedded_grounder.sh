@@ -2,7 +2,8 @@
 # Retrain the shipped embedded grounder: the warm start (supervised, on the command-space
 # prior) and then GRPO against MiniVLA v2 (--checkpoint minivla-v2; the default VLA is now
 # v3) on the VL-Think family, as the files in grounder/policy/embedded and
-# grounder/policy/adapters/embedded_vl_think were made. CPU only; about 95 + 90 minutes on a 2-core machine.
+# grounder/policy/adapters/embedded_vl_think were made. CPU only; about 95 + 90 minutes on
+# a 2-core machine.
 #
 #   bash scripts/train_embedded_grounder.sh            # both stages
 #   bash scripts/train_embedded_grounder.sh grpo       # GRPO only (the warm start exists)
@@ -65,10 +66,10 @@ if [ "$STAGE" = "all" ] || [ "$STAGE" = "grpo" ]; then
   # LoRA on a 1 M-parameter model takes a far higher rate than the paper's 5e-6 on 9 B
   # parameters: at 2e-4 the policy hardly moved in 150 steps (per-token KL 0.002), at 1e-3
   # its think block's place got worse. One group of 8 per optimizer step (no accumulation).
-  # The shipped adapter (against MiniVLA v2, pinned below; a later --checkpoint overrides it) ran 150 steps with
-  # --workers inline, then was resumed to 300 with --workers 2 (its cosine schedule
-  # stretched from step 150 on); the two calls below repeat that schedule with --workers 2
-  # throughout (rollouts are seeded per episode; the VLA's batch composition differs, which
+  # The shipped adapter (against MiniVLA v2, pinned below; a later --checkpoint overrides
+  # it) ran 150 steps with --workers inline, then was resumed to 300 with --workers 2 (its
+  # cosine schedule stretched from step 150 on); the two calls below repeat that schedule
+  # with --workers 2 throughout (rollouts are seeded per episode; the VLA's batch composition differs, which
   # the batch-invariance check bounds but does not make bit-identical), and an interrupted
   # run goes on from its last checkpoint. Log, timings and diagnostics: benchmarks/results/grpo_v2/. The adapter
   # trained against v1 is grounder/policy/adapters/embedded_vl_think_v1

@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # The MiniVLA v2 recipe (grounder/vla/minivla/weights_v2; v3, the default, goes on from it:
-# scripts/remake_minivla_v3.sh). CPU only, 2 cores; every stage is skipped when its output exists,
-# so an interrupted run is resumed by running the script again.
+# scripts/remake_minivla_v3.sh). CPU only, 2 cores; every stage is skipped when its output
+# exists, so an interrupted run is resumed by running the script again.
 #
 #   1. the scripted expert's demonstrations (~40 min): RL4VLA from the table (pick), 600
 #      train episodes per task; VL-Think from the gripper (grasped), 2 x 300 per task; and

@@ -288,14 +288,16 @@ class ExpertStep:
 def expert_steps(env: Any, spec: Any = None, *, seed: int | None = None,
                  max_steps: int | None = None, until_done: bool = True,
                  perturb: Callable[[np.ndarray, ScriptedExpert], np.ndarray] | None = None,
-                 grip_rise: float = GRIP_RISE, recover: bool = False) -> Iterator[ExpertStep]:
+                 grip_rise: float = GRIP_RISE, recover: bool = False,
+                 steps_after_done: int = 0) -> Iterator[ExpertStep]:
     """Reset ``env`` (to ``spec``) and follow the scripted expert: yields the reset and
     every step after it.
 
     The one loop behind every use of the expert's trajectory (demonstrations, reference
     frames, videos, :func:`run_expert`). It stops after ``max_steps`` (default: the
     episode's limit, :func:`grounder.envs.spec.episode_limit`), when the env truncates,
-    and (``until_done``) once the expert has released and retreated.
+    and (``until_done``) once the expert has released and retreated, or that many steps
+    later with ``steps_after_done`` (the hand hovers at its carry height, gripper open).
 
     Args:
         env: a gym env made by :func:`grounder.envs.make_env`.
@@ -309,13 +311,15 @@ def expert_steps(env: Any, spec: Any = None, *, seed: int | None = None,
     expert = ScriptedExpert(env, grip_rise, recover)
     yield ExpertStep(0, obs, info, expert)
     start = spec.start if spec is not None else env.unwrapped.start
+    done_steps = 0
     for t in range(1, (max_steps or episode_limit(env, start)) + 1):
         action = expert.act(obs)
         executed = action if perturb is None else perturb(action, expert)
         obs, _, _, truncated, info = env.step(executed)
         yield ExpertStep(t, obs, info, expert, action)
+        done_steps += expert.done
         if (truncated.any() if hasattr(truncated, "any") else truncated) or (
-                until_done and expert.done):
+                until_done and done_steps > steps_after_done):
             return
 
 

@@ -185,19 +185,15 @@ def collect_task(task: str, cfg: DemoConfig) -> Path:
         attempted += 1
         if policy is not None:
             latest["command"] = training_instruction(spec, rng, known)
-        trajectory, consistent, hover_left = [], True, cfg.hover_steps
+        trajectory, consistent = [], True
         for st in expert_steps(env, spec, perturb=executed, grip_rise=cfg.grip_rise,
-                               recover=cfg.recover, until_done=False):
+                               recover=cfg.recover, steps_after_done=cfg.hover_steps):
             latest["frame"] = camera_frame(st.obs)
             latest["state"] = robot_state(st.obs)
             if not cfg.recover and st.expert.carrying and not st.expert.holding():
                 consistent = False  # the expert's next label assumes the object in hand
                 break
             trajectory.append(st)
-            if st.expert.done:
-                if hover_left == 0:
-                    break
-                hover_left -= 1
         # each frame with the expert's label at it: the action of the step that follows
         ep_frames = [camera_frame(st.obs) for st in trajectory[:-1]]
         ep_states = [robot_state(st.obs) for st in trajectory[:-1]]

@@ -226,12 +226,14 @@ def sampling_pool(cfg: TrainMiniVLAConfig, data: dict[str, np.ndarray], specs) -
     ``--pregrasp-repeat`` say, in that order."""
     from grounder.envs.tasks import resolve_tasks
 
+    # each folder cut after the release by its own count (one cut per distinct count)
     counts = release_counts(cfg.keep_after_release, len(cfg.demos.split(",")))
-    pool = np.sort(np.concatenate([
-        kept[np.isin(data["folder"][kept], [k for k, c in enumerate(counts) if c == count])]
-        for count in sorted(set(counts))
-        for kept in [training_frames(data["actions"], data["episode"], count,
-                                     cfg.close_hold)]]))
+    kept = []
+    for count in sorted(set(counts)):
+        frames = training_frames(data["actions"], data["episode"], count, cfg.close_hold)
+        folders = [k for k, c in enumerate(counts) if c == count]
+        kept.append(frames[np.isin(data["folder"][frames], folders)])
+    pool = np.sort(np.concatenate(kept))
     repeats = [int(r) for r in cfg.demo_repeat.split(",")] if cfg.demo_repeat else []
     pool = np.concatenate([pool] + [pool[data["folder"][pool] == k]
                                     for k, r in enumerate(repeats) for _ in range(r - 1)])

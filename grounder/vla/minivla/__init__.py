@@ -3,7 +3,8 @@
 ``load_minivla()`` loads the shipped weights (``grounder/vla/minivla/weights``); pass
 ``checkpoint=`` for a retrained one (``python -m grounder.recipes.train_minivla``), a shipped
 version by name (:data:`NAMED_CHECKPOINTS`: ``minivla-v1`` and ``minivla-v2`` reproduce the
-tables measured on earlier weights) or ``tiny=True`` for a random-init model of the same classes (tests).
+tables measured on earlier weights) or ``tiny=True`` for a random-init model of the same
+classes (tests).
 """
 
 from __future__ import annotations
