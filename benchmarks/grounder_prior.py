@@ -114,6 +114,7 @@ def think_target_checks(completion: str, command: str, spec) -> dict:
     from grounder.policy.prior_commands import (
         LAYOUT_PLACES,
         POSITION_VOCAB,
+        canonical_entry,
         read_think,
         scene_layout,
         split_layout_entry,
@@ -126,7 +127,7 @@ def think_target_checks(completion: str, command: str, spec) -> dict:
         return {"think_target_ok": None if think is None else False,
                 "answer_follows_think": None, "target_copies_listing": None}
     listed, said = read
-    ok = said == scene_layout(spec).rsplit("target: ", 1)[1]
+    ok = canonical_entry(said) == scene_layout(spec).rsplit("target: ", 1)[1]
     placed = [w for w in POSITION_VOCAB if re.search(rf"\b{w}\b", command)]
     follows = said.endswith(LAYOUT_PLACES[POSITION_VOCAB[placed[0]]]) if placed else None
 

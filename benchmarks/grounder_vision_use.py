@@ -77,7 +77,7 @@ def load(name: str):
 
 
 def hop_accuracy(model, policies, specs, frames: np.ndarray, rows: int = 96,
-                 seed: int = 0) -> tuple[float, float]:
+                 seed: int = 0, layout_order: str = "colour_shape") -> tuple[float, float]:
     """(accuracy, chance) of ranking the target's place word first after a true-layout
     ``<think>`` prefix (see the module docstring); VL-Think scenes with several boards."""
     import torch
@@ -95,7 +95,8 @@ def hop_accuracy(model, policies, specs, frames: np.ndarray, rows: int = 96,
         for i in picks:
             spec = specs[int(i)]
             truth = LAYOUT_PLACES[spec.target.position]
-            prefix = "<think>" + scene_layout(spec).removesuffix(" " + truth)
+            prefix = "<think>" + scene_layout(spec, order=layout_order).removesuffix(
+                " " + truth)
             places = sorted({LAYOUT_PLACES[it.position] for it in spec.items
                              if it.kind == "board"})
             completions = [f"{prefix} {p}" for p in places]
@@ -121,7 +122,7 @@ def measure(name: str, specs, frames: np.ndarray, batches: int, seed: int) -> di
     from sklearn.linear_model import LogisticRegression
     from sklearn.model_selection import cross_val_score
 
-    from grounder.policy.vlm import CommandPolicy, PolicyConfig
+    from grounder.policy.vlm import CommandPolicy, PolicyConfig, warm_start_config
     from grounder.recipes import warm_start as ws
 
     model, tok, ip = load(name)
@@ -152,7 +153,9 @@ def measure(name: str, specs, frames: np.ndarray, batches: int, seed: int) -> di
                     batch = ws.build_batch(policies, views[kind], instructions, keys,
                                            completions)
                     losses[f"{test}_{kind}"].append(ws.completion_loss(model, batch)[0].item())
-    hop, hop_chance = hop_accuracy(model, policies, specs, frames, seed=seed)
+    saved = warm_start_config(name) or {}  # the layout's word order the model was taught
+    hop, hop_chance = hop_accuracy(model, policies, specs, frames, seed=seed,
+                                   layout_order=saved.get("layout_order", "colour_shape"))
     return {"model": name, "feature_norm": norm, "text_norm": text,
             "hop_accuracy": hop, "hop_chance": hop_chance,
             "across_images": float(np.linalg.norm(feats.std(0), axis=-1).mean() / norm),

@@ -81,8 +81,10 @@ class EvalConfig(VLAArgs, EpisodeArgs, WorkerArgs):
     policy_adapter: str | None = arg(None, "LoRA adapter of the grounder policy (a folder "
                                      "written by grounder.train; default: the shipped "
                                      "adapter); prior and simple never use it")
-    prior_rules: str = arg("derived", "prior rules in the guided prompt: derived, "
-                           "reference, none, or a rules file")
+    prior_rules: str | None = arg(None, "prior rules in the guided prompt: derived, "
+                                  "derived_v3, reference, none, or a rules file (default: "
+                                  "the policy model's own, those its warm start used; "
+                                  "else derived)")
     thinking: bool | None = arg(None, "let the command policy reason in <think> before "
                                 "answering (default: the policy model's own; on for the "
                                 "shipped embedded grounder)")
@@ -294,6 +296,10 @@ def check_config(cfg: EvalConfig) -> dict[str, Any]:
             shipped_adapter() / "adapter_config.json").is_file():
         raise EvalInputError(f"no trained grounder adapter at {shipped_adapter()}; pass "
                              "--policy-adapter DIR (written by python -m grounder.train)")
+    if cfg.prior_rules is None:
+        from grounder.policy.vlm import default_prior_rules
+
+        cfg.prior_rules = default_prior_rules(cfg.policy_model)
     if needs_vlm or cfg.prior_rules:
         check_prior_rules(cfg.prior_rules, EvalInputError)
     baselines = [p for p in policies if p in ("textgrad", "gepa")]

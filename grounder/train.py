@@ -97,8 +97,10 @@ class GrounderOptions:
     thinking: bool | None = field(default=None, metadata={
         "help": "Let the policy reason in <think> first (adds the format reward); default: "
                 "the policy model's own (on for the embedded grounder, trained to think)."})
-    prior_rules: str = field(default="derived", metadata={
-        "help": "Prior rules of the guided prompt: derived, reference, none or a file."})
+    prior_rules: str | None = field(default=None, metadata={
+        "help": "Prior rules of the guided prompt: derived, derived_v3, reference, none or "
+                "a file; default: the policy model's own (those its warm start used), else "
+                "derived."})
     lora_r: int = field(default=32, metadata={"help": "LoRA rank."})
     lora_alpha: int = field(default=64, metadata={"help": "LoRA alpha."})
     lora_dropout: float = field(default=0.05, metadata={"help": "LoRA dropout."})
@@ -593,10 +595,12 @@ def check_config(cfg: GrounderOptions) -> str | None:
         check_prior_rules,
     )
     from grounder.policy.prompts import PROMPT_SETS
-    from grounder.policy.vlm import default_thinking
+    from grounder.policy.vlm import default_prior_rules, default_thinking
 
     if cfg.thinking is None:
         cfg.thinking = default_thinking(cfg.policy_model)
+    if cfg.prior_rules is None:
+        cfg.prior_rules = default_prior_rules(cfg.policy_model)
 
     _tasks(cfg)
     if cfg.episodes < 1:

@@ -249,9 +249,30 @@ def sample_prior_command(spec: EpisodeSpec, rng: np.random.Generator,
 _LEFT_TO_RIGHT = {"left": 0, "center": 1, "right": 2}
 # One token per place in the think block's layout (see scene_layout).
 LAYOUT_PLACES = {"left": "left", "center": "middle", "right": "right"}
+# Word orders of a layout entry (scene_layout): ``colour_shape`` always ("blue arrow
+# middle"); ``key_last`` puts last, right before the place, the attribute that singles the
+# listed item out ("arrow blue middle" among three arrows).
+LAYOUT_ORDERS: tuple[str, ...] = ("colour_shape", "key_last")
 
 
-def scene_layout(spec: EpisodeSpec, with_target: bool = True) -> str:
+class UnknownLayoutOrderError(ValueError):
+    """A layout order that is not one of :data:`LAYOUT_ORDERS`."""
+
+
+def _key_attribute(peers: Sequence[SceneItem], item: SceneItem | None) -> str:
+    """``colour`` or ``shape``: the attribute a ``key_last`` listing puts before each place.
+
+    With the item the line is about (the target, the object), colour when no peer shares
+    its colour, else shape. Without one (the listing alone, what the image determines),
+    colour when every peer's colour differs, else shape.
+    """
+    if item is not None:
+        return "colour" if _unique(peers, item, lambda i: i.colour) else "shape"
+    return "colour" if len({p.colour for p in peers}) == len(peers) else "shape"
+
+
+def scene_layout(spec: EpisodeSpec, with_target: bool = True,
+                 order: str = "colour_shape") -> str:
     """The grounding reasoning of a ``<think>`` block: the scene's items of the target's
     kind (and the objects, when there are several) left to right as the camera sees them,
     each as colour + shape + place word, then the object's (when there are several) and
@@ -261,26 +282,45 @@ def scene_layout(spec: EpisodeSpec, with_target: bool = True) -> str:
 
     Reading each place's item is a local look-up. The place is one word right after the
     item so that naming the target's place is a plain induction copy (the token that
-    followed the same two words before), which small transformers learn early; with the
+    followed the same words before), which small transformers learn early; with the
     three-word phrases of commands (``on the left`` / ``on the right`` share two tokens)
     the copy needed a four-token match and the grounders stayed near chance on it. The
     answer's place phrase then maps the last word of this text (:data:`LAYOUT_PLACES`).
-    """
-    def entry(item: SceneItem) -> str:
-        return f"{item.colour} {item.shape} {LAYOUT_PLACES[item.position]}"
 
-    def listing(items: Sequence[SceneItem]) -> str:
-        return "; ".join(entry(i) for i in sorted(items, key=lambda i: _LEFT_TO_RIGHT[i.position]))
+    A small model copies the place after a one-token match on the word before it (the
+    shipped grounder names the right place where the boards' shapes differ and at chance
+    among three arrows). ``order="key_last"`` therefore writes, in every entry, the
+    attribute that singles the target (or object) out right before the place: ``arrow
+    purple left; arrow blue middle; arrow green right. target: arrow blue middle``.
+
+    Raises:
+        UnknownLayoutOrderError: ``order`` not in :data:`LAYOUT_ORDERS`.
+    """
+    if order not in LAYOUT_ORDERS:
+        raise UnknownLayoutOrderError(f"unknown layout order {order!r}; choose "
+                                      f"{', '.join(LAYOUT_ORDERS)}")
+
+    def entry(item: SceneItem, key: str) -> str:
+        words = (item.shape, item.colour) if key == "colour" else (item.colour, item.shape)
+        return f"{words[0]} {words[1]} {LAYOUT_PLACES[item.position]}"
+
+    def listing(items: Sequence[SceneItem], item: SceneItem | None) -> tuple[str, str]:
+        key = _key_attribute(items, item if with_target else None) \
+            if order == "key_last" else "shape"
+        ordered = sorted(items, key=lambda i: _LEFT_TO_RIGHT[i.position])
+        return "; ".join(entry(i, key) for i in ordered), key
 
     t = spec.target
-    parts = [listing(_peers(spec, t))]
+    text, t_key = listing(_peers(spec, t), t)
+    parts = [text]
     several = spec.source is not None and len(_peers(spec, spec.source)) > 1
     if several:
-        parts.insert(0, listing(_peers(spec, spec.source)))
+        text, s_key = listing(_peers(spec, spec.source), spec.source)
+        parts.insert(0, text)
     if with_target:
         if several:
-            parts.append(f"object: {entry(spec.source)}")
-        parts.append(f"target: {entry(t)}")
+            parts.append(f"object: {entry(spec.source, s_key)}")
+        parts.append(f"target: {entry(t, t_key)}")
     return ". ".join(parts)
 
 
@@ -294,12 +334,27 @@ def think_block(completion: str) -> str | None:
 
 
 def split_layout_entry(entry: str) -> tuple[str, str | None]:
-    """A :func:`scene_layout` entry as (item, place word), e.g. ``blue arrow middle`` ->
-    ``("blue arrow", "middle")``; ``(entry, None)`` when it ends in no place word."""
+    """A :func:`scene_layout` entry as (item, place word), the item always as ``colour
+    shape`` whatever the layout's order, e.g. ``blue arrow middle`` and ``arrow blue
+    middle`` -> ``("blue arrow", "middle")``; ``(item, None)`` when it ends in no place
+    word."""
+    item, place = entry, None
     for word in LAYOUT_PLACES.values():
         if entry.endswith(" " + word):
-            return entry[: -len(word) - 1], word
-    return entry, None
+            item, place = entry[: -len(word) - 1], word
+            break
+    label, _, words = item.rpartition("object: ")  # the object line of a listing
+    for colour in COLOUR_WORDS:  # a key_last entry: the colour after the shape
+        if words.endswith(" " + colour) and not words.startswith(colour + " "):
+            item = f"{label}{_}{colour} {words[: -len(colour) - 1]}"
+            break
+    return item, place
+
+
+def canonical_entry(entry: str) -> str:
+    """A layout entry in the ``colour_shape`` order (:func:`split_layout_entry`)."""
+    item, place = split_layout_entry(entry.strip())
+    return item if place is None else f"{item} {place}"
 
 
 def read_think(think: str) -> tuple[list[tuple[str, str | None]], str] | None:
@@ -316,8 +371,8 @@ def read_think(think: str) -> tuple[list[tuple[str, str | None]], str] | None:
 
 def layout_accuracy(think: str, spec: EpisodeSpec) -> float | None:
     """Fraction of the scene's ``colour shape place-word`` entries (:func:`scene_layout`'s
-    listing) that a generated ``think`` text states exactly (None when the scene lists
-    nothing).
+    listing) that a generated ``think`` text states exactly, in either word order (None
+    when the scene lists nothing).
 
     The direct measure of whether a thinking policy reads its image: the colour and shape
     at each place are in the frame, not in the instruction.
@@ -325,7 +380,7 @@ def layout_accuracy(think: str, spec: EpisodeSpec) -> float | None:
     truth = [e.strip() for part in scene_layout(spec, with_target=False).split(". ")
              for e in part.split(";")]
     truth = [e for e in truth if e]
-    said = {e.strip() for part in think.split(". ") for e in part.split(";")}
+    said = {canonical_entry(e) for part in think.split(". ") for e in part.split(";")}
     return sum(e in said for e in truth) / len(truth) if truth else None
 
 

@@ -19,7 +19,11 @@ from pathlib import Path
 
 PRIORS_DIR = Path(__file__).parent / "priors"
 DEFAULT_PRIOR = "derived"  # the rules derived on the embedded world (shipped file)
+# derived: from the first MiniVLA's failures (the shipped grounder's prompt); derived_v3:
+# from MiniVLA v3's (python -m grounder.recipes.derive_prior --checkpoint minivla-v3
+# --episodes 16 --workers inline:8 --out grounder/policy/priors/derived_minivla_v3.json).
 PRIOR_FILES = {"derived": PRIORS_DIR / "derived_embedded.json",
+               "derived_v3": PRIORS_DIR / "derived_minivla_v3.json",
                "reference": PRIORS_DIR / "reference.txt"}
 
 

@@ -142,7 +142,8 @@ class PolicyConfig:
         prompt_set: ``guided`` or ``simple``.
         thinking: let the model reason in ``<think>`` before answering; None = the model's
             own default (:func:`default_thinking`).
-        prior_rules: ``derived``, ``reference``, ``none`` or a rules file.
+        prior_rules: ``derived``, ``derived_v3``, ``reference``, ``none`` or a rules file;
+            None = the model's own (:func:`default_prior_rules`).
         vla_name: backend name of the VLA the commands are for (sets the length limit).
         mode: ``eval`` (150-char tail fallback) or ``train`` (200).
         temperature / top_p / top_k: sampling (paper's evaluation values); 0 = greedy.
@@ -157,7 +158,7 @@ class PolicyConfig:
     adapter: str | None = None
     prompt_set: str = "guided"
     thinking: bool | None = None
-    prior_rules: str | None = DEFAULT_PRIOR
+    prior_rules: str | None = None
     vla_name: str | None = None
     mode: str = "eval"
     temperature: float = 0.6
@@ -214,6 +215,9 @@ class CommandPolicy:
         if self.config.thinking is None:
             self.config = replace(self.config, thinking=not self.config.tiny
                                   and default_thinking(self.config.model))
+        if self.config.prior_rules is None:
+            self.config = replace(self.config, prior_rules=DEFAULT_PRIOR if self.config.tiny
+                                  else default_prior_rules(self.config.model))
         self.prior_text = load_prior_rules(self.config.prior_rules) if (
             self.config.prompt_set == "guided") else ""
         self.counter = FallbackCounter()
@@ -391,6 +395,15 @@ def default_thinking(model: str) -> bool:
     (the paper's setting)."""
     saved = warm_start_config(model)
     return saved is not None and float(saved.get("think_fraction", 0.0)) >= 0.5
+
+
+def default_prior_rules(model: str) -> str:
+    """The prior rules a policy model's guided prompt carries by default: those its warm
+    start was trained with (a warm-started grounder's ``train_config.json``), else
+    ``derived``. A grounder prompted with other rules than it learnt reads a prompt it
+    never saw."""
+    saved = warm_start_config(model)
+    return str(saved.get("prior_rules") or DEFAULT_PRIOR) if saved else DEFAULT_PRIOR
 
 
 def adapter_settings(adapter: str | Path) -> dict[str, Any]:

@@ -43,6 +43,7 @@ import numpy as np
 from grounder.args import ArgsError, arg, check_out_dir, check_prior_rules, check_tasks
 from grounder.envs.language import PLACE_PHRASES
 from grounder.envs.tasks import TASK_INFO, resolve_tasks
+from grounder.policy.prior_commands import LAYOUT_ORDERS
 from grounder.policy.tiny import TINY_KINDS
 from grounder.policy.vlm import CommandPolicy, warm_start_config
 from grounder.results import save_npz
@@ -98,6 +99,14 @@ class WarmStartConfig:
                                               "this trains the copy from layout to command that "
                                               "plain rows teach too weakly (the place is one token "
                                               "among ~40).")
+    layout_order: str = arg("colour_shape", "Word order of the <think> listing's entries "
+                                            "(prior_commands.LAYOUT_ORDERS): colour_shape "
+                                            "('blue arrow middle', the shipped grounder's) or "
+                                            "key_last (the attribute that singles the target "
+                                            "out right before each place: 'arrow blue middle' "
+                                            "among arrows, so that copying the target's place "
+                                            "is a one-word match).",
+                            choices=LAYOUT_ORDERS)
     prior_rules: str = arg("derived", "Prior rules of the guided prompt (as "
                                       "PolicyConfig.prior_rules).")
     # optimisation: steps, batch, the learning rate and its schedule
@@ -478,13 +487,15 @@ def swap_places(spec: Any, rng: np.random.Generator) -> Any:
 
 def sample_rows(specs: list[Any], rng: np.random.Generator, batch_size: int,
                 simple_fraction: float, think_fraction: float = 0.0, describe: bool = False,
-                describe_fraction: float = 0.0, swapped_layout_fraction: float = 0.0
+                describe_fraction: float = 0.0, swapped_layout_fraction: float = 0.0,
+                layout_order: str = "colour_shape"
                 ) -> tuple[np.ndarray, list[tuple[str, bool]], list[Completion], list[str]]:
     """(scene indices, (prompt set, thinking) keys, completions, dimensions) of one batch;
     with ``describe``, alignment rows only (key ``("describe", False)``, the layout as
     completion); otherwise each row is one with probability ``describe_fraction``, and a
     thinking row has a swapped layout (:func:`swap_places`; the listing an unsupervised
-    prefix) with probability ``swapped_layout_fraction``."""
+    prefix) with probability ``swapped_layout_fraction``. Layouts are written in
+    ``layout_order`` (:func:`~grounder.policy.prior_commands.scene_layout`)."""
     from grounder.policy.prior_commands import sample_prior_command, scene_layout
 
     idx = rng.integers(0, len(specs), batch_size)
@@ -494,7 +505,7 @@ def sample_rows(specs: list[Any], rng: np.random.Generator, batch_size: int,
         # No draw when the fraction is 0: the row stream of the shipped run stays the same.
         if describe or (describe_fraction > 0 and rng.random() < describe_fraction):
             keys.append(("describe", False))
-            completions.append(scene_layout(spec, with_target=False))
+            completions.append(scene_layout(spec, with_target=False, order=layout_order))
             dims.append("layout")
             continue
         prompt_set = "simple" if rng.random() < simple_fraction else "guided"
@@ -507,7 +518,8 @@ def sample_rows(specs: list[Any], rng: np.random.Generator, batch_size: int,
             spec = swap_places(spec, rng)
         command, dim = sample_prior_command(spec, rng, prompt_set)
         keys.append((prompt_set, thinking))
-        text = completion_text(command, scene_layout(spec) if thinking else None)
+        text = completion_text(command,
+                               scene_layout(spec, order=layout_order) if thinking else None)
         if swapped:  # the listing (up to " target:") is given, not taught
             cut = text.index(" target: ")
             completions.append((text[:cut], text[cut:]))
@@ -598,7 +610,8 @@ class StepBatches:
         rng = np.random.default_rng([cfg.seed, step])
         idx, keys, completions, _ = sample_rows(
             self.specs, rng, cfg.batch_size, cfg.simple_fraction, cfg.think_fraction,
-            step < cfg.describe_steps, cfg.describe_fraction, cfg.swapped_layout_fraction)
+            step < cfg.describe_steps, cfg.describe_fraction, cfg.swapped_layout_fraction,
+            cfg.layout_order)
         requests = [DESCRIBE_REQUEST if key[0] == "describe" else self.specs[int(i)].instruction
                     for i, key in zip(idx, keys)]
         return build_batch(self.policies, shift_frames(self.frames[idx], rng, cfg.shift),

@@ -29,6 +29,10 @@ def test_embedded_is_the_default_and_loads_with_its_settings(embedded):
     assert embedded.config.thinking is True and vlm.default_thinking("embedded")
     assert load_policy(PolicyConfig(model="embedded", thinking=False)).config.thinking is False
     assert not vlm.default_thinking("Qwen/Qwen3.5-9B")
+    # Its prompt carries the prior rules its warm start used; other models get 'derived'.
+    assert vlm.default_prior_rules("embedded") == vlm.warm_start_config("embedded")[
+        "prior_rules"]
+    assert vlm.default_prior_rules("Qwen/Qwen3.5-9B") == "derived"
     assert embedded.describe()["model"] == "embedded"
     n_bytes = (vlm.EMBEDDED_DIR / "model.safetensors").stat().st_size
     assert n_bytes < 16e6, "the shipped weights stay small"
@@ -73,3 +77,11 @@ def test_embedded_answers_real_scenes(embedded):
     answered = sum(o.parsed.fallback is None for o in outs)
     assert answered >= 0.75 * len(outs), [o.completion for o in outs]
     assert sum("carrot" in o.command for o in outs) >= 0.75 * len(outs)
+
+
+def test_default_prior_rules_follow_the_warm_start(tmp_path):
+    (tmp_path / "train_config.json").write_text(
+        '{"think_fraction": 1.0, "prior_rules": "derived_v3"}')
+    assert vlm.default_prior_rules(str(tmp_path)) == "derived_v3"
+    (tmp_path / "train_config.json").write_text('{"think_fraction": 1.0}')
+    assert vlm.default_prior_rules(str(tmp_path)) == "derived"

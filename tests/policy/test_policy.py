@@ -29,6 +29,9 @@ def test_prompt_sets_and_prior():
     assert "put carrot on stop sign" in msgs[1]["content"][1]["text"]
     assert load_prior_rules("none") == ""
     assert load_prior_rules("derived").strip()  # the shipped rules file
+    # re-derived from MiniVLA v3's failures: its symbol names send it to the wrong board
+    assert "wrong board" in load_prior_rules("derived_v3")
+    assert load_prior_rules("derived_v3") != load_prior_rules("derived")
     with pytest.raises(UnknownPromptError, match="unknown prior rules"):
         load_prior_rules("nope")
     with pytest.raises(UnknownPromptError, match="unknown prompt set"):

@@ -12,6 +12,7 @@ from grounder.envs import TASKS, sample_spec
 from grounder.policy.prior_commands import (
     DIMENSIONS,
     SIMPLE_DIMENSIONS,
+    UnknownLayoutOrderError,
     UnknownPromptSetError,
     attribute_words,
     available_dimensions,
@@ -184,3 +185,29 @@ def test_scene_layout_lists_the_boards_left_to_right_and_names_the_target():
         seen = {f"{i.colour} {i.shape} {place[i.position]}" for i in spec.items}
         assert set(listing) <= seen
         assert body.startswith(scene_layout(spec, with_target=False))
+
+
+def test_key_last_layout_puts_the_singling_attribute_before_each_place():
+    place = {"left": "left", "center": "middle", "right": "right"}
+    for spec in _specs(n=10):
+        text = scene_layout(spec, order="key_last")
+        t = spec.target
+        said = text.rsplit("target: ", 1)[1]
+        # the word before the place tells the target apart wherever colour or shape can
+        key = t.colour if colour_unique(spec) else t.shape
+        assert said == (f"{t.shape} {t.colour}" if key == t.colour
+                        else f"{t.colour} {t.shape}") + f" {place[t.position]}"
+        # the readers take it back in the colour-shape order
+        assert layout_accuracy(text, spec) == 1.0
+        assert split_layout_entry(said) == (f"{t.colour} {t.shape}", place[t.position])
+        listed, _ = read_think(text)
+        assert sorted(listed) == sorted(read_think(scene_layout(spec))[0])
+    with pytest.raises(UnknownLayoutOrderError, match="unknown layout order"):
+        scene_layout(_specs(n=1)[0], order="shape_first")
+
+
+def test_key_last_layout_of_the_object_line_keeps_its_label():
+    spec = next(s for s in (sample_spec("multi_carrot", i) for i in range(40))
+                if "object: " in scene_layout(s))
+    listed, _ = read_think(scene_layout(spec, order="key_last"))
+    assert listed[-1][0] == f"object: {spec.source.colour} {spec.source.shape}"
