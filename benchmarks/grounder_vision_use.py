@@ -25,6 +25,8 @@ the VL-Think family (``data/warm_start/first_frames_train.npz``, the warm start'
   to ``target: blue arrow``, does the model rank the target's true place word
   (``middle``) above the other items' places? It reads the place from its own text, so
   this is the copy a thinking policy must make before its answer can name a position.
+  ``hop_swapped``: the same with the listing's boards moved to other places than the
+  image shows (chance ``hop_chance``): the copy alone, which the image cannot answer.
 
 ``--split test`` (default) measures on held-out scenes (the evaluator's test split),
 ``--split train`` on the warm start's own scenes.
@@ -67,19 +69,23 @@ def load(name: str):
     """(model, tokenizer, image_processor) of a model argument."""
     from dataclasses import replace
 
-    from grounder.policy.vlm import EMBEDDED_DIR, load_embedded
+    from grounder.policy.vlm import EMBEDDED_DIR, EMBEDDED_MODELS, load_embedded
     from grounder.recipes.warm_start import WarmStartConfig, build_fresh_model
 
     if name.startswith("init:"):  # the shipped shape, as the warm start builds it
         shape = WarmStartConfig.from_saved(EMBEDDED_DIR)
         return build_fresh_model(replace(shape, kind=name.split(":", 1)[1]))
-    return load_embedded(EMBEDDED_DIR if name == "embedded" else name)
+    return load_embedded(EMBEDDED_MODELS.get(name, name))
 
 
 def hop_accuracy(model, policies, specs, frames: np.ndarray, rows: int = 96,
-                 seed: int = 0, layout_order: str = "colour_shape") -> tuple[float, float]:
+                 seed: int = 0, layout_order: str = "colour_shape",
+                 swapped: bool = False) -> tuple[float, float]:
     """(accuracy, chance) of ranking the target's place word first after a true-layout
-    ``<think>`` prefix (see the module docstring); VL-Think scenes with several boards."""
+    ``<think>`` prefix (see the module docstring); VL-Think scenes with several boards.
+    ``swapped``: the prefix lists the boards at other places than the image shows
+    (:func:`grounder.recipes.warm_start.swap_places`), so the place can only be copied
+    from the listing."""
     import torch
 
     from grounder.policy.prior_commands import LAYOUT_PLACES, scene_layout
@@ -94,6 +100,8 @@ def hop_accuracy(model, policies, specs, frames: np.ndarray, rows: int = 96,
     with torch.no_grad():
         for i in picks:
             spec = specs[int(i)]
+            if swapped:
+                spec = ws.swap_places(spec, rng)
             truth = LAYOUT_PLACES[spec.target.position]
             prefix = "<think>" + scene_layout(spec, order=layout_order).removesuffix(
                 " " + truth)
@@ -127,8 +135,9 @@ def measure(name: str, specs, frames: np.ndarray, batches: int, seed: int) -> di
 
     model, tok, ip = load(name)
     model.eval()
-    policies = {(ps, th): CommandPolicy(model, tok, ip, config=PolicyConfig(prompt_set=ps,
-                                                                            thinking=th))
+    # model=name: the prompt carries the prior rules this model was trained with
+    policies = {(ps, th): CommandPolicy(model, tok, ip, config=PolicyConfig(
+                    model=name, prompt_set=ps, thinking=th))
                 for ps in ("guided", "simple") for th in (False, True)}
     feats = ws.frame_features(model, policies[("guided", False)], frames)
     norm = np.linalg.norm(feats, axis=-1).mean()
@@ -154,10 +163,13 @@ def measure(name: str, specs, frames: np.ndarray, batches: int, seed: int) -> di
                                            completions)
                     losses[f"{test}_{kind}"].append(ws.completion_loss(model, batch)[0].item())
     saved = warm_start_config(name) or {}  # the layout's word order the model was taught
+    order = saved.get("layout_order", "colour_shape")
     hop, hop_chance = hop_accuracy(model, policies, specs, frames, seed=seed,
-                                   layout_order=saved.get("layout_order", "colour_shape"))
+                                   layout_order=order)
+    hop_swapped, _ = hop_accuracy(model, policies, specs, frames, seed=seed,
+                                  layout_order=order, swapped=True)
     return {"model": name, "feature_norm": norm, "text_norm": text,
-            "hop_accuracy": hop, "hop_chance": hop_chance,
+            "hop_accuracy": hop, "hop_chance": hop_chance, "hop_swapped": hop_swapped,
             "across_images": float(np.linalg.norm(feats.std(0), axis=-1).mean() / norm),
             "across_positions": float(np.linalg.norm(feats.std(1), axis=-1).mean() / norm),
             "probe_left_colour": float(probe),
@@ -173,7 +185,7 @@ def main(argv: Sequence[str] | None = None) -> None:
         if name.startswith("init:") and name[5:] not in TINY_KINDS:
             exit_with_error(PROG, f"{name}: choose init:KIND with KIND in "
                                   f"{', '.join(TINY_KINDS)}")
-        if not name.startswith("init:") and name != "embedded" and not (
+        if not name.startswith("init:") and name not in ("embedded", "embedded-v1") and not (
                 Path(name) / "config.json").is_file():
             exit_with_error(PROG, f"no saved model at {name} (config.json missing)")
     import torch

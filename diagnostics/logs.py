@@ -248,11 +248,14 @@ def normalise_record(rec: Any, decode: _SpecDecoder | None = None) -> dict[str, 
 
 # ---- files ---------------------------------------------------------------------------------
 def _records(path: Path):
-    """(line number, record or BadRecord) pairs of a JSONL or CSV file."""
-    with path.open(encoding="utf-8", errors="replace", newline="") as fh:
+    """(line number, record or BadRecord) pairs of a JSONL or CSV file (or its ``.gz``)."""
+    from grounder.results import open_text
+
+    with open_text(path) as fh:
         head = fh.read(4096)
         fh.seek(0)
-        is_csv = path.suffix.lower() == ".csv" or (head.lstrip()[:1] not in ("{", "["))
+        name = path.name.lower().removesuffix(".gz")
+        is_csv = name.endswith(".csv") or (head.lstrip()[:1] not in ("{", "["))
         if is_csv and head.strip():
             reader = csv.DictReader(fh)
             for n, row in enumerate(reader, start=2):
@@ -285,7 +288,8 @@ def load_log(path: str | Path, *, strict: bool = False, progress: bool = False) 
     """Read and normalise a log (see the module docstring).
 
     Args:
-        path: a ``.jsonl`` (trainer / engine) or ``.csv`` (evaluator) file.
+        path: a ``.jsonl`` (trainer / engine) or ``.csv`` (evaluator) file, or either
+            gzip-compressed (``.jsonl.gz``).
         strict: raise :class:`LogError` on the first malformed record instead of skipping.
         progress: a tqdm bar over the records.
 

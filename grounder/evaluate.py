@@ -76,7 +76,8 @@ class EvalConfig(VLAArgs, EpisodeArgs, WorkerArgs):
                         "description, name, concept)")
     metric: str = arg("final", "final (final-step success) or any_step")
     policy_model: str = arg("embedded", "command-policy VLM: embedded (the shipped tiny "
-                            "grounder), tiny (random-init tiny Qwen2-VL), tiny-qwen2_5_vl, "
+                            "grounder; embedded-v1 the earlier one), tiny (random-init tiny "
+                            "Qwen2-VL), tiny-qwen2_5_vl, "
                             "or a model name / path (Qwen/Qwen3.5-9B for real use)")
     policy_adapter: str | None = arg(None, "LoRA adapter of the grounder policy (a folder "
                                      "written by grounder.train; default: the shipped "
@@ -281,11 +282,12 @@ def check_config(cfg: EvalConfig) -> dict[str, Any]:
     if cfg.metric not in METRICS:
         raise EvalInputError(f"unknown metric {cfg.metric!r}; choose final or any_step")
     needs_vlm = any(p in ("prior", "simple") for p in policies)
-    if needs_vlm and cfg.policy_model == "embedded":
-        from grounder.policy.vlm import EMBEDDED_DIR
+    from grounder.policy.vlm import EMBEDDED_MODELS
 
-        if not (EMBEDDED_DIR / "model.safetensors").is_file():
-            raise EvalInputError(f"no embedded grounder at {EMBEDDED_DIR}; train it with "
+    if needs_vlm and cfg.policy_model in EMBEDDED_MODELS:
+        folder = EMBEDDED_MODELS[cfg.policy_model]
+        if not (folder / "model.safetensors").is_file():
+            raise EvalInputError(f"no embedded grounder at {folder}; train it with "
                                  "python -m grounder.recipes.warm_start, or pass --policy-model")
     elif needs_vlm and not cfg.policy_model.startswith("tiny"):
         if cfg.policy_model.startswith((".", "/")) and not Path(cfg.policy_model).exists():

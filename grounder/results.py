@@ -7,6 +7,17 @@ from pathlib import Path
 from typing import Any
 
 
+def open_text(path: str | Path) -> Any:
+    """A text file for reading, gzip-compressed when its name ends in ``.gz`` (a kept
+    rollout log is compressed in the repository); undecodable bytes are replaced."""
+    import gzip
+
+    path = Path(path)
+    if path.suffix == ".gz":
+        return gzip.open(path, "rt", encoding="utf-8", errors="replace", newline="")
+    return path.open(encoding="utf-8", errors="replace", newline="")
+
+
 def save_csvs(out: str | Path, tables: Mapping[str, Any]) -> Path:
     """Write each ``{file name: DataFrame}`` of ``tables`` as a CSV without the index into
     folder ``out`` (created with its parents if missing); returns the folder."""

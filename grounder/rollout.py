@@ -257,12 +257,14 @@ class RolloutLog:
 
     @staticmethod
     def read(path: str | Path) -> list[dict[str, Any]]:
-        """All parsable records of a log (missing file -> [])."""
+        """All parsable records of a log, plain or ``.gz`` (missing file -> [])."""
         path = Path(path)
         if not path.exists():
             return []
+        from grounder.results import open_text
+
         out = []
-        with path.open(encoding="utf-8", errors="replace") as fh:
+        with open_text(path) as fh:
             for line in fh:
                 line = line.strip()
                 if not line:

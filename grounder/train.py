@@ -91,12 +91,17 @@ class GrounderOptions:
         "help": "module:callable building an env (tests use a simulator-free one)."})
     # ---- the command policy ----
     policy_model: str = field(default="embedded", metadata={
-        "help": "Command-policy VLM: embedded (the shipped tiny grounder), tiny "
-                "(random-init tiny Qwen2-VL), or a model name / path (Qwen/Qwen3.5-9B)."})
+        "help": "Command-policy VLM: embedded (the shipped tiny grounder; embedded-v1 the "
+                "earlier one), tiny (random-init tiny Qwen2-VL), or a model name / path "
+                "(Qwen/Qwen3.5-9B)."})
     prompt_set: str = field(default="guided", metadata={"help": "guided or simple."})
     thinking: bool | None = field(default=None, metadata={
         "help": "Let the policy reason in <think> first (adds the format reward); default: "
                 "the policy model's own (on for the embedded grounder, trained to think)."})
+    phrasing_fraction: float = field(default=0.0, metadata={
+        "help": "Fraction of training episodes whose instruction (what the policy reads and "
+                "the raw baseline sends) is reworded with the train phrasing split "
+                "(grounder.envs.phrasing; disjoint from the evaluator's --phrasing heldout)."})
     prior_rules: str | None = field(default=None, metadata={
         "help": "Prior rules of the guided prompt: derived, derived_v3, reference, none or "
                 "a file; default: the policy model's own (those its warm start used), else "
@@ -143,6 +148,10 @@ class GrounderOptions:
     max_completion_length: int | None = field(default=48, metadata={
         "help": "Completion token budget (raise it with --thinking)."})
     max_steps: int = field(default=1600, metadata={"help": "Optimizer steps."})
+    stop_at_step: int | None = field(default=None, metadata={
+        "help": "End the run (checkpoint and adapter) at this step, keeping the learning-"
+                "rate schedule of --max_steps (a run stopped at a time budget; a later "
+                "--resume goes on); default: run to --max_steps."})
     save_steps: float = field(default=400, metadata={"help": "Checkpoint interval (steps)."})
     logging_steps: float = field(default=1, metadata={"help": "Log every N steps."})
     report_to: None | str | list[str] = field(default="tensorboard", metadata={
@@ -535,15 +544,20 @@ def build_dataset(cfg: GrounderOptions, engine: Any, policy: Any) -> Any:
     """The training rows in schedule order (:func:`episode_schedule`), one per prompt:
     ``prompt`` (chat messages), ``image`` (first frame), ``spec`` (JSON),
     ``instruction``, ``task``."""
+    import numpy as np
     from datasets import Dataset
     from PIL import Image
 
     from grounder.args import EpisodeArgs
     from grounder.envs import sample_spec, task_info
+    from grounder.envs.phrasing import phrase_spec
 
     starts = EpisodeArgs(start=cfg.start).starts()
     specs = [sample_spec(t, i, "train", starts[task_info(t).family])
              for t in _tasks(cfg) for i in range(cfg.episodes)]
+    if cfg.phrasing_fraction > 0:  # which episodes are reworded: fixed by the seed
+        reword = np.random.default_rng([cfg.seed, 1]).random(len(specs)) < cfg.phrasing_fraction
+        specs = [phrase_spec(s, "train") if r else s for s, r in zip(specs, reword)]
     frames = engine.first_frames(specs)
     rows = [{"prompt": policy.messages(s.instruction), "image": Image.fromarray(f),
              "spec": json.dumps(s.to_dict()), "instruction": s.instruction, "task": s.task}
@@ -607,6 +621,12 @@ def check_config(cfg: GrounderOptions) -> str | None:
         raise TrainInputError("the dataset has no episodes: --episodes must be >= 1")
     if cfg.max_steps < 1:
         raise TrainInputError(f"--max_steps must be >= 1, got {cfg.max_steps}")
+    if cfg.stop_at_step is not None and not 1 <= cfg.stop_at_step <= cfg.max_steps:
+        raise TrainInputError(f"--stop_at_step must be in [1, --max_steps], got "
+                              f"{cfg.stop_at_step}")
+    if not 0.0 <= cfg.phrasing_fraction <= 1.0:
+        raise TrainInputError(f"--phrasing_fraction must be in [0, 1], got "
+                              f"{cfg.phrasing_fraction}")
     try:
         EpisodeArgs(start=cfg.start).starts()
         WorkerArgs(workers=cfg.workers).worker_backend()
@@ -714,6 +734,21 @@ class AccountingSaver:
                     (folder / ACCOUNTING_FILE).write_text(json.dumps(saver.totals()))
 
         return _Callback()
+
+
+def stop_at(step: int | None) -> list[Any]:
+    """A trainer callback that ends training after optimizer step ``step`` (saving a
+    checkpoint there), or none."""
+    if step is None:
+        return []
+    from transformers import TrainerCallback
+
+    class _StopAt(TrainerCallback):
+        def on_step_end(self, args, state, control, **kw):
+            if state.global_step >= step:
+                control.should_save = control.should_training_stop = True
+
+    return [_StopAt()]
 
 
 class StepTimer:
@@ -845,7 +880,7 @@ def train(cfg: GrounderOptions, resume_from: str | None = None,
                           train_dataset=dataset, processing_class=make_processor(policy),
                           peft_config=lora_config(cfg),
                           callbacks=[timer.as_callback(), accounting.as_callback(),
-                                     *callbacks])
+                                     *stop_at(cfg.stop_at_step), *callbacks])
     try:
         trainer.train(resume_from_checkpoint=resume_from)
         adapter = out / "adapter"

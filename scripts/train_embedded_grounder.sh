@@ -1,18 +1,20 @@
 #!/usr/bin/env bash
-# Retrain the shipped embedded grounder: the warm start (supervised, on the command-space
-# prior) and then GRPO against MiniVLA v2 (--checkpoint minivla-v2; the default VLA is now
-# v3) on the VL-Think family, as the files in grounder/policy/embedded and
-# grounder/policy/adapters/embedded_vl_think were made. CPU only; about 95 + 90 minutes on
-# a 2-core machine.
+# Retrain the shipped embedded grounders: the warm start (supervised, on the command-space
+# prior) and then GRPO on the VL-Think family, as the files in grounder/policy/embedded
+# (and embedded_v1) and grounder/policy/adapters/embedded_vl_think (and
+# embedded_vl_think_v2) were made. CPU only; about 95 + 40 minutes of warm start and 45
+# of GRPO on a 2-core machine.
 #
-#   bash scripts/train_embedded_grounder.sh            # both stages
+#   bash scripts/train_embedded_grounder.sh            # warm start and GRPO against v3
 #   bash scripts/train_embedded_grounder.sh grpo       # GRPO only (the warm start exists)
 #   bash scripts/train_embedded_grounder.sh grpo --output_dir runs/x --candidate_filter M:F
 #                                                      # the same GRPO run, changed flags
+#   bash scripts/train_embedded_grounder.sh grpo_v2    # embedded_vl_think_v2: embedded-v1
+#                                                      # against MiniVLA v2
 #
-# Both stages checkpoint and resume: rerunning the script after an interruption goes on
-# from the last checkpoint. Only the default GRPO run (runs/grpo_embedded) is copied into
-# the package.
+# Every stage checkpoints and resumes: rerunning the script after an interruption goes on
+# from the last checkpoint. Only the default GRPO runs (runs/grpo_embedded,
+# runs/grpo_embedded_v2) are copied into the package.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PY=.venv/bin/python
@@ -54,46 +56,80 @@ if [ "$STAGE" = "all" ] || [ "$STAGE" = "warm_start" ]; then
   # grounder_prior_stage7_summary.csv); a further round (7c) did not help.
   "${WS[@]}" --out runs/grounder_ws7_copy --init runs/grounder_ws6_copy/final \
     --scenes 400 --steps 2000 --lr 3e-4 --think-fraction 1.0 --describe-fraction 0.2 \
-    --swapped-layout-fraction 0.5 --seed 1 --save-every 500 --export grounder/policy/embedded
+    --swapped-layout-fraction 0.5 --seed 1 --save-every 500 --export grounder/policy/embedded_v1
+  # 8. The layout's entries put the word that singles the target out (its colour, else
+  # its shape) right before each place, so that copying the target's place from the
+  # listing is a one-word match; the prompt carries the prior re-derived from MiniVLA v3.
+  # 9. Half the command rows read the instruction in the train phrasing split. Both: see
+  # grounder/policy/embedded/DATA.md (they ran at 1 thread, --init grounder/policy/embedded_v1).
+  KEY=(--scenes 400 --think-fraction 1.0 --describe-fraction 0.2 --swapped-layout-fraction 0.5
+       --layout-order key_last --prior-rules derived_v3 --save-every 500)
+  "${WS[@]}" --out runs/grounder_ws8_keylast --init runs/grounder_ws7_copy/final "${KEY[@]}" \
+    --steps 3000 --lr 1e-3 --seed 2
+  "${WS[@]}" --out runs/grounder_ws9_keylast --init runs/grounder_ws8_keylast/final "${KEY[@]}" \
+    --steps 2000 --lr 5e-4 --phrasing-fraction 0.5 --seed 3 --export grounder/policy/embedded
 fi
 
-if [ "$STAGE" = "all" ] || [ "$STAGE" = "grpo" ]; then
-  OUT=runs/grpo_embedded
-  args=("$@")
+last_checkpoint() {
+  # (none yet: an empty answer, not an error under pipefail)
+  { ls -d "$1"/checkpoint-* 2>/dev/null || true; } | sed 's/.*checkpoint-//' | sort -n | tail -1
+}
+output_dir() {  # the --output_dir among the extra flags, else $1
+  local out="$1"
+  shift
+  local args=("$@")
   for ((i = 0; i < ${#args[@]}; i++)); do
-    if [ "${args[$i]}" = "--output_dir" ]; then OUT="${args[$((i + 1))]}"; fi
+    if [ "${args[$i]}" = "--output_dir" ]; then out="${args[$((i + 1))]}"; fi
   done
-  # LoRA on a 1 M-parameter model takes a far higher rate than the paper's 5e-6 on 9 B
-  # parameters: at 2e-4 the policy hardly moved in 150 steps (per-token KL 0.002), at 1e-3
-  # its think block's place got worse. One group of 8 per optimizer step (no accumulation).
-  # The shipped adapter (against MiniVLA v2, pinned below; a later --checkpoint overrides
-  # it) ran 150 steps with --workers inline, then was resumed to 300 with --workers 2 (its
-  # cosine schedule stretched from step 150 on); the two calls below repeat that schedule
-  # with --workers 2 throughout (rollouts are seeded per episode; the VLA's batch composition differs, which
-  # the batch-invariance check bounds but does not make bit-identical), and an interrupted
-  # run goes on from its last checkpoint. Log, timings and diagnostics: benchmarks/results/grpo_v2/. The adapter
+  echo "$out"
+}
+# LoRA on a 1 M-parameter model takes a far higher rate than the paper's 5e-6 on 9 B
+# parameters: at 2e-4 the policy hardly moved in 150 steps (per-token KL 0.002), at 1e-3
+# its think block's place got worse. One group of 8 per optimizer step (no accumulation).
+GRPO_COMMON=(--tasks vl_think --num_generations 8 --per_device_train_batch_size 8
+  --gradient_accumulation_steps 1 --learning_rate 5e-4 --save_steps 25 --logging_steps 1
+  --reward relative --rollout_value success --baseline_rollouts 1
+  --thinking true --max_completion_length 64 --vla minivla --workers 2 --seed 0)
+ship_adapter() {  # ship_adapter RUN_DIR ADAPTER_NAME
+  mkdir -p "grounder/policy/adapters/$2"
+  cp "$1"/adapter/{adapter_config.json,adapter_model.safetensors,grounder_policy.json} \
+     "grounder/policy/adapters/$2/"
+}
+
+if [ "$STAGE" = "all" ] || [ "$STAGE" = "grpo" ]; then
+  # The shipped adapter: the grounder above against MiniVLA v3, with half the training
+  # episodes in the train phrasing split, on a 300-step schedule stopped at step 100 (the
+  # session's time budget; --stop_at_step 300 or a rerun without it goes on). Log,
+  # timings, evaluation and diagnostics: benchmarks/results/grpo_v3/.
+  OUT=$(output_dir runs/grpo_embedded "$@")
+  RESUME=false
+  if [ -n "$(last_checkpoint "$OUT")" ]; then RESUME=true; fi
+  $PY -m grounder.train "${GRPO_COMMON[@]}" --policy_model embedded --checkpoint minivla-v3 \
+    --phrasing_fraction 0.5 --max_steps 300 --stop_at_step 100 \
+    --output_dir runs/grpo_embedded --resume "$RESUME" "$@"
+  if [ "$OUT" = runs/grpo_embedded ]; then ship_adapter runs/grpo_embedded embedded_vl_think; fi
+fi
+
+if [ "$STAGE" = "grpo_v2" ]; then
+  # embedded_vl_think_v2: embedded-v1 against MiniVLA v2 (a later --checkpoint overrides
+  # it). It ran 150 steps with --workers inline, then was resumed to 300 with --workers 2
+  # (its cosine schedule stretched from step 150 on); the two calls below repeat that
+  # schedule with --workers 2 throughout (rollouts are seeded per episode; the VLA's batch
+  # composition differs, which the batch-invariance check bounds but does not make
+  # bit-identical). Log, timings and diagnostics: benchmarks/results/grpo_v2/. The adapter
   # trained against v1 is grounder/policy/adapters/embedded_vl_think_v1
   # (benchmarks/results/grpo_embedded/).
-  GRPO=($PY -m grounder.train --tasks vl_think --policy_model embedded
-    --num_generations 8 --per_device_train_batch_size 8 --gradient_accumulation_steps 1
-    --learning_rate 5e-4 --save_steps 25 --logging_steps 1
-    --reward relative --rollout_value success --baseline_rollouts 1
-    --thinking true --max_completion_length 64
-    --vla minivla --checkpoint minivla-v2 --workers 2 --seed 0 --output_dir runs/grpo_embedded)
-  last_checkpoint() {
-    # (none yet: an empty answer, not an error under pipefail)
-    { ls -d "$OUT"/checkpoint-* 2>/dev/null || true; } | sed 's/.*checkpoint-//' | sort -n | tail -1
-  }
-  LAST=$(last_checkpoint)
+  OUT=$(output_dir runs/grpo_embedded_v2 "$@")
+  GRPO=($PY -m grounder.train "${GRPO_COMMON[@]}" --policy_model embedded-v1
+        --checkpoint minivla-v2 --output_dir runs/grpo_embedded_v2)
+  LAST=$(last_checkpoint "$OUT")
   if [ -z "$LAST" ] || [ "$LAST" -lt 150 ]; then
     RESUME=false
     if [ -n "$LAST" ]; then RESUME=true; fi
     "${GRPO[@]}" --max_steps 150 --resume "$RESUME" "$@"
   fi
   "${GRPO[@]}" --max_steps 300 --resume true "$@"
-  if [ "$OUT" = runs/grpo_embedded ]; then
-    mkdir -p grounder/policy/adapters/embedded_vl_think
-    cp runs/grpo_embedded/adapter/{adapter_config.json,adapter_model.safetensors,grounder_policy.json} \
-       grounder/policy/adapters/embedded_vl_think/
+  if [ "$OUT" = runs/grpo_embedded_v2 ]; then
+    ship_adapter runs/grpo_embedded_v2 embedded_vl_think_v2
   fi
 fi

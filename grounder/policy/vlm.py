@@ -30,6 +30,10 @@ EMBEDDED_NAME = "embedded"
 # The embedded tiny grounder: a Qwen2-VL trained here by python -m grounder.recipes.warm_start
 # (see its DATA.md). It is the package's default policy, so everything runs offline.
 EMBEDDED_DIR = Path(__file__).parent / "embedded"
+# Shipped grounders by name: the default and the earlier one (its colour-shape layout and
+# first prior rules), kept so that tables made with it can be remade.
+EMBEDDED_MODELS: dict[str, Path] = {EMBEDDED_NAME: EMBEDDED_DIR,
+                                    "embedded-v1": Path(__file__).parent / "embedded_v1"}
 DEFAULT_MODEL = EMBEDDED_NAME
 # The LoRA adapter GRPO trained on the embedded world (VL-Think, MiniVLA): the evaluator's
 # and the probes' ``grounder`` (scripts/train_embedded_grounder.sh made it).
@@ -324,9 +328,20 @@ class CommandPolicy:
     def describe(self) -> dict[str, Any]:
         """A JSON-ready description for logs and table notes."""
         c = self.config
-        return {"model": "tiny-" + c.tiny_kind if c.tiny else c.model, "adapter": c.adapter,
+        return {"model": "tiny-" + c.tiny_kind if c.tiny else c.model,
+                "adapter": shown_path(c.adapter),
                 "prompt_set": c.prompt_set, "thinking": c.thinking,
                 "prior_rules": c.prior_rules if c.prompt_set == "guided" else None}
+
+
+def shown_path(path: str | Path | None) -> str | None:
+    """``path`` as a result file records it: relative to the repository when inside it
+    (a shipped adapter), so that no machine's absolute path is written."""
+    if path is None:
+        return None
+    root = Path(__file__).resolve().parents[2]
+    resolved = Path(path).resolve()
+    return str(resolved.relative_to(root)) if resolved.is_relative_to(root) else str(path)
 
 
 def load_embedded(path: str | Path = EMBEDDED_DIR) -> tuple[Any, Any, Any]:
@@ -372,8 +387,8 @@ def model_fields(name: str) -> dict[str, Any]:
 
 
 def _model_folder(model: str | Path) -> Path:
-    """The folder a policy-model name points at (``embedded`` is the shipped one)."""
-    return EMBEDDED_DIR if str(model) == EMBEDDED_NAME else Path(model)
+    """The folder a policy-model name points at (:data:`EMBEDDED_MODELS` by name)."""
+    return EMBEDDED_MODELS.get(str(model), Path(model))
 
 
 def warm_start_config(model: str | Path) -> dict[str, Any] | None:
@@ -445,7 +460,7 @@ def load_policy(config: PolicyConfig | None = None, **overrides: Any) -> Command
 
         model, tokenizer, image_processor = build_tiny_qwen_vl(config.tiny_kind, config.seed)
         processor = None
-    elif config.model == EMBEDDED_NAME or warm_start_config(config.model) is not None:
+    elif config.model in EMBEDDED_MODELS or warm_start_config(config.model) is not None:
         # The embedded grounder or another warm-start folder: loaded alike (float32), so a
         # candidate grounder is measured as it would run once shipped (not in bf16).
         model, tokenizer, image_processor = load_embedded(_model_folder(config.model))

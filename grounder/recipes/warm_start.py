@@ -42,6 +42,7 @@ import numpy as np
 
 from grounder.args import ArgsError, arg, check_out_dir, check_prior_rules, check_tasks
 from grounder.envs.language import PLACE_PHRASES
+from grounder.envs.phrasing import phrase
 from grounder.envs.tasks import TASK_INFO, resolve_tasks
 from grounder.policy.prior_commands import LAYOUT_ORDERS
 from grounder.policy.tiny import TINY_KINDS
@@ -99,6 +100,12 @@ class WarmStartConfig:
                                               "this trains the copy from layout to command that "
                                               "plain rows teach too weakly (the place is one token "
                                               "among ~40).")
+    phrasing_fraction: float = arg(0.0, "Fraction of command rows whose instruction is "
+                                        "reworded with the train phrasing split "
+                                        "(grounder.envs.phrasing: other templates and "
+                                        "concept / object synonyms, disjoint from the "
+                                        "evaluator's --phrasing heldout), so the grounder "
+                                        "does not learn one wording per task.")
     layout_order: str = arg("colour_shape", "Word order of the <think> listing's entries "
                                             "(prior_commands.LAYOUT_ORDERS): colour_shape "
                                             "('blue arrow middle', the shipped grounder's) or "
@@ -152,7 +159,8 @@ class WarmStartConfig:
         for flag, value in (("--simple-fraction", self.simple_fraction),
                             ("--think-fraction", self.think_fraction),
                             ("--describe-fraction", self.describe_fraction),
-                            ("--swapped-layout-fraction", self.swapped_layout_fraction)):
+                            ("--swapped-layout-fraction", self.swapped_layout_fraction),
+                            ("--phrasing-fraction", self.phrasing_fraction)):
             if not 0.0 <= value <= 1.0:
                 raise ArgsError(f"{flag} must be in [0, 1], got {value}")
         if self.kind not in TINY_KINDS:
@@ -529,6 +537,20 @@ def sample_rows(specs: list[Any], rng: np.random.Generator, batch_size: int,
     return idx, keys, completions, dims
 
 
+def row_requests(specs: list[Any], idx: np.ndarray, keys: Sequence[tuple[str, bool]],
+                 rng: np.random.Generator, phrasing_fraction: float = 0.0) -> list[str]:
+    """The user text of each row (:func:`sample_rows`' ``idx`` and ``keys``): the
+    alignment request, or the scene's instruction, reworded with the ``train`` phrasing
+    split (:func:`grounder.envs.phrasing.phrase`) with probability ``phrasing_fraction``."""
+    requests = [DESCRIBE_REQUEST if key[0] == "describe" else specs[int(i)].instruction
+                for i, key in zip(idx, keys)]
+    if phrasing_fraction <= 0:  # no draw: earlier runs' streams stay the same
+        return requests
+    reword = rng.random(len(idx)) < phrasing_fraction
+    return [phrase(specs[int(i)], "train").instruction if r and key[0] != "describe" else req
+            for i, key, req, r in zip(idx, keys, requests, reword)]
+
+
 def shift_frames(frames: np.ndarray, rng: np.random.Generator, shift: int) -> np.ndarray:
     """Random translation by up to ``shift`` px (edge-replicated), one offset per frame."""
     if shift <= 0:
@@ -612,8 +634,7 @@ class StepBatches:
             self.specs, rng, cfg.batch_size, cfg.simple_fraction, cfg.think_fraction,
             step < cfg.describe_steps, cfg.describe_fraction, cfg.swapped_layout_fraction,
             cfg.layout_order)
-        requests = [DESCRIBE_REQUEST if key[0] == "describe" else self.specs[int(i)].instruction
-                    for i, key in zip(idx, keys)]
+        requests = row_requests(self.specs, idx, keys, rng, cfg.phrasing_fraction)
         return build_batch(self.policies, shift_frames(self.frames[idx], rng, cfg.shift),
                            requests, keys, completions)
 

@@ -26,7 +26,9 @@ def test_token_distributions_one_forward_and_shared_prefix(tiny_minivla, fake_ob
     probs, prefix = M.token_distributions(tiny_minivla, fake_obs.frames, [A, B, A])
     assert probs.shape == (2, 3, 7, len(tiny_minivla.bin_centers()))
     np.testing.assert_allclose(probs.sum(-1), 1.0, atol=1e-5)
-    np.testing.assert_array_equal(probs[:, 0], probs[:, 2])  # same command, same prefix
+    # same command, same prefix: equal up to the last bits a batched kernel may differ in
+    # between rows (seen once in a full fast-suite run)
+    np.testing.assert_allclose(probs[:, 0], probs[:, 2], rtol=0, atol=1e-6)
     assert prefix.shape == (2, 7)
 
 

@@ -133,3 +133,27 @@ def test_malformed_records_are_counted_by_reason(tmp_path, small_log):
     assert loaded.reasons["truncated or invalid JSON"] == 1
     assert loaded.reasons["spec is not an object"] == 1
     assert loaded.reasons["success is not a boolean"] == 1
+
+
+def test_a_gzip_compressed_log_reads_as_the_plain_one(small_log, tmp_path):
+    import gzip
+
+    from grounder.rollout import RolloutLog
+
+    packed = tmp_path / "rollouts.jsonl.gz"
+    packed.write_bytes(gzip.compress(small_log.read_bytes()))
+    plain, compressed = load_log(small_log), load_log(packed)
+    assert compressed.frame.equals(plain.frame) and compressed.skipped == plain.skipped
+    assert RolloutLog.read(packed) == RolloutLog.read(small_log)
+
+
+@pytest.mark.parametrize("log", ["benchmarks/results/grpo_v2/rollouts.jsonl",
+                                 "benchmarks/results/grpo_v3/rollouts.jsonl.gz",
+                                 "benchmarks/results/grpo_v3_embedded_v1/"
+                                 "rollouts_steps1-300.jsonl.gz"])
+def test_kept_training_logs_have_no_malformed_line(log):
+    from pathlib import Path
+
+    loaded = load_log(Path(__file__).parents[2] / log, strict=True)
+    steps = set(loaded.frame["step"])
+    assert loaded.skipped == 0 and steps == set(range(max(steps) + 1)) and max(steps) >= 99

@@ -47,7 +47,7 @@ def test_embedded_generates_answers(embedded):
 
 
 def test_missing_embedded_folder_is_a_clear_error(tmp_path, monkeypatch):
-    monkeypatch.setattr(vlm, "EMBEDDED_DIR", tmp_path / "nothing")
+    monkeypatch.setitem(vlm.EMBEDDED_MODELS, "embedded", tmp_path / "nothing")
     with pytest.raises(PolicyLoadError, match="no embedded grounder at .*warm_start"):
         load_policy(PolicyConfig(model="embedded"))
 
@@ -85,3 +85,27 @@ def test_default_prior_rules_follow_the_warm_start(tmp_path):
     assert vlm.default_prior_rules(str(tmp_path)) == "derived_v3"
     (tmp_path / "train_config.json").write_text('{"think_fraction": 1.0}')
     assert vlm.default_prior_rules(str(tmp_path)) == "derived"
+
+
+def test_descriptions_record_repository_relative_adapter_paths(tmp_path):
+    # result files never hold a machine's absolute path for what ships in the repository
+    assert vlm.shown_path(vlm.SHIPPED_ADAPTER.resolve()) == (
+        "grounder/policy/adapters/embedded_vl_think")
+    assert vlm.shown_path(tmp_path) == str(tmp_path)  # outside it: as given
+    assert vlm.shown_path(None) is None
+
+
+@pytest.mark.parametrize("adapter", ["embedded_vl_think", "embedded_vl_think_v2",
+                                     "embedded_vl_think_v1"])
+def test_every_shipped_adapter_loads_onto_its_own_grounder(adapter):
+    import json
+
+    folder = vlm.SHIPPED_ADAPTER.parent / adapter
+    settings = json.loads((folder / "grounder_policy.json").read_text())
+    policy = load_policy(PolicyConfig(adapter=str(folder)))
+    assert settings["policy_model"] in vlm.EMBEDDED_MODELS
+    assert policy.describe()["model"] == settings["policy_model"]
+    # the prompt is the one its base grounder was trained with
+    assert policy.config.prior_rules == vlm.default_prior_rules(settings["policy_model"])
+    frames = np.zeros((1, 128, 128, 3), dtype=np.uint8)
+    assert policy.generate(frames, ["put carrot on stop sign"], seed=0)[0].command

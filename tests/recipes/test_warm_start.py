@@ -27,6 +27,8 @@ SMALL = ["--hidden", "32", "--layers", "1", "--vision-depth", "1", "--vision-dim
     (["--kind", "qwen9_vl"], "--kind must be one of"),
     (["--think-fraction", "2"], "--think-fraction"),
     (["--swapped-layout-fraction", "-0.1"], "--swapped-layout-fraction"),
+    (["--phrasing-fraction", "1.5"], "--phrasing-fraction"),
+    (["--layout-order", "shape_first"], "invalid choice"),
     (["--vision-lr-ratio", "-1"], "--vision-lr-ratio"),
     (["--describe-steps", "-3"], "--describe-steps"),
     (["--feature-scale", "0"], "--feature-scale"),
@@ -331,3 +333,20 @@ def test_frame_features_are_the_image_tokens_per_frame_in_any_batch():
     with torch.no_grad():
         one = warm_start.image_features(model, enc["pixel_values"], enc["image_grid_thw"])
     assert np.allclose(feats[1], one.numpy(), atol=1e-5)
+
+
+def test_phrasing_fraction_rewords_command_rows_with_the_train_split():
+    from grounder.envs.phrasing import phrase
+
+    specs = episode_specs(("traffic", "multi_carrot"), 3)
+    idx, keys, _, _ = warm_start.sample_rows(specs, np.random.default_rng(0), 16, 0.2, 0.5,
+                                             describe_fraction=0.3)
+    suite = warm_start.row_requests(specs, idx, keys, np.random.default_rng(1))
+    assert suite == [warm_start.DESCRIBE_REQUEST if k[0] == "describe"
+                     else specs[int(i)].instruction for i, k in zip(idx, keys)]
+    reworded = warm_start.row_requests(specs, idx, keys, np.random.default_rng(1), 1.0)
+    for i, k, text in zip(idx, keys, reworded):
+        want = (warm_start.DESCRIBE_REQUEST if k[0] == "describe"
+                else phrase(specs[int(i)], "train").instruction)
+        assert text == want
+    assert any(a != b for a, b in zip(suite, reworded))

@@ -156,6 +156,8 @@ def test_relative_reward_is_command_minus_baseline(run_args):
     ({"resume": True}, "no checkpoint"),
     ({"reward": "bogus"}, "unknown reward"),
     ({"num_generations": 3}, "num_generations"),
+    ({"phrasing_fraction": 1.5}, "--phrasing_fraction"),
+    ({"stop_at_step": 0}, "--stop_at_step"),
     ({"candidate_filter": "no.such:thing"}, None),
 ])
 def test_bad_input_exits_2(run_args, capsys, flags, message):
@@ -259,3 +261,26 @@ def test_aliasing_filter_plugs_into_the_trainer(run_args):
             assert r["shared_with"] < r["candidate"]
             assert r["reward"] == by_key[(r["group"], r["shared_with"])]["reward"]
     assert result["filtered"] == sum(r["shared_with"] is not None for r in records)
+
+
+def test_phrasing_fraction_trains_on_the_train_phrasings(run_args):
+    from grounder.envs.phrasing import phrase
+    from grounder.envs.spec import EpisodeSpec, sample_spec
+
+    result = _train(run_args(max_steps=1, save_steps=10, phrasing_fraction=1.0))
+    rows = list(RolloutLog.read(result["adapter"].parent / "rollouts.jsonl"))
+    assert rows
+    for r in rows:  # what the policy read and the raw baseline sent: the train rewording
+        spec = EpisodeSpec.from_dict(r["spec"])
+        suite = sample_spec(spec.task, spec.seed, spec.split, spec.start)
+        assert r["instruction"] == spec.instruction == phrase(suite, "train").instruction
+        assert spec.instruction != suite.instruction
+
+
+def test_stop_at_step_ends_the_run_there_on_the_longer_schedule(run_args):
+    result = _train(run_args(max_steps=4, save_steps=10, stop_at_step=2))
+    trainer = result["trainer"]
+    assert trainer.state.global_step == 2 and trainer.state.max_steps == 4
+    settings = json.loads((result["adapter"] / "grounder_policy.json").read_text())
+    assert settings["steps"] == 2
+    assert (result["adapter"].parent / "checkpoint-2").is_dir()
