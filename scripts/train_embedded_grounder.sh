@@ -98,14 +98,14 @@ ship_adapter() {  # ship_adapter RUN_DIR ADAPTER_NAME
 
 if [ "$STAGE" = "all" ] || [ "$STAGE" = "grpo" ]; then
   # The shipped adapter: the grounder above against MiniVLA v3, with half the training
-  # episodes in the train phrasing split, on a 300-step schedule stopped at step 100 (the
-  # session's time budget; --stop_at_step 300 or a rerun without it goes on). Log,
-  # timings, evaluation and diagnostics: benchmarks/results/grpo_v3/.
+  # episodes in the train phrasing split, 300 steps (run as 100 steps, then resumed to
+  # 300; --stop_at_step N ends a run early on the same schedule). Log, timings, evaluation
+  # and diagnostics: benchmarks/results/grpo_v3/.
   OUT=$(output_dir runs/grpo_embedded "$@")
   RESUME=false
   if [ -n "$(last_checkpoint "$OUT")" ]; then RESUME=true; fi
   $PY -m grounder.train "${GRPO_COMMON[@]}" --policy_model embedded --checkpoint minivla-v3 \
-    --phrasing_fraction 0.5 --max_steps 300 --stop_at_step 100 \
+    --phrasing_fraction 0.5 --max_steps 300 \
     --output_dir runs/grpo_embedded --resume "$RESUME" "$@"
   if [ "$OUT" = runs/grpo_embedded ]; then ship_adapter runs/grpo_embedded embedded_vl_think; fi
 fi
