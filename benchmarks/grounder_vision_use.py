@@ -180,12 +180,13 @@ def measure(name: str, specs, frames: np.ndarray, batches: int, seed: int) -> di
 def main(argv: Sequence[str] | None = None) -> None:
     a = parse_config(Config, argv, PROG, __doc__)
     from grounder.policy.tiny import TINY_KINDS
+    from grounder.policy.vlm import EMBEDDED_MODELS
 
     for name in a.models:
         if name.startswith("init:") and name[5:] not in TINY_KINDS:
             exit_with_error(PROG, f"{name}: choose init:KIND with KIND in "
                                   f"{', '.join(TINY_KINDS)}")
-        if not name.startswith("init:") and name not in ("embedded", "embedded-v1") and not (
+        if not name.startswith("init:") and name not in EMBEDDED_MODELS and not (
                 Path(name) / "config.json").is_file():
             exit_with_error(PROG, f"no saved model at {name} (config.json missing)")
     import torch
