@@ -22,13 +22,25 @@ A = "put the carrot on the pink board on the left"
 B = "put the carrot on the green board on the right"
 
 
-def test_token_distributions_one_forward_and_shared_prefix(tiny_minivla, fake_obs):
+@pytest.fixture
+def one_thread():
+    """Run at one intra-op thread, then restore: at two threads a batched GEMM splits its
+    rows over the threads, and equal rows may differ in the last bits (4.7e-10 measured)."""
+    import torch
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
+def test_token_distributions_one_forward_and_shared_prefix(tiny_minivla, fake_obs, one_thread):
     probs, prefix = M.token_distributions(tiny_minivla, fake_obs.frames, [A, B, A])
     assert probs.shape == (2, 3, 7, len(tiny_minivla.bin_centers()))
     np.testing.assert_allclose(probs.sum(-1), 1.0, atol=1e-5)
-    # same command, same prefix: equal up to the last bits a batched kernel may differ in
-    # between rows (seen once in a full fast-suite run)
-    np.testing.assert_allclose(probs[:, 0], probs[:, 2], rtol=0, atol=1e-6)
+    # same command, same prefix: the same distribution, bit for bit
+    np.testing.assert_array_equal(probs[:, 0], probs[:, 2])
+    assert not np.array_equal(probs[:, 0], probs[:, 1])
     assert prefix.shape == (2, 7)
 
 
