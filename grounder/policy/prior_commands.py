@@ -300,27 +300,29 @@ def scene_layout(spec: EpisodeSpec, with_target: bool = True,
         raise UnknownLayoutOrderError(f"unknown layout order {order!r}; choose "
                                       f"{', '.join(LAYOUT_ORDERS)}")
 
-    def entry(item: SceneItem, key: str) -> str:
-        words = (item.shape, item.colour) if key == "colour" else (item.colour, item.shape)
+    # ``before_place``: the attribute ("colour" or "shape") each entry writes last.
+    def entry(item: SceneItem, before_place: str) -> str:
+        words = ((item.shape, item.colour) if before_place == "colour"
+                 else (item.colour, item.shape))
         return f"{words[0]} {words[1]} {LAYOUT_PLACES[item.position]}"
 
     def listing(items: Sequence[SceneItem], item: SceneItem | None) -> tuple[str, str]:
-        key = _key_attribute(items, item if with_target else None) \
-            if order == "key_last" else "shape"
+        before_place = (_key_attribute(items, item if with_target else None)
+                        if order == "key_last" else "shape")
         ordered = sorted(items, key=lambda i: _LEFT_TO_RIGHT[i.position])
-        return "; ".join(entry(i, key) for i in ordered), key
+        return "; ".join(entry(i, before_place) for i in ordered), before_place
 
     t = spec.target
-    text, t_key = listing(_peers(spec, t), t)
+    text, t_last = listing(_peers(spec, t), t)
     parts = [text]
     several = spec.source is not None and len(_peers(spec, spec.source)) > 1
     if several:
-        text, s_key = listing(_peers(spec, spec.source), spec.source)
+        text, s_last = listing(_peers(spec, spec.source), spec.source)
         parts.insert(0, text)
     if with_target:
         if several:
-            parts.append(f"object: {entry(spec.source, s_key)}")
-        parts.append(f"target: {entry(t, t_key)}")
+            parts.append(f"object: {entry(spec.source, s_last)}")
+        parts.append(f"target: {entry(t, t_last)}")
     return ". ".join(parts)
 
 
