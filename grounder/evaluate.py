@@ -92,6 +92,9 @@ class EvalConfig(VLAArgs, EpisodeArgs, WorkerArgs):
     policy_temperature: float = arg(0.6, "command-policy sampling temperature (paper: 0.6, "
                                     "top_p 0.95, top_k 20)")
     policy_batch: int = arg(8, "instructions per command-policy generate call")
+    tag_grammar: bool = arg(True, "decode the command policy with its tags kept in order "
+                            "(<think>, </think>, <answer>, </answer>); false: as it "
+                            "writes them freely")
     baselines_dir: str | None = arg(None, "folder of the optimised commands of the textgrad "
                                     "/ gepa policies (python -m grounder.baselines.optimize "
                                     "--out DIR)")
@@ -169,7 +172,7 @@ class VLMPolicy(CommandSource):
         self.policy = load_policy(PolicyConfig(
             **model_fields(cfg.policy_model), adapter=adapter, prompt_set=prompt_set,
             thinking=cfg.thinking, prior_rules=cfg.prior_rules, vla_name=cfg.vla,
-            temperature=cfg.policy_temperature))
+            temperature=cfg.policy_temperature, tag_grammar=cfg.tag_grammar))
         self.batch = cfg.policy_batch
         self._last: list[str | None] = []
 

@@ -12,6 +12,10 @@ fallbacks):
 5. ``instruction`` — the raw human instruction, when all of the above are empty or
    invalid (no letter left after cleaning).
 
+:func:`next_tags` is the same contract as a grammar for decoding: the tags a completion may
+write next, given the tags it has written (``CommandPolicy`` masks the others, so a
+completion cannot close its answer before it has opened it).
+
 Every result says which rule produced it (``fallback``: None for ``answer``) and whether
 the per-VLA length limit truncated it; :class:`FallbackCounter` tallies them by kind so
 reports show how often the contract was broken.
@@ -22,7 +26,7 @@ from __future__ import annotations
 import re
 import unicodedata
 from collections import Counter
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 TAIL_CHARS = {"train": 200, "eval": 150}
@@ -187,6 +191,22 @@ class FallbackCounter:
     def as_dict(self) -> dict[str, int]:
         """Counts as a plain dict."""
         return dict(self.counts)
+
+
+TAG_ORDER = {True: ("<think>", "</think>", "<answer>", "</answer>"),
+             False: ("<answer>", "</answer>")}
+"""The tags of a well-formed completion, in order, with thinking on (True) or off."""
+TAGS = TAG_ORDER[True]
+
+
+def next_tags(written: Sequence[str], thinking: bool) -> frozenset[str]:
+    """The tags a completion may write next, having written the tags ``written`` in
+    order: the next one of :data:`TAG_ORDER` only, and none once it is complete (or once
+    it has broken the order, which decoding under the mask never does)."""
+    order = TAG_ORDER[bool(thinking)]
+    if tuple(written) != order[: len(written)] or len(written) >= len(order):
+        return frozenset()
+    return frozenset({order[len(written)]})
 
 
 def token_limit(vla_name: str | None) -> int | None:

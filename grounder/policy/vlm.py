@@ -22,7 +22,14 @@ from typing import Any
 
 import numpy as np
 
-from grounder.policy.contract import FallbackCounter, ParsedCommand, parse_completion, token_limit
+from grounder.policy.contract import (
+    TAGS,
+    FallbackCounter,
+    ParsedCommand,
+    next_tags,
+    parse_completion,
+    token_limit,
+)
 from grounder.policy.prompts import DEFAULT_PRIOR, build_messages, load_prior_rules
 
 REAL_MODEL = "Qwen/Qwen3.5-9B"  # the paper's policy (a hub id: not downloadable here)
@@ -62,10 +69,12 @@ def row_seed(seed: int, instruction: str, image: np.ndarray, sample: int) -> int
 NEUTRAL_WARPERS: dict[str, Any] = {"temperature": 1.0, "top_k": 0, "top_p": 1.0}
 
 
-def row_sampler(seeds: Sequence[int], temperature: float, top_k: int, top_p: float) -> Any:
-    """The ``logits_processor`` list of a sampled :meth:`CommandPolicy.generate`: HF's own
-    temperature / top-k / top-p warpers, in the order ``generate`` applies them, then a
-    :class:`RowSampler` over ``seeds`` (one per row). In transformers 5.x ``generate``
+def row_sampler(seeds: Sequence[int], temperature: float, top_k: int, top_p: float,
+                first: Sequence[Any] = ()) -> Any:
+    """The ``logits_processor`` list of a sampled :meth:`CommandPolicy.generate`: the
+    processors ``first`` (a :class:`TagGrammar`), HF's own temperature / top-k / top-p
+    warpers, in the order ``generate`` applies them, then a :class:`RowSampler` over
+    ``seeds`` (one per row). In transformers 5.x ``generate``
     runs a custom ``logits_processor`` *before* the warpers it adds for ``do_sample=True``,
     so they are applied here instead and ``generate`` is called with neutral ones
     (:data:`NEUTRAL_WARPERS`); its own ``torch.multinomial`` then has one token of
@@ -78,7 +87,7 @@ def row_sampler(seeds: Sequence[int], temperature: float, top_k: int, top_p: flo
         TopPLogitsWarper,
     )
 
-    procs: list[Any] = []
+    procs: list[Any] = list(first)
     if temperature != 1.0:
         procs.append(TemperatureLogitsWarper(temperature))
     if top_k:
@@ -128,6 +137,53 @@ class RowSampler:
         return out.scatter_(1, pick, 0.0)
 
 
+class TagGrammar:
+    """A logits processor that keeps a completion's tags in their order
+    (:func:`~grounder.policy.contract.next_tags`): of ``<think>``, ``</think>``,
+    ``<answer>``, ``</answer>``, only the next one due may be sampled, and ``</answer>``
+    not right after ``<answer>`` (an empty answer). The tiny grounder otherwise closes a
+    think block with ``</answer>`` on some instructions worded unlike its training data,
+    and the contract then falls back on the tail of its thinking.
+
+    Each row is read from its own generated tokens only, so rows stay independent of
+    each other (the batch invariance of :class:`RowSampler`).
+
+    Args:
+        tag_ids: the token id of each tag in :data:`~grounder.policy.contract.TAGS`.
+        thinking: the completion thinks first.
+        prompt_length: tokens of the (left-padded) prompt, after which generation starts.
+    """
+
+    def __init__(self, tag_ids: dict[str, int], thinking: bool, prompt_length: int) -> None:
+        self.tag_ids = dict(tag_ids)
+        self.tag_of = {i: t for t, i in self.tag_ids.items()}
+        self.thinking = bool(thinking)
+        self.prompt_length = int(prompt_length)
+
+    @classmethod
+    def for_tokenizer(cls, tokenizer: Any, thinking: bool,
+                      prompt_length: int) -> TagGrammar | None:
+        """The grammar over ``tokenizer``'s tag tokens; None when a tag is not one token
+        of its vocabulary (a grammar over split tags would need a trie: not constrained)."""
+        vocab = tokenizer.get_vocab()
+        if not all(t in vocab for t in TAGS):
+            return None
+        return cls({t: vocab[t] for t in TAGS}, thinking, prompt_length)
+
+    def __call__(self, input_ids: Any, scores: Any) -> Any:
+        """Scores with the tags not due next set to ``-inf``."""
+        generated = input_ids[:, self.prompt_length:].tolist()
+        for row, tokens in enumerate(generated):
+            written = [self.tag_of[t] for t in tokens if t in self.tag_of]
+            allowed = next_tags(written, self.thinking)
+            if tokens and tokens[-1] == self.tag_ids["<answer>"]:
+                allowed = allowed - {"</answer>"}
+            for tag, token in self.tag_ids.items():
+                if tag not in allowed:
+                    scores[row, token] = float("-inf")
+        return scores
+
+
 class PolicyLoadError(RuntimeError):
     """The policy model or checkpoint cannot be loaded."""
 
@@ -152,6 +208,9 @@ class PolicyConfig:
         mode: ``eval`` (150-char tail fallback) or ``train`` (200).
         temperature / top_p / top_k: sampling (paper's evaluation values); 0 = greedy.
         max_new_tokens: generation budget (None: 48, or 160 when thinking).
+        tag_grammar: decode under :class:`TagGrammar` (the contract's tags only in their
+            order); GRPO samples its candidates without it (its format reward teaches the
+            order), so a trained policy is judged on what it writes freely there.
         seed: base seed of sampling.
         dtype: torch dtype name for real models (a warm-started grounder is always float32).
     """
@@ -169,6 +228,7 @@ class PolicyConfig:
     top_p: float = 0.95
     top_k: int = 20
     max_new_tokens: int | None = None
+    tag_grammar: bool = True
     seed: int = 0
     dtype: str = "bfloat16"
 
@@ -297,6 +357,10 @@ class CommandPolicy:
             num_return_sequences=num_return_sequences if sample else 1,
             pad_token_id=self.tokenizer.pad_token_id,
             suppress_tokens=self._suppress or None)
+        grammar = (TagGrammar.for_tokenizer(self.tokenizer, c.thinking,
+                                            inputs["input_ids"].shape[1])
+                   if c.tag_grammar else None)
+        first = [grammar] if grammar is not None else []
         if sample and not self.row_sampling:  # the batch-dependent sampler (benchmarks)
             torch.manual_seed(base)
             gen_kwargs.update(temperature=c.temperature, top_p=c.top_p, top_k=c.top_k)
@@ -306,7 +370,12 @@ class CommandPolicy:
                      for image, instruction in zip(images, instructions)
                      for j in range(num_return_sequences)]
             gen_kwargs.update(NEUTRAL_WARPERS, logits_processor=row_sampler(
-                seeds, c.temperature, c.top_k, c.top_p))
+                seeds, c.temperature, c.top_k, c.top_p, first=first))
+            first = []
+        if first:  # greedy, or HF's own sampler (which runs it before its warpers)
+            from transformers import LogitsProcessorList
+
+            gen_kwargs["logits_processor"] = LogitsProcessorList(first)
         with torch.no_grad():
             out = self.model.generate(**inputs, **gen_kwargs)
         new = out[:, inputs["input_ids"].shape[1]:]
@@ -331,7 +400,8 @@ class CommandPolicy:
         return {"model": "tiny-" + c.tiny_kind if c.tiny else c.model,
                 "adapter": shown_path(c.adapter),
                 "prompt_set": c.prompt_set, "thinking": c.thinking,
-                "prior_rules": c.prior_rules if c.prompt_set == "guided" else None}
+                "prior_rules": c.prior_rules if c.prompt_set == "guided" else None,
+                "tag_grammar": c.tag_grammar}
 
 
 def shown_path(path: str | Path | None) -> str | None:
