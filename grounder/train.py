@@ -588,10 +588,12 @@ def name_base_model(adapter: Path, policy_model: str) -> None:
 
 
 def run_identity(cfg: GrounderOptions) -> dict[str, Any]:
-    """What a checkpoint depends on; a resume with a different identity is refused."""
+    """What a checkpoint depends on; a resume with a different identity is refused (keys
+    a run from before they were recorded lacks are not checked)."""
     return {"policy_model": cfg.policy_model, "vla": cfg.vla, "checkpoint": cfg.checkpoint,
             "tasks": cfg.tasks, "prompt_set": cfg.prompt_set, "thinking": cfg.thinking,
-            "lora_r": cfg.lora_r}
+            "lora_r": cfg.lora_r, "prior_rules": cfg.prior_rules, "episodes": cfg.episodes,
+            "phrasing_fraction": cfg.phrasing_fraction, "seed": cfg.seed}
 
 
 def check_config(cfg: GrounderOptions) -> str | None:
@@ -660,7 +662,8 @@ def check_config(cfg: GrounderOptions) -> str | None:
     run_file = out / RUN_FILE
     if run_file.is_file():
         saved = json.loads(run_file.read_text()).get("identity", {})
-        diff = {k: (saved.get(k), v) for k, v in run_identity(cfg).items() if saved.get(k) != v}
+        diff = {k: (saved[k], v) for k, v in run_identity(cfg).items()
+                if k in saved and saved[k] != v}
         if diff:
             k, (a, b) = next(iter(diff.items()))
             raise TrainInputError(f"--resume: {last} was trained with {k}={a!r}, not {b!r} "

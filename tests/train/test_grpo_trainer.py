@@ -173,12 +173,15 @@ def test_bad_input_exits_2(run_args, capsys, flags, message):
     assert message in err
 
 
-def test_resume_with_another_model_is_refused(run_args, capsys):
+@pytest.mark.parametrize("changed", [{"lora_r": 8}, {"phrasing_fraction": 0.5}],
+                         ids=["lora_r", "phrasing_fraction"])
+def test_resume_with_another_model_or_data_is_refused(run_args, capsys, changed):
     _train(run_args("other", max_steps=2, save_steps=2))
     with pytest.raises(SystemExit) as exc:
-        main(run_args("other", max_steps=4, resume=True, lora_r=8))
+        main(run_args("other", max_steps=4, resume=True, **changed))
     assert exc.value.code == 2
-    assert "another model" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "another model" in err and next(iter(changed)) in err
 
 
 def test_missing_vla_server_is_one_line(run_args, capsys):
