@@ -2,7 +2,7 @@
 # Retrain the shipped embedded grounders: the warm start (supervised, on the command-space
 # prior) and then GRPO on the VL-Think family, as the files in grounder/policy/embedded
 # (and embedded_v1) and grounder/policy/adapters/embedded_vl_think (and
-# embedded_vl_think_v2) were made. CPU only; about 95 + 40 minutes of warm start and 45
+# embedded_vl_think_v2) were made. CPU only; about 95 + 40 minutes of warm start and 80
 # of GRPO on a 2-core machine.
 #
 #   bash scripts/train_embedded_grounder.sh            # warm start and GRPO against v3
@@ -98,15 +98,24 @@ ship_adapter() {  # ship_adapter RUN_DIR ADAPTER_NAME
 
 if [ "$STAGE" = "all" ] || [ "$STAGE" = "grpo" ]; then
   # The shipped adapter: the grounder above against MiniVLA v3, with half the training
-  # episodes in the train phrasing split, 300 steps (run as 100 steps, then resumed to
-  # 300; --stop_at_step N ends a run early on the same schedule). Log, timings, evaluation
-  # and diagnostics: benchmarks/results/grpo_v3/.
+  # episodes in the train phrasing split, 500 steps. It ran on a 300-step schedule (as 100
+  # steps, then resumed to 300; --stop_at_step N ends a run early on the same schedule),
+  # then was resumed with --max_steps 500, which stretches the cosine schedule from step
+  # 300 on; the two calls below repeat that. Log, timings, evaluation and diagnostics:
+  # benchmarks/results/grpo_v3/.
   OUT=$(output_dir runs/grpo_embedded "$@")
-  RESUME=false
-  if [ -n "$(last_checkpoint "$OUT")" ]; then RESUME=true; fi
-  $PY -m grounder.train "${GRPO_COMMON[@]}" --policy_model embedded --checkpoint minivla-v3 \
-    --phrasing_fraction 0.5 --max_steps 300 \
-    --output_dir runs/grpo_embedded --resume "$RESUME" "$@"
+  GRPO=($PY -m grounder.train "${GRPO_COMMON[@]}" --policy_model embedded
+        --checkpoint minivla-v3 --phrasing_fraction 0.5 --output_dir runs/grpo_embedded)
+  LAST=$(last_checkpoint "$OUT")
+  if [ -z "$LAST" ] || [ "$LAST" -lt 300 ]; then
+    RESUME=false
+    if [ -n "$LAST" ]; then RESUME=true; fi
+    "${GRPO[@]}" --max_steps 300 --resume "$RESUME" "$@"
+  fi
+  # (a run stopped early with --stop_at_step ends with the first call)
+  if [ "$(last_checkpoint "$OUT")" -ge 300 ]; then
+    "${GRPO[@]}" --max_steps 500 --resume true "$@"
+  fi
   if [ "$OUT" = runs/grpo_embedded ]; then ship_adapter runs/grpo_embedded embedded_vl_think; fi
 fi
 
