@@ -63,4 +63,5 @@ def test_rewrites_report_defaults_to_the_shipped_training_run(monkeypatch):
     outputs = _execute({"REWRITES_EMBEDDER": "tfidf"})
     text = "".join(o.get("text", "") for o in outputs)
     assert text.startswith("log: benchmarks/results/grpo_v3/rollouts.jsonl.gz")
-    assert "SYNTHETIC" not in text and "2400 candidate commands" in text
+    # the shipped 500-step run: 8 candidates a step
+    assert "SYNTHETIC" not in text and "4000 candidate commands" in text
