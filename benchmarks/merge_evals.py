@@ -24,10 +24,9 @@ from pathlib import Path
 import pandas as pd
 
 from grounder.args import arg, exit_with_error, parse_config, repeated
-from grounder.evaluate import summarize, write_tables
+from grounder.evaluate import episode_set, policy_rows, summarize, write_tables
 
 PROG = "python benchmarks/merge_evals.py"
-EPISODE_KEY = ["family", "task", "eval_seed", "episode"]
 DEFAULT_PHRASING = "suite"  # evaluator folders written before --phrasing existed
 
 
@@ -76,9 +75,7 @@ def merge(takes: list[tuple[list[str], Path]]) -> pd.DataFrame:
         for policy in policies:
             if policy in seen:
                 raise ValueError(f"policy {policy!r} is taken twice")
-            rows = episodes[episodes.policy == policy]
-            if rows.empty:
-                raise ValueError(f"no {policy!r} rows in {folder / 'episodes.csv'}")
+            rows = policy_rows(episodes, policy, folder / "episodes.csv")
             phrasing = phrasing_of(rows, folder / "episodes.csv")
             if phrasings and phrasing != phrasings[0]:
                 raise ValueError(
@@ -88,9 +85,9 @@ def merge(takes: list[tuple[list[str], Path]]) -> pd.DataFrame:
             seen.add(policy)
             phrasings.append(phrasing)
             parts.append(rows.assign(phrasing=phrasing))
-    first = set(map(tuple, parts[0][EPISODE_KEY].values))
+    first = episode_set(parts[0])
     for rows in parts[1:]:
-        if set(map(tuple, rows[EPISODE_KEY].values)) != first:
+        if episode_set(rows) != first:
             raise ValueError(f"policy {rows.policy.iloc[0]!r} was evaluated on other "
                              f"episodes than {parts[0].policy.iloc[0]!r}")
     return pd.concat(parts, ignore_index=True)

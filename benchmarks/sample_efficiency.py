@@ -31,9 +31,9 @@ from pathlib import Path
 import pandas as pd
 
 from grounder.args import exit_with_error, parse_config, repeated
+from grounder.evaluate import episode_set, policy_rows, summarize
 
 PROG = "python benchmarks/sample_efficiency.py"
-EPISODE_KEY = ["family", "task", "eval_seed", "episode"]
 
 
 @dataclass
@@ -67,19 +67,17 @@ def measure(points: list[tuple[str, int, str, Path]]) -> pd.DataFrame:
     measured on other episodes than the first."""
     rows, first = [], None
     for method, rollouts, policy, folder in points:
-        episodes = pd.read_csv(folder / "episodes.csv")
-        mine = episodes[episodes.policy == policy]
-        if mine.empty:
-            raise ValueError(f"no {policy!r} rows in {folder / 'episodes.csv'}")
-        keys = set(map(tuple, mine[EPISODE_KEY].values))
+        mine = policy_rows(pd.read_csv(folder / "episodes.csv"), policy,
+                           folder / "episodes.csv")
+        keys = episode_set(mine)
         if first is None:
             first = keys
         elif keys != first:
             raise ValueError(f"{method}:{rollouts}:{policy} in {folder} was evaluated on "
                              "other episodes than the first point")
-        # Per seed: the mean over tasks of each task's success (the evaluator's average).
-        per_seed = (mine.groupby(["eval_seed", "task"]).success.mean()
-                    .groupby("eval_seed").mean() * 100)
+        # Per seed: the mean over tasks of the evaluator's per-task success.
+        per_task = pd.concat([s["per_seed"] for s in summarize(mine).values()])
+        per_seed = per_task.groupby("eval_seed")["success"].mean()
         rows.append({"method": method, "rollouts": rollouts, "policy": policy,
                      "success_mean": per_seed.mean(), "success_std": per_seed.std(ddof=1),
                      "per_seed": " / ".join(f"{v:.1f}" for v in per_seed),

@@ -329,6 +329,25 @@ def parse_args(argv: list[str] | None = None) -> tuple[EvalConfig, dict[str, Any
 
 
 # ---- tables ------------------------------------------------------------------------------
+EPISODE_KEY = ["family", "task", "eval_seed", "episode"]
+"""The ``episodes.csv`` columns that name one episode, the same for every policy on it."""
+
+
+def policy_rows(episodes: Any, policy: str, source: Path) -> Any:
+    """``policy``'s rows of an ``episodes.csv`` frame read from ``source``; ValueError (one
+    line) when it has none."""
+    rows = episodes[episodes.policy == policy]
+    if rows.empty:
+        raise ValueError(f"no {policy!r} rows in {source}")
+    return rows
+
+
+def episode_set(rows: Any) -> set[tuple]:
+    """The episodes (:data:`EPISODE_KEY` tuples) that ``rows`` of ``episodes.csv`` cover:
+    columns of one table must cover the same set."""
+    return set(map(tuple, rows[EPISODE_KEY].values))
+
+
 def summarize(df: Any, metric: str = "final") -> dict[str, Any]:
     """Per family: a table (rows tasks + ``average``, columns policies, cells
     ``mean ± std`` of success % over seeds, plus ``notes``), the numeric frame,

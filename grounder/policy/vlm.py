@@ -360,7 +360,8 @@ class CommandPolicy:
         grammar = (TagGrammar.for_tokenizer(self.tokenizer, c.thinking,
                                             inputs["input_ids"].shape[1])
                    if c.tag_grammar else None)
-        first = [grammar] if grammar is not None else []
+        # Greedy or HF's own sampler run these before their warpers; RowSampler after them.
+        procs: list[Any] = [grammar] if grammar is not None else []
         if sample and not self.row_sampling:  # the batch-dependent sampler (benchmarks)
             torch.manual_seed(base)
             gen_kwargs.update(temperature=c.temperature, top_p=c.top_p, top_k=c.top_k)
@@ -369,13 +370,12 @@ class CommandPolicy:
             seeds = [row_seed(base, instruction, image, j)
                      for image, instruction in zip(images, instructions)
                      for j in range(num_return_sequences)]
-            gen_kwargs.update(NEUTRAL_WARPERS, logits_processor=row_sampler(
-                seeds, c.temperature, c.top_k, c.top_p, first=first))
-            first = []
-        if first:  # greedy, or HF's own sampler (which runs it before its warpers)
+            gen_kwargs.update(NEUTRAL_WARPERS)
+            procs = row_sampler(seeds, c.temperature, c.top_k, c.top_p, first=procs)
+        if procs:
             from transformers import LogitsProcessorList
 
-            gen_kwargs["logits_processor"] = LogitsProcessorList(first)
+            gen_kwargs["logits_processor"] = LogitsProcessorList(procs)
         with torch.no_grad():
             out = self.model.generate(**inputs, **gen_kwargs)
         new = out[:, inputs["input_ids"].shape[1]:]
