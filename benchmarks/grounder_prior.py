@@ -166,20 +166,12 @@ def command_row(command: str, spec, fallback: str | None) -> dict:
         chance_of,
         classify_command,
         grounding_check,
-        split_command,
+        names_target,
     )
 
     dim = classify_command(command, spec)
     checks = grounding_check(command, spec)
-    _, tgt = split_command(command)
-    if dim == "concept":
-        truthful = spec.target.name.lower() in tgt
-    elif dim == "description":
-        truthful = spec.target.description.lower() in tgt
-    elif dim == "other":
-        truthful = False
-    else:
-        truthful = all(v is not False for k, v in checks.items() if k != "source_position")
+    truthful = names_target(command, spec)
     row = {"command": command, "fallback": fallback or "answer", "dimension": dim,
            "truthful": truthful}
     for a in ATTRIBUTES:

@@ -538,6 +538,22 @@ def grounding_check(command: str, spec: EpisodeSpec) -> dict[str, bool | None]:
     return out
 
 
+def names_target(command: str, spec: EpisodeSpec) -> bool:
+    """Whether the command's target phrase is right as a whole: it names the concept, or
+    states the target's description, or every colour / place / shape word it uses is the
+    target's (:func:`grounding_check`; the source's place is not judged)."""
+    dim = classify_command(command, spec)
+    _, tgt = split_command(command)
+    if dim == "concept":
+        return spec.target.name.lower() in tgt
+    if dim == "description":
+        return spec.target.description.lower() in tgt
+    if dim == "other":
+        return False
+    checks = grounding_check(command, spec)
+    return all(v is not False for k, v in checks.items() if k != "source_position")
+
+
 def chance_of(attribute: str, spec: EpisodeSpec) -> float:
     """Probability that the attribute of a uniformly drawn peer equals the target's
     (the accuracy of a policy that picks a scene item at random)."""
