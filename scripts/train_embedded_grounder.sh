@@ -2,8 +2,8 @@
 # Retrain the shipped embedded grounders: the warm start (supervised, on the command-space
 # prior) and then GRPO on the VL-Think family, as the files in grounder/policy/embedded
 # (and embedded_v1) and grounder/policy/adapters/embedded_vl_think (and
-# embedded_vl_think_v2) were made. CPU only; about 95 + 40 minutes of warm start and 80
-# of GRPO on a 2-core machine.
+# embedded_vl_think_v2) were made. CPU only; about 95 + 40 minutes of warm start and
+# 210 of GRPO (800 steps, with other jobs beside it) on a 2-core machine.
 #
 #   bash scripts/train_embedded_grounder.sh            # warm start and GRPO against v3
 #   bash scripts/train_embedded_grounder.sh grpo       # GRPO only (the warm start exists)
@@ -98,10 +98,11 @@ ship_adapter() {  # ship_adapter RUN_DIR ADAPTER_NAME
 
 if [ "$STAGE" = "all" ] || [ "$STAGE" = "grpo" ]; then
   # The shipped adapter: the grounder above against MiniVLA v3, with half the training
-  # episodes in the train phrasing split, 500 steps. It ran on a 300-step schedule (as 100
+  # episodes in the train phrasing split, 800 steps. It ran on a 300-step schedule (as 100
   # steps, then resumed to 300; --stop_at_step N ends a run early on the same schedule),
-  # then was resumed with --max_steps 500, which stretches the cosine schedule from step
-  # 300 on; the two calls below repeat that. Log, timings, evaluation and diagnostics:
+  # then was resumed with --max_steps 500 and from step 500 with --max_steps 800; each
+  # resume stretches the cosine schedule from where it stood (the rate rises again). The
+  # three calls below repeat that. Log, timings, evaluation and diagnostics:
   # benchmarks/results/grpo_v3/.
   OUT=$(output_dir runs/grpo_embedded "$@")
   GRPO=($PY -m grounder.train "${GRPO_COMMON[@]}" --policy_model embedded
@@ -113,8 +114,11 @@ if [ "$STAGE" = "all" ] || [ "$STAGE" = "grpo" ]; then
     "${GRPO[@]}" --max_steps 300 --resume "$RESUME" "$@"
   fi
   # (a run stopped early with --stop_at_step ends with the first call)
-  if [ "$(last_checkpoint "$OUT")" -ge 300 ]; then
+  if [ "$(last_checkpoint "$OUT")" -ge 300 ] && [ "$(last_checkpoint "$OUT")" -lt 500 ]; then
     "${GRPO[@]}" --max_steps 500 --resume true "$@"
+  fi
+  if [ "$(last_checkpoint "$OUT")" -ge 500 ]; then
+    "${GRPO[@]}" --max_steps 800 --resume true "$@"
   fi
   if [ "$OUT" = runs/grpo_embedded ]; then ship_adapter runs/grpo_embedded embedded_vl_think; fi
 fi

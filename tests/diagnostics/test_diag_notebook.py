@@ -64,4 +64,4 @@ def test_rewrites_report_defaults_to_the_shipped_training_run(monkeypatch):
     text = "".join(o.get("text", "") for o in outputs)
     assert text.startswith("log: benchmarks/results/grpo_v3/rollouts.jsonl.gz")
     # the shipped 500-step run: 8 candidates a step
-    assert "SYNTHETIC" not in text and "4000 candidate commands" in text
+    assert "SYNTHETIC" not in text and "6400 candidate commands" in text
