@@ -102,6 +102,10 @@ class GrounderOptions:
         "help": "Fraction of training episodes whose instruction (what the policy reads and "
                 "the raw baseline sends) is reworded with the train phrasing split "
                 "(grounder.envs.phrasing; disjoint from the evaluator's --phrasing heldout)."})
+    phrasing_split: str = field(default="train", metadata={
+        "help": "Phrasing split of the reworded episodes: train (12 templates, the shipped "
+                "adapter's) or train_wide (train and more templates, noun phrases and "
+                "synonyms; grounder.envs.phrasing.TRAIN_PHRASINGS)."})
     prior_rules: str | None = field(default=None, metadata={
         "help": "Prior rules of the guided prompt: derived, derived_v3, reference, none or "
                 "a file; default: the policy model's own (those its warm start used), else "
@@ -557,7 +561,8 @@ def build_dataset(cfg: GrounderOptions, engine: Any, policy: Any) -> Any:
              for t in _tasks(cfg) for i in range(cfg.episodes)]
     if cfg.phrasing_fraction > 0:  # which episodes are reworded: fixed by the seed
         reword = np.random.default_rng([cfg.seed, 1]).random(len(specs)) < cfg.phrasing_fraction
-        specs = [phrase_spec(s, "train") if r else s for s, r in zip(specs, reword)]
+        specs = [phrase_spec(s, cfg.phrasing_split) if r else s
+                 for s, r in zip(specs, reword)]
     frames = engine.first_frames(specs)
     rows = [{"prompt": policy.messages(s.instruction), "image": Image.fromarray(f),
              "spec": json.dumps(s.to_dict()), "instruction": s.instruction, "task": s.task}
@@ -593,7 +598,8 @@ def run_identity(cfg: GrounderOptions) -> dict[str, Any]:
     return {"policy_model": cfg.policy_model, "vla": cfg.vla, "checkpoint": cfg.checkpoint,
             "tasks": cfg.tasks, "prompt_set": cfg.prompt_set, "thinking": cfg.thinking,
             "lora_r": cfg.lora_r, "prior_rules": cfg.prior_rules, "episodes": cfg.episodes,
-            "phrasing_fraction": cfg.phrasing_fraction, "seed": cfg.seed}
+            "phrasing_fraction": cfg.phrasing_fraction,
+            "phrasing_split": cfg.phrasing_split, "seed": cfg.seed}
 
 
 def check_config(cfg: GrounderOptions) -> str | None:
@@ -629,6 +635,11 @@ def check_config(cfg: GrounderOptions) -> str | None:
     if not 0.0 <= cfg.phrasing_fraction <= 1.0:
         raise TrainInputError(f"--phrasing_fraction must be in [0, 1], got "
                               f"{cfg.phrasing_fraction}")
+    from grounder.envs.phrasing import TRAIN_PHRASINGS
+
+    if cfg.phrasing_split not in TRAIN_PHRASINGS:
+        raise TrainInputError(f"--phrasing_split must be one of {', '.join(TRAIN_PHRASINGS)}, "
+                              f"got {cfg.phrasing_split!r}")
     try:
         EpisodeArgs(start=cfg.start).starts()
         WorkerArgs(workers=cfg.workers).worker_backend()

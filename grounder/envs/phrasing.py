@@ -2,7 +2,7 @@
 
 An episode's scene and ground truth never change with the phrasing; only its
 instruction does. Three splits, pairwise disjoint in their instruction templates, their
-target noun phrases and their synonyms:
+target noun phrases and their synonyms, and one wider training split:
 
 - ``suite``: the benchmark's own instruction (``spec.instruction``, unchanged): VL-Think's
   ``put carrot on <concept> sign`` templates and RL4VLA's 17 templates (train and test).
@@ -10,6 +10,10 @@ target noun phrases and their synonyms:
   (``put the carrot on top of the restroom symbol``).
 - ``heldout``: phrasings and synonyms never used in training, for the evaluator's
   ``--phrasing heldout`` (``could you set the carrot down onto the sign for wireless``).
+- ``train_wide``: ``train`` and more of everything (32 templates instead of 12, five
+  noun phrases per task instead of two or three, a second synonym for 50 VL-Think names),
+  as disjoint from ``suite`` and ``heldout`` as ``train`` is. ``train`` stays as it was,
+  so the grounders trained on it can be remade.
 
 A ``train`` / ``heldout`` instruction is ``TEMPLATE.format(object=..., target=...)``: one
 of :data:`INSTRUCTION_TEMPLATES`, the source object as ``the <term>`` and the target as
@@ -39,10 +43,13 @@ from grounder.envs import icons, objects
 from grounder.envs.spec import EpisodeSpec
 from grounder.envs.tasks import RL4VLA_TEMPLATES, VL_THINK, task_info
 
-PHRASINGS: tuple[str, ...] = ("suite", "train", "heldout")
+PHRASINGS: tuple[str, ...] = ("suite", "train", "train_wide", "heldout")
 EVAL_PHRASINGS: tuple[str, ...] = ("suite", "heldout")
 """The splits an evaluation may run under (``train`` phrasings are for training data)."""
-SPLIT_PHRASINGS: tuple[str, ...] = ("train", "heldout")
+TRAIN_PHRASINGS: tuple[str, ...] = ("train", "train_wide")
+"""The splits a grounder's training data may be reworded with."""
+SPLIT_PHRASINGS: tuple[str, ...] = ("train", "train_wide", "heldout")
+"""The splits that reword the suite's instruction (every split but ``suite``)."""
 
 # {object} and {target} are full noun phrases ("the carrot", "the sign for wireless").
 INSTRUCTION_TEMPLATES: dict[str, tuple[str, ...]] = {
@@ -233,11 +240,81 @@ _SYNONYM_PAIRS: dict[str, dict[str, tuple[tuple[str, ...], tuple[str, ...]]]] = 
         "cutting board": (("chopping board",), ("carving board",)),
     },
 }
+
+# What train_wide adds to train. Nothing here may name a place (left / middle / right:
+# the wording never points at a board by its place), equal a suite name, or contain or
+# be contained in a heldout term (tests/envs/test_phrasing.py checks all of it).
+_WIDE_TEMPLATES: tuple[str, ...] = (
+    "place {object} on top of {target}",
+    "now put {object} on {target}",
+    "pick {object} up and place it on {target}",
+    "grab {object} and set it on {target}",
+    "get {object} and put it on {target}",
+    "{object} needs to go on {target}",
+    "put {object} onto {target} please",
+    "I need {object} on {target}",
+    "can you move {object} to {target}",
+    "carefully put {object} on {target}",
+    "first pick up {object}, then put it on {target}",
+    "set {object} onto {target}",
+    "place {object} down on {target}",
+    "move {object} and put it on {target}",
+    "put {object} on {target} for me",
+    "bring {object} over to {target} and set it down",
+    "pick up {object} and drop it on {target}",
+    "make sure {object} ends up on {target}",
+    "{object} on {target}, please",
+    "try to put {object} on {target}",
+)
+_WIDE_NOUNS: dict[str, tuple[str, ...]] = {
+    "arrow": ("the {c} arrow icon", "the board marked with the {c} arrow"),
+    "color": ("the {c} colored board", "the {c} card", "the {c} panel"),
+    "laundry": ("the {c} garment symbol", "the {c} fabric care sign", "the {c} clothing label"),
+    "public_info": ("the {c} signboard", "the {c} notice", "the board marked {c}"),
+    "shape": ("the {c} figure", "the {c} outline", "the {c} drawing"),
+    "traffic": ("the {c} street sign", "the {c} signpost", "the {c} road symbol"),
+    "weather": ("the {c} weather symbol", "the {c} weather board", "the {c} weather sign"),
+    "rl4vla": (),
+}
+_WIDE_SYNONYMS: dict[str, dict[str, tuple[str, ...]]] = {
+    "arrow": {"up": ("north",), "down": ("south",), "left": ("west",), "right": ("east",)},
+    "color": {"red": ("crimson",), "green": ("lime green",), "blue": ("navy blue",),
+              "yellow": ("golden yellow",), "orange": ("amber",), "purple": ("mauve",),
+              "pink": ("salmon pink",), "brown": ("coffee brown",)},
+    "laundry": {"iron": ("pressing",), "do not iron": ("no pressing",),
+                "tumble dry": ("dryer",), "do not tumble dry": ("no dryer",),
+                "dry clean": ("professional cleaning",)},
+    "public_info": {"toilet": ("lavatory",), "no smoking": ("smoke-free",),
+                    "wifi": ("internet access",), "parking": ("parking area",),
+                    "information": ("help desk",), "first aid": ("first aid kit",),
+                    "exit": ("exit door",), "recycling": ("recycling bin",),
+                    "wheelchair access": ("step-free access",)},
+    "shape": {"circle": ("circular shape",), "star": ("five-point star",),
+              "heart": ("love symbol",), "pentagon": ("five-cornered shape",),
+              "hexagon": ("six-cornered shape",), "crescent": ("half moon",)},
+    "traffic": {"no entry": ("no way in",), "no parking": ("parking banned",),
+                "roundabout": ("circular junction",), "one way": ("single direction",),
+                "pedestrian crossing": ("people crossing",), "danger": ("caution",),
+                "railway crossing": ("train crossing",), "traffic lights": ("signal lights",),
+                "priority road": ("priority route",)},
+    "weather": {"sunny": ("sunlight",), "cloudy": ("clouds",), "partly cloudy": ("some clouds",),
+                "rainy": ("raining",), "thunderstorm": ("electrical storm",),
+                "snowy": ("snowing",), "windy": ("gusty",), "foggy": ("haze",),
+                "clear night": ("night sky",)},
+}
+INSTRUCTION_TEMPLATES["train_wide"] = INSTRUCTION_TEMPLATES["train"] + _WIDE_TEMPLATES
+TARGET_NOUNS["train_wide"] = {task: nouns + _WIDE_NOUNS[task]
+                              for task, nouns in TARGET_NOUNS["train"].items()}
+
 SYNONYMS: dict[str, dict[str, dict[str, tuple[str, ...]]]] = {
     split: {vocabulary: {name: pair[i] for name, pair in table.items()}
             for vocabulary, table in _SYNONYM_PAIRS.items()}
-    for i, split in enumerate(SPLIT_PHRASINGS)}
-"""Synonyms per split, vocabulary and name (:data:`SPLIT_PHRASINGS` of the pairs above)."""
+    for i, split in enumerate(("train", "heldout"))}
+SYNONYMS["train_wide"] = {
+    vocabulary: {name: ts + _WIDE_SYNONYMS.get(vocabulary, {}).get(name, ())
+                 for name, ts in table.items()}
+    for vocabulary, table in SYNONYMS["train"].items()}
+"""Synonyms per split (:data:`SPLIT_PHRASINGS`), vocabulary and name."""
 
 
 class UnknownPhrasingError(ValueError):
@@ -249,7 +326,7 @@ class Phrased:
     """One episode's instruction under one phrasing split.
 
     Attributes:
-        phrasing: ``suite``, ``train`` or ``heldout``.
+        phrasing: one of :data:`PHRASINGS`.
         instruction: the instruction a user gives.
         template: the instruction template (``{object}`` / ``{target}`` slots); for
             ``suite`` the benchmark's own.

@@ -36,7 +36,7 @@ def run(cfg: PhrasingConfig) -> dict[str, dict[str, str]]:
         print(f"{task} (seed {cfg.seed}, target {spec.target.name!r})")
         table[task] = {p: phrase(spec, p).instruction for p in PHRASINGS}
         for p, text in table[task].items():
-            print(f"  {p:8s} {text}")
+            print(f"  {p:10s} {text}")
     return table
 
 

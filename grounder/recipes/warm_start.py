@@ -42,7 +42,7 @@ import numpy as np
 
 from grounder.args import ArgsError, arg, check_out_dir, check_prior_rules, check_tasks
 from grounder.envs.language import PLACE_PHRASES
-from grounder.envs.phrasing import phrase
+from grounder.envs.phrasing import TRAIN_PHRASINGS, phrase
 from grounder.envs.tasks import TASK_INFO, resolve_tasks
 from grounder.policy.prior_commands import LAYOUT_ORDERS
 from grounder.policy.tiny import TINY_KINDS
@@ -106,6 +106,11 @@ class WarmStartConfig:
                                         "concept / object synonyms, disjoint from the "
                                         "evaluator's --phrasing heldout), so the grounder "
                                         "does not learn one wording per task.")
+    phrasing_split: str = arg("train", "Phrasing split of the reworded rows "
+                                       "(grounder.envs.phrasing.TRAIN_PHRASINGS): train (12 "
+                                       "templates, the shipped grounder's) or train_wide "
+                                       "(train and more: 32 templates, five noun phrases per "
+                                       "task, more synonyms).")
     layout_order: str = arg("colour_shape", "Word order of the <think> listing's entries "
                                             "(prior_commands.LAYOUT_ORDERS): colour_shape "
                                             "('blue arrow middle', the shipped grounder's) or "
@@ -163,6 +168,9 @@ class WarmStartConfig:
                             ("--phrasing-fraction", self.phrasing_fraction)):
             if not 0.0 <= value <= 1.0:
                 raise ArgsError(f"{flag} must be in [0, 1], got {value}")
+        if self.phrasing_split not in TRAIN_PHRASINGS:
+            raise ArgsError(f"--phrasing-split must be one of {', '.join(TRAIN_PHRASINGS)}, "
+                            f"got {self.phrasing_split!r}")
         if self.kind not in TINY_KINDS:
             raise ArgsError(f"--kind must be one of {', '.join(TINY_KINDS)}, got {self.kind!r}")
         if self.vision_pretrain_steps < 0 or self.vision_pretrain_lr <= 0:
@@ -538,16 +546,19 @@ def sample_rows(specs: list[Any], rng: np.random.Generator, batch_size: int,
 
 
 def row_requests(specs: list[Any], idx: np.ndarray, keys: Sequence[tuple[str, bool]],
-                 rng: np.random.Generator, phrasing_fraction: float = 0.0) -> list[str]:
+                 rng: np.random.Generator, phrasing_fraction: float = 0.0,
+                 phrasing_split: str = "train") -> list[str]:
     """The user text of each row (:func:`sample_rows`' ``idx`` and ``keys``): the
-    alignment request, or the scene's instruction, reworded with the ``train`` phrasing
-    split (:func:`grounder.envs.phrasing.phrase`) with probability ``phrasing_fraction``."""
+    alignment request, or the scene's instruction, reworded with the ``phrasing_split``
+    phrasing split (:func:`grounder.envs.phrasing.phrase`) with probability
+    ``phrasing_fraction``."""
     requests = [DESCRIBE_REQUEST if key[0] == "describe" else specs[int(i)].instruction
                 for i, key in zip(idx, keys)]
     if phrasing_fraction <= 0:  # no draw: earlier runs' streams stay the same
         return requests
     reword = rng.random(len(idx)) < phrasing_fraction
-    return [phrase(specs[int(i)], "train").instruction if r and key[0] != "describe" else req
+    return [phrase(specs[int(i)], phrasing_split).instruction
+            if r and key[0] != "describe" else req
             for i, key, req, r in zip(idx, keys, requests, reword)]
 
 
@@ -634,7 +645,8 @@ class StepBatches:
             self.specs, rng, cfg.batch_size, cfg.simple_fraction, cfg.think_fraction,
             step < cfg.describe_steps, cfg.describe_fraction, cfg.swapped_layout_fraction,
             cfg.layout_order)
-        requests = row_requests(self.specs, idx, keys, rng, cfg.phrasing_fraction)
+        requests = row_requests(self.specs, idx, keys, rng, cfg.phrasing_fraction,
+                                cfg.phrasing_split)
         return build_batch(self.policies, shift_frames(self.frames[idx], rng, cfg.shift),
                            requests, keys, completions)
 

@@ -17,6 +17,7 @@ from grounder.envs.phrasing import (
     SPLIT_PHRASINGS,
     SYNONYMS,
     TARGET_NOUNS,
+    TRAIN_PHRASINGS,
     UnknownPhrasingError,
     check_phrasing,
     names,
@@ -63,38 +64,64 @@ def test_suite_is_the_benchmark_instruction_and_the_scene_never_changes(task):
                                                                "instruction": ""}
 
 
-def test_templates_of_the_three_splits_are_disjoint_and_heldout_is_not_the_vlas():
+def test_templates_of_the_splits_are_disjoint_and_heldout_is_not_the_vlas():
     suite = set(suite_templates())
-    train = {skeleton(t) for t in INSTRUCTION_TEMPLATES["train"]}
     heldout = {skeleton(t) for t in INSTRUCTION_TEMPLATES["heldout"]}
     vla = {skeleton(t) for t in VLA_TRAINING_TEMPLATES}
-    assert len(train) == len(INSTRUCTION_TEMPLATES["train"])
     assert len(heldout) == len(INSTRUCTION_TEMPLATES["heldout"])
-    assert not suite & train and not suite & heldout and not train & heldout
-    assert not (train | heldout) & vla
-    for t in (*train, *heldout):
-        assert set(re.findall(r"\{(\w+)\}", t)) == {"object", "target"}, t
+    for p in TRAIN_PHRASINGS:
+        train = {skeleton(t) for t in INSTRUCTION_TEMPLATES[p]}
+        assert len(train) == len(INSTRUCTION_TEMPLATES[p]), p
+        assert not suite & train and not suite & heldout and not train & heldout, p
+        assert not (train | heldout) & vla, p
+        for t in (*train, *heldout):
+            assert set(re.findall(r"\{(\w+)\}", t)) == {"object", "target"}, t
 
 
-def test_target_nouns_of_the_three_splits_are_disjoint():
+def test_train_wide_widens_train_and_keeps_it():
+    assert set(INSTRUCTION_TEMPLATES["train"]) < set(INSTRUCTION_TEMPLATES["train_wide"])
+    assert INSTRUCTION_TEMPLATES["train_wide"][:12] == INSTRUCTION_TEMPLATES["train"]
+    assert len(INSTRUCTION_TEMPLATES["train_wide"]) >= 2 * len(INSTRUCTION_TEMPLATES["train"])
+    for task in VL_THINK:
+        wide, narrow = TARGET_NOUNS["train_wide"][task], TARGET_NOUNS["train"][task]
+        assert wide[:len(narrow)] == narrow and len(wide) >= 5, task
+    more = 0
+    for v in VOCABULARIES:
+        for name, ts in SYNONYMS["train"][v].items():
+            wide = SYNONYMS["train_wide"][v][name]
+            assert wide[:len(ts)] == ts
+            more += len(wide) > len(ts)
+    assert more >= 40
+    # train draws stay what they were (the shipped grounders trained on them)
+    spec = _spec("public_info", 7, "train")
+    assert phrase(spec, "train").phrasing == "train"
+    assert phrase(spec, "train").template in INSTRUCTION_TEMPLATES["train"]
+
+
+def test_target_nouns_of_the_splits_are_disjoint():
     # "{c}" alone (a receptacle's name, the Color task's colour) is told apart by its terms
     by_split = {
         "suite": {skeleton(n) for t in TASKS for n in suite_nouns(t)},
         **{p: {skeleton(n) for ns in TARGET_NOUNS[p].values() for n in ns}
            for p in SPLIT_PHRASINGS}}
     for a, b in itertools.combinations(by_split, 2):
+        if {a, b} == set(TRAIN_PHRASINGS):
+            continue  # train_wide holds train
         shared = by_split[a] & by_split[b] - {"{c}"}
         assert not shared, (a, b, shared)
 
 
-def test_synonyms_of_the_three_splits_are_disjoint_and_do_not_contain_each_other():
+def test_synonyms_of_the_splits_are_disjoint_and_do_not_contain_each_other():
     suite = {n for v in VOCABULARIES for n in names(v)}
     split_terms = {p: {t for v in VOCABULARIES for ts in SYNONYMS[p][v].values() for t in ts}
                    for p in SPLIT_PHRASINGS}
-    train, heldout = split_terms["train"], split_terms["heldout"]
-    assert not train & heldout and not train & suite and not heldout & suite
-    for h, t in itertools.product(heldout, train):  # no train word inside a heldout one
-        assert not _contains(h, t) and not _contains(t, h), (h, t)
+    heldout = split_terms["heldout"]
+    assert not heldout & suite
+    for p in TRAIN_PHRASINGS:
+        train = split_terms[p]
+        assert not train & heldout and not train & suite, p
+        for h, t in itertools.product(heldout, train):  # no train word inside a heldout one
+            assert not _contains(h, t) and not _contains(t, h), (h, t)
 
 
 @pytest.mark.parametrize("vocabulary", VOCABULARIES)

@@ -28,6 +28,7 @@ SMALL = ["--hidden", "32", "--layers", "1", "--vision-depth", "1", "--vision-dim
     (["--think-fraction", "2"], "--think-fraction"),
     (["--swapped-layout-fraction", "-0.1"], "--swapped-layout-fraction"),
     (["--phrasing-fraction", "1.5"], "--phrasing-fraction"),
+    (["--phrasing-split", "heldout"], "--phrasing-split must be one of train, train_wide"),
     (["--layout-order", "shape_first"], "invalid choice"),
     (["--vision-lr-ratio", "-1"], "--vision-lr-ratio"),
     (["--describe-steps", "-3"], "--describe-steps"),
@@ -350,3 +351,8 @@ def test_phrasing_fraction_rewords_command_rows_with_the_train_split():
                 else phrase(specs[int(i)], "train").instruction)
         assert text == want
     assert any(a != b for a, b in zip(suite, reworded))
+    wide = warm_start.row_requests(specs, idx, keys, np.random.default_rng(1), 1.0,
+                                   "train_wide")
+    for i, k, text in zip(idx, keys, wide):
+        if k[0] != "describe":
+            assert text == phrase(specs[int(i)], "train_wide").instruction

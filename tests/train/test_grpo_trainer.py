@@ -157,6 +157,7 @@ def test_relative_reward_is_command_minus_baseline(run_args):
     ({"reward": "bogus"}, "unknown reward"),
     ({"num_generations": 3}, "num_generations"),
     ({"phrasing_fraction": 1.5}, "--phrasing_fraction"),
+    ({"phrasing_split": "heldout"}, "--phrasing_split must be one of train, train_wide"),
     ({"stop_at_step": 0}, "--stop_at_step"),
     ({"candidate_filter": "no.such:thing"}, None),
 ])
@@ -266,17 +267,19 @@ def test_aliasing_filter_plugs_into_the_trainer(run_args):
     assert result["filtered"] == sum(r["shared_with"] is not None for r in records)
 
 
-def test_phrasing_fraction_trains_on_the_train_phrasings(run_args):
+@pytest.mark.parametrize("split", ["train", "train_wide"])
+def test_phrasing_fraction_trains_on_the_train_phrasings(run_args, split):
     from grounder.envs.phrasing import phrase
     from grounder.envs.spec import EpisodeSpec, sample_spec
 
-    result = _train(run_args(max_steps=1, save_steps=10, phrasing_fraction=1.0))
+    result = _train(run_args(max_steps=1, save_steps=10, phrasing_fraction=1.0,
+                             phrasing_split=split))
     rows = list(RolloutLog.read(result["adapter"].parent / "rollouts.jsonl"))
     assert rows
     for r in rows:  # what the policy read and the raw baseline sent: the train rewording
         spec = EpisodeSpec.from_dict(r["spec"])
         suite = sample_spec(spec.task, spec.seed, spec.split, spec.start)
-        assert r["instruction"] == spec.instruction == phrase(suite, "train").instruction
+        assert r["instruction"] == spec.instruction == phrase(suite, split).instruction
         assert spec.instruction != suite.instruction
 
 
