@@ -46,6 +46,8 @@ class Config:
 
     tasks: str = arg("vl_think", "comma-separated VL-Think tasks and/or groups")
     policies: str = arg("prior,grounder", "evaluator command policies (grounder.evaluate)")
+    policy_model: str = arg("embedded", "the command policy's base model (grounder.evaluate's "
+                            "--policy_model: embedded, embedded-v1, a folder, ...)")
     policy_adapter: str | None = arg(None, "the grounder's adapter (default: the shipped one)")
     seeds: str = arg("0,1,2", "evaluation seeds (the evaluator's episodes)")
     episodes: int = arg(10, "episodes per task and evaluation seed")
@@ -142,20 +144,26 @@ def main(argv: list[str] | None = None) -> int:
     import torch
 
     from grounder.envs import VL_THINK
-    from grounder.evaluate import EvalConfig, check_policy_name, make_policy
+    from grounder.evaluate import (
+        EvalConfig,
+        check_policy_model,
+        check_policy_name,
+        make_policy,
+    )
     from grounder.policy.prior_commands import names_target
     from grounder.recipes.warm_start import first_frames
 
     a = parse_config(Config, argv, PROG, __doc__)
     torch.set_num_threads(1)
     cfg = EvalConfig(tasks=a.tasks, policies=a.policies, seeds=a.seeds, episodes=a.episodes,
-                     policy_adapter=a.policy_adapter)
+                     policy_model=a.policy_model, policy_adapter=a.policy_adapter)
     try:  # bad input: one line, exit 2, before any rendering
         tasks = cfg.task_names()
         seeds = cfg.seed_list()
         cfg.check_episodes()
         for name in a.policies.split(","):
             check_policy_name(name)
+        check_policy_model(a.policy_model)
         if not set(tasks) <= set(VL_THINK):
             raise ValueError(f"--tasks: VL-Think tasks only, not "
                              f"{', '.join(sorted(set(tasks) - set(VL_THINK)))}")

@@ -263,6 +263,21 @@ def resolve_starts(text: str) -> dict[str, str]:
         raise EvalInputError(str(err)) from None
 
 
+def check_policy_model(policy_model: str) -> None:
+    """Raise :class:`EvalInputError` (one line) when ``--policy_model`` names an embedded
+    grounder that is not there or a local folder that does not exist."""
+    from grounder.policy.vlm import EMBEDDED_MODELS
+
+    if policy_model in EMBEDDED_MODELS:
+        folder = EMBEDDED_MODELS[policy_model]
+        if not (folder / "model.safetensors").is_file():
+            raise EvalInputError(f"no embedded grounder at {folder}; train it with "
+                                 "python -m grounder.recipes.warm_start, or pass --policy-model")
+    elif not policy_model.startswith("tiny"):
+        if policy_model.startswith((".", "/")) and not Path(policy_model).exists():
+            raise EvalInputError(f"no policy model at {policy_model}")
+
+
 def check_config(cfg: EvalConfig) -> dict[str, Any]:
     """Validate everything checkable before heavy work; returns the resolved pieces.
 
@@ -285,16 +300,8 @@ def check_config(cfg: EvalConfig) -> dict[str, Any]:
     if cfg.metric not in METRICS:
         raise EvalInputError(f"unknown metric {cfg.metric!r}; choose final or any_step")
     needs_vlm = any(p in ("prior", "simple") for p in policies)
-    from grounder.policy.vlm import EMBEDDED_MODELS
-
-    if needs_vlm and cfg.policy_model in EMBEDDED_MODELS:
-        folder = EMBEDDED_MODELS[cfg.policy_model]
-        if not (folder / "model.safetensors").is_file():
-            raise EvalInputError(f"no embedded grounder at {folder}; train it with "
-                                 "python -m grounder.recipes.warm_start, or pass --policy-model")
-    elif needs_vlm and not cfg.policy_model.startswith("tiny"):
-        if cfg.policy_model.startswith((".", "/")) and not Path(cfg.policy_model).exists():
-            raise EvalInputError(f"no policy model at {cfg.policy_model}")
+    if needs_vlm:
+        check_policy_model(cfg.policy_model)
     if cfg.policy_adapter is not None and not Path(cfg.policy_adapter).is_dir():
         raise EvalInputError(f"no policy adapter at {cfg.policy_adapter}")
     if "grounder" in policies and cfg.policy_adapter is None and not (

@@ -119,6 +119,7 @@ def test_effects_compare_held_out_with_train_parts(benchmark_script):
     (["--tasks", "pepper"], "VL-Think tasks only"),
     (["--seeds", "x"], "--seeds must be comma-separated integers"),
     (["--episodes", "0"], "--episodes must be >= 1"),
+    (["--policy_model", "./no/such/model"], "no policy model at ./no/such/model"),
 ])
 def test_wording_factors_bad_input_exits_2_with_one_line(benchmark_script, tmp_path, capsys,
                                                         argv, message):
