@@ -1,4 +1,4 @@
-"""benchmarks/heldout_retention.py and benchmarks/wording_factors.py: where a policy's
+"""benchmarks/heldout_retention.py, wording_factors.py and wording_factors_compare.py: where a policy's
 gain survives held-out phrasings, and which part of the wording breaks it."""
 
 from __future__ import annotations
@@ -126,6 +126,58 @@ def test_wording_factors_bad_input_exits_2_with_one_line(benchmark_script, tmp_p
     wf = benchmark_script("wording_factors")
     with pytest.raises(SystemExit) as err:
         wf.main([*argv, "--out", str(tmp_path / "out")])
+    assert err.value.code == 2
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert len(lines) == 1 and message in lines[0]
+    assert not (tmp_path / "out").exists()
+
+
+def _wording_rows(policy: str, hit: float) -> pd.DataFrame:
+    import itertools
+
+    rows = []
+    for cell in itertools.product(("suite", "train", "heldout"), repeat=3):
+        for episode in range(4):
+            rows.append({"policy": policy, "task": "color", "eval_seed": 0, "episode": episode,
+                         **dict(zip(("template", "noun", "term"), cell)),
+                         "names_target": episode < 4 * (hit if cell[2] != "heldout" else 0.5)})
+    return pd.DataFrame(rows)
+
+
+def test_wording_factors_compare_puts_runs_side_by_side(benchmark_script, tmp_path):
+    benchmark_script("wording_factors")
+    cmp = benchmark_script("wording_factors_compare")
+    for label, hit in (("a", 1.0), ("b", 0.75)):
+        (tmp_path / label).mkdir()
+        _wording_rows("prior", hit).to_csv(tmp_path / label / "wording_factors.csv", index=False)
+    assert cmp.main(["--run", f"a={tmp_path / 'a'}", "--run", f"b={tmp_path / 'b'}",
+                     "--out", str(tmp_path / "out")]) == 0
+    table = pd.read_csv(tmp_path / "out" / "compare.csv").set_index("label")
+    assert list(table.index) == ["a", "b"]
+    assert table.loc["a", "all_suite"] == 100.0 and table.loc["b", "all_suite"] == 75.0
+    assert table.loc["a", "all_heldout"] == table.loc["b", "all_heldout"] == 50.0
+    assert table.loc["a", "effect_term"] == -50.0 and table.loc["b", "effect_term"] == -25.0
+    assert table.loc["a", "effect_template"] == 0.0
+    assert (tmp_path / "out" / "compare.png").is_file()
+
+
+@pytest.mark.parametrize("runs, message", [
+    (["nolabel"], "--run wants LABEL=DIR"),
+    (["a=/no/such/dir"], "no wording_factors.csv in /no/such/dir"),
+    (["a=A", "b=B"], "the runs cover other episodes or cells"),
+])
+def test_wording_factors_compare_bad_input_exits_2(benchmark_script, tmp_path, capsys, runs,
+                                                   message):
+    benchmark_script("wording_factors")
+    cmp = benchmark_script("wording_factors_compare")
+    for folder, rows in (("A", _wording_rows("prior", 1.0)),
+                         ("B", _wording_rows("prior", 1.0).query("episode < 2"))):
+        (tmp_path / folder).mkdir()
+        rows.to_csv(tmp_path / folder / "wording_factors.csv", index=False)
+    argv = [x for r in runs for x in ("--run", r.replace("=A", f"={tmp_path / 'A'}")
+                                      .replace("=B", f"={tmp_path / 'B'}"))]
+    with pytest.raises(SystemExit) as err:
+        cmp.main([*argv, "--out", str(tmp_path / "out")])
     assert err.value.code == 2
     lines = capsys.readouterr().err.strip().splitlines()
     assert len(lines) == 1 and message in lines[0]
