@@ -95,6 +95,9 @@ def plot(table: pd.DataFrame, path: Path) -> None:
         part["measure"] = part.measure.str.removeprefix(prefix)
         sns.barplot(data=part, x="measure", y="points", hue="label", ax=ax)
         ax.set(title=title, xlabel="", ylabel="")
+        ax.legend(loc="upper center" if prefix == "all_" else "lower left", ncol=3,
+                  fontsize=8)
+    axes[0].set_ylim(0, 115)  # room for the legend above the bars
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
