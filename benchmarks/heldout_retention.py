@@ -44,6 +44,7 @@ from grounder.envs.phrasing import SYNONYMS, names, phrase, vocabulary_of
 from grounder.envs.spec import EpisodeSpec
 from grounder.evaluate import EPISODE_KEY, episode_set, policy_rows
 from grounder.policy.prior_commands import names_target
+from grounder.results import save_csvs
 
 PROG = "python benchmarks/heldout_retention.py"
 KINDS = ("known word", "new words", "own name")
@@ -188,10 +189,8 @@ def main(argv: list[str] | None = None) -> int:
         episodes, table = measure(Path(a.suite), Path(a.heldout), a.policy, a.baseline)
     except ValueError as err:  # one line alone, exit 2
         exit_with_error(PROG, str(err))
-    out = Path(a.out)
-    out.mkdir(parents=True, exist_ok=True)
-    table.to_csv(out / "heldout_retention.csv", index=False)
-    episodes.to_csv(out / "heldout_retention_episodes.csv", index=False)
+    out = save_csvs(a.out, {"heldout_retention.csv": table,
+                            "heldout_retention_episodes.csv": episodes})
     shown = table.round(2)
     (out / "heldout_retention.md").write_text(shown.to_markdown(index=False) + "\n")
     plot(table, out / "heldout_retention.png")

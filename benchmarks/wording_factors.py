@@ -139,8 +139,6 @@ def plot(summary: pd.DataFrame, path) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point."""
-    from pathlib import Path
-
     import torch
 
     from grounder.envs import VL_THINK
@@ -152,6 +150,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     from grounder.policy.prior_commands import names_target
     from grounder.recipes.warm_start import first_frames
+    from grounder.results import save_csvs
 
     a = parse_config(Config, argv, PROG, __doc__)
     torch.set_num_threads(1)
@@ -193,13 +192,10 @@ def main(argv: list[str] | None = None) -> int:
                                  "instruction": worded[i].instruction, "command": command,
                                  "names_target": names_target(command, spec)})
     df = pd.DataFrame(rows)
-    out = Path(a.out)
-    out.mkdir(parents=True, exist_ok=True)
-    df.to_csv(out / "wording_factors.csv", index=False)
     summary = (df.groupby(["policy", *PARTS, "task"]).names_target.mean().reset_index())
-    summary.to_csv(out / "wording_factors_summary.csv", index=False)
     eff = effects(summary)
-    eff.to_csv(out / "wording_factors_effects.csv", index=False)
+    out = save_csvs(a.out, {"wording_factors.csv": df, "wording_factors_summary.csv": summary,
+                            "wording_factors_effects.csv": eff})
     plot(summary, out / "wording_factors.png")
     with pd.option_context("display.width", 200):
         print(eff.round(3).to_string(index=False))

@@ -19,6 +19,7 @@ from pathlib import Path
 import pandas as pd
 
 from grounder.args import exit_with_error, parse_config, repeated
+from grounder.results import save_csvs
 
 PROG = "python benchmarks/wording_factors_compare.py"
 KEY = ["task", "eval_seed", "episode", "template", "noun", "term"]
@@ -110,9 +111,7 @@ def main(argv: list[str] | None = None) -> int:
         table = compare([read_run(r) for r in a.run])
     except ValueError as err:
         exit_with_error(PROG, str(err))
-    out = Path(a.out)
-    out.mkdir(parents=True, exist_ok=True)
-    table.to_csv(out / "compare.csv", index=False)
+    out = save_csvs(a.out, {"compare.csv": table})
     (out / "compare.md").write_text(table.to_markdown(index=False) + "\n")
     plot(table, out / "compare.png")
     print(table.to_string(index=False))
