@@ -29,8 +29,9 @@ vocabulary (:mod:`grounder.policy.prior_commands`):
 
 The same is measured on commands drawn from the prior sampler itself (``policy=sampler``,
 the distribution the warm start imitates: its accuracy is 1 by construction). Writes
-``grounder_prior.csv`` (one row per command), ``grounder_prior_summary.csv`` and
-``grounder_prior.png`` under ``--out``.
+``grounder_prior.csv`` (one row per command), ``grounder_prior_summary.csv`` (per family),
+``grounder_prior_by_task.csv`` (the same per task) and ``grounder_prior.png`` under
+``--out``.
 """
 
 from __future__ import annotations
@@ -248,18 +249,20 @@ def main(argv: Sequence[str] | None = None) -> None:
     df.to_csv(out / "grounder_prior.csv", index=False)
     summary = summarize(df)
     summary.to_csv(out / "grounder_prior_summary.csv", index=False)
+    summarize(df, "task").to_csv(out / "grounder_prior_by_task.csv", index=False)
     with pd.option_context("display.width", 200, "display.max_rows", 200):
         print(summary.to_string(index=False))
     plot(df, summary, out / "grounder_prior.png")
 
 
-def summarize(df: pd.DataFrame) -> pd.DataFrame:
-    """Long table: (policy, prompt_set, thinking, family, metric, value, chance, n)."""
+def summarize(df: pd.DataFrame, level: str = "family") -> pd.DataFrame:
+    """Long table: (policy, prompt_set, thinking, ``level``, metric, value, chance, n), with
+    ``level`` ``family`` or ``task``."""
     recs = []
-    for (policy, prompt_set, thinking, family), g in df.groupby(
-            ["policy", "prompt_set", "thinking", "family"]):
+    for (policy, prompt_set, thinking, group), g in df.groupby(
+            ["policy", "prompt_set", "thinking", level]):
         base = {"policy": policy, "prompt_set": prompt_set, "thinking": thinking,
-                "family": family}
+                level: group}
         recs.append({**base, "metric": "answer_rate", "value": (g.fallback == "answer").mean(),
                      "chance": np.nan, "n": len(g)})
         recs.append({**base, "metric": "truthful", "value": g.truthful.mean(),

@@ -62,6 +62,11 @@ class WarmStartConfig:
     init: str = arg("", "Start from this saved model (a warm-start final/ or export; weights only, "
                         "fresh optimizer and schedule) instead of a random init; empty = random "
                         "init.")
+    vision_init: str = arg("", "Replace the model's vision tower (with its merger) and image "
+                               "processor by those of this saved model, keeping the language "
+                               "model: e.g. a tower pretrained at another --image-side by "
+                               "benchmarks/grounder_vision_features.py --save. Pass the same "
+                               "--image-side. Empty = keep the model's own.")
     export: str = arg("", "Also write the final model here (grounder/policy/embedded ships it); "
                           "empty = no.")
     tasks: str = arg("vl_think,rl4vla", "Tasks or groups, comma-separated.")
@@ -189,6 +194,16 @@ class WarmStartConfig:
             raise ArgsError(f"--feature-scale must be > 0, got {self.feature_scale}")
         if self.init and not (Path(self.init) / "config.json").is_file():
             raise ArgsError(f"--init: no saved model at {self.init} (config.json missing)")
+        if self.vision_init:
+            shape = saved_vision_shape(self.vision_init)
+            if shape is None:
+                raise ArgsError(f"--vision-init: no saved grounder at {self.vision_init} "
+                                "(config.json or preprocessor_config.json missing)")
+            for field, value in shape.items():
+                if getattr(self, field) != value:  # the run's record must say what it is
+                    flag = "--" + field.replace("_", "-")
+                    raise ArgsError(f"--vision-init's tower has {flag} {value}: pass {flag} "
+                                    f"{value}, not {getattr(self, field)}")
         if self.lr <= 0 or self.hidden % 4 or self.hidden < 16 or self.layers < 1:
             raise ArgsError("--lr must be > 0, --hidden a multiple of 4 (>= 16), --layers >= 1")
         if self.image_side < 56 or self.image_side % 28:
@@ -214,6 +229,43 @@ class WarmStartConfig:
 
 
 Config = WarmStartConfig
+
+
+def saved_vision_shape(path: str | Path) -> dict[str, int] | None:
+    """``{"image_side", "vision_dim", "vision_depth"}`` of the grounder saved at ``path``
+    (the side its processor resizes frames to: the square root of ``max_pixels``), or None
+    when ``path`` holds no saved grounder."""
+    folder = Path(path)
+    files = [folder / "config.json", folder / "preprocessor_config.json"]
+    if not all(f.is_file() for f in files):
+        return None
+    vision = json.loads(files[0].read_text()).get("vision_config", {})
+    processor = json.loads(files[1].read_text())
+    pixels = processor.get("max_pixels") or processor.get("size", {}).get("longest_edge")
+    return {"image_side": round(pixels ** 0.5) if pixels else 0,
+            "vision_dim": vision.get("embed_dim", 0), "vision_depth": vision.get("depth", 0)}
+
+
+def with_vision_tower(model: Any, path: str | Path) -> tuple[Any, Any]:
+    """``model`` with the vision tower (and merger) of the grounder saved at ``path`` in
+    place of its own, and that grounder's image processor: ``(model, image_processor)``.
+
+    The tower may differ in width, depth or image side (Qwen2-VL's tower has no learned
+    position grid); its merger must emit the language model's width.
+
+    Raises:
+        ValueError: the donor's merger emits another width than the language model reads.
+    """
+    from grounder.policy.vlm import load_embedded
+
+    donor, _, image_processor = load_embedded(path)
+    width = donor.config.vision_config.hidden_size
+    if width != model.config.text_config.hidden_size:
+        raise ValueError(f"the vision tower at {path} emits {width}-d features; the language "
+                         f"model reads {model.config.text_config.hidden_size}")
+    model.model.visual = donor.model.visual
+    model.config.vision_config = donor.config.vision_config
+    return model, image_processor
 
 
 def build_fresh_model(cfg: WarmStartConfig, tokenizer: Any = None) -> tuple[Any, Any, Any]:
@@ -781,6 +833,9 @@ def train(cfg: WarmStartConfig) -> Path:
             pretrain_vision_tower(model, CommandPolicy(model, tokenizer, image_processor),
                                   frames[boarded], board_labels([specs[k] for k in boarded]),
                                   cfg.vision_pretrain_steps, cfg.seed, cfg.vision_pretrain_lr)
+    if cfg.vision_init and ckpt is None:  # a resumed checkpoint already holds the new tower
+        model, image_processor = with_vision_tower(model, cfg.vision_init)
+        print(f"vision tower and image processor from {cfg.vision_init}", flush=True)
     policies = {(ps, th): CommandPolicy(model, tokenizer, image_processor,
                                         config=PolicyConfig(prompt_set=ps, thinking=th,
                                                             prior_rules=cfg.prior_rules))

@@ -319,6 +319,52 @@ def test_vision_pretraining_moves_the_tower_and_a_frozen_tower_stays_there(tmp_p
     assert not all(torch.equal(runs["1"][k], runs["2"][k]) for k in lm)
 
 
+def _saved_tower(path, **shape):
+    """A saved tiny grounder (language model as wide as SMALL's) to take a tower from."""
+    from grounder.policy.tiny import build_tiny_qwen_vl
+
+    model, tok, ip = build_tiny_qwen_vl(seed=7, hidden=32, layers=1, **shape)
+    return warm_start.save_model(path, model, tok, ip, {"source": "test"})
+
+
+def test_vision_init_bad_input_is_one_line_exit_2(tmp_path, capsys):
+    donor = _saved_tower(tmp_path / "tower", vision_depth=2, vision_dim=24, image_side=84)
+    for argv, message in [
+        (["--vision-init", str(tmp_path / "none")], "--vision-init: no saved grounder"),
+        (["--vision-init", str(donor), *SMALL],
+         "--vision-init's tower has --image-side 84: pass --image-side 84, not 56"),
+        (["--vision-init", str(donor), *SMALL, "--image-side", "84"],
+         "--vision-init's tower has --vision-dim 24: pass --vision-dim 24, not 16"),
+    ]:
+        with pytest.raises(SystemExit) as err:
+            warm_start.main(argv)
+        assert err.value.code == 2
+        assert message in capsys.readouterr().err.strip().splitlines()[-1]
+
+
+def test_vision_init_swaps_in_the_tower_and_its_image_side(tmp_path):
+    """--vision-init: the run reads frames at the donor's side through the donor's tower
+    (kept frozen here), and its language model trains."""
+    from grounder.policy.vlm import load_embedded
+
+    torch.set_num_threads(1)
+    donor = _saved_tower(tmp_path / "tower", vision_depth=2, vision_dim=24, image_side=84)
+    cfg = _cfg(tmp_path, "--steps", "2", "--vision-init", str(donor), "--image-side", "84",
+               "--vision-dim", "24", "--vision-depth", "2", "--vision-lr-ratio", "0")
+    trained, _, ip = load_embedded(warm_start.train(cfg))
+    tower = load_embedded(donor)[0]
+    assert ip.size["longest_edge"] == 84 * 84
+    assert trained.config.vision_config.embed_dim == 24
+    theirs = tower.model.visual.state_dict()
+    assert all(torch.equal(v, theirs[k]) for k, v in trained.model.visual.state_dict().items())
+    fresh = warm_start.build_fresh_model(cfg)[0].state_dict()
+    after = trained.state_dict()
+    lm = [k for k in fresh if "language_model" in k]
+    assert lm and not all(torch.equal(fresh[k], after[k]) for k in lm)
+    assert warm_start.saved_vision_shape(tmp_path / "run" / "final") == {
+        "image_side": 84, "vision_dim": 24, "vision_depth": 2}
+
+
 def test_frame_features_are_the_image_tokens_per_frame_in_any_batch():
     from grounder.policy.tiny import build_tiny_qwen_vl
     from grounder.policy.vlm import CommandPolicy, PolicyConfig
