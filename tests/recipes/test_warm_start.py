@@ -365,6 +365,16 @@ def test_vision_init_swaps_in_the_tower_and_its_image_side(tmp_path):
         "image_side": 84, "vision_dim": 24, "vision_depth": 2}
 
 
+def test_a_tower_for_another_language_model_width_is_refused(tmp_path):
+    from grounder.policy.tiny import build_tiny_qwen_vl
+
+    wide, tok, ip = build_tiny_qwen_vl(hidden=48, layers=1, vision_dim=16, image_side=56)
+    donor = warm_start.save_model(tmp_path / "wide", wide, tok, ip, {"source": "test"})
+    model = build_tiny_qwen_vl(hidden=32, layers=1, vision_dim=16, image_side=56)[0]
+    with pytest.raises(ValueError, match="emits 48-d features; the language model reads 32"):
+        warm_start.with_vision_tower(model, donor)
+
+
 def test_frame_features_are_the_image_tokens_per_frame_in_any_batch():
     from grounder.policy.tiny import build_tiny_qwen_vl
     from grounder.policy.vlm import CommandPolicy, PolicyConfig
