@@ -17,12 +17,11 @@ it is informative (``position_ok``). Writes ``compare.csv``, ``compare.md`` and
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import pandas as pd
 
 from grounder.args import exit_with_error, parse_config, repeated
-from grounder.results import save_csvs
+from grounder.results import labelled_run, save_csvs
 
 PROG = "python benchmarks/grounder_prior_compare.py"
 KEY = ["task", "episode", "sample"]
@@ -45,12 +44,7 @@ def read_run(spec: str) -> pd.DataFrame:
     Raises:
         ValueError: one line (no ``=``, or no grounder_prior.csv in DIR).
     """
-    label, sep, folder = spec.partition("=")
-    if not sep or not label or not folder:
-        raise ValueError(f"--run wants LABEL=DIR, got {spec!r}")
-    path = Path(folder) / "grounder_prior.csv"
-    if not path.is_file():
-        raise ValueError(f"no grounder_prior.csv in {folder}")
+    label, path = labelled_run(spec, "grounder_prior.csv")
     df = pd.read_csv(path)
     return df[df.policy != "sampler"].assign(label=label)
 

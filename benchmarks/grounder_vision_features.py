@@ -53,7 +53,8 @@ class Config(ThreadArgs):
     test_scenes: int = arg(40, "held-out scenes per task")
     steps: int = arg(1500, "vision pretraining steps")
     seed: int = arg(0, "seed of the fresh grounder and of its vision pretraining")
-    out: str = arg("benchmarks/results/grounder_vision_resolution", "folder of grounder_vision_features.csv and .png")
+    out: str = arg("benchmarks/results/grounder_vision_resolution",
+                   "folder of grounder_vision_features.csv and .png")
     save: str | None = arg(None, "save the grounder with the first side's pretrained tower "
                            "here (warm_start --init)")
     image_sides: str = arg("84", "comma-separated model image sides to pretrain a tower at "

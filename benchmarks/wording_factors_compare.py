@@ -19,7 +19,7 @@ from pathlib import Path
 import pandas as pd
 
 from grounder.args import exit_with_error, parse_config, repeated
-from grounder.results import save_csvs
+from grounder.results import labelled_run, save_csvs
 
 PROG = "python benchmarks/wording_factors_compare.py"
 KEY = ["task", "eval_seed", "episode", "template", "noun", "term"]
@@ -40,13 +40,7 @@ def read_run(spec: str) -> pd.DataFrame:
     Raises:
         ValueError: one line (no ``=``, or no wording_factors.csv in DIR).
     """
-    label, sep, folder = spec.partition("=")
-    if not sep or not label or not folder:
-        raise ValueError(f"--run wants LABEL=DIR, got {spec!r}")
-    path = next((p for p in (Path(folder) / "wording_factors.csv",
-                             Path(folder) / "wording_factors.csv.gz") if p.is_file()), None)
-    if path is None:
-        raise ValueError(f"no wording_factors.csv in {folder}")
+    label, path = labelled_run(spec, "wording_factors.csv", "wording_factors.csv.gz")
     df = pd.read_csv(path)
     several = df.policy.nunique() > 1
     df["policy"] = [f"{label}/{p}" if several else label for p in df.policy]

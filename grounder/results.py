@@ -7,6 +7,22 @@ from pathlib import Path
 from typing import Any
 
 
+def labelled_run(spec: str, *names: str) -> tuple[str, Path]:
+    """``LABEL=DIR`` (a ``--run`` of the ``*_compare.py`` benchmarks) -> ``(label, the
+    first of names found in DIR)``.
+
+    Raises:
+        ValueError: one line (no ``=``, an empty part, or none of ``names`` in DIR).
+    """
+    label, sep, folder = spec.partition("=")
+    if not sep or not label or not folder:
+        raise ValueError(f"--run wants LABEL=DIR, got {spec!r}")
+    path = next((Path(folder) / n for n in names if (Path(folder) / n).is_file()), None)
+    if path is None:
+        raise ValueError(f"no {names[0]} in {folder}")
+    return label, path
+
+
 def open_text(path: str | Path) -> Any:
     """A text file for reading, gzip-compressed when its name ends in ``.gz`` (a kept
     rollout log is compressed in the repository); undecodable bytes are replaced."""

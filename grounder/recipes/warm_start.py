@@ -65,8 +65,9 @@ class WarmStartConfig:
     vision_init: str = arg("", "Replace the model's vision tower (with its merger) and image "
                                "processor by those of this saved model, keeping the language "
                                "model: e.g. a tower pretrained at another --image-side by "
-                               "benchmarks/grounder_vision_features.py --save. Pass the same "
-                               "--image-side. Empty = keep the model's own.")
+                               "benchmarks/grounder_vision_features.py --save. Pass its "
+                               "--image-side, --vision-dim and --vision-depth. Empty = keep "
+                               "the model's own.")
     export: str = arg("", "Also write the final model here (grounder/policy/embedded ships it); "
                           "empty = no.")
     tasks: str = arg("vl_think,rl4vla", "Tasks or groups, comma-separated.")
