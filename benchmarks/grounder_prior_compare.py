@@ -4,7 +4,8 @@
         --run tower140=data/gp_tower140 --out benchmarks/results/grounder_tower_140
 
 Each ``--run LABEL=DIR`` reads ``DIR/grounder_prior.csv`` (one row per command; the
-model's rows, not the prior sampler's). Every run must hold the same scenes and samples,
+model's rows, not the prior sampler's), or ``grounder_prior.csv.gz`` as the repository's
+result folders keep it. Every run must hold the same scenes and samples,
 so the columns compare the same episodes. Per label and task (and over all tasks) it
 reports the share of commands whose ``<think>`` layout is the scene's
 (``layout_ok``), whose target line is the scene's target (``think_target_ok``), whose
@@ -44,7 +45,7 @@ def read_run(spec: str) -> pd.DataFrame:
     Raises:
         ValueError: one line (no ``=``, or no grounder_prior.csv in DIR).
     """
-    label, path = labelled_run(spec, "grounder_prior.csv")
+    label, path = labelled_run(spec, "grounder_prior.csv", "grounder_prior.csv.gz")
     df = pd.read_csv(path)
     return df[df.policy != "sampler"].assign(label=label)
 

@@ -37,21 +37,23 @@ def test_summary_per_task_splits_what_the_family_pools(benchmark_script):
     assert arrow.loc["acc_position", "value"] == 1.0 and shape.loc["acc_position", "n"] == 4
 
 
-def _prior_csv(folder, task_right: dict[str, list[bool]]):
+def _prior_csv(folder, task_right: dict[str, list[bool]], name: str = "grounder_prior.csv"):
     rows = [{"policy": "embedded", "task": task, "episode": i, "sample": 0, "layout_ok": ok,
              "think_target_ok": ok, "target_copies_listing": True, "truthful": ok,
              "position_used": True, "position_ok": ok, "position_chance": 1 / 3}
             for task, oks in task_right.items() for i, ok in enumerate(oks)]
     rows.append({**rows[0], "policy": "sampler", "truthful": True})  # not the model's
     folder.mkdir()
-    pd.DataFrame(rows).to_csv(folder / "grounder_prior.csv", index=False)
+    pd.DataFrame(rows).to_csv(folder / name, index=False)
     return folder
 
 
 def test_compare_puts_runs_side_by_side_per_task(benchmark_script, tmp_path):
     gpc = benchmark_script("grounder_prior_compare")
     old = _prior_csv(tmp_path / "old", {"arrow": [True, True], "shape": [False, False]})
-    new = _prior_csv(tmp_path / "new", {"arrow": [True, True], "shape": [True, False]})
+    # compressed, as the repository's result folders keep it
+    new = _prior_csv(tmp_path / "new", {"arrow": [True, True], "shape": [True, False]},
+                     "grounder_prior.csv.gz")
     gpc.main(["--run", f"old={old}", "--run", f"new={new}", "--out", str(tmp_path / "out")])
     table = pd.read_csv(tmp_path / "out" / "compare.csv").set_index(["label", "task",
                                                                       "metric"]).value
