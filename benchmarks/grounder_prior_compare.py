@@ -45,7 +45,7 @@ def read_run(spec: str) -> pd.DataFrame:
     Raises:
         ValueError: one line (no ``=``, or no grounder_prior.csv in DIR).
     """
-    label, path = labelled_run(spec, "grounder_prior.csv", "grounder_prior.csv.gz")
+    label, path = labelled_run(spec, "grounder_prior.csv")
     df = pd.read_csv(path)
     return df[df.policy != "sampler"].assign(label=label)
 

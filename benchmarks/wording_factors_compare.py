@@ -40,7 +40,7 @@ def read_run(spec: str) -> pd.DataFrame:
     Raises:
         ValueError: one line (no ``=``, or no wording_factors.csv in DIR).
     """
-    label, path = labelled_run(spec, "wording_factors.csv", "wording_factors.csv.gz")
+    label, path = labelled_run(spec, "wording_factors.csv")
     df = pd.read_csv(path)
     several = df.policy.nunique() > 1
     df["policy"] = [f"{label}/{p}" if several else label for p in df.policy]

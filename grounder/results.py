@@ -7,19 +7,21 @@ from pathlib import Path
 from typing import Any
 
 
-def labelled_run(spec: str, *names: str) -> tuple[str, Path]:
-    """``LABEL=DIR`` (a ``--run`` of the ``*_compare.py`` benchmarks) -> ``(label, the
-    first of names found in DIR)``.
+def labelled_run(spec: str, name: str) -> tuple[str, Path]:
+    """``LABEL=DIR`` (a ``--run`` of the ``*_compare.py`` benchmarks) -> ``(label,
+    DIR/name)``, or ``DIR/name.gz`` where only the compressed table is there (as the
+    repository's result folders keep it).
 
     Raises:
-        ValueError: one line (no ``=``, an empty part, or none of ``names`` in DIR).
+        ValueError: one line (no ``=``, an empty part, or neither file in DIR).
     """
     label, sep, folder = spec.partition("=")
     if not sep or not label or not folder:
         raise ValueError(f"--run wants LABEL=DIR, got {spec!r}")
-    path = next((Path(folder) / n for n in names if (Path(folder) / n).is_file()), None)
+    path = next((p for p in (Path(folder) / name, Path(folder) / f"{name}.gz")
+                 if p.is_file()), None)
     if path is None:
-        raise ValueError(f"no {names[0]} in {folder}")
+        raise ValueError(f"no {name} in {folder}")
     return label, path
 
 
