@@ -1,8 +1,8 @@
 """Where a policy's gain survives held-out phrasings: retention by the held-out term's kind.
 
     python benchmarks/heldout_retention.py \\
-        --suite benchmarks/results/grpo_v3/eval_suite \\
-        --heldout benchmarks/results/grpo_v3/eval_heldout \\
+        --suite benchmarks/results/grounder_tower_140_more_data/grpo_ws15/eval_suite \\
+        --heldout benchmarks/results/grounder_tower_140_more_data/grpo_ws15/eval_heldout \\
         --policy grounder --out benchmarks/results/heldout_retention
 
 Both folders are evaluator folders (``episodes.csv`` of ``grounder.evaluate`` or
@@ -50,13 +50,16 @@ PROG = "python benchmarks/heldout_retention.py"
 KINDS = ("known word", "new words", "own name")
 
 
+# The shipped adapter's run: its evaluations under both phrasings.
+SHIPPED_RUN = "benchmarks/results/grounder_tower_140_more_data/grpo_ws15"
+
 @dataclass
 class Config:
     """Arguments of ``python benchmarks/heldout_retention.py``."""
 
-    suite: str = field(default="benchmarks/results/grpo_v3/eval_suite",
+    suite: str = field(default=f"{SHIPPED_RUN}/eval_suite",
                        metadata={"help": "evaluator folder under --phrasing suite"})
-    heldout: str = field(default="benchmarks/results/grpo_v3/eval_heldout",
+    heldout: str = field(default=f"{SHIPPED_RUN}/eval_heldout",
                          metadata={"help": "evaluator folder under --phrasing heldout, on "
                                            "the same episodes"})
     policy: str = field(default="grounder", metadata={"help": "the policy whose gain is read"})

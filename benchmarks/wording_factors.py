@@ -47,7 +47,7 @@ class Config:
     tasks: str = arg("vl_think", "comma-separated VL-Think tasks and/or groups")
     policies: str = arg("prior,grounder", "evaluator command policies (grounder.evaluate)")
     policy_model: str = arg("embedded", "the command policy's base model (grounder.evaluate's "
-                            "--policy_model: embedded, embedded-v1, a folder, ...)")
+                            "--policy_model: embedded, embedded-v2, a folder, ...)")
     policy_adapter: str | None = arg(None, "the grounder's adapter (default: the shipped one)")
     seeds: str = arg("0,1,2", "evaluation seeds (the evaluator's episodes)")
     episodes: int = arg(10, "episodes per task and evaluation seed")

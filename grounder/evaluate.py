@@ -76,7 +76,7 @@ class EvalConfig(VLAArgs, EpisodeArgs, WorkerArgs):
                         "description, name, concept)")
     metric: str = arg("final", "final (final-step success) or any_step")
     policy_model: str = arg("embedded", "command-policy VLM: embedded (the shipped tiny "
-                            "grounder; embedded-v1 the earlier one), tiny (random-init tiny "
+                            "grounder; embedded-v2, embedded-v1 earlier ones), tiny (random-init tiny "
                             "Qwen2-VL), tiny-qwen2_5_vl, "
                             "or a model name / path (Qwen/Qwen3.5-9B for real use)")
     policy_adapter: str | None = arg(None, "LoRA adapter of the grounder policy (a folder "

@@ -353,7 +353,9 @@ def _process_main(conn: Any, args: tuple) -> None:
             if msg[0] == "close":
                 break
             conn.send(worker.handle(msg))
-    except (EOFError, KeyboardInterrupt):
+    except (EOFError, ConnectionError, KeyboardInterrupt):
+        # the parent went away (closed, killed or interrupted): nothing left to serve,
+        # and a traceback per worker would only bury the parent's own message
         pass
     finally:
         worker.close()

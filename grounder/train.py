@@ -91,8 +91,8 @@ class GrounderOptions:
         "help": "module:callable building an env (tests use a simulator-free one)."})
     # ---- the command policy ----
     policy_model: str = field(default="embedded", metadata={
-        "help": "Command-policy VLM: embedded (the shipped tiny grounder; embedded-v1 the "
-                "earlier one), tiny (random-init tiny Qwen2-VL), or a model name / path "
+        "help": "Command-policy VLM: embedded (the shipped tiny grounder; embedded-v2, embedded-v1 "
+                "earlier ones), tiny (random-init tiny Qwen2-VL), or a model name / path "
                 "(Qwen/Qwen3.5-9B)."})
     prompt_set: str = field(default="guided", metadata={"help": "guided or simple."})
     thinking: bool | None = field(default=None, metadata={

@@ -1,20 +1,22 @@
 #!/usr/bin/env bash
 # Retrain the shipped embedded grounders: the warm start (supervised, on the command-space
 # prior) and then GRPO on the VL-Think family, as the files in grounder/policy/embedded
-# (and embedded_v1) and grounder/policy/adapters/embedded_vl_think (and
-# embedded_vl_think_v2) were made. CPU only; about 95 + 40 minutes of warm start and
-# 210 of GRPO (800 steps, with other jobs beside it) on a 2-core machine.
+# (and embedded_v2, embedded_v1) and grounder/policy/adapters/embedded_vl_think (and
+# embedded_v2_vl_think, embedded_vl_think_v2) were made. CPU only, on a 2-core machine:
+# about 135 minutes of warm start to embedded_v2, 20 of vision towers and 150 of warm
+# start to embedded, and 90 of GRPO (300 steps, with other jobs beside it).
 #
-#   bash scripts/train_embedded_grounder.sh            # warm start and GRPO against v3
+#   bash scripts/train_embedded_grounder.sh            # warm starts and GRPO against v3
 #   bash scripts/train_embedded_grounder.sh grpo       # GRPO only (the warm start exists)
 #   bash scripts/train_embedded_grounder.sh grpo --output_dir runs/x --candidate_filter M:F
 #                                                      # the same GRPO run, changed flags
+#   bash scripts/train_embedded_grounder.sh grpo_embedded_v2   # embedded_v2_vl_think
 #   bash scripts/train_embedded_grounder.sh grpo_v2    # embedded_vl_think_v2: embedded-v1
 #                                                      # against MiniVLA v2
 #
 # Every stage checkpoints and resumes: rerunning the script after an interruption goes on
 # from the last checkpoint. Only the default GRPO runs (runs/grpo_embedded,
-# runs/grpo_embedded_v2) are copied into the package.
+# runs/grpo_embedded_v2g, runs/grpo_embedded_v2) are copied into the package.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PY=.venv/bin/python
@@ -67,7 +69,47 @@ if [ "$STAGE" = "all" ] || [ "$STAGE" = "warm_start" ]; then
   "${WS[@]}" --out runs/grounder_ws8_keylast --init runs/grounder_ws7_copy/final "${KEY[@]}" \
     --steps 3000 --lr 1e-3 --seed 2
   "${WS[@]}" --out runs/grounder_ws9_keylast --init runs/grounder_ws8_keylast/final "${KEY[@]}" \
-    --steps 2000 --lr 5e-4 --phrasing-fraction 0.5 --seed 3 --export grounder/policy/embedded
+    --steps 2000 --lr 5e-4 --phrasing-fraction 0.5 --seed 3 --export grounder/policy/embedded_v2
+fi
+
+if [ "$STAGE" = "all" ] || [ "$STAGE" = "warm_start_v3" ]; then
+  # 10-15 (grounder/policy/embedded/DATA.md): embedded_v2's language model moved onto 140 px
+  # towers pretrained alone on more and more scenes (400, 800, 1600 per VL-Think task); the
+  # 84 px tower told the shape task's geometric shapes apart in 31 % of held-out boards,
+  # the 1600-scene one in 70 %.
+  VF=($PY benchmarks/grounder_vision_features.py --image-sides 140)
+  "${VF[@]}" --steps 4000 --train-scenes 400 --save runs/vision_140 --out runs/vision_140
+  "${VF[@]}" --steps 4000 --train-first-seed 400 --train-scenes 800 \
+    --train-frames data/warm_start/first_frames_train_vision.npz \
+    --save runs/vision_140_s800 --out runs/vision_140_s800
+  "${VF[@]}" --steps 6000 --train-first-seed 400 --train-scenes 1600 \
+    --train-frames data/warm_start/first_frames_train_vision_s1600.npz \
+    --save runs/vision_140_s1600 --out runs/vision_140_s1600
+  # The language model re-learns to read each new tower: describe rows first (image in,
+  # layout out), then the stage-9 mix.
+  W=($PY -m grounder.recipes.warm_start --vision-lr-ratio 0 --threads 1 --log-every 50
+     --think-fraction 1.0 --swapped-layout-fraction 0.5 --layout-order key_last
+     --prior-rules derived_v3 --phrasing-fraction 0.5 --lr 1e-3 --save-every 500
+     --image-side 140 --describe-fraction 0.3)
+  "${W[@]}" --scenes 400 --steps 2500 --seed 5 --init grounder/policy/embedded_v2 \
+    --vision-init runs/vision_140 --out runs/grounder_ws10_v140
+  "${W[@]}" --scenes 400 --steps 3000 --seed 6 --describe-fraction 0.4 \
+    --init runs/grounder_ws10_v140/final --out runs/grounder_ws11_v140
+  "${W[@]}" --scenes 400 --describe-steps 2000 --steps 4000 --seed 7 \
+    --init runs/grounder_ws11_v140/final --out runs/grounder_ws12_v140
+  "${W[@]}" --scenes 400 --describe-steps 1500 --steps 3000 --seed 7 \
+    --init runs/grounder_ws12_v140/final --vision-init runs/vision_140_s800 \
+    --out runs/grounder_ws13_s800
+  "${W[@]}" --scenes 400 --describe-steps 1500 --steps 3000 --seed 8 \
+    --init runs/grounder_ws13_s800/final --vision-init runs/vision_140_s1600 \
+    --out runs/grounder_ws14_s1600
+  # The language model on the tower's own 1600 scenes per task (VL-Think and RL4VLA; the
+  # warm start adds the RL4VLA frames to a copy of the tower's cache).
+  cp -n data/warm_start/first_frames_train_vision_s1600.npz \
+    data/warm_start/first_frames_train_ws15.npz
+  "${W[@]}" --scenes 1600 --first-seed 400 --frames data/warm_start/first_frames_train_ws15.npz \
+    --describe-steps 1000 --steps 3000 --seed 9 --init runs/grounder_ws14_s1600/final \
+    --out runs/grounder_ws15_s1600 --export grounder/policy/embedded
 fi
 
 last_checkpoint() {
@@ -98,15 +140,31 @@ ship_adapter() {  # ship_adapter RUN_DIR ADAPTER_NAME
 
 if [ "$STAGE" = "all" ] || [ "$STAGE" = "grpo" ]; then
   # The shipped adapter: the grounder above against MiniVLA v3, with half the training
-  # episodes in the train phrasing split, 800 steps. It ran on a 300-step schedule (as 100
-  # steps, then resumed to 300; --stop_at_step N ends a run early on the same schedule),
-  # then was resumed with --max_steps 500 and from step 500 with --max_steps 800; each
-  # resume stretches the cosine schedule from where it stood (the rate rises again). The
-  # three calls below repeat that. Log, timings, evaluation and diagnostics:
-  # benchmarks/results/grpo_v3/.
+  # episodes in the train phrasing split, 300 steps on one cosine schedule (it ran as 100
+  # steps with --stop_at_step 100, then twice resumed with --resume true on the same
+  # schedule, which goes on exactly). Log, timings, evaluation and diagnostics:
+  # benchmarks/results/grounder_tower_140_more_data/grpo_ws15/.
   OUT=$(output_dir runs/grpo_embedded "$@")
-  GRPO=($PY -m grounder.train "${GRPO_COMMON[@]}" --policy_model embedded
-        --checkpoint minivla-v3 --phrasing_fraction 0.5 --output_dir runs/grpo_embedded)
+  LAST=$(last_checkpoint "$OUT")
+  RESUME=false
+  if [ -n "$LAST" ]; then RESUME=true; fi
+  $PY -m grounder.train "${GRPO_COMMON[@]}" --policy_model embedded --checkpoint minivla-v3 \
+    --phrasing_fraction 0.5 --max_steps 300 --output_dir runs/grpo_embedded \
+    --resume "$RESUME" "$@"
+  if [ "$OUT" = runs/grpo_embedded ]; then ship_adapter runs/grpo_embedded embedded_vl_think; fi
+fi
+
+if [ "$STAGE" = "grpo_embedded_v2" ]; then
+  # embedded_v2_vl_think: embedded-v2 (the 84 px grounder) against MiniVLA v3, with half the
+  # training episodes in the train phrasing split, 800 steps. It ran on a 300-step schedule
+  # (as 100 steps, then resumed to 300; --stop_at_step N ends a run early on the same
+  # schedule), then was resumed with --max_steps 500 and from step 500 with --max_steps
+  # 800; each resume stretches the cosine schedule from where it stood (the rate rises
+  # again). The three calls below repeat that. Log, timings, evaluation and diagnostics:
+  # benchmarks/results/grpo_v3/.
+  OUT=$(output_dir runs/grpo_embedded_v2g "$@")
+  GRPO=($PY -m grounder.train "${GRPO_COMMON[@]}" --policy_model embedded-v2
+        --checkpoint minivla-v3 --phrasing_fraction 0.5 --output_dir runs/grpo_embedded_v2g)
   LAST=$(last_checkpoint "$OUT")
   if [ -z "$LAST" ] || [ "$LAST" -lt 300 ]; then
     RESUME=false
@@ -120,7 +178,9 @@ if [ "$STAGE" = "all" ] || [ "$STAGE" = "grpo" ]; then
   if [ "$(last_checkpoint "$OUT")" -ge 500 ]; then
     "${GRPO[@]}" --max_steps 800 --resume true "$@"
   fi
-  if [ "$OUT" = runs/grpo_embedded ]; then ship_adapter runs/grpo_embedded embedded_vl_think; fi
+  if [ "$OUT" = runs/grpo_embedded_v2g ]; then
+    ship_adapter runs/grpo_embedded_v2g embedded_v2_vl_think
+  fi
 fi
 
 if [ "$STAGE" = "grpo_v2" ]; then

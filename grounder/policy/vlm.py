@@ -37,9 +37,12 @@ EMBEDDED_NAME = "embedded"
 # The embedded tiny grounder: a Qwen2-VL trained here by python -m grounder.recipes.warm_start
 # (see its DATA.md). It is the package's default policy, so everything runs offline.
 EMBEDDED_DIR = Path(__file__).parent / "embedded"
-# Shipped grounders by name: the default and the earlier one (its colour-shape layout and
-# first prior rules), kept so that tables made with it can be remade.
+# Shipped grounders by name: the default and the earlier ones, kept so that tables made
+# with them can be remade: embedded-v2 (the same language model on an 84 px tower that
+# barely tells the shape task's shapes apart) and embedded-v1 (its colour-shape layout and
+# first prior rules).
 EMBEDDED_MODELS: dict[str, Path] = {EMBEDDED_NAME: EMBEDDED_DIR,
+                                    "embedded-v2": Path(__file__).parent / "embedded_v2",
                                     "embedded-v1": Path(__file__).parent / "embedded_v1"}
 DEFAULT_MODEL = EMBEDDED_NAME
 # The LoRA adapter GRPO trained on the embedded world (VL-Think, MiniVLA): the evaluator's

@@ -62,6 +62,7 @@ def test_rewrites_report_defaults_to_the_shipped_training_run(monkeypatch):
     monkeypatch.delenv("REWRITES_LOG", raising=False)
     outputs = _execute({"REWRITES_EMBEDDER": "tfidf"})
     text = "".join(o.get("text", "") for o in outputs)
-    assert text.startswith("log: benchmarks/results/grpo_v3/rollouts.jsonl.gz")
-    # the shipped 500-step run: 8 candidates a step
-    assert "SYNTHETIC" not in text and "6400 candidate commands" in text
+    assert text.startswith(
+        "log: benchmarks/results/grounder_tower_140_more_data/grpo_ws15/rollouts.jsonl.gz")
+    # the shipped 300-step run: 8 candidates a step
+    assert "SYNTHETIC" not in text and "2400 candidate commands" in text

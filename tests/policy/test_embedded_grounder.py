@@ -21,10 +21,15 @@ def test_embedded_is_the_default_and_loads_with_its_settings(embedded):
     assert type(model).__name__ == "Qwen2VLForConditionalGeneration"
     assert model.config.image_token_id == tok.convert_tokens_to_ids("<|image_pad|>")
     assert model.dtype == torch.float32 and not model.training
-    # The saved image processor settings: 128 px frames -> 84 px -> 6x6 patches, 3x3 tokens.
+    # The saved image processor settings: 128 px frames -> 140 px -> 10x10 patches, 5x5
+    # tokens (the earlier grounder: 84 px, 3x3 tokens).
     enc = embedded.encode(np.zeros((1, 128, 128, 3), np.uint8), ["put carrot on stop sign"])
+    assert enc["image_grid_thw"].tolist() == [[1, 10, 10]]
+    assert int(enc["mm_token_type_ids"].sum()) == 25
+    earlier = load_policy(PolicyConfig(model="embedded-v2"))
+    enc = earlier.encode(np.zeros((1, 128, 128, 3), np.uint8), ["put carrot on stop sign"])
     assert enc["image_grid_thw"].tolist() == [[1, 6, 6]]
-    assert int(enc["mm_token_type_ids"].sum()) == 9
+    assert earlier.describe()["model"] == "embedded-v2"
     # Trained to think first, it thinks by default; an explicit setting wins.
     assert embedded.config.thinking is True and vlm.default_thinking("embedded")
     assert load_policy(PolicyConfig(model="embedded", thinking=False)).config.thinking is False
@@ -95,8 +100,8 @@ def test_descriptions_record_repository_relative_adapter_paths(tmp_path):
     assert vlm.shown_path(None) is None
 
 
-@pytest.mark.parametrize("adapter", ["embedded_vl_think", "embedded_vl_think_v2",
-                                     "embedded_vl_think_v1"])
+@pytest.mark.parametrize("adapter", ["embedded_vl_think", "embedded_v2_vl_think",
+                                     "embedded_vl_think_v2", "embedded_vl_think_v1"])
 def test_every_shipped_adapter_loads_onto_its_own_grounder(adapter):
     import json
 

@@ -227,3 +227,35 @@ def test_robot_states_reach_a_vla_that_reads_them(batch, monkeypatch):
         eng.run(specs[:1], commands[:1])
     with pytest.raises(RolloutError, match="robot states"):
         run_episode(FakeEnv(specs[0].task, proprio=False), reader, specs[0], commands[0])
+
+
+def test_workers_exit_quietly_when_their_parent_is_killed(tmp_path):
+    """A training run stopped by hand (the parent killed) used to leave one
+    ConnectionResetError traceback per simulator worker in its log."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    script = tmp_path / "parent.py"
+    script.write_text(
+        "import os, signal, sys, time\n"
+        f"sys.path.insert(0, {str(Path(__file__).parent)!r})\n"
+        "import torch\n"
+        "from grounder.envs import sample_spec\n"
+        "from grounder.rollout import RolloutConfig, RolloutEngine\n"
+        "from grounder.vla.minivla import load_minivla\n"
+        "if __name__ == '__main__':  # the workers are spawned: they re-import this file\n"
+        "    torch.set_num_threads(1)\n"
+        f"    eng = RolloutEngine(load_minivla(tiny=True), RolloutConfig(workers=2, "
+        f"backend='process', cache=False, env_factory={FACTORY!r}))\n"
+        "    eng.run([sample_spec('color', 0), sample_spec('color', 1)], ['go left', 'x'])\n"
+        "    print('workers', *eng.worker_pids(), flush=True)\n"
+        "    for i in range(2):  # replies left unread: the kill resets the connections\n"
+        "        eng._pool.send(i, ('pid',))\n"
+        "    time.sleep(2)\n"
+        "    os.kill(os.getpid(), signal.SIGKILL)\n")
+    # the workers inherit the stderr pipe: run() returns once they have all exited
+    done = subprocess.run([sys.executable, str(script)], capture_output=True, text=True,
+                          timeout=300, cwd=Path(__file__).parents[2])
+    assert done.returncode == -signal.SIGKILL and done.stdout.startswith("workers")
+    assert "Traceback" not in done.stderr, done.stderr[-2000:]
