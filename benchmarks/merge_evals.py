@@ -12,7 +12,8 @@ evaluator's own (``summarize`` / ``write_tables``: ``table_{family}.csv`` / ``.m
 ``.png``), with ``episodes.csv`` and a ``merged.json`` naming the sources. Folders
 evaluated under different ``--phrasing`` splits (their ``phrasing`` column; folders
 from before the option are ``suite``) are refused: their columns would compare other
-instructions.
+instructions. ``--family`` keeps one family's rows: a folder that evaluated both (a
+language-following profile, say) then gives columns to a table of the other's tasks.
 """
 
 from __future__ import annotations
@@ -39,6 +40,8 @@ class Config:
                                "POLICIES=DIR")
     out: str = field(metadata={"help": "folder of the merged tables, episodes.csv and "
                                        "merged.json"})
+    family: str = arg("", "keep only this family's rows (vl_think or rl4vla) of every "
+                      "folder; default: all", choices=("", "vl_think", "rl4vla"))
     metric: str = arg("final", "success metric of the table: final (final-step success) or "
                       "any_step", choices=("final", "any_step"))
 
@@ -65,13 +68,16 @@ def take(spec: str) -> tuple[list[str], Path]:
     return policies, Path(path)
 
 
-def merge(takes: list[tuple[list[str], Path]]) -> pd.DataFrame:
-    """The chosen rows of each folder, in the order given (with a ``phrasing`` column);
-    ValueError when a policy is missing, taken twice, evaluated on other episodes than
-    the first one, or under another ``--phrasing`` than the first one."""
+def merge(takes: list[tuple[list[str], Path]], family: str = "") -> pd.DataFrame:
+    """The chosen rows of each folder, in the order given (with a ``phrasing`` column),
+    of ``family`` only when one is given; ValueError when a policy is missing, taken
+    twice, evaluated on other episodes than the first one, or under another
+    ``--phrasing`` than the first one."""
     parts, seen, phrasings = [], set(), []
     for policies, folder in takes:
         episodes = pd.read_csv(folder / "episodes.csv")
+        if family:
+            episodes = episodes[episodes.family == family]
         for policy in policies:
             if policy in seen:
                 raise ValueError(f"policy {policy!r} is taken twice")
@@ -98,7 +104,7 @@ def main(argv: list[str] | None = None) -> int:
     a = parse_config(Config, argv, PROG, __doc__)
     try:
         takes = [take(s) for s in a.take]
-        episodes = merge(takes)
+        episodes = merge(takes, a.family)
     except ValueError as err:  # one line alone, exit 2
         exit_with_error(PROG, str(err))
     out = Path(a.out)
@@ -109,7 +115,7 @@ def main(argv: list[str] | None = None) -> int:
     write_tables(summary, out, a.metric, phrasing)
     (out / "merged.json").write_text(json.dumps(
         {"sources": [{"policies": pol, "dir": str(folder)} for pol, folder in takes],
-         "metric": a.metric, "phrasing": phrasing}, indent=2) + "\n")
+         "metric": a.metric, "phrasing": phrasing, "family": a.family or "all"}, indent=2) + "\n")
     for family, s in summary.items():
         print(family)
         print(s["table"].to_string())

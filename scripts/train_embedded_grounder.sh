@@ -1,22 +1,25 @@
 #!/usr/bin/env bash
 # Retrain the shipped embedded grounders: the warm start (supervised, on the command-space
-# prior) and then GRPO on the VL-Think family, as the files in grounder/policy/embedded
-# (and embedded_v2, embedded_v1) and grounder/policy/adapters/embedded_vl_think (and
-# embedded_v2_vl_think, embedded_vl_think_v2) were made. CPU only, on a 2-core machine:
-# about 135 minutes of warm start to embedded_v2, 20 of vision towers and 150 of warm
-# start to embedded, and 90 of GRPO (300 steps, with other jobs beside it).
+# prior) and then GRPO on each family, as the files in grounder/policy/embedded
+# (and embedded_v2, embedded_v1) and grounder/policy/adapters/embedded_vl_think,
+# embedded_rl4vla (and embedded_v2_vl_think, embedded_vl_think_v2) were made. CPU only,
+# on a 2-core machine: about 135 minutes of warm start to embedded_v2, 20 of vision towers and 150 of warm
+# start to embedded, 90 of GRPO on VL-Think (300 steps, with other jobs beside it) and 56
+# on RL4VLA (100 steps).
 #
 #   bash scripts/train_embedded_grounder.sh            # warm starts and GRPO against v3
 #   bash scripts/train_embedded_grounder.sh grpo       # GRPO only (the warm start exists)
 #   bash scripts/train_embedded_grounder.sh grpo --output_dir runs/x --candidate_filter M:F
 #                                                      # the same GRPO run, changed flags
+#   bash scripts/train_embedded_grounder.sh grpo_rl4vla        # embedded_rl4vla
 #   bash scripts/train_embedded_grounder.sh grpo_embedded_v2   # embedded_v2_vl_think
 #   bash scripts/train_embedded_grounder.sh grpo_v2    # embedded_vl_think_v2: embedded-v1
 #                                                      # against MiniVLA v2
 #
 # Every stage checkpoints and resumes: rerunning the script after an interruption goes on
 # from the last checkpoint. Only the default GRPO runs (runs/grpo_embedded,
-# runs/grpo_embedded_v2g, runs/grpo_embedded_v2) are copied into the package.
+# runs/grpo_rl4vla, runs/grpo_embedded_v2g, runs/grpo_embedded_v2) are copied into the
+# package.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PY=.venv/bin/python
@@ -152,6 +155,21 @@ if [ "$STAGE" = "all" ] || [ "$STAGE" = "grpo" ]; then
     --phrasing_fraction 0.5 --max_steps 300 --output_dir runs/grpo_embedded \
     --resume "$RESUME" "$@"
   if [ "$OUT" = runs/grpo_embedded ]; then ship_adapter runs/grpo_embedded embedded_vl_think; fi
+fi
+
+if [ "$STAGE" = "all" ] || [ "$STAGE" = "grpo_rl4vla" ]; then
+  # embedded_rl4vla: the same grounder and recipe on the RL4VLA family from `pick` (train
+  # objects; a later --tasks overrides GRPO_COMMON's), 100 steps on one cosine schedule,
+  # checkpoints every 10. 33 s a step here, 56 min. Log, timings, evaluation and
+  # diagnostics: benchmarks/results/grpo_rl4vla/.
+  OUT=$(output_dir runs/grpo_rl4vla "$@")
+  LAST=$(last_checkpoint "$OUT")
+  RESUME=false
+  if [ -n "$LAST" ]; then RESUME=true; fi
+  $PY -m grounder.train "${GRPO_COMMON[@]}" --tasks rl4vla --save_steps 10 \
+    --policy_model embedded --checkpoint minivla-v3 --phrasing_fraction 0.5 --max_steps 100 \
+    --output_dir runs/grpo_rl4vla --resume "$RESUME" "$@"
+  if [ "$OUT" = runs/grpo_rl4vla ]; then ship_adapter runs/grpo_rl4vla embedded_rl4vla; fi
 fi
 
 if [ "$STAGE" = "grpo_embedded_v2" ]; then

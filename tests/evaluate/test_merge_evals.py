@@ -76,3 +76,29 @@ def test_tables_of_different_phrasings_are_refused(benchmark_script, eval_folder
     assert json.loads((out / "merged.json").read_text())["phrasing"] == "heldout"
     assert "heldout phrasing" in (out / "table_vl_think.md").read_text().splitlines()[0]
     assert set(pd.read_csv(out / "episodes.csv").phrasing) == {"heldout"}
+
+
+def test_family_keeps_one_familys_rows_of_a_folder_that_has_both(benchmark_script,
+                                                                 eval_folder, tmp_path, capsys):
+    merge_evals = benchmark_script("merge_evals")
+    both = eval_folder("both", {"raw": [[True, False]]})
+    eps = pd.read_csv(both / "episodes.csv")
+    rl4vla = eps.assign(family="rl4vla", task="pepper")
+    pd.concat([eps, rl4vla]).to_csv(both / "episodes.csv", index=False)
+    one = eval_folder("one", {"prior": [[True, True]]})
+    eps = pd.read_csv(one / "episodes.csv")
+    eps[eps.task == "arrow"].assign(family="rl4vla", task="pepper").to_csv(
+        one / "episodes.csv", index=False)
+    with pytest.raises(SystemExit) as err:  # without it the episode sets differ
+        merge_evals.main(["--take", f"raw={both}", "--take", f"prior={one}",
+                          "--out", str(tmp_path / "all")])
+    assert err.value.code == 2 and "evaluated on other episodes" in capsys.readouterr().err
+    out = tmp_path / "out"
+    assert merge_evals.main(["--take", f"raw={both}", "--take", f"prior={one}",
+                             "--family", "rl4vla", "--out", str(out)]) == 0
+    merged = pd.read_csv(out / "episodes.csv")
+    assert set(merged.family) == {"rl4vla"} and set(merged.policy) == {"raw", "prior"}
+    assert not (out / "table_vl_think.csv").exists()
+    table = pd.read_csv(out / "table_rl4vla.csv", index_col="task")
+    assert str(table.loc["average", "prior"]) == "100.0"
+    assert json.loads((out / "merged.json").read_text())["family"] == "rl4vla"

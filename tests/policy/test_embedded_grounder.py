@@ -100,8 +100,9 @@ def test_descriptions_record_repository_relative_adapter_paths(tmp_path):
     assert vlm.shown_path(None) is None
 
 
-@pytest.mark.parametrize("adapter", ["embedded_vl_think", "embedded_v2_vl_think",
-                                     "embedded_vl_think_v2", "embedded_vl_think_v1"])
+@pytest.mark.parametrize("adapter", ["embedded_vl_think", "embedded_rl4vla",
+                                     "embedded_v2_vl_think", "embedded_vl_think_v2",
+                                     "embedded_vl_think_v1"])
 def test_every_shipped_adapter_loads_onto_its_own_grounder(adapter):
     import json
 
