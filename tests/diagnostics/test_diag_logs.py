@@ -151,6 +151,7 @@ def test_a_gzip_compressed_log_reads_as_the_plain_one(small_log, tmp_path):
                                  "benchmarks/results/grpo_v3/rollouts.jsonl.gz",
                                  "benchmarks/results/grounder_tower_140_more_data/grpo_ws15/"
                                  "rollouts.jsonl.gz",
+                                 "benchmarks/results/grpo_rl4vla/rollouts.jsonl.gz",
                                  "benchmarks/results/grpo_aliasing_v3/rollouts.jsonl.gz",
                                  "benchmarks/results/grpo_v3_embedded_v1/"
                                  "rollouts_steps1-300.jsonl.gz"])
