@@ -80,8 +80,9 @@ class EvalConfig(VLAArgs, EpisodeArgs, WorkerArgs):
                             "Qwen2-VL), tiny-qwen2_5_vl, "
                             "or a model name / path (Qwen/Qwen3.5-9B for real use)")
     policy_adapter: str | None = arg(None, "LoRA adapter of the grounder policy (a folder "
-                                     "written by grounder.train; default: the shipped "
-                                     "adapter); prior and simple never use it")
+                                     "written by grounder.train) used on every task; "
+                                     "default: each task family's shipped adapter; prior "
+                                     "and simple never use it")
     prior_rules: str | None = arg(None, "prior rules in the guided prompt: derived, "
                                   "derived_v3, reference, none, or a rules file (default: "
                                   "the policy model's own, those its warm start used; "
@@ -200,20 +201,57 @@ _POLICIES: dict[str, str | Callable[[EvalConfig], CommandSource]] = {
     "oracle": lambda cfg: OraclePolicy(),
     "prior": lambda cfg: VLMPolicy(cfg, "guided", "prior"),
     "simple": lambda cfg: VLMPolicy(cfg, "simple", "simple"),
-    # The GRPO-trained grounder: --policy-adapter, else the shipped adapter.
-    "grounder": lambda cfg: VLMPolicy(cfg, "guided", "grounder",
-                                      adapter=cfg.policy_adapter or str(shipped_adapter())),
+    # The GRPO-trained grounder: --policy-adapter on every task, else each task family's
+    # shipped adapter.
+    "grounder": lambda cfg: (VLMPolicy(cfg, "guided", "grounder", adapter=cfg.policy_adapter)
+                             if cfg.policy_adapter else ShippedGrounderPolicy(cfg)),
     "textgrad": "grounder.baselines.textgrad_adapter:eval_policy",
     "gepa": "grounder.baselines.gepa_adapter:eval_policy",
 }
 
 
-def shipped_adapter() -> Path:
-    """The LoRA adapter GRPO trained on the embedded world (VL-Think, MiniVLA), shipped
-    in the package (:data:`grounder.policy.vlm.SHIPPED_ADAPTER`)."""
-    from grounder.policy.vlm import SHIPPED_ADAPTER
+class ShippedGrounderPolicy(CommandSource):
+    """The ``grounder`` policy without ``--policy-adapter``: each episode gets the adapter
+    GRPO trained on its task family (:func:`shipped_adapter`), loaded when that family's
+    first episodes come."""
 
-    return SHIPPED_ADAPTER
+    name = "grounder"
+    needs_frames = True
+
+    def __init__(self, cfg: EvalConfig) -> None:
+        self.cfg = cfg
+        self.by_family: dict[str, VLMPolicy] = {}
+        self._last: list[str | None] | None = None
+
+    def commands(self, specs: Sequence[Any], frames: Any, seed: int) -> list[str]:
+        from grounder.envs import task_info
+
+        families = {task_info(s.task).family for s in specs}
+        if len(families) != 1:  # the evaluator asks one task at a time
+            raise ValueError(f"one family per call, got {sorted(families)}")
+        family = families.pop()
+        if family not in self.by_family:
+            self.by_family[family] = VLMPolicy(self.cfg, "guided", self.name,
+                                               adapter=str(shipped_adapter(family)))
+        policy = self.by_family[family]
+        out = policy.commands(specs, frames, seed)
+        self._last = policy.fallbacks()
+        return out
+
+    def fallbacks(self) -> list[str | None] | None:
+        return self._last
+
+    def describe(self) -> dict[str, Any]:
+        return {"name": self.name,
+                "by_family": {f: p.describe() for f, p in self.by_family.items()}}
+
+
+def shipped_adapter(family: str = "vl_think") -> Path:
+    """The LoRA adapter GRPO trained on ``family``'s tasks in the embedded world (MiniVLA),
+    shipped in the package (:data:`grounder.policy.vlm.SHIPPED_ADAPTERS`)."""
+    from grounder.policy.vlm import SHIPPED_ADAPTERS
+
+    return SHIPPED_ADAPTERS[family]
 
 
 def register_policy(name: str, factory: str | Callable[[EvalConfig], CommandSource]) -> None:
@@ -304,10 +342,15 @@ def check_config(cfg: EvalConfig) -> dict[str, Any]:
         check_policy_model(cfg.policy_model)
     if cfg.policy_adapter is not None and not Path(cfg.policy_adapter).is_dir():
         raise EvalInputError(f"no policy adapter at {cfg.policy_adapter}")
-    if "grounder" in policies and cfg.policy_adapter is None and not (
-            shipped_adapter() / "adapter_config.json").is_file():
-        raise EvalInputError(f"no trained grounder adapter at {shipped_adapter()}; pass "
-                             "--policy-adapter DIR (written by python -m grounder.train)")
+    if "grounder" in policies and cfg.policy_adapter is None:
+        from grounder.envs import task_info
+
+        for family in dict.fromkeys(task_info(t).family for t in tasks):
+            folder = shipped_adapter(family)
+            if not (folder / "adapter_config.json").is_file():
+                raise EvalInputError(f"no trained grounder adapter at {folder}; pass "
+                                     "--policy-adapter DIR (written by python -m "
+                                     "grounder.train)")
     if cfg.prior_rules is None:
         from grounder.policy.vlm import default_prior_rules
 

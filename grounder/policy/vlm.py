@@ -45,9 +45,14 @@ EMBEDDED_MODELS: dict[str, Path] = {EMBEDDED_NAME: EMBEDDED_DIR,
                                     "embedded-v2": Path(__file__).parent / "embedded_v2",
                                     "embedded-v1": Path(__file__).parent / "embedded_v1"}
 DEFAULT_MODEL = EMBEDDED_NAME
-# The LoRA adapter GRPO trained on the embedded world (VL-Think, MiniVLA): the evaluator's
-# and the probes' ``grounder`` (scripts/train_embedded_grounder.sh made it).
-SHIPPED_ADAPTER = Path(__file__).parent / "adapters" / "embedded_vl_think"
+# The LoRA adapters GRPO trained on the embedded world, one per task family (MiniVLA;
+# scripts/train_embedded_grounder.sh made them): the evaluator's ``grounder`` takes the
+# episode's family's, the probes' (VL-Think scenes) the VL-Think one.
+SHIPPED_ADAPTERS: dict[str, Path] = {
+    "vl_think": Path(__file__).parent / "adapters" / "embedded_vl_think",
+    "rl4vla": Path(__file__).parent / "adapters" / "embedded_rl4vla",
+}
+SHIPPED_ADAPTER = SHIPPED_ADAPTERS["vl_think"]
 # Written by grounder.train beside an adapter: its base model and prompt.
 ADAPTER_SETTINGS_FILE = "grounder_policy.json"
 # Placeholder tokens an untrained model can emit; generating one breaks the next forward

@@ -19,6 +19,7 @@ from grounder.evaluate import (
     parse_args,
     register_policy,
     resolve_starts,
+    shipped_adapter,
     summarize,
 )
 
@@ -199,3 +200,19 @@ def test_one_episode_under_heldout_phrasing_records_it(tmp_path):
     assert raw == phrase(sample_spec("color", 0, "test", "grasped"), "heldout").instruction
     assert json.loads((out / "eval.json").read_text())["config"]["phrasing"] == "heldout"
     assert "heldout phrasing" in (out / "table_vl_think.md").read_text().splitlines()[0]
+
+
+def test_grounder_without_an_adapter_takes_each_familys_shipped_one():
+    from grounder.envs import sample_spec
+
+    frames = np.zeros((2, 128, 128, 3), dtype=np.uint8)
+    shipped = make_policy("grounder", EvalConfig())
+    for task, family in (("color", "vl_think"), ("pepper", "rl4vla")):
+        specs = [sample_spec(task, i, "test", "pick") for i in range(2)]
+        commands = shipped.commands(specs, frames, 0)
+        assert shipped.describe()["by_family"][family]["adapter"] == (
+            f"grounder/policy/adapters/embedded_{family}")
+        alone = make_policy("grounder", EvalConfig(policy_adapter=str(shipped_adapter(family))))
+        assert commands == alone.commands(specs, frames, 0)
+        assert shipped.fallbacks() == alone.fallbacks()
+    assert set(shipped.describe()["by_family"]) == {"vl_think", "rl4vla"}
