@@ -310,7 +310,9 @@ class RolloutReward:
             same for candidates and baseline: common random numbers); else greedy.
         candidate_filter: ``filter(first_frame, commands) -> [index | None]``: for each
             candidate, an earlier candidate whose rollouts it shares (no rollouts of its
-            own), or None.
+            own), or None. A filter with a ``starts`` attribute (e.g. ``("pick",
+            "grasped")``) gets the episode's first frame from each of those starts
+            instead, stacked (F, H, W, 3).
         log: a :class:`TrainLog` (None: no log).
         thinking / max_tokens: the ``<answer>`` contract's settings (training mode).
         seed: base sampling seed of the VLA.
@@ -344,6 +346,20 @@ class RolloutReward:
         self.simulated = 0  # of the rest, actually simulated (not cache hits)
         self.groups = 0
         self.last_call: dict[str, float] = {}
+        self._filter_frames: dict[str, Any] = {}  # episode -> frames the filter asked for
+
+    def filter_frames(self, spec: Any, frame: Any) -> Any:
+        """What the candidate filter judges on: the training row's ``frame``, or, for a
+        filter with ``starts``, the episode's first frame from each start (simulated once
+        per episode, then cached)."""
+        starts = getattr(self.candidate_filter, "starts", None)
+        if not starts:
+            return frame
+        key = json.dumps(spec.to_dict(), sort_keys=True)
+        if key not in self._filter_frames:
+            self._filter_frames[key] = self.engine.first_frames(
+                [dataclasses.replace(spec, start=s) for s in starts])
+        return self._filter_frames[key]
 
     def _seeds(self, n: int) -> list[int | None]:
         return [self.seed + r if self.vla_sampling else None for r in range(n)]
@@ -378,7 +394,7 @@ class RolloutReward:
             shared = [None] * len(idx)
             if self.candidate_filter is not None:
                 frame = np.asarray(image[idx[0]]) if image is not None else None
-                shared = list(self.candidate_filter(frame, cands))
+                shared = list(self.candidate_filter(self.filter_frames(ep, frame), cands))
             for k, i in enumerate(idx):
                 if shared[k] is not None:
                     links[i] = idx[shared[k]]

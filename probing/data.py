@@ -188,7 +188,8 @@ def check_rewrite_source(name: str) -> None:
 
 
 def make_command_source(name: str, *, policy: str | None = None, adapter: str | None = None,
-                        vla_name: str | None = None, seed: int = 0) -> CommandSource:
+                        vla_name: str | None = None, seed: int = 0,
+                        family: str = "vl_think") -> CommandSource:
     """The rewrite source ``name``, ready to run (a policy model is loaded here, so that a
     bad path fails before the simulator starts).
 
@@ -199,7 +200,8 @@ def make_command_source(name: str, *, policy: str | None = None, adapter: str | 
         policy: the policy VLM (hub id / folder; ``tiny`` = random-init tiny Qwen-VL;
             default: the policy's own default model).
         adapter: the trained grounder's LoRA folder (``grounder`` only; default: the
-            shipped adapter, :data:`grounder.policy.vlm.SHIPPED_ADAPTER`).
+            adapter shipped for ``family``, :data:`grounder.policy.vlm.SHIPPED_ADAPTERS`).
+        family: the probed task's family (``vl_think`` or ``rl4vla``).
         vla_name: the probed VLA's backend name (the policy's command length limit).
         seed: sampling seed of the policy.
 
@@ -220,13 +222,14 @@ def make_command_source(name: str, *, policy: str | None = None, adapter: str | 
     if name in _PLUGINS:
         return _PLUGINS[name]
     from grounder.policy import PolicyConfig, PolicyLoadError, load_policy
-    from grounder.policy.vlm import SHIPPED_ADAPTER
+    from grounder.policy.vlm import SHIPPED_ADAPTERS
 
     if name == "grounder" and adapter is None:
-        if not (SHIPPED_ADAPTER / "adapter_config.json").is_file():
+        shipped = SHIPPED_ADAPTERS[family]
+        if not (shipped / "adapter_config.json").is_file():
             raise ProbeDataError("--rewrite-source grounder needs --adapter (the trained "
-                                 f"grounder's LoRA folder): none shipped at {SHIPPED_ADAPTER}")
-        adapter = str(SHIPPED_ADAPTER)
+                                 f"grounder's LoRA folder): none shipped at {shipped}")
+        adapter = str(shipped)
 
     overrides: dict[str, Any] = {"vla_name": vla_name, "seed": seed,
                                  "adapter": adapter if name == "grounder" else None}

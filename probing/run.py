@@ -104,7 +104,7 @@ class ProbeRunConfig(SceneVLAArgs):
     policy: str | None = arg(None, "command-policy VLM for prior / grounder (hub id, folder; "
                              "tiny = random-init tiny Qwen-VL; default: the policy's own)")
     adapter: str | None = arg(None, "the trained grounder's LoRA folder (--rewrite-source "
-                              "grounder; default: the shipped adapter)")
+                              "grounder; default: the adapter shipped for the task's family)")
     layers: str = arg("all", "comma-separated stable layer names (projector,llm.layer.3), "
                       "llm for every LLM layer, or all")
     position: str = arg("last_prompt", "reduction probed: last_prompt, instruction, patches "
@@ -455,7 +455,8 @@ def run(cfg: ProbeRunConfig) -> dict[str, Any]:
     # ---- everything that can fail once the models load, before anything is written ----
     try:
         source = make_command_source(cfg.rewrite_source, policy=cfg.policy,
-                                     adapter=cfg.adapter, vla_name=cfg.vla, seed=cfg.seed)
+                                     adapter=cfg.adapter, vla_name=cfg.vla, seed=cfg.seed,
+                                     family=task_info(task).family)
         vla = cfg.build_vla()
         if not isinstance(vla, WhiteBoxVLA):
             raise ProbeRunError(f"backend {cfg.vla!r} is not white-box (no hookable layers); "

@@ -137,6 +137,27 @@ def test_filter_links_duplicates_to_representatives(tiny_minivla, fake_obs):
     assert AliasingCandidateFilter.rollouts_saved(links) >= 2
 
 
+def test_filter_on_several_frames_shares_only_pairs_aliased_on_each(tiny_minivla, fake_obs):
+    commands = [A, B, "put it down", "please " + A, A]
+    frames = fake_obs.frames[:2]
+    one = AliasingCandidateFilter(tiny_minivla, repeats=50)
+    assert one(np.stack([frames[0], frames[0]]), commands) == one(frames[0], commands)
+    both = AliasingCandidateFilter(tiny_minivla, repeats=50, starts=("pick", "grasped"))
+    links = both(frames, commands)
+    assert links[4] == (0 if links[0] is None else links[0])  # a duplicate, no forward
+    single = [AliasingCandidateFilter(tiny_minivla, repeats=50) for _ in frames]
+    for filt, frame in zip(single, frames):
+        filt(frame, commands)
+    # a pair is aliased on two frames exactly when it is on each; its divergence is the
+    # larger of the two frames'
+    assert np.array_equal(both.last_aliased, single[0].last_aliased & single[1].last_aliased)
+    assert np.allclose(both.last_values, np.maximum(*(f.last_values for f in single)))
+    distinct = list(dict.fromkeys(commands))
+    for k, rep in enumerate(links):
+        if rep is not None:
+            assert both.last_aliased[distinct.index(commands[rep]), distinct.index(commands[k])]
+
+
 @needs_trained
 def test_floor_below_divergence_of_commands_for_different_boards(trained_minivla,
                                                                  first_frame_shape):

@@ -59,6 +59,19 @@ def test_unknown_and_unavailable_sources():
             make_command_source("grounder")
 
 
+def test_grounder_source_takes_the_adapter_shipped_for_the_family():
+    from grounder.policy import PolicyConfig, load_policy
+    from grounder.policy.vlm import SHIPPED_ADAPTERS
+
+    torch.set_num_threads(1)
+    specs = episode_specs("pepper", 3)
+    images = np.zeros((3, 128, 128, 3), np.uint8)
+    cmds = make_command_source("grounder", family="rl4vla")(specs, images)
+    alone = load_policy(PolicyConfig(adapter=str(SHIPPED_ADAPTERS["rl4vla"]), seed=0))
+    assert cmds == [g.command for g in alone.generate(images, [s.instruction for s in specs],
+                                                      seed=0)]
+
+
 @pytest.mark.skipif(unavailable_reason("prior") is not None, reason="needs grounder.policy")
 def test_prior_source_with_tiny_policy():
     torch.set_num_threads(1)

@@ -1,6 +1,6 @@
 """A simulator-free env with the suite's interface, for fast engine tests.
 
-Images depend on the episode seed and the step; success is reached when the summed
+Images depend on the episode seed, its start and the step; success is reached when the summed
 first action component crosses a threshold derived from the seed, so different
 commands (through the VLA) give different, reproducible outcomes.
 """
@@ -29,7 +29,9 @@ class FakeEnv:
         self.total = 0.0
 
     def _obs(self) -> dict:
-        rng = np.random.default_rng([self.spec.seed, self.t])
+        # a grasped start shows another scene, as the simulator's does
+        key = [self.spec.seed, self.t] + ([1] if self.spec.start == "grasped" else [])
+        rng = np.random.default_rng(key)
         img = rng.integers(0, 256, (1, self.size, self.size, 3), dtype=np.uint8)
         # the suite's proprioception layout; the hand's x follows the summed actions
         tcp = torch.tensor([[0.01 * self.total, 0.0, 0.2, 0.0, 1.0, 0.0, 0.0]])

@@ -137,6 +137,12 @@ def test_candidate_filter_shares_rollouts_and_accounting(run_args, tmp_path):
         assert len(rewards) == 1  # everyone shares candidate 0's rollouts
 
 
+def test_a_filter_with_starts_judges_on_each_starts_first_frame(run_args):
+    result = _train(run_args("filter_starts", max_steps=1,
+                             candidate_filter="train_filters:ShareWithFirstOnTwoStarts"))
+    assert result["filtered"] == 2 * 3  # the filter ran on both groups and shared
+
+
 def test_relative_reward_is_command_minus_baseline(run_args):
     result = _train(run_args("relative", max_steps=1))
     records = RolloutLog.read(result["adapter"].parent / "rollouts.jsonl")

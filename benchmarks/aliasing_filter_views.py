@@ -1,0 +1,156 @@
+"""Which candidates would the aliasing filter share, judged on one frame or on two?
+
+    python benchmarks/aliasing_filter_views.py \
+        --log benchmarks/results/grpo_rl4vla/rollouts.jsonl.gz \
+        --out benchmarks/results/aliasing_filter_views
+
+Replays the candidate groups of an unfiltered GRPO log, where every candidate was rolled
+out, through :class:`aliasing.filter.AliasingCandidateFilter` under two views:
+
+- ``first``: the episode's first frame, what the trainer passes by default;
+- ``first+grasped``: that frame and the same scene with the source already in the
+  gripper (``starts=("pick", "grasped")``, :func:`aliasing.filter.pick_place_filter`).
+
+For each view it counts the rollouts the filter would have saved and, among the shared
+candidates, how often the candidate's own rollout in the log succeeded where its
+representative's failed or the other way round (a wrong share: the shared reward is not
+the one the candidate earned). The baseline for that rate is the disagreement between
+random pairs of candidates of the same group. Writes ``aliasing_filter_views.csv`` (one
+row per view and task), ``aliasing_filter_views_pairs.csv`` (every shared pair) and
+``aliasing_filter_views.png``.
+"""
+
+from __future__ import annotations
+
+import gzip
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from grounder.args import arg, parse_config
+
+PROG = "python benchmarks/aliasing_filter_views.py"
+VIEWS = {"first": None, "first+grasped": ("pick", "grasped")}
+
+
+@dataclass
+class Config:
+    """Arguments of ``python benchmarks/aliasing_filter_views.py`` (each field is a flag)."""
+
+    log: str = arg("benchmarks/results/grpo_rl4vla/rollouts.jsonl.gz",
+                   "rollouts.jsonl(.gz) of a GRPO run without a candidate filter")
+    checkpoint: str = arg("minivla-v3", "the MiniVLA the run trained against")
+    max_groups: int = arg(0, "replay only the first N groups (0: all)")
+    seed: int = arg(0, "seed of the random-pair baseline")
+    out: str = arg("benchmarks/results/aliasing_filter_views", "output folder")
+
+
+def read_groups(path: Path) -> list[dict]:
+    """The log's candidate groups: ``{"step", "group", "spec", "commands", "success"}``."""
+    opener = gzip.open if path.suffix == ".gz" else open
+    groups: dict[tuple[int, int], dict] = {}
+    with opener(path, "rt") as fh:
+        for line in fh:
+            r = json.loads(line)
+            if r["role"] != "candidate":
+                continue
+            if r.get("shared_with") is not None:
+                raise SystemExit(f"{PROG}: error: {path} comes from a filtered run "
+                                 "(shared_with is set); pass an unfiltered run's log")
+            g = groups.setdefault((r["step"], r["group"]), {
+                "step": r["step"], "group": r["group"], "spec": r["spec"], "rows": {}})
+            g["rows"][r["candidate"]] = r
+    out = []
+    for g in groups.values():
+        rows = [g["rows"][k] for k in sorted(g["rows"])]
+        out.append({"step": g["step"], "group": g["group"], "spec": g["spec"],
+                    "task": rows[0]["task"], "commands": [r["command"] for r in rows],
+                    "success": [bool(r["success"]) for r in rows]})
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    a = parse_config(Config, argv, PROG, __doc__)
+    log = Path(a.log)
+    if not log.is_file():
+        raise SystemExit(f"{PROG}: error: no rollout log at {a.log}")
+    import dataclasses
+
+    import seaborn as sns
+    import torch
+    from tqdm import tqdm
+
+    from aliasing.filter import AliasingCandidateFilter
+    from grounder.envs.spec import EpisodeSpec
+    from grounder.vla.minivla import load_minivla
+    from probing.data import render_frames
+
+    torch.set_num_threads(1)
+    groups = read_groups(log)
+    if a.max_groups:
+        groups = groups[: a.max_groups]
+    vla = load_minivla(a.checkpoint)
+    specs = [EpisodeSpec.from_dict(g["spec"]) for g in groups]
+    starts = sorted({s for v in VIEWS.values() if v for s in v})
+    frames: dict[str, list] = {s: [None] * len(specs) for s in starts}
+    for task in sorted({sp.task for sp in specs}):  # one simulator env per task
+        idx = [k for k, sp in enumerate(specs) if sp.task == task]
+        for s in starts:
+            shot = render_frames([dataclasses.replace(specs[k], start=s) for k in idx])[0]
+            for k, frame in zip(idx, shot):
+                frames[s][k] = frame
+    # One random pair per group, the same for every view.
+    random_pairs = [np.random.default_rng([a.seed, k]).choice(len(g["success"]), 2,
+                                                               replace=False)
+                    for k, g in enumerate(groups)]
+    rows, pairs = [], []
+    for view, view_starts in VIEWS.items():
+        filt = AliasingCandidateFilter(vla, starts=view_starts)
+        for k, g in enumerate(tqdm(groups, desc=view)):
+            shown = (frames["pick"][k] if not view_starts
+                     else np.stack([frames[s][k] for s in view_starts]))
+            links = filt(shown, g["commands"])
+            ok = g["success"]
+            i, j = random_pairs[k]
+            rows.append({"view": view, "task": g["task"], "step": g["step"],
+                         "candidates": len(ok), "saved": filt.rollouts_saved(links),
+                         "random_pair_disagrees": ok[i] != ok[j]})
+            for c, rep in enumerate(links):
+                if rep is not None:
+                    pairs.append({"view": view, "task": g["task"], "step": g["step"],
+                                  "group": g["group"], "candidate": c, "representative": rep,
+                                  "same_text": g["commands"][c] == g["commands"][rep],
+                                  "wrong_share": ok[c] != ok[rep],
+                                  "command": g["commands"][c],
+                                  "representative_command": g["commands"][rep]})
+    per_group, shared = pd.DataFrame(rows), pd.DataFrame(pairs)
+    out = Path(a.out)
+    out.mkdir(parents=True, exist_ok=True)
+    shared.to_csv(out / "aliasing_filter_views_pairs.csv", index=False)
+    table = []
+    for (view, task), sub in list(per_group.groupby(["view", "task"])) + [
+            ((v, "all"), per_group[per_group.view == v]) for v in VIEWS]:
+        mine = shared[(shared.view == view) & ((shared.task == task) | (task == "all"))]
+        table.append({"view": view, "task": task, "groups": len(sub),
+                      "candidates": int(sub.candidates.sum()),
+                      "saved_pct": 100 * sub.saved.sum() / sub.candidates.sum(),
+                      "shared_distinct_text": int((~mine.same_text).sum()) if len(mine) else 0,
+                      "wrong_share_pct": 100 * mine.wrong_share.mean() if len(mine) else np.nan,
+                      "random_pair_disagree_pct": 100 * sub.random_pair_disagrees.mean()})
+    df = pd.DataFrame(table)
+    df.to_csv(out / "aliasing_filter_views.csv", index=False)
+    print(df.round(1).to_string(index=False))
+    long = df.melt(id_vars=["view", "task"], value_vars=["saved_pct", "wrong_share_pct"],
+                   var_name="measure", value_name="percent")
+    grid = sns.catplot(data=long, x="task", y="percent", hue="view", col="measure",
+                       kind="bar", height=3.2, aspect=1.3)
+    grid.figure.suptitle(f"aliasing filter on one frame or two ({log.name})", y=1.04)
+    grid.savefig(out / "aliasing_filter_views.png", dpi=120, bbox_inches="tight")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
