@@ -61,7 +61,8 @@ def resize_normalize(size: int, mean: Sequence[float], std: Sequence[float]
             images = np.stack([np.asarray(Image.fromarray(im).resize((size, size),
                                                                      Image.BILINEAR))
                                for im in images])
-        x = torch.from_numpy(np.ascontiguousarray(images)).permute(0, 3, 1, 2).float() / 255.0
+        # a float copy: frames may come read-only (cached, or from the simulator)
+        x = torch.from_numpy(np.asarray(images, dtype=np.float32)).permute(0, 3, 1, 2) / 255.0
         return (x - m) / s
 
     return transform
