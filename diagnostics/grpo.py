@@ -46,11 +46,15 @@ def rollout_accounting(df: pd.DataFrame) -> dict[str, float]:
     own = df[df.shared_with.isna()]
     simulated = own.drop_duplicates(["task", "episode_seed", "command", "sampling_seed"])
     cands = df[df.role == "candidate"]
+    # A group whose candidates all got one reward gives GRPO no gradient; a filter's
+    # shares copy rewards, so they can flatten groups the candidates' own rollouts would not.
+    flat = cands.groupby(["step", "group"]).reward.nunique() == 1
     return {"requested by groups": len(df), "shared by filter": int(df.shared_with.notna().sum()),
             "simulated": len(simulated), "steps": int(df.step.max()) + 1,
             "candidate success": round(float(cands.success.mean()), 4),
             "candidate success, last 25 steps": round(float(
-                cands[cands.step > cands.step.max() - 25].success.mean()), 4)}
+                cands[cands.step > cands.step.max() - 25].success.mean()), 4),
+            "groups with one reward %": round(100 * float(flat.mean()), 1)}
 
 
 # grounding_check's verdict on a grounding word -> the label of the outcome tables

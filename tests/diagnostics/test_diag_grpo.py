@@ -21,3 +21,16 @@ def test_tables_of_a_synthetic_run(tmp_path):
         "requested by groups"]
     curve = training_curve(log, window=3)
     assert len(curve) == 6 and "commands (rolling 3)" in curve
+
+
+
+def test_groups_with_one_reward_count_the_groups_without_a_gradient():
+    import pandas as pd
+
+    rows = [{"step": step, "group": 0, "role": "candidate", "task": "pepper",
+             "episode_seed": step, "command": f"c{k}", "sampling_seed": None,
+             "shared_with": None, "success": bool(reward), "reward": reward}
+            for step, rewards in ((0, [1.0, 1.0, 1.0]), (1, [0.0, 1.0, 0.0]),
+                                  (2, [0.0, 0.0, 0.0]), (3, [1.0, 0.0, 1.0]))
+            for k, reward in enumerate(rewards)]
+    assert rollout_accounting(pd.DataFrame(rows))["groups with one reward %"] == 50.0

@@ -153,6 +153,9 @@ def test_a_gzip_compressed_log_reads_as_the_plain_one(small_log, tmp_path):
                                  "rollouts.jsonl.gz",
                                  "benchmarks/results/grpo_rl4vla/rollouts.jsonl.gz",
                                  "benchmarks/results/grpo_aliasing_v3/rollouts.jsonl.gz",
+                                 "benchmarks/results/grpo_aliasing_rl4vla/rollouts.jsonl.gz",
+                                 "benchmarks/results/grpo_aliasing_rl4vla/pick_place/"
+                                 "rollouts.jsonl.gz",
                                  "benchmarks/results/grpo_v3_embedded_v1/"
                                  "rollouts_steps1-300.jsonl.gz"])
 def test_kept_training_logs_have_no_malformed_line(log):
