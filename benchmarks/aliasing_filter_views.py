@@ -49,6 +49,9 @@ class Config:
                    "rollouts.jsonl(.gz) of a GRPO run without a candidate filter")
     checkpoint: str = arg("minivla-v3", "the MiniVLA the run trained against")
     views: str = arg("first,pick+grasped", "comma-separated views: first, pick+grasped")
+    alpha: float = arg(0.05, "the filter's alpha: a pair is aliased when its divergence is "
+                       "within the 1 - alpha quantile of the same-command floor (larger "
+                       "shares less)")
     max_groups: int = arg(0, "replay only the first N groups (0: all)")
     out: str = arg("benchmarks/results/aliasing_filter_views", "output folder")
 
@@ -64,6 +67,8 @@ class Config:
         self.view_list()
         if not Path(self.log).is_file():
             raise ArgsError(f"no rollout log at {self.log}")
+        if not 0 < self.alpha < 1:
+            raise ArgsError(f"--alpha must lie in (0, 1), got {self.alpha}")
 
 
 def read_groups(path: Path) -> list[dict]:
@@ -121,7 +126,7 @@ def main(argv: list[str] | None = None) -> int:
                 frames[s][k] = frame
     rows, pairs = [], []
     for view in views:
-        filt = AliasingCandidateFilter(vla, starts=VIEWS[view])
+        filt = AliasingCandidateFilter(vla, starts=VIEWS[view], alpha=a.alpha)
         for k, g in enumerate(tqdm(groups, desc=view)):
             shown = (frames[specs[k].start][k] if not VIEWS[view]
                      else np.stack([frames[s][k] for s in VIEWS[view]]))
@@ -150,7 +155,7 @@ def main(argv: list[str] | None = None) -> int:
             ((v, "all"), per_group[per_group.view == v]) for v in views]:
         mine = shared[(shared.view == view) & ((shared.task == task) | (task == "all"))]
         mine = mine[~mine.same_text] if len(mine) else mine  # duplicates share exactly
-        table.append({"view": view, "task": task, "groups": len(sub),
+        table.append({"view": view, "alpha": a.alpha, "task": task, "groups": len(sub),
                       "candidates": int(sub.candidates.sum()),
                       "saved_pct": 100 * sub.saved.sum() / sub.candidates.sum(),
                       "shared_distinct_text": len(mine),

@@ -27,6 +27,7 @@ def test_groups_come_back_in_candidate_order(benchmark_script, tmp_path):
 @pytest.mark.parametrize("args, needle", [
     (["--views", "first,third"], "unknown view"),
     (["--log", "missing.jsonl.gz"], "no rollout log"),
+    (["--alpha", "1.5"], "--alpha must lie in (0, 1)"),
 ])
 def test_bad_input_exits_2_with_one_line(benchmark_script, capsys, args, needle):
     views = benchmark_script("aliasing_filter_views")
