@@ -187,6 +187,20 @@ def check_rewrite_source(name: str) -> None:
         raise ProbeDataError(f"--rewrite-source {name}: {reason}")
 
 
+def grounder_adapter(adapter: str | None, family: str = "vl_think") -> str:
+    """The LoRA folder the ``grounder`` rewrite source loads: ``adapter``, else the one
+    shipped for ``family`` (raises :class:`ProbeDataError` when none is shipped)."""
+    if adapter is not None:
+        return adapter
+    from grounder.policy.vlm import SHIPPED_ADAPTERS
+
+    shipped = SHIPPED_ADAPTERS[family]
+    if not (shipped / "adapter_config.json").is_file():
+        raise ProbeDataError("--rewrite-source grounder needs --adapter (the trained "
+                             f"grounder's LoRA folder): none shipped at {shipped}")
+    return str(shipped)
+
+
 def make_command_source(name: str, *, policy: str | None = None, adapter: str | None = None,
                         vla_name: str | None = None, seed: int = 0,
                         family: str = "vl_think") -> CommandSource:
@@ -222,14 +236,9 @@ def make_command_source(name: str, *, policy: str | None = None, adapter: str | 
     if name in _PLUGINS:
         return _PLUGINS[name]
     from grounder.policy import PolicyConfig, PolicyLoadError, load_policy
-    from grounder.policy.vlm import SHIPPED_ADAPTERS
 
-    if name == "grounder" and adapter is None:
-        shipped = SHIPPED_ADAPTERS[family]
-        if not (shipped / "adapter_config.json").is_file():
-            raise ProbeDataError("--rewrite-source grounder needs --adapter (the trained "
-                                 f"grounder's LoRA folder): none shipped at {shipped}")
-        adapter = str(shipped)
+    if name == "grounder":
+        adapter = grounder_adapter(adapter, family)
 
     overrides: dict[str, Any] = {"vla_name": vla_name, "seed": seed,
                                  "adapter": adapter if name == "grounder" else None}

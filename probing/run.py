@@ -422,12 +422,14 @@ def run(cfg: ProbeRunConfig) -> dict[str, Any]:
     import pandas as pd
 
     from grounder.envs import RenderBackendError, task_info
+    from grounder.policy.vlm import shown_path
     from grounder.vla.base import VLAError, WhiteBoxVLA
     from probing.data import (
         ACTION_LABELS,
         ProbeDataError,
         action_labels,
         check_classes,
+        grounder_adapter,
         load_probe_data,
         make_command_source,
     )
@@ -457,6 +459,9 @@ def run(cfg: ProbeRunConfig) -> dict[str, Any]:
         source = make_command_source(cfg.rewrite_source, policy=cfg.policy,
                                      adapter=cfg.adapter, vla_name=cfg.vla, seed=cfg.seed,
                                      family=task_info(task).family)
+        # the LoRA folder the grounder source loaded, as result files record paths
+        rewrite_adapter = (shown_path(grounder_adapter(cfg.adapter, task_info(task).family))
+                           if cfg.rewrite_source == "grounder" else None)
         vla = cfg.build_vla()
         if not isinstance(vla, WhiteBoxVLA):
             raise ProbeRunError(f"backend {cfg.vla!r} is not white-box (no hookable layers); "
@@ -629,6 +634,7 @@ def run(cfg: ProbeRunConfig) -> dict[str, Any]:
     wall = time.perf_counter() - t_start
     result = {
         "config": asdict(cfg), "episode_start": str(data.meta.start.iloc[0]), "vla": desc,
+        "rewrite_adapter": rewrite_adapter,
         "best_layer": layer, "best_position": position,
         "labels": sorted(set(np.concatenate(list(ys.values())).tolist())),
         "n_examples": n_rows, "n_episodes": n_episodes, "dropped_episodes": dropped,

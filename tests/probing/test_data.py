@@ -59,6 +59,15 @@ def test_unknown_and_unavailable_sources():
             make_command_source("grounder")
 
 
+def test_grounder_adapter_is_the_given_one_else_the_familys():
+    from grounder.policy.vlm import SHIPPED_ADAPTERS
+    from probing.data import grounder_adapter
+
+    assert grounder_adapter("runs/x/adapter", "rl4vla") == "runs/x/adapter"
+    for family, folder in SHIPPED_ADAPTERS.items():
+        assert grounder_adapter(None, family) == str(folder)
+
+
 def test_grounder_source_takes_the_adapter_shipped_for_the_family():
     from grounder.policy import PolicyConfig, load_policy
     from grounder.policy.vlm import SHIPPED_ADAPTERS

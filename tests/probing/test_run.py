@@ -110,6 +110,7 @@ def test_run_pipeline_without_simulator(tmp_path, monkeypatch, capsys):
     res = json.loads((out / "probe_results.json").read_text())
     assert res["best_layer"].startswith("llm.layer.") and res["peak_rss_mb"] > 0
     assert res["dropped_episodes"] == dropped and res["n_episodes"] == len(kept)
+    assert res["rewrite_adapter"] is None  # a ground-truth source loads no adapter
     assert all(len(v) == 5 for v in res["permutation_nulls"].values())
     assert (out / "probe_layers.png").stat().st_size > 10_000
     meta = pd.read_csv(out / "features" / "meta.csv")
