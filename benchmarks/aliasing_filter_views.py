@@ -25,9 +25,7 @@ that knew nothing would share wrongly that often. Writes ``aliasing_filter_views
 
 from __future__ import annotations
 
-import gzip
 import itertools
-import json
 import sys
 from dataclasses import dataclass
 from pathlib import Path
@@ -73,19 +71,18 @@ class Config:
 
 def read_groups(path: Path) -> list[dict]:
     """The log's candidate groups: ``{"step", "group", "spec", "commands", "success"}``."""
-    opener = gzip.open if path.suffix == ".gz" else open
+    from grounder.rollout import RolloutLog
+
     groups: dict[tuple[int, int], dict] = {}
-    with opener(path, "rt") as fh:
-        for line in fh:
-            r = json.loads(line)
-            if r["role"] != "candidate":
-                continue
-            if r.get("shared_with") is not None:
-                raise ValueError(f"{path} comes from a filtered run (shared_with is "
-                                 "set); pass an unfiltered run's log")
-            g = groups.setdefault((r["step"], r["group"]), {
-                "step": r["step"], "group": r["group"], "spec": r["spec"], "rows": {}})
-            g["rows"][r["candidate"]] = r
+    for r in RolloutLog.read(path):
+        if r["role"] != "candidate":
+            continue
+        if r.get("shared_with") is not None:
+            raise ValueError(f"{path} comes from a filtered run (shared_with is "
+                             "set); pass an unfiltered run's log")
+        g = groups.setdefault((r["step"], r["group"]), {
+            "step": r["step"], "group": r["group"], "spec": r["spec"], "rows": {}})
+        g["rows"][r["candidate"]] = r
     out = []
     for g in groups.values():
         rows = [g["rows"][k] for k in sorted(g["rows"])]

@@ -456,12 +456,12 @@ def run(cfg: ProbeRunConfig) -> dict[str, Any]:
     specs, dropped = cfg.probe_specs()
     # ---- everything that can fail once the models load, before anything is written ----
     try:
-        source = make_command_source(cfg.rewrite_source, policy=cfg.policy,
-                                     adapter=cfg.adapter, vla_name=cfg.vla, seed=cfg.seed,
-                                     family=task_info(task).family)
-        # the LoRA folder the grounder source loaded, as result files record paths
-        rewrite_adapter = (shown_path(grounder_adapter(cfg.adapter, task_info(task).family))
-                           if cfg.rewrite_source == "grounder" else None)
+        # the LoRA folder the grounder source loads, resolved once and recorded
+        adapter = (grounder_adapter(cfg.adapter, task_info(task).family)
+                   if cfg.rewrite_source == "grounder" else cfg.adapter)
+        source = make_command_source(cfg.rewrite_source, policy=cfg.policy, adapter=adapter,
+                                     vla_name=cfg.vla, seed=cfg.seed)
+        rewrite_adapter = shown_path(adapter) if cfg.rewrite_source == "grounder" else None
         vla = cfg.build_vla()
         if not isinstance(vla, WhiteBoxVLA):
             raise ProbeRunError(f"backend {cfg.vla!r} is not white-box (no hookable layers); "

@@ -46,8 +46,8 @@ EMBEDDED_MODELS: dict[str, Path] = {EMBEDDED_NAME: EMBEDDED_DIR,
                                     "embedded-v1": Path(__file__).parent / "embedded_v1"}
 DEFAULT_MODEL = EMBEDDED_NAME
 # The LoRA adapters GRPO trained on the embedded world, one per task family (MiniVLA;
-# scripts/train_embedded_grounder.sh made them): the evaluator's ``grounder`` takes the
-# episode's family's, the probes' (VL-Think scenes) the VL-Think one.
+# scripts/train_embedded_grounder.sh made them): the evaluator's ``grounder`` and the
+# probes' grounder rewrite source take the task's family's.
 SHIPPED_ADAPTERS: dict[str, Path] = {
     "vl_think": Path(__file__).parent / "adapters" / "embedded_vl_think",
     "rl4vla": Path(__file__).parent / "adapters" / "embedded_rl4vla",
